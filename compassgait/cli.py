@@ -1,0 +1,44 @@
+"""The ``compassgait`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES = (
+    "compassgait.commands.step",
+)
+"""Modules that each define ``register(subparsers)``; their subcommands set ``func``."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="compassgait",
+        description="Compass-gait walking on stochastic terrain (JAX): the step-to-step "
+                    "transfer function, controller synthesis (GA, heuristic, tuner), MDP "
+                    "transition tables, value iteration, MFPT and sustained walks.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from compassgait.experiment import enable_x64
+
+    enable_x64()
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "func", None):
+        ap.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, KeyError) as exc:
+        print(f"compassgait {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""``compassgait step``: one thesis step for all 17 terrain heights, printed as a table."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def register(sub) -> None:
+    p = sub.add_parser("step", help="simulate one step for every terrain height and print a table",
+                       description="Simulate one step of the compass-gait walker from a Poincaré "
+                                   "state (thesis units: m, m, deg/s, deg/s) with the Table 6.2 "
+                                   "heuristic action at weight w, for each of the 17 thesis "
+                                   "terrain heights, and print the outcome table.")
+    p.add_argument("--state", type=float, nargs=4, metavar=("X1_M", "X2_M", "X3_DEGPS", "X4_DEGPS"),
+                   default=(0.0, 0.46, -70.0, 0.0), help="Poincaré state (default Table 6.1's)")
+    p.add_argument("--alpha-des-deg", type=float, default=27.5, help="step size [deg]")
+    p.add_argument("--w", type=float, default=0.4, help="heuristic weight in [0, 1] (Table 6.2)")
+    p.add_argument("--impulse", type=float, default=None,
+                   help="override the push-off impulse [N·s]")
+    p.add_argument("--integrator", choices=("semi_implicit_euler", "rk4"),
+                   default="semi_implicit_euler")
+    p.add_argument("--json", default=None, help="also write the outcome as JSON to this path")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from compassgait import thesis
+    from compassgait.control.action import Action
+    from compassgait.io import write_json
+    from compassgait.model.params import ModelParams
+    from compassgait.step import step
+
+    if not 0.0 <= args.w <= 1.0:
+        raise ValueError(f"--w={args.w}: heuristic weight must lie in [0, 1]")
+    b = thesis.TABLE_6_2_BOUNDS
+    impulse = b[0] + args.w * (b[1] - b[0]) if args.impulse is None else args.impulse
+    action = Action.ramped(args.alpha_des_deg * thesis.DEG, impulse,
+                           b[2] + args.w * (b[3] - b[2]), b[4] + args.w * (b[5] - b[4]))
+    params = ModelParams(integrator=args.integrator)
+    x = thesis.state_si(args.state)
+    heights = np.array(thesis.TERRAIN_HEIGHTS_M)
+    out = step(params, x, action, heights)
+    mass_g = float(params.total_mass) * float(params.gravity)
+    print(f"state X = {tuple(args.state)} (m, m, deg/s, deg/s), alpha_des = "
+          f"{args.alpha_des_deg} deg, impulse = {impulse:.4f} N·s, w = {args.w}")
+    print(f"push-off energy {float(out.impulse_energy):.4f} J, heel-strike loss "
+          f"{float(out.collision_loss):.4f} J")
+    hdr = (f"{'height_m':>9} {'fallen':>6} {'updates':>7} {'X1_m':>8} {'X2_m':>7} "
+           f"{'X3_deg/s':>9} {'X4_deg/s':>9} {'time_s':>7} {'energy_J':>9} {'speed_m/s':>9} "
+           f"{'SCT':>7}")
+    print(hdr)
+    rows = []
+    for i, h in enumerate(heights):
+        fallen = bool(out.fallen[i])
+        xs = thesis.state_thesis_units(np.asarray(out.next_state[i]))
+        t = float(out.duration[i])
+        e = float(out.energy[i])
+        d = float(out.distance[i])
+        speed = d / t if not fallen and t > 0 else float("nan")
+        sct = e / (mass_g * d) if not fallen and d > 0 else float("nan")
+        rows.append(dict(height_m=float(h), fallen=fallen,
+                         crossing_updates=int(out.crossing_updates[i]),
+                         next_state_thesis_units=xs.tolist(), duration_s=t, energy_j=e,
+                         distance_m=d, speed_mps=None if fallen else speed,
+                         sct=None if fallen else sct))
+        if fallen:
+            print(f"{h:>9.3f} {'yes':>6} {'-':>7} {'-':>8} {'-':>7} {'-':>9} {'-':>9} "
+                  f"{'-':>7} {'-':>9} {'-':>9} {'-':>7}")
+        else:
+            print(f"{h:>9.3f} {'no':>6} {int(out.crossing_updates[i]):>7d} {xs[0]:>8.4f} "
+                  f"{xs[1]:>7.4f} {xs[2]:>9.2f} {xs[3]:>9.2f} {t:>7.3f} {e:>9.4f} "
+                  f"{speed:>9.4f} {sct:>7.4f}")
+    print("SCT = energy / (M g distance), M = total mass "
+          f"{float(params.total_mass):g} kg (the thesis's appendix divides by 3 g instead)")
+    if args.json:
+        write_json(args.json, dict(state_thesis_units=list(args.state),
+                                   alpha_des_deg=args.alpha_des_deg, impulse=impulse, w=args.w,
+                                   rows=rows))
+        print(f"wrote {args.json}")
+    return 0
+
+
+__all__ = ["register", "run"]

@@ -1,0 +1,96 @@
+"""Push-off impulse and plastic heel strike, then the leg swap (thesis Eq. 2.15-2.21).
+
+Both are computed on the floating-base model: generalized coordinates
+(x_f, y_f, theta1, theta2) with (x_f, y_f) the trailing (old stance) foot and three point
+masses (stance-leg mass, hip, swing-leg mass). The push-off is an impulse of magnitude P at the
+trailing foot along the trailing leg (foot -> hip) with both feet free; the heel strike is a
+perfectly plastic impulse at the leading foot that brings it to rest, the trailing foot being
+free (it leaves the ground). Point masses carry no rotational inertia.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from compassgait.model.kinematics import TWO_PI, unit
+from compassgait.model.params import ModelParams
+
+
+class ImpactResult(eqx.Module):
+    """Outcome of push-off + heel strike + leg swap.
+
+    q_post [4]: joint state after the swap (leading leg now stance).
+    impulse_energy: kinetic energy added by the push-off [J] (>= 0 for P >= 0).
+    collision_loss: kinetic energy removed by the heel strike [J] (>= 0).
+    q_pre_strike_rates [4]: floating-base velocities after push-off, before the strike
+        (x_f_dot, y_f_dot, theta1_dot, theta2_dot), in the pre-impact coordinates.
+    q_post_strike_rates [4]: floating-base velocities right after the strike, pre-swap.
+    """
+
+    q_post: jnp.ndarray
+    impulse_energy: jnp.ndarray
+    collision_loss: jnp.ndarray
+    q_pre_strike_rates: jnp.ndarray
+    q_post_strike_rates: jnp.ndarray
+
+
+def _perp(v):
+    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+def point_jacobians(params: ModelParams, q):
+    """Jacobians [4 points, 2, 4] of (stance mass, hip, swing mass, leading foot) with respect
+    to the floating-base rates (x_f_dot, y_f_dot, theta1_dot, theta2_dot)."""
+    L, b = params.leg_length, params.leg_com
+    e1p = _perp(unit(q[0]))
+    e2p = _perp(unit(q[0] + q[1]))
+    eye = jnp.eye(2)
+    zero = jnp.zeros(2)
+
+    def jac(col_th1, col_th2):
+        return jnp.concatenate([eye, col_th1[:, None], col_th2[:, None]], axis=1)
+
+    j_stance = jac((L - b) * e1p, zero)
+    j_hip = jac(L * e1p, zero)
+    j_swing = jac(L * e1p + b * e2p, b * e2p)
+    j_lead = jac(L * e1p + L * e2p, L * e2p)
+    return jnp.stack([j_stance, j_hip, j_swing, j_lead])
+
+
+def floating_mass_matrix(params: ModelParams, q):
+    """Floating-base mass matrix [4, 4] and the leading-foot Jacobian [2, 4]."""
+    jacs = point_jacobians(params, q)
+    masses = jnp.stack([params.leg_mass, params.hip_mass, params.leg_mass])
+    mass_matrix = jnp.einsum("p,pij,pik->jk", masses, jacs[:3], jacs[:3])
+    return mass_matrix, jacs[3]
+
+
+def impact(params: ModelParams, q, impulse):
+    """Push-off impulse [N·s] then plastic heel strike then leg swap.
+
+    Args:
+        q: pre-impact joint state [4] (trailing leg stance, its foot at rest).
+        impulse: push-off magnitude P [N·s], along the trailing leg, foot -> hip.
+    Returns:
+        :class:`ImpactResult`; ``q_post`` = (theta1 + theta2 + pi, -theta2 (mod 2 pi),
+        absolute rate of the old swing leg, omega_old_stance - omega_old_swing).
+    """
+    mass_matrix, j_lead = floating_mass_matrix(params, q)
+    v0 = jnp.stack([0.0 * q[2], 0.0 * q[2], q[2], q[3]])
+    ke0 = 0.5 * v0 @ mass_matrix @ v0
+    # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
+    force = impulse * unit(q[0])
+    gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
+    v1 = v0 + jnp.linalg.solve(mass_matrix, gen_impulse)
+    ke1 = 0.5 * v1 @ mass_matrix @ v1
+    # Plastic strike: v2 = v1 - M^-1 J^T (J M^-1 J^T)^-1 J v1, so that J v2 = 0.
+    minv_jt = jnp.linalg.solve(mass_matrix, j_lead.T)
+    lam = jnp.linalg.solve(j_lead @ minv_jt, j_lead @ v1)
+    v2 = v1 - minv_jt @ lam
+    ke2 = 0.5 * v2 @ mass_matrix @ v2
+    theta1_new = jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI)
+    theta2_new = jnp.mod(-q[1], TWO_PI)
+    q_post = jnp.stack([theta1_new, theta2_new, v2[2] + v2[3], -v2[3]])
+    return ImpactResult(q_post=q_post, impulse_energy=ke1 - ke0, collision_loss=ke1 - ke2,
+                        q_pre_strike_rates=v1, q_post_strike_rates=v2)

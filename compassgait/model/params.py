@@ -1,0 +1,107 @@
+"""Model parameters of the compass-gait walker as an immutable pytree."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from compassgait._validate import concrete
+
+INTEGRATORS = ("semi_implicit_euler", "rk4")
+"""Supported swing integrators. ``semi_implicit_euler`` is the thesis's (default)."""
+MAX_UPDATES_LIMIT = 10_000_000
+"""Upper bound on max_step_time / dt (a 'sane number of steps')."""
+DT_DIVIDE_RTOL = 1e-6
+"""How close max_step_time / dt must be to an integer."""
+
+
+class ModelParams(eqx.Module):
+    """Physical and numerical parameters (SI units).
+
+    Legs are massless rods of ``leg_length`` with a point mass ``leg_mass`` at ``leg_com``
+    metres from the hip; the hip is a point mass ``hip_mass``. ``slope`` is the ramp angle
+    [rad], positive downhill in the walking direction; all coordinates are in the ramp frame.
+    ``dt`` [s] is the fixed integration step, ``max_step_time`` [s] the longest swing before a
+    step counts as fallen, ``scuff_clearance`` [m] the distance the swing foot must be ahead of
+    the stance pivot before a terrain crossing counts (leg retraction).
+
+    ``dt``, ``max_step_time`` and ``integrator`` are static: they fix loop lengths and code
+    paths. The other fields are array leaves, so stacked params ``vmap``.
+    """
+
+    leg_mass: float | jnp.ndarray = 2.0
+    hip_mass: float | jnp.ndarray = 2.0
+    leg_length: float | jnp.ndarray = 1.0
+    leg_com: float | jnp.ndarray = 0.5
+    gravity: float | jnp.ndarray = 9.81
+    slope: float | jnp.ndarray = 0.0
+    scuff_clearance: float | jnp.ndarray = 0.05
+    dt: float = eqx.field(static=True, default=1e-3)
+    max_step_time: float = eqx.field(static=True, default=5.0)
+    integrator: str = eqx.field(static=True, default="semi_implicit_euler")
+
+    def __check_init__(self):
+        for name in ("leg_mass", "hip_mass", "leg_length", "gravity"):
+            v = concrete(getattr(self, name))
+            if v is not None and not np.all(np.isfinite(v) & (v > 0)):
+                raise ValueError(f"ModelParams.{name}={v}: must be finite and > 0")
+        L = concrete(self.leg_length)
+        b = concrete(self.leg_com)
+        if b is not None:
+            upper = L if L is not None else np.inf
+            if not np.all(np.isfinite(b) & (b > 0) & (b < upper)):
+                raise ValueError(
+                    f"ModelParams.leg_com={b}: must lie in (0, leg_length={L}) "
+                    "(distance of the leg mass from the hip)")
+        c = concrete(self.scuff_clearance)
+        if c is not None:
+            reach = 2 * L if L is not None else np.inf
+            if not np.all(np.isfinite(c) & (c >= 0) & (c < reach)):
+                raise ValueError(
+                    f"ModelParams.scuff_clearance={c}: must lie in [0, 2*leg_length={reach})")
+        s = concrete(self.slope)
+        if s is not None and not np.all(np.isfinite(s) & (np.abs(s) < np.pi / 4)):
+            raise ValueError(f"ModelParams.slope={s}: must lie in (-pi/4, pi/4) rad")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"ModelParams.dt={self.dt}: must be > 0 seconds")
+        if not (np.isfinite(self.max_step_time) and self.max_step_time > 0):
+            raise ValueError(f"ModelParams.max_step_time={self.max_step_time}: must be > 0 s")
+        n = self.max_step_time / self.dt
+        if not (1 <= round(n) <= MAX_UPDATES_LIMIT) or abs(n - round(n)) > DT_DIVIDE_RTOL * n:
+            raise ValueError(
+                f"ModelParams.dt={self.dt}: max_step_time/dt = {n:.6g} must be an integer in "
+                f"[1, {MAX_UPDATES_LIMIT}]")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(
+                f"ModelParams.integrator={self.integrator!r}: must be one of {INTEGRATORS}")
+
+    @property
+    def max_updates(self) -> int:
+        """Number of integration updates in ``max_step_time`` (static int)."""
+        return int(round(self.max_step_time / self.dt))
+
+    @property
+    def total_mass(self):
+        """M = 2 m + m_h [kg] (normalises the specific cost of transport)."""
+        return 2 * self.leg_mass + self.hip_mass
+
+
+class Lumped(eqx.Module):
+    """Lumped acrobot parameters of Eq. 2.1-2.4 (appendix form)."""
+
+    m1: jnp.ndarray
+    l1: jnp.ndarray
+    lc1: jnp.ndarray
+    lc2: jnp.ndarray
+    inertia: jnp.ndarray
+
+
+def lumped(params: ModelParams) -> Lumped:
+    """m1 = m2 = m + m_h/2, lc1 = L - b m/m1, lc2 = L - lc1, I = m(b - lc2)^2 + m_h lc2^2 / 2."""
+    m, mh, L, b = params.leg_mass, params.hip_mass, params.leg_length, params.leg_com
+    m1 = m + mh / 2
+    lc1 = L - b * m / m1
+    lc2 = L - lc1
+    inertia = m * (b - lc2) ** 2 + 0.5 * mh * lc2**2
+    return Lumped(m1=m1, l1=L, lc1=lc1, lc2=lc2, inertia=inertia)
