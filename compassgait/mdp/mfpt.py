@@ -1,0 +1,168 @@
+"""Mean first-passage time (Eq. 5.2) of a policy's Markov chain, accurate near lambda2 = 1.
+
+For a policy pi the chain moves from s to next(s, pi(s), k) with probability p_k. Without the
+fall state its transition matrix Q [N, N] is substochastic; lambda2 (the second eigenvalue of
+the full chain, the first being the fall state's 1) is Q's Perron root and
+MFPT = 1 / (1 - lambda2).
+
+Computing 1 - lambda2 from an eigenvalue solver loses every digit when lambda2 is within
+1e-12 of 1. Instead the quasi-stationary distribution nu (the left Perron vector of Q, sum 1)
+is found by inverse iteration with a sparse LU factorisation of I - Q, and
+
+    1 - lambda2 = sum_i nu_i f_i,    f_i = sum_k p_k [next(i, pi(i), k) = fall],
+
+an exact identity for the exact nu that involves only small, positive quantities (no
+cancellation). The expected number of steps until the fall from every state (counting the
+step that falls) solves (I - Q) m = 1 with the same factorisation. States from which the
+walker never falls with positive probability get m = inf; then lambda2 = 1 and MFPT = inf.
+
+:func:`mfpt` is traceable (a ``jax.pure_callback`` into SciPy), so it ``vmap``s over
+terrain probabilities and policies (the callback runs sequentially per batch element).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+
+from compassgait._validate import concrete
+from compassgait.mdp.grid import FALL_STATE
+from compassgait.mdp.table import TransitionTable
+
+QSD_TOL = 1e-14
+"""Inverse iteration stops when the L1 change of nu is below this."""
+QSD_MAX_ITERS = 500
+
+
+class MFPTResult(eqx.Module):
+    """mfpt: 1/(1 - lambda2) [steps] (inf if some class never falls); lambda2; one_minus_lambda2
+    (computed directly, accurate to ~1e-15 relative); per_state [S]: expected steps to the fall
+    from each state (0 for the fall state, inf where a fall is not certain); qsd [S]: the
+    quasi-stationary distribution (0 on the fall state); iterations: inverse-iteration steps."""
+
+    mfpt: jnp.ndarray
+    lambda2: jnp.ndarray
+    one_minus_lambda2: jnp.ndarray
+    per_state: jnp.ndarray
+    qsd: jnp.ndarray
+    iterations: jnp.ndarray
+
+
+def policy_chain(next_index, probs, policy):
+    """The policy's successors [S, K] = next_index[s, policy[s], k] (traceable)."""
+    s = jnp.arange(next_index.shape[0])
+    return next_index[s, policy]
+
+
+def chain_matrices(next_pi: np.ndarray, probs: np.ndarray):
+    """(Q [N, N] CSR without the fall state, f [N] one-step fall probabilities) in NumPy."""
+    next_pi = np.asarray(next_pi)[1:]
+    probs = np.asarray(probs, dtype=np.float64)
+    n, k = next_pi.shape
+    rows = np.repeat(np.arange(n), k)
+    cols = next_pi.ravel().astype(np.int64) - 1
+    vals = np.tile(probs, n)
+    keep = (cols >= 0) & (vals > 0)
+    q = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(n, n))
+    q.sum_duplicates()
+    f = ((next_pi == FALL_STATE) * probs[None, :]).sum(axis=1)
+    return q, f
+
+
+def _can_reach(adj: sp.csr_matrix, targets: np.ndarray) -> np.ndarray:
+    """Boolean [n]: nodes with a directed path (length >= 0) to any target node."""
+    n = adj.shape[0]
+    if not np.any(targets):
+        return np.zeros(n, bool)
+    # reverse graph plus a virtual source connected to every target
+    rev = sp.bmat([[adj.T, sp.csr_matrix((n, 1))],
+                   [sp.csr_matrix(targets[None, :].astype(float)), sp.csr_matrix((1, 1))]],
+                  format="csr")
+    order = csgraph.breadth_first_order(rev, n, directed=True, return_predecessors=False)
+    out = np.zeros(n + 1, bool)
+    out[order] = True
+    return out[:n]
+
+
+def mfpt_numpy(next_pi, probs) -> dict:
+    """Host implementation of :func:`mfpt` on the policy chain ``next_pi [S, K]``."""
+    q, f = chain_matrices(next_pi, probs)
+    n = q.shape[0]
+    per = np.full(n, np.inf)
+    nu = np.zeros(n)
+    adj = (q > 0).astype(np.float64).tocsr()
+    can_fall = _can_reach(adj, f > 0)
+    never = ~can_fall
+    infinite = _can_reach(adj, never)
+    fin = ~infinite
+    iters = 0
+    if np.any(fin):
+        idx = np.flatnonzero(fin)
+        a = (sp.identity(idx.size, format="csc") - q[idx][:, idx]).tocsc()
+        lu = spla.splu(a)
+        per[idx] = lu.solve(np.ones(idx.size))
+    if np.any(never):
+        one_minus = 0.0
+    else:
+        lu_full = lu  # every state is finite here
+        v = np.full(n, 1.0 / n)
+        for iters in range(1, QSD_MAX_ITERS + 1):  # noqa: B007
+            w = lu_full.solve(v, trans="T")
+            w = np.abs(w)
+            w /= w.sum()
+            change = np.abs(w - v).sum()
+            v = w
+            if change < QSD_TOL:
+                break
+        nu = v
+        one_minus = float(nu @ f)
+    mfpt_val = np.inf if one_minus <= 0 else 1.0 / one_minus
+    return {"mfpt": mfpt_val, "lambda2": 1.0 - one_minus, "one_minus_lambda2": one_minus,
+            "per_state": np.concatenate([[0.0], per]), "qsd": np.concatenate([[0.0], nu]),
+            "iterations": iters}
+
+
+def _host(next_pi, probs):
+    r = mfpt_numpy(np.asarray(next_pi), np.asarray(probs))
+    return (np.float64(r["mfpt"]), np.float64(r["lambda2"]), np.float64(r["one_minus_lambda2"]),
+            r["per_state"].astype(np.float64), r["qsd"].astype(np.float64),
+            np.int32(r["iterations"]))
+
+
+def mfpt_from_chain(next_pi, probs) -> MFPTResult:
+    """:func:`mfpt` for a policy chain ``next_pi [S, K]`` (traceable, vmappable)."""
+    s = next_pi.shape[0]
+    f64 = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    shapes = (jax.ShapeDtypeStruct((), f64), jax.ShapeDtypeStruct((), f64),
+              jax.ShapeDtypeStruct((), f64), jax.ShapeDtypeStruct((s,), f64),
+              jax.ShapeDtypeStruct((s,), f64), jax.ShapeDtypeStruct((), jnp.int32))
+    out = jax.pure_callback(_host, shapes, next_pi, probs, vmap_method="sequential")
+    return MFPTResult(*out)
+
+
+def mfpt(table: TransitionTable, probs, policy) -> MFPTResult:
+    """MFPT, lambda2 and expected steps to fall per state for ``policy [S]`` (see module doc)."""
+    if not isinstance(table, TransitionTable):
+        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
+    p = concrete(probs)
+    if p is not None:
+        from compassgait.terrain import discrete
+
+        discrete(p, np.asarray(table.heights))
+    pol = concrete(policy)
+    if pol is not None:
+        if pol.shape != (table.n_states,):
+            raise ValueError(f"policy: expected shape [S] = [{table.n_states}], got {pol.shape}")
+        if np.any(pol < 0) or np.any(pol >= table.n_actions):
+            raise ValueError(f"policy: action indices must lie in [0, {table.n_actions})")
+    next_pi = policy_chain(table.next_index, probs, jnp.asarray(policy))
+    return mfpt_from_chain(next_pi, jnp.asarray(probs))
+
+
+__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_from_chain", "mfpt_numpy",
+           "policy_chain"]

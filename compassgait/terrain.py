@@ -1,0 +1,167 @@
+"""Stochastic terrain: the thesis's 17 discrete heights and distributions over them.
+
+A terrain distribution is a probability vector ``probs [K]`` over heights ``heights [K]`` (m,
+relative to the stance foot, constant over one stride; digest §5). The Gaussian roughness of
+chapter 5 is binned exactly with the normal CDF (bin edges at midpoints between sorted heights,
+outer bins open), probabilities below :data:`PROB_CUTOFF` are dropped and the rest
+renormalised. Any other discrete distribution (stairs, hurdles, measured terrain) is accepted
+through :func:`discrete` after validation.
+
+``gaussian_probs`` is traceable (``jax.vmap`` it over sigma); ``gaussian`` validates concrete
+input first. Sampling takes an explicit PRNG key.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import ndtr
+
+from compassgait import thesis
+from compassgait._validate import concrete
+
+PROB_CUTOFF = 1e-4
+"""Bin probabilities below this are dropped before renormalising (digest §5)."""
+SUM_TOL = 1e-9
+"""|sum(probs) - 1| allowed for a user-supplied distribution."""
+HEIGHT_MATCH_TOL_M = 1e-9
+"""How close a requested stair/hurdle height must be to one of the discrete heights [m]."""
+
+
+def thesis_heights() -> np.ndarray:
+    """The 17 terrain heights of Table 5.1 [K=17], metres, in the thesis's (descending) order."""
+    return np.array(thesis.TERRAIN_HEIGHTS_M, dtype=np.float64)
+
+
+def check_heights(heights) -> np.ndarray:
+    """Heights must be a non-empty finite 1-D vector with distinct values (metres)."""
+    h = np.asarray(heights, dtype=np.float64)
+    if h.ndim != 1 or h.size == 0:
+        raise ValueError(f"heights: expected a non-empty 1-D vector [K] in metres, got shape "
+                         f"{h.shape}")
+    if not np.all(np.isfinite(h)):
+        raise ValueError("heights: contains NaN or inf")
+    if np.unique(h).size != h.size:
+        raise ValueError(f"heights: values must be distinct, got {h.tolist()}")
+    return h
+
+
+def gaussian_probs(sigma, heights, mean=0.0, cutoff: float = PROB_CUTOFF):
+    """Traced core of :func:`gaussian` (no checks): probs [K] in the order of ``heights``.
+
+    Bin of height h_i (in sorted order) is [mid_{i-1}, mid_i) with open outer bins; its mass
+    is Phi((mid_i - mean)/sigma) - Phi((mid_{i-1} - mean)/sigma). Masses < cutoff -> 0, then
+    renormalise.
+    """
+    heights = jnp.asarray(heights)
+    order = jnp.argsort(heights)
+    hs = heights[order]
+    mids = 0.5 * (hs[1:] + hs[:-1])
+    z = (mids - mean) / sigma
+    cdf = jnp.concatenate([jnp.zeros(1, hs.dtype), ndtr(z), jnp.ones(1, hs.dtype)])
+    mass_sorted = jnp.diff(cdf)
+    mass_sorted = jnp.where(mass_sorted < cutoff, 0.0, mass_sorted)
+    mass_sorted = mass_sorted / jnp.sum(mass_sorted)
+    return jnp.zeros_like(hs).at[order].set(mass_sorted)
+
+
+def gaussian(sigma, heights=None, mean: float = 0.0, cutoff: float = PROB_CUTOFF):
+    """Exact Gaussian roughness binned on ``heights`` [K] (default: the thesis's 17).
+
+    sigma [m] > 0 (scalar, or a vector [B] -> probs [B, K]); returns float64 probabilities in
+    the order of ``heights``. Raises ``ValueError`` for sigma <= 0 or NaN.
+    """
+    h = thesis_heights() if heights is None else check_heights(heights)
+    s = concrete(sigma)
+    if s is not None:
+        s = np.asarray(s, dtype=np.float64)
+        if s.ndim > 1:
+            raise ValueError(f"sigma: expected a scalar or a 1-D vector [B], got shape {s.shape}")
+        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+            raise ValueError(f"sigma={s.tolist()}: terrain roughness must be finite and > 0 m")
+    if not (np.isfinite(mean)):
+        raise ValueError(f"mean={mean}: must be finite (m)")
+    if not (0.0 <= cutoff < 1.0 / h.size):
+        raise ValueError(f"cutoff={cutoff}: must lie in [0, 1/K={1.0 / h.size:.4g})")
+    f = lambda sg: gaussian_probs(sg, jnp.asarray(h), mean, cutoff)
+    sig = jnp.asarray(sigma, dtype=jnp.float64)
+    return jax.vmap(f)(sig) if sig.ndim == 1 else f(sig)
+
+
+def discrete(probs, heights=None) -> np.ndarray:
+    """Validate an arbitrary discrete distribution ``probs [K]`` over ``heights [K]``.
+
+    Entries must be finite and >= 0, sum to 1 within :data:`SUM_TOL`, and the length must be K.
+    Returns the probabilities as float64 (renormalised to sum exactly 1).
+    """
+    h = thesis_heights() if heights is None else check_heights(heights)
+    p = np.asarray(probs, dtype=np.float64)
+    if p.ndim != 1 or p.shape[0] != h.shape[0]:
+        raise ValueError(f"probs: expected shape [{h.shape[0]}] (one per terrain height), got "
+                         f"{p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("probs: contains NaN or inf")
+    if np.any(p < 0):
+        raise ValueError(f"probs: must be >= 0, got min {p.min():.3g}")
+    total = p.sum()
+    if abs(total - 1.0) > SUM_TOL:
+        raise ValueError(f"probs: must sum to 1 (within {SUM_TOL:g}), got {total:.12g}")
+    return p / total
+
+
+def _height_index(h: np.ndarray, value: float, name: str) -> int:
+    i = int(np.argmin(np.abs(h - value)))
+    if abs(h[i] - value) > HEIGHT_MATCH_TOL_M:
+        raise ValueError(f"{name}={value} m: not one of the discrete terrain heights "
+                         f"{h.tolist()}")
+    return i
+
+
+def stairs(rise_m: float = 0.02, heights=None, down_fraction: float = 0.0) -> np.ndarray:
+    """A staircase: every step rises by ``rise_m`` (or descends by it with ``down_fraction``).
+
+    ``down_fraction`` in [0, 1] is the probability that a step goes down the same height
+    instead (0 = going up a staircase, 1 = going down one). ``rise_m`` and ``-rise_m`` must be
+    discrete heights. Returns probs [K].
+    """
+    h = thesis_heights() if heights is None else check_heights(heights)
+    if not 0.0 <= down_fraction <= 1.0:
+        raise ValueError(f"down_fraction={down_fraction}: must lie in [0, 1]")
+    p = np.zeros_like(h)
+    p[_height_index(h, rise_m, "rise_m")] += 1.0 - down_fraction
+    if down_fraction > 0:
+        p[_height_index(h, -rise_m, "-rise_m")] += down_fraction
+    return p
+
+
+def hurdles(hurdle_m: float = 0.03, rate: float = 0.1, heights=None) -> np.ndarray:
+    """Flat ground with hurdles: a step lands ``hurdle_m`` higher with probability ``rate``.
+
+    Returns probs [K] with mass 1 - rate at height 0 and ``rate`` at ``hurdle_m``.
+    """
+    h = thesis_heights() if heights is None else check_heights(heights)
+    if not 0.0 <= rate <= 1.0:
+        raise ValueError(f"rate={rate}: hurdle probability must lie in [0, 1]")
+    p = np.zeros_like(h)
+    p[_height_index(h, 0.0, "flat height 0")] += 1.0 - rate
+    p[_height_index(h, hurdle_m, "hurdle_m")] += rate
+    return p
+
+
+def sample_indices(key, probs, shape=()):
+    """Sample terrain-height indices in [0, K) with probabilities ``probs [K]``; int32 ``shape``."""
+    probs = jnp.asarray(probs)
+    return jax.random.categorical(key, jnp.log(probs), shape=shape).astype(jnp.int32)
+
+
+def sample_heights(key, probs, heights=None, shape=()):
+    """Sample terrain heights [m] of the given ``shape`` from ``probs [K]`` over ``heights``."""
+    h = jnp.asarray(thesis_heights() if heights is None else heights)
+    return h[sample_indices(key, probs, shape)]
+
+
+__all__ = [
+    "HEIGHT_MATCH_TOL_M", "PROB_CUTOFF", "SUM_TOL", "check_heights", "discrete", "gaussian",
+    "gaussian_probs", "hurdles", "sample_heights", "sample_indices", "stairs", "thesis_heights",
+]
