@@ -1,0 +1,82 @@
+"""Tuner: crop-and-bound rule on synthetic curves, probe signs, and a tiny real descent."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from compassgait import thesis
+from compassgait.model.params import ModelParams
+from compassgait.optimize import tuner
+
+W = tuner.curve_weights()
+B = np.array([1.0, 4.0, 0.5, 2.0, 1.2, 0.8])
+
+
+def test_longest_run_first_on_ties_and_empty():
+    ok = np.array([1, 1, 0, 1, 1, 1, 0, 1, 1, 1], bool)
+    s, e, n = tuner.longest_run(ok)
+    assert (int(s), int(e), int(n)) == (3, 5, 3)
+    s, e, n = tuner.longest_run(np.zeros(10, bool))
+    assert int(n) == 0
+    s, e, n = tuner.longest_run(np.ones(10, bool))
+    assert (int(s), int(e), int(n)) == (0, 9, 10)
+
+
+def test_metric_and_crop_on_synthetic_curve():
+    speed = np.linspace(0.3, 1.2, 10)
+    sct = 0.2 + 0.5 * speed**2
+    fallen = np.zeros(10, bool)
+    fallen[[0, 7]] = True  # runs: 1..6 (length 6), 8..9 (length 2)
+    m = tuner.tradeoff_metric(B, speed, sct, fallen, W)
+    run = slice(1, 7)
+    expect = sct[run].mean() - 2.0 * (speed[6] - speed[1])
+    np.testing.assert_allclose(m.value, expect, rtol=1e-12)
+    assert (int(m.start), int(m.stop)) == (1, 6)
+    lo, hi = B[0::2], B[1::2]
+    exp_b = np.stack([lo + W[1] * (hi - lo), lo + W[6] * (hi - lo)], 1).reshape(-1)
+    np.testing.assert_allclose(m.cropped, exp_b, rtol=1e-12)
+    # a decreasing pair stays decreasing after the crop
+    assert m.cropped[4] > m.cropped[5]
+
+
+def test_metric_without_survivors_keeps_bounds():
+    m = tuner.tradeoff_metric(B, np.zeros(10), np.zeros(10), np.ones(10, bool), W)
+    assert float(m.value) == tuner.NO_CURVE_SCT
+    np.testing.assert_allclose(m.cropped, B)
+
+
+def test_probe_signs_cover_all_diagonals():
+    s = tuner.probe_signs()
+    assert s.shape == (64, 6)
+    assert len({tuple(r) for r in s}) == 64
+    np.testing.assert_array_equal(s[0], -np.ones(6))
+    np.testing.assert_array_equal(s[1], [1, -1, -1, -1, -1, -1])
+
+
+def test_descent_tiny_stops_and_improves():
+    params = ModelParams(max_step_time=1.0)
+    x = thesis.state_si(thesis.TABLE_4_1["state"])
+    alpha = thesis.TABLE_4_1["alpha_des_deg"] * thesis.DEG
+    res = tuner.descend(params, x, alpha, 0.0, weights=np.linspace(0, 1, 3), max_iterations=2)
+    assert res.history_bounds.shape[1] == 6
+    assert 1 <= res.iterations <= 2
+    assert res.steps == 3 + res.iterations * 64 * 3
+    assert np.all(np.isfinite(res.history_metric))
+    # the first move = the cropped bounds of the best of the 64 probes, evaluated separately
+    start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
+    probes = start + tuner.probe_signs() * np.asarray(thesis.TABLE_4_2_DELTAS)
+    _, m = tuner.evaluate_bounds(params, probes, x, alpha, 0.0, np.linspace(0, 1, 3))
+    best = int(np.argmin(m.value))
+    np.testing.assert_allclose(res.history_metric[1], m.value[best], rtol=1e-12)
+    np.testing.assert_allclose(res.history_bounds[1], m.cropped[best], rtol=1e-12)
+
+
+def test_smoothed_metric_has_finite_gradient():
+    params = ModelParams(max_step_time=1.0)
+    x = jnp.asarray(thesis.state_si(thesis.TABLE_4_1["state"]))
+    alpha = thesis.TABLE_4_1["alpha_des_deg"] * thesis.DEG
+    res = tuner.gradient_tune(params, x, alpha, 0.0, weights=np.linspace(0, 1, 3),
+                              iterations=1, learning_rate=0.05)
+    assert res.history_bounds.shape == (2, 6)
+    assert np.all(np.isfinite(res.history_metric))
+    # the update moved the bounds (non-zero forward-mode gradient)
+    assert not np.allclose(res.history_bounds[0], res.history_bounds[1])
