@@ -53,9 +53,12 @@ class Grid(eqx.Module):
         return cls(*thesis.grid_axes_si())
 
     @property
-    def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return (np.asarray(self.x1), np.asarray(self.x2), np.asarray(self.x3),
-                np.asarray(self.x4))
+    def axes(self) -> tuple:
+        """(x1, x2, x3, x4) as stored (NumPy arrays; tracers under jit)."""
+        return (self.x1, self.x2, self.x3, self.x4)
+
+    def _np_axes(self) -> tuple[np.ndarray, ...]:
+        return tuple(np.asarray(a) for a in self.axes)
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
@@ -73,7 +76,7 @@ class Grid(eqx.Module):
 
     def states(self) -> np.ndarray:
         """All grid states [N, 4] (SI), row ``i`` is state index ``i + 1``."""
-        mesh = np.meshgrid(*self.axes, indexing="ij")
+        mesh = np.meshgrid(*self._np_axes(), indexing="ij")
         return np.stack(mesh, axis=-1).reshape(-1, 4)
 
     def index_to_state(self, index) -> np.ndarray:
@@ -83,7 +86,7 @@ class Grid(eqx.Module):
             raise ValueError(f"index: grid state indices must lie in [1, {self.n_grid}] "
                              f"(0 is the fall state), got {idx.min()}..{idx.max()}")
         multi = np.unravel_index(idx - 1, self.shape)
-        return np.stack([a[m] for a, m in zip(self.axes, multi, strict=True)], axis=-1)
+        return np.stack([a[m] for a, m in zip(self._np_axes(), multi, strict=True)], axis=-1)
 
     def multi_index(self, index) -> tuple[np.ndarray, ...]:
         """State index/indices in 1..N -> per-axis indices (i1, i2, i3, i4)."""
@@ -113,7 +116,8 @@ class Grid(eqx.Module):
         return jnp.where(inside, flat + 1, FALL_STATE).astype(jnp.int32)
 
     def to_dict(self) -> dict:
-        return {n: np.asarray(a).tolist() for n, a in zip(AXIS_NAMES, self.axes, strict=True)}
+        axes = self._np_axes()
+        return {n: a.tolist() for n, a in zip(AXIS_NAMES, axes, strict=True)}
 
     @classmethod
     def from_dict(cls, d: dict) -> Grid:

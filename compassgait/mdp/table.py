@@ -25,6 +25,7 @@ where it stopped. All writes are atomic (temporary file + rename).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import shutil
@@ -175,9 +176,8 @@ def _check_actions(actions: Action) -> int:
     return int(a[0])
 
 
-def _chunk_function(params, grid: Grid, heights, actions, mesh, sharded: bool):
-    """jit(states [C, 4], action_idx [C]) -> dict of [C, K] arrays, sharded along C."""
-    heights = jnp.asarray(heights)
+def _chunk_core(params, grid: Grid, heights, actions, states, action_idx):
+    """states [C, 4], action_idx [C] -> dict of [C, K] arrays (vmap of the step over pairs)."""
 
     def one(x, a_idx):
         act = jax.tree_util.tree_map(lambda v: v[a_idx], actions)
@@ -186,14 +186,23 @@ def _chunk_function(params, grid: Grid, heights, actions, mesh, sharded: bool):
         return {"next_index": idx.astype(jnp.int32), "distance": out.distance,
                 "duration": out.duration, "energy": out.energy, "fallen": out.fallen}
 
-    fn = jax.vmap(one)
-    if not sharded:
-        return jax.jit(fn), None
-    from jax.sharding import NamedSharding
+    return jax.vmap(one)(states, action_idx)
+
+
+_chunk_jit = jax.jit(_chunk_core)
+
+
+@functools.lru_cache(maxsize=8)
+def _sharded_chunk_jit(devices: tuple):
+    """The chunk function with the pair axis sharded over a 1-D mesh of ``devices``."""
+    from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
 
-    shard = NamedSharding(mesh, P(MESH_AXIS))
-    return jax.jit(fn, in_shardings=(shard, shard), out_shardings=shard), shard
+    mesh = Mesh(np.array(devices), (MESH_AXIS,))
+    shard, repl = NamedSharding(mesh, P(MESH_AXIS)), NamedSharding(mesh, P())
+    fn = jax.jit(_chunk_core, in_shardings=(repl, repl, repl, repl, shard, shard),
+                 out_shardings=shard)
+    return fn, shard
 
 
 def _put(arr: np.ndarray, sharding):
@@ -267,13 +276,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
                 "delete it, pass overwrite=True, or choose another path")
         return load_table(path)
 
-    devices = list(jax.devices() if devices is None else devices)
+    devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)
-    mesh = None
-    if n_dev > 1:
-        from jax.sharding import Mesh
-
-        mesh = Mesh(np.array(devices), (MESH_AXIS,))
     csize = -(-int(chunk_size) // n_dev) * n_dev
     n_grid, k = grid.n_grid, h.shape[0]
     n_pairs = n_grid * n_act
@@ -303,7 +307,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
             parts.mkdir(parents=True, exist_ok=True)
             write_json(mf, manifest)
 
-    fn, sharding = _chunk_function(params, grid, h, actions, mesh, n_dev > 1)
+    fn, sharding = _sharded_chunk_jit(devices) if n_dev > 1 else (_chunk_jit, None)
+    h_dev = jnp.asarray(h)
     states_all = grid.states()
     out = {name: np.zeros((n_pairs, k), dtype=dt) for name, dt in
            (("next_index", np.int32), ("distance", np.float64), ("duration", np.float64),
@@ -319,7 +324,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         if done is None:
             pair = np.arange(lo, lo + csize) % n_pairs
             s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
-            res = fn(_put(states_all[s_idx], sharding), _put(a_idx, sharding))
+            res = fn(params, grid, h_dev, actions, _put(states_all[s_idx], sharding),
+                     _put(a_idx, sharding))
             done = {name: _fetch(res[name])[: hi - lo] for name in ARRAY_FIELDS}
             if cf is not None and writer:
                 atomic_savez(cf, **done)
