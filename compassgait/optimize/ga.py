@@ -81,7 +81,7 @@ class GAConfig(eqx.Module):
     upper: jnp.ndarray
     initial: jnp.ndarray
     n_offspring: int = eqx.field(static=True, default=thesis.GA_OFFSPRING)
-    n_test_states: int = eqx.field(static=True, default=5)
+    n_test_states: int = eqx.field(static=True, default=3)
     max_generations: int = eqx.field(static=True, default=100)
     window: int = eqx.field(static=True, default=10)
     tolerance: float = eqx.field(static=True, default=1.0)
