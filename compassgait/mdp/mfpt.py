@@ -37,6 +37,8 @@ from compassgait.mdp.table import TransitionTable
 QSD_TOL = 1e-14
 """Inverse iteration stops when the L1 change of nu is below this."""
 QSD_MAX_ITERS = 500
+REFINE_STEPS = 3
+"""Iterative-refinement steps of the per-state linear solve."""
 
 
 class MFPTResult(eqx.Module):
@@ -89,6 +91,17 @@ def _can_reach(adj: sp.csr_matrix, targets: np.ndarray) -> np.ndarray:
     return out[:n]
 
 
+def _apply_i_minus_q(q: sp.csr_matrix, f: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(I - Q) m written as f_i m_i + sum_j Q_ij (m_i - m_j): no large cancelling terms.
+
+    (Row i of Q sums to 1 - f_i.) This residual stays accurate when m ~ 1/(1 - lambda2) is
+    huge, so refinement removes the error of the LU solve along the near-null direction.
+    """
+    rows = np.repeat(np.arange(q.shape[0]), np.diff(q.indptr))
+    terms = q.data * (m[rows] - m[q.indices])
+    return f * m + np.bincount(rows, weights=terms, minlength=q.shape[0])
+
+
 def mfpt_numpy(next_pi, probs) -> dict:
     """Host implementation of :func:`mfpt` on the policy chain ``next_pi [S, K]``."""
     q, f = chain_matrices(next_pi, probs)
@@ -103,9 +116,14 @@ def mfpt_numpy(next_pi, probs) -> dict:
     iters = 0
     if np.any(fin):
         idx = np.flatnonzero(fin)
-        a = (sp.identity(idx.size, format="csc") - q[idx][:, idx]).tocsc()
+        q_ff = q[idx][:, idx].tocsr()
+        a = (sp.identity(idx.size, format="csc") - q_ff).tocsc()
         lu = spla.splu(a)
-        per[idx] = lu.solve(np.ones(idx.size))
+        ones = np.ones(idx.size)
+        m = lu.solve(ones)
+        for _ in range(REFINE_STEPS):  # iterative refinement with a cancellation-free residual
+            m = m + lu.solve(ones - _apply_i_minus_q(q_ff, f[idx], m))
+        per[idx] = m
     if np.any(never):
         one_minus = 0.0
     else:

@@ -1,0 +1,136 @@
+"""Value iteration against a plain NumPy implementation; costs; vmaps; asynchronous VI."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import synthetic_table
+
+from compassgait import terrain
+from compassgait.mdp.value_iteration import (
+    async_value_iteration,
+    robustness_cost,
+    tradeoff_cost,
+    value_iteration,
+)
+
+# VI stops at max|dV| < 1e-12, so |V - V*| <= 1e-12 * 0.9 / 0.1 ~ 1e-11 for both solvers
+VALUE_ATOL = 1e-9
+
+
+def numpy_vi(next_index, cost, probs, gamma=0.9, tol=1e-12):
+    """Reference: explicit loops over states/actions/heights (no gathers, no einsum)."""
+    s_n, a_n, k_n = next_index.shape
+    v = np.zeros(s_n)
+    while True:
+        q = np.zeros((s_n, a_n))
+        for s in range(s_n):
+            for a in range(a_n):
+                q[s, a] = sum(probs[k] * (cost[s, a, k] + gamma * v[next_index[s, a, k]])
+                              for k in range(k_n))
+        v_new = q.min(axis=1)
+        if np.max(np.abs(v_new - v)) < tol:
+            return v_new, q
+        v = v_new
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_vi_matches_numpy_on_synthetic_tables(seed):
+    t = synthetic_table(seed)
+    probs = np.array([0.1, 0.4, 0.3, 0.2])
+    for cost in (robustness_cost(t), tradeoff_cost(t, 1.0, 1.25, 0.0325)):
+        r = value_iteration(t, probs, cost, tol=1e-12)
+        v_ref, q_ref = numpy_vi(np.asarray(t.next_index), np.asarray(cost), probs)
+        assert bool(r.converged) and int(r.iterations) > 10
+        np.testing.assert_allclose(np.asarray(r.values), v_ref, atol=VALUE_ATOL)
+        np.testing.assert_allclose(np.asarray(r.q), q_ref, atol=VALUE_ATOL)
+        # the greedy policy attains the minimum of the reference Q
+        qs = q_ref[np.arange(t.n_states), np.asarray(r.policy)]
+        np.testing.assert_allclose(qs, q_ref.min(axis=1), atol=VALUE_ATOL)
+        assert float(r.values[0]) == 0.0
+
+
+def test_vi_on_simulated_table(tiny_table):
+    probs = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    cost = robustness_cost(tiny_table)
+    r = value_iteration(tiny_table, probs, cost, tol=1e-12)
+    v_ref, _ = numpy_vi(np.asarray(tiny_table.next_index), np.asarray(cost), probs)
+    np.testing.assert_allclose(np.asarray(r.values), v_ref, atol=VALUE_ATOL)
+    # robustness values lie in [-1/(1-gamma), 0]
+    assert np.all(np.asarray(r.values) <= 0) and np.all(np.asarray(r.values) >= -10 - 1e-9)
+
+
+def test_costs():
+    t = synthetic_table(3)
+    g = np.asarray(robustness_cost(t))
+    nxt = np.asarray(t.next_index)
+    np.testing.assert_array_equal(g, np.where(nxt != 0, -1.0, 0.0))
+    w = (0.5, 2.0, 0.1)
+    d, e, dt = (np.asarray(x) for x in (t.distance, t.energy, t.duration))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref = np.where(nxt != 0, -(w[0] * d + w[1] * d / e + w[2] * d / dt), 0.0)
+    np.testing.assert_allclose(np.asarray(tradeoff_cost(t, *w)), ref, rtol=1e-14)
+    assert np.all(np.isfinite(np.asarray(tradeoff_cost(t, *w))))
+
+
+def test_vmap_over_sigma_and_weights(tiny_table):
+    sigmas = jnp.array([0.005, 0.01, 0.02])
+    h = tiny_table.heights
+    cost = robustness_cost(tiny_table)
+
+    def solve(sig):
+        return value_iteration(tiny_table, terrain.gaussian_probs(sig, h), cost).values
+
+    batch = np.asarray(jax.vmap(solve)(sigmas))
+    for i, s in enumerate(np.asarray(sigmas)):
+        single = value_iteration(tiny_table, terrain.gaussian(s, np.asarray(h)), cost).values
+        # the vmapped while_loop runs extra (converged) iterations: tiny differences only
+        np.testing.assert_allclose(batch[i], np.asarray(single), atol=VALUE_ATOL)
+    assert not np.allclose(batch[0], batch[2])  # roughness matters
+
+    w = jnp.array([[1.0, 1.25, 0.0325], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    probs = terrain.gaussian(0.01, np.asarray(h))
+    vw = jax.vmap(lambda ww: value_iteration(tiny_table, probs,
+                                             tradeoff_cost(tiny_table, *ww)).values)(w)
+    single = value_iteration(tiny_table, probs, tradeoff_cost(tiny_table, 1.0, 0.0, 0.0))
+    np.testing.assert_allclose(np.asarray(vw[1]), np.asarray(single.values), atol=VALUE_ATOL)
+
+
+def test_async_vi_approaches_synchronous_values():
+    t = synthetic_table(4, fall_prob=0.05)
+    # height 0 always falls (p = 0.1): walkers restart often and visit every state
+    t = eqx.tree_at(lambda tt: tt.next_index, t, t.next_index.at[:, :, 0].set(0))
+    probs = np.array([0.1, 0.3, 0.3, 0.3])
+    cost = robustness_cost(t)
+    ref = value_iteration(t, probs, cost, tol=1e-12)
+    a = async_value_iteration(jax.random.PRNGKey(0), t, probs, cost, 40_000,
+                              record_every=50, record_policies=True)
+    res = np.asarray(a.curve_residual)
+    assert res.shape == (800,) and np.asarray(a.curve_policy).shape == (800, t.n_states)
+    # 24 states visited ~1700 times each: the asynchronous backups converge to V*
+    # (a contraction applied state by state; 1e-6 after ~1700 sweeps' worth)
+    np.testing.assert_allclose(np.asarray(a.values), np.asarray(ref.values), atol=1e-6)
+    assert res[-1] < 1e-6 < res[0]
+    falls = np.asarray(a.curve_falls)
+    assert np.all(np.diff(falls) >= 0) and falls[-1] > 0
+    np.testing.assert_array_equal(np.asarray(a.curve_steps), np.arange(1, 801) * 50)
+
+
+def test_bad_inputs():
+    t = synthetic_table(0)
+    cost = robustness_cost(t)
+    with pytest.raises(ValueError, match="sum to 1"):
+        value_iteration(t, np.array([0.5, 0.5, 0.5, 0.5]), cost)
+    with pytest.raises(ValueError, match="shape"):
+        value_iteration(t, np.array([0.5, 0.5]), cost)
+    with pytest.raises(ValueError, match="cost"):
+        value_iteration(t, np.full(4, 0.25), cost[:, :1])
+    with pytest.raises(ValueError, match="gamma"):
+        value_iteration(t, np.full(4, 0.25), cost, gamma=1.0)
+    with pytest.raises(ValueError, match="multiple"):
+        async_value_iteration(jax.random.PRNGKey(0), t, np.full(4, 0.25), cost, 10,
+                              record_every=3)
+    with pytest.raises(ValueError, match="start_state"):
+        async_value_iteration(jax.random.PRNGKey(0), t, np.full(4, 0.25), cost, 10,
+                              record_every=5, start_state=0)
