@@ -8,6 +8,7 @@ import sys
 
 COMMAND_MODULES = (
     "compassgait.commands.step",
+    "compassgait.commands.mdp",
 )
 """Modules that each define ``register(subparsers)``; their subcommands set ``func``."""
 

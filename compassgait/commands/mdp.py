@@ -1,0 +1,145 @@
+"""``compassgait table | solve | sweep-roughness``: MDP tables, value iteration and MFPT."""
+
+from __future__ import annotations
+
+import time
+
+
+def _grid(name: str, stride: int):
+    from compassgait.mdp import Grid
+
+    if name != "thesis":
+        raise ValueError(f"--grid={name!r}: only 'thesis' (Table 5.1) is built in")
+    g = Grid.thesis()
+    if stride < 1:
+        raise ValueError(f"--stride={stride}: must be >= 1")
+    return g if stride == 1 else Grid(*(a[::stride] for a in g.axes))
+
+
+def register(sub) -> None:
+    p = sub.add_parser("table", help="build (or resume) an MDP transition table and save it",
+                       description="Simulate every grid state x action x terrain height and "
+                                   "save the transition table (.npz + .json). An interrupted "
+                                   "build resumes from its finished chunks; an existing table "
+                                   "with the same inputs is reused.")
+    p.add_argument("--out", required=True, help="table file (.npz)")
+    p.add_argument("--actions", choices=("robustness", "walking"), default="robustness",
+                   help="ch. 5 PD controller x 9 step sizes, or ch. 6 9 x 6 heuristic actions")
+    p.add_argument("--grid", default="thesis")
+    p.add_argument("--stride", type=int, default=1,
+                   help="keep every n-th value of each grid axis (coarse tables)")
+    p.add_argument("--max-step-time", type=float, default=5.0, help="swing time limit [s]")
+    p.add_argument("--chunk-size", type=int, default=2048)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=run_table)
+
+    p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)")
+    p.add_argument("--table", required=True)
+    p.add_argument("--sigma", type=float, default=0.01, help="Gaussian roughness [m]")
+    p.add_argument("--cost", choices=("robustness", "tradeoff"), default="robustness")
+    p.add_argument("--weights", type=float, nargs=3, metavar=("W_R", "W_E", "W_S"),
+                   default=None, help="tradeoff weights (default the thesis's 1 1.25 0.0325)")
+    p.add_argument("--gamma", type=float, default=0.9)
+    p.add_argument("--tol", type=float, default=1e-10)
+    p.add_argument("--json", default=None, help="write values, policy and MFPT here")
+    p.set_defaults(func=run_solve)
+
+    p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)")
+    p.add_argument("--table", required=True)
+    p.add_argument("--sigmas", type=float, nargs="+",
+                   default=[0.00375, 0.005, 0.0075, 0.01, 0.0125])
+    p.add_argument("--gamma", type=float, default=0.9)
+    p.add_argument("--json", default=None)
+    p.add_argument("--figure", default=None, help="PNG path for the semi-log MFPT plot")
+    p.set_defaults(func=run_sweep)
+
+
+def run_table(args) -> int:
+    from compassgait.mdp import build_table, robustness_actions, walking_actions
+    from compassgait.model.params import ModelParams
+
+    grid = _grid(args.grid, args.stride)
+    actions = robustness_actions() if args.actions == "robustness" else walking_actions()
+    t0 = time.perf_counter()
+    tab = build_table(ModelParams(max_step_time=args.max_step_time), grid, actions,
+                      path=args.out, chunk_size=args.chunk_size, overwrite=args.overwrite)
+    print(f"table {tuple(tab.next_index.shape)} -> {args.out} in "
+          f"{time.perf_counter() - t0:.1f} s (spec_hash {tab.spec_hash[:12]})")
+    return 0
+
+
+def run_solve(args) -> int:
+    import numpy as np
+
+    from compassgait import terrain
+    from compassgait.io import write_json
+    from compassgait.mdp import load_table
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import robustness_cost, tradeoff_cost, value_iteration
+
+    tab = load_table(args.table)
+    probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
+    cost = (robustness_cost(tab) if args.cost == "robustness"
+            else tradeoff_cost(tab, *(args.weights or ())))
+    r = value_iteration(tab, probs, cost, gamma=args.gamma, tol=args.tol)
+    m = mfpt(tab, probs, r.policy)
+    print(f"VI: {int(r.iterations)} iterations, residual {float(r.residual):.3g}; "
+          f"MFPT {float(m.mfpt):.6g} steps (1 - lambda2 = {float(m.one_minus_lambda2):.4g})")
+    if args.json:
+        write_json(args.json, dict(sigma=args.sigma, cost=args.cost, weights=args.weights,
+                                   gamma=args.gamma, iterations=r.iterations,
+                                   residual=r.residual, mfpt=m.mfpt, lambda2=m.lambda2,
+                                   one_minus_lambda2=m.one_minus_lambda2, values=r.values,
+                                   policy=r.policy, per_state_steps=m.per_state))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def run_sweep(args) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from compassgait import terrain
+    from compassgait.io import write_json
+    from compassgait.mdp import load_table
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+
+    sig = np.asarray(args.sigmas, dtype=np.float64)
+    terrain.gaussian(sig)  # validates every sigma
+    tab = load_table(args.table)
+    cost = robustness_cost(tab)
+
+    def one(s):
+        p = terrain.gaussian_probs(s, tab.heights)
+        r = value_iteration(tab, p, cost, gamma=args.gamma)
+        return mfpt(tab, p, r.policy).mfpt
+
+    mf = np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(sig)))
+    print(f"{'sigma_m':>9} {'MFPT_steps':>12}")
+    for s, m in zip(sig, mf, strict=True):
+        print(f"{s:>9.5f} {m:>12.5g}")
+    if args.json:
+        write_json(args.json, {"sigmas_m": sig, "mfpt_steps": mf})
+    if args.figure:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ok = np.isfinite(mf)
+        ax.semilogy(sig[ok], mf[ok], "o-")
+        ax.set_xlabel("terrain roughness sigma [m]")
+        ax.set_ylabel("MFPT [steps]")
+        ax.set_title("MFPT vs roughness (robustness VI)" +
+                     (f"; {(~ok).sum()} sigma(s) with MFPT = inf not shown" if (~ok).any()
+                      else ""), fontsize=9)
+        fig.tight_layout()
+        fig.savefig(args.figure, dpi=120)
+        print(f"wrote {args.figure}")
+    return 0
+
+
+__all__ = ["register", "run_solve", "run_sweep", "run_table"]

@@ -1,0 +1,203 @@
+"""Chapter 5: robustness value iteration and MFPT vs terrain roughness (Fig. 5.6).
+
+The thesis's plain PD controller (KP 10 N·m/deg, KD 1 N·m·s/deg, P 2 N·s) with the 9 step sizes
+as actions; the transition table on the Table 5.1 grid (``--quick``: every other grid value
+per axis); robustness VI (Eq. 5.3, gamma 0.9) and the MFPT (Eq. 5.2) for >= 12 roughness
+values in one ``jax.vmap``-ed call; the thesis's asynchronous on-trajectory learning curve
+against synchronous VI; a Monte Carlo walk check on the chain.
+
+Writes results/ch5_robustness/{fig5_6_mfpt_vs_sigma.png, learning_curve.png, summary.json,
+config.json} and caches the table as table.npz (reused when its hash matches).
+"""
+
+from __future__ import annotations
+
+import time
+
+CONFIG = {
+    "grid_stride": 1,  # 1 = the full Table 5.1 grid; 2 = every other value per axis
+    "max_step_time": 5.0,
+    "chunk_size": 2048,
+    "table_path": None,  # default <out>/table.npz
+    "sigmas": {"start": 0.00375, "stop": 0.0125, "num": 12},
+    "gamma": 0.9,
+    "tol": 1e-10,
+    "async": {"sigma": 0.01, "n_steps": 2_000_000, "record_every": 50_000, "seed": 0},
+    "walk": {"n_walkers": 200, "max_steps": 200_000, "seed": 1},
+}
+QUICK = {
+    "grid_stride": 2,
+    "async": {"n_steps": 200_000, "record_every": 10_000},
+    "walk": {"n_walkers": 200, "max_steps": 50_000},
+}
+
+THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on the order of a "
+                    "kilometre (MFPT ~1e3 steps);\nByl & Tedrake (2009) report up to ~1e14 "
+                    "steps at low roughness. Thesis data (Fig. 5.6) not tabulated.")
+
+
+def _grid(stride: int):
+    from compassgait.mdp import Grid
+
+    g = Grid.thesis()
+    if stride == 1:
+        return g
+    return Grid(*(a[::stride] for a in g.axes))
+
+
+def main(argv=None) -> dict:
+    from compassgait.experiment import parse_config
+
+    cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv)
+
+    import jax
+    import jax.numpy as jnp
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from compassgait import terrain
+    from compassgait.io import write_json
+    from compassgait.mdp import build_table, robustness_actions
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import (
+        async_value_iteration,
+        robustness_cost,
+        value_iteration,
+    )
+    from compassgait.mdp.walk import walk
+    from compassgait.model.params import ModelParams
+
+    params = ModelParams(max_step_time=float(cfg["max_step_time"]))
+    grid = _grid(int(cfg["grid_stride"]))
+    actions = robustness_actions()
+    path = cfg["table_path"] or str(out / "table.npz")
+    t0 = time.perf_counter()
+    table = build_table(params, grid, actions, path=path, chunk_size=int(cfg["chunk_size"]))
+    build_s = time.perf_counter() - t0
+    print(f"table {tuple(table.next_index.shape)} ready in {build_s:.1f} s ({path})")
+
+    sc = cfg["sigmas"]
+    sigmas = np.linspace(sc["start"], sc["stop"], int(sc["num"]))
+    cost = robustness_cost(table)
+    gamma, tol = float(cfg["gamma"]), float(cfg["tol"])
+
+    def solve(sig):
+        p = terrain.gaussian_probs(sig, table.heights)
+        r = value_iteration(table, p, cost, gamma=gamma, tol=tol)
+        m = mfpt(table, p, r.policy)
+        return r.policy, r.iterations, r.residual, m.mfpt, m.one_minus_lambda2
+
+    t0 = time.perf_counter()
+    pol, iters, resid, mf, oml = jax.jit(jax.vmap(solve))(jnp.asarray(sigmas))
+    jax.block_until_ready(mf)
+    sweep_s = time.perf_counter() - t0
+    mf, oml = np.asarray(mf), np.asarray(oml)
+    for s, m in zip(sigmas, mf, strict=True):
+        print(f"sigma {s:.5f} m: MFPT {m:.4g} steps")
+    print(f"vmapped VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
+
+    # Fig. 5.6
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    finite = np.isfinite(mf)
+    ax.semilogy(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
+    if np.any(~finite):
+        top = np.nanmax(mf[finite]) * 10 if np.any(finite) else 1e6
+        ax.semilogy(sigmas[~finite], np.full((~finite).sum(), top), "^", color="C3",
+                    label="MFPT = inf (a never-falling class on the chain)")
+    ax.axhline(1e3, color="gray", ls="--", lw=1, label="thesis: ~1e3 steps at sigma = 0.01 m")
+    ax.set_xlabel("terrain roughness sigma [m]")
+    ax.set_ylabel("MFPT [steps]")
+    ax.set_title("Fig. 5.6: MFPT vs roughness (robustness VI, PD controller, 9 step sizes)"
+                 + (" [quick]" if cfg["quick"] else ""), fontsize=9)
+    ax.text(0.02, 0.02, THESIS_STATEMENT, transform=ax.transAxes, fontsize=7, va="bottom")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig5_6_mfpt_vs_sigma.png", dpi=120)
+    plt.close(fig)
+
+    # asynchronous learning curve vs synchronous VI
+    ac = cfg["async"]
+    p_async = terrain.gaussian(float(ac["sigma"]))
+    sync = value_iteration(table, p_async, cost, gamma=gamma, tol=tol)
+    sync_m = mfpt(table, p_async, sync.policy)
+    t0 = time.perf_counter()
+    a = async_value_iteration(jax.random.PRNGKey(int(ac["seed"])), table, p_async, cost,
+                              int(ac["n_steps"]), gamma=gamma,
+                              record_every=int(ac["record_every"]), record_policies=True)
+    curve_mfpt = np.array([float(mfpt(table, p_async, pp).mfpt)
+                           for pp in np.asarray(a.curve_policy)])
+    async_s = time.perf_counter() - t0
+    # the thesis's stopping rule: three successive MFPT evaluations within 5 %
+    thesis_stop = None
+    for i in range(2, curve_mfpt.size):
+        win = curve_mfpt[i - 2:i + 1]
+        if np.all(np.isfinite(win)) and (win.max() - win.min()) <= 0.05 * win.min():
+            thesis_stop = int(np.asarray(a.curve_steps)[i])
+            break
+    steps = np.asarray(a.curve_steps)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
+    cm = np.where(np.isfinite(curve_mfpt), curve_mfpt, np.nan)
+    ax1.semilogy(steps, cm, ".-", label="asynchronous on-trajectory VI (greedy policy)")
+    if np.isfinite(float(sync_m.mfpt)):
+        ax1.axhline(float(sync_m.mfpt), color="C1", label="synchronous VI")
+    ax1.set_ylabel("MFPT [steps]")
+    ax1.set_title(f"Learning curve at sigma = {ac['sigma']} m"
+                  + (" [quick]" if cfg["quick"] else ""))
+    ax1.legend(fontsize=8)
+    ax2.semilogy(steps, np.asarray(a.curve_residual), ".-")
+    ax2.set_xlabel("learning steps")
+    ax2.set_ylabel("Bellman residual max|TV - V|")
+    fig.tight_layout()
+    fig.savefig(out / "learning_curve.png", dpi=120)
+    plt.close(fig)
+
+    # Monte Carlo walk check at the roughest sigma, walkers started from the QSD
+    wc = cfg["walk"]
+    p_w = terrain.gaussian(float(sigmas[-1]))
+    mw = mfpt(table, p_w, pol[-1])
+    walk_summary = {"sigma": float(sigmas[-1]), "mfpt": float(mw.mfpt)}
+    if np.isfinite(float(mw.mfpt)):
+        rng = np.random.default_rng(int(wc["seed"]))
+        starts = rng.choice(table.n_states, size=int(wc["n_walkers"]), p=np.asarray(mw.qsd))
+        t0 = time.perf_counter()
+        w = walk(jax.random.PRNGKey(int(wc["seed"])), table, p_w, pol[-1], starts,
+                 int(wc["n_walkers"]), int(wc["max_steps"]))
+        st, fell = np.asarray(w.steps), np.asarray(w.fell)
+        walk_summary.update(
+            n_walkers=int(st.size), max_steps=int(wc["max_steps"]),
+            censored=int((~fell).sum()), mean_steps_fallen_only=float(st[fell].mean())
+            if fell.any() else None, mean_steps_censored_lower_bound=float(st.mean()),
+            mean_distance_m=float(np.asarray(w.distance).mean()),
+            # from the QSD the time to fall is geometric: censored MLE = total steps / falls
+            mfpt_monte_carlo_censored_mle=float(st.sum() / fell.sum()) if fell.any() else None,
+            seconds=time.perf_counter() - t0)
+        print(f"walk check: {walk_summary}")
+
+    summary = {
+        "quick": cfg["quick"],
+        "table_shape": list(table.next_index.shape), "table_seconds": build_s,
+        "table_spec_hash": table.spec_hash,
+        "fraction_fallen_steps": float(np.asarray(table.fallen)[1:].mean()),
+        "fraction_fall_state_successors": float((np.asarray(table.next_index)[1:] == 0).mean()),
+        "sigmas_m": sigmas, "mfpt_steps": mf, "one_minus_lambda2": oml,
+        "lambda2": 1.0 - oml, "vi_iterations": np.asarray(iters),
+        "vi_residual": np.asarray(resid), "sweep_seconds": sweep_s,
+        "async": {"sigma": float(ac["sigma"]), "steps": steps, "mfpt": curve_mfpt,
+                  "falls": np.asarray(a.curve_falls),
+                  "bellman_residual": np.asarray(a.curve_residual),
+                  "sync_mfpt": float(sync_m.mfpt), "sync_iterations": int(sync.iterations),
+                  "thesis_rule_converged_at_step": thesis_stop,
+                  "seconds": async_s},
+        "walk": walk_summary,
+        "thesis_statement": THESIS_STATEMENT,
+    }
+    write_json(out / "summary.json", summary)
+    print(f"wrote {out}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
