@@ -17,14 +17,9 @@ import numpy as np
 
 from compassgait._validate import concrete, require_finite
 from compassgait.control.action import Action, control_torque
-from compassgait.model.dynamics import dynamics
+from compassgait.model.dynamics import Trig, dynamics_from_trig, trig
 from compassgait.model.impact import impact
-from compassgait.model.kinematics import (
-    check_states,
-    joint_state_unchecked,
-    section_state,
-    swing_foot_position,
-)
+from compassgait.model.kinematics import check_states, joint_state_unchecked, section_state
 from compassgait.model.params import ModelParams
 
 CONVERGENCE_ANGLE_TOL_RAD = np.deg2rad(1.0)
@@ -84,23 +79,150 @@ class StepOutcome(eqx.Module):
     updates: jnp.ndarray
 
 
-def _advance(params: ModelParams, q, tau):
-    """One integration update of length dt with the torque held (zero-order hold)."""
+def _advance(params: ModelParams, q, t: Trig, tau):
+    """One integration update of length dt with the torque held (zero-order hold).
+
+    ``t`` holds the trigonometric terms of ``q`` (reused from the previous update's probes).
+    """
     dt = params.dt
     if params.integrator == "semi_implicit_euler":
-        acc = dynamics(params, q, tau)
+        acc = dynamics_from_trig(params, t, q[2:], tau)
         w = q[2:] + acc * dt
         th = q[:2] + w * dt
         return jnp.concatenate([th, w])
 
-    def f(s):
-        return jnp.concatenate([s[2:], dynamics(params, s, tau)])
+    def f(s, ts):
+        return jnp.concatenate([s[2:], dynamics_from_trig(params, ts, s[2:], tau)])
 
-    k1 = f(q)
-    k2 = f(q + 0.5 * dt * k1)
-    k3 = f(q + 0.5 * dt * k2)
-    k4 = f(q + dt * k3)
+    k1 = f(q, t)
+    s2 = q + 0.5 * dt * k1
+    k2 = f(s2, trig(s2))
+    s3 = q + 0.5 * dt * k2
+    k3 = f(s3, trig(s3))
+    s4 = q + dt * k3
+    k4 = f(s4, trig(s4))
     return q + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _probes(params: ModelParams, action: Action, q, t: Trig):
+    """(foot x, foot y, hip height, controller converged) of joint state q."""
+    L = params.leg_length
+    foot_x = L * (t.c1 + t.c12)
+    foot_y = L * (t.s1 + t.s12)
+    hip_y = L * t.s1
+    alpha = q[1] - jnp.pi
+    converged = ((jnp.abs(alpha - action.alpha_des) < CONVERGENCE_ANGLE_TOL_RAD)
+                 & (jnp.abs(q[3]) < CONVERGENCE_RATE_TOL_RADPS))
+    return foot_x, foot_y, hip_y, converged
+
+
+def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True) -> dict:
+    """Initial swing carry for one example (post-impact joint state q_post [4], heights [K])."""
+    heights = jnp.asarray(heights)
+    valid = jnp.asarray(valid, dtype=bool)
+    dtype = q_post.dtype
+    k = heights.shape[0]
+    t0 = trig(q_post)
+    _, foot_y, hip_y, conv = _probes(params, action, q_post, t0)
+    dead0 = (hip_y <= heights) | ~valid
+    return dict(
+        n=jnp.zeros((), jnp.int32), q=q_post, trig=t0, y_prev=foot_y,
+        e_pos=jnp.zeros((), dtype), e_neg=jnp.zeros((), dtype), vmax=q_post[2],
+        resolved=dead0, crossed=jnp.zeros(k, bool),
+        # Event records: heights resolved in the same update share one slot, so the per-update
+        # cost is a [K] int32 select plus one slot write instead of [K, 7] float selects.
+        # Slots 0..K-1: event updates; slot K: the initial sample; slot K+1: discarded writes.
+        slot=jnp.where(dead0, k, k + 1).astype(jnp.int32), n_slots=jnp.zeros((), jnp.int32),
+        ev_n=jnp.zeros(k + 2, jnp.int32),
+        ev_q=jnp.zeros((k + 2, 4), dtype).at[k].set(q_post),
+        ev_work=jnp.zeros(k + 2, dtype),
+        ev_vback=jnp.zeros(k + 2, dtype).at[k].set(q_post[2]),
+        conv_over=conv | (hip_y <= jnp.min(heights)) | ~valid,
+        conv_n=jnp.zeros((), jnp.int32),
+        h_c=jnp.where(conv & valid, foot_y, -params.leg_length).astype(dtype),
+    )
+
+
+def swing_pending(params: ModelParams, c: dict, track_convergence: bool = True):
+    """Whether the example still needs integration updates (some height unresolved, or the
+    convergence height not yet found when tracked) and has time left."""
+    pending = ~jnp.all(c["resolved"])
+    if track_convergence:
+        pending = pending | ~c["conv_over"]
+    return pending & (c["n"] < params.max_updates)
+
+
+def swing_update(params: ModelParams, action: Action, heights, c: dict, active=True) -> dict:
+    """One integration update of one example's swing; ``active=False`` leaves it unchanged."""
+    heights = jnp.asarray(heights)
+    active = jnp.asarray(active, dtype=bool)
+    q = c["q"]
+    tau = control_torque(action, q[1] - jnp.pi, q[3])
+    q_adv = _advance(params, q, c["trig"], tau)
+    q_new = jnp.where(active, q_adv, q)
+    t_new = trig(q_new)
+    work = jnp.where(active, tau * (q_new[1] - q[1]), 0.0)
+    e_pos = c["e_pos"] + jnp.maximum(work, 0.0)
+    e_neg = c["e_neg"] + jnp.minimum(work, 0.0)
+    vmax = jnp.maximum(c["vmax"], q_new[2])
+    n = c["n"] + active.astype(jnp.int32)
+    foot_x, foot_y, hip_y, conv = _probes(params, action, q_new, t_new)
+    open_ = ~c["resolved"] & active
+    dead = open_ & (hip_y <= heights)
+    cross = (open_ & ~dead & (foot_y <= heights) & (heights < c["y_prev"])
+             & (foot_x > params.scuff_clearance))
+    event = dead | cross
+    any_event = jnp.any(event)
+    k = heights.shape[0]
+    write = jnp.where(any_event, c["n_slots"], k + 1)
+    conv_now = ~c["conv_over"] & conv & active
+    conv_over = c["conv_over"] | (active & (conv | (hip_y <= jnp.min(heights))))
+    return dict(
+        n=n, q=q_new, trig=t_new, y_prev=jnp.where(active, foot_y, c["y_prev"]),
+        e_pos=e_pos, e_neg=e_neg, vmax=vmax,
+        resolved=c["resolved"] | event, crossed=c["crossed"] | cross,
+        slot=jnp.where(event, c["n_slots"], c["slot"]),
+        n_slots=c["n_slots"] + any_event.astype(jnp.int32),
+        ev_n=c["ev_n"].at[write].set(n),
+        ev_q=c["ev_q"].at[write].set(q_new),
+        ev_work=c["ev_work"].at[write].set(e_pos - e_neg),
+        ev_vback=c["ev_vback"].at[write].set(vmax),
+        conv_over=conv_over,
+        conv_n=jnp.where(conv_over & ~c["conv_over"], n, c["conv_n"]),
+        h_c=jnp.where(conv_now, foot_y, c["h_c"]),
+    )
+
+
+def swing_finalize(params: ModelParams, c: dict, track_convergence: bool = True) -> SwingOutcome:
+    """Per-height outcome from a finished swing carry."""
+    dtype = c["q"].dtype
+    crossed = c["crossed"]
+    timed_out = ~c["resolved"]
+    slot = c["slot"]
+    x_next = jax.vmap(lambda qq: section_state(params, qq))(c["ev_q"][slot])
+    x_next = jnp.where(crossed[:, None], x_next, 0.0)
+    at_n = jnp.where(timed_out, c["n"], c["ev_n"][slot])
+    work = jnp.where(timed_out, c["e_pos"] - c["e_neg"], c["ev_work"][slot])
+    vback = jnp.where(timed_out, c["vmax"], c["ev_vback"][slot])
+    return SwingOutcome(
+        next_state=x_next, fallen=~crossed, distance=jnp.where(crossed, x_next[:, 1], 0.0),
+        duration=at_n.astype(dtype) * params.dt, hip_work=work,
+        crossing_updates=jnp.where(crossed, at_n, -1),
+        max_backward_rate=vback,
+        convergence_height=c["h_c"] if track_convergence else None,
+        updates=updates_needed(c, track_convergence),
+    )
+
+
+def updates_needed(c: dict, track_convergence: bool = True):
+    """Integration updates the example needed: the last event (or the limit, if some height
+    timed out), and the end of the convergence search when tracked. Equals the update count
+    of an early-stopped loop, and stays exact when a lane idles past its finish."""
+    resolved_n = jnp.max(jnp.where(c["resolved"], c["ev_n"][c["slot"]], 0))
+    needed = jnp.where(jnp.all(c["resolved"]), resolved_n, c["n"])
+    if track_convergence:
+        needed = jnp.maximum(needed, jnp.where(c["conv_over"], c["conv_n"], c["n"]))
+    return needed
 
 
 def swing_unchecked(params: ModelParams, q_post, action: Action, heights, *,
@@ -108,89 +230,15 @@ def swing_unchecked(params: ModelParams, q_post, action: Action, heights, *,
                     early_stop: bool = True) -> SwingOutcome:
     """Traced core of :func:`swing` (no input checks). ``valid=False`` marks all fallen."""
     heights = jnp.asarray(heights)
-    valid = jnp.asarray(valid, dtype=bool)
-    dtype = q_post.dtype
-    k = heights.shape[0]
-    L = params.leg_length
-    n_max = params.max_updates
-    min_height = jnp.min(heights)
-
-    def probes(q):
-        foot = swing_foot_position(params, q)
-        hip_y = L * jnp.sin(q[0])
-        alpha = q[1] - jnp.pi
-        converged = ((jnp.abs(alpha - action.alpha_des) < CONVERGENCE_ANGLE_TOL_RAD)
-                     & (jnp.abs(q[3]) < CONVERGENCE_RATE_TOL_RADPS))
-        return foot, hip_y, converged
-
-    foot0, hip0, conv0 = probes(q_post)
-    dead0 = (hip0 <= heights) | ~valid
-    conv_over0 = conv0 | (hip0 <= min_height) | ~valid
-    init = dict(
-        n=jnp.zeros((), jnp.int32), q=q_post, y_prev=foot0[1],
-        e_pos=jnp.zeros((), dtype), e_neg=jnp.zeros((), dtype), vmax=q_post[2],
-        resolved=dead0, crossed=jnp.zeros(k, bool), at_n=jnp.zeros(k, jnp.int32),
-        at_q=jnp.zeros((k, 4), dtype), at_work=jnp.zeros(k, dtype),
-        at_vback=jnp.broadcast_to(q_post[2], (k,)).astype(dtype),
-        conv_over=conv_over0,
-        h_c=jnp.where(conv0 & valid, foot0[1], -L).astype(dtype),
-    )
-
-    def cond(c):
-        more = c["n"] < n_max
-        if not early_stop:
-            return more
-        pending = ~jnp.all(c["resolved"])
-        if track_convergence:
-            pending = pending | ~c["conv_over"]
-        return more & pending
-
-    def body(c):
-        q = c["q"]
-        alpha, alpha_dot = q[1] - jnp.pi, q[3]
-        tau = control_torque(action, alpha, alpha_dot)
-        q_new = _advance(params, q, tau)
-        work = tau * (q_new[1] - q[1])
-        e_pos = c["e_pos"] + jnp.maximum(work, 0.0)
-        e_neg = c["e_neg"] + jnp.minimum(work, 0.0)
-        vmax = jnp.maximum(c["vmax"], q_new[2])
-        n = c["n"] + 1
-        foot, hip_y, conv = probes(q_new)
-        open_ = ~c["resolved"]
-        dead = open_ & (hip_y <= heights)
-        cross = (open_ & ~dead & (foot[1] <= heights) & (heights < c["y_prev"])
-                 & (foot[0] > params.scuff_clearance))
-        event = dead | cross
-        total_work = e_pos - e_neg
-        conv_now = ~c["conv_over"] & conv
-        return dict(
-            n=n, q=q_new, y_prev=foot[1], e_pos=e_pos, e_neg=e_neg, vmax=vmax,
-            resolved=c["resolved"] | event, crossed=c["crossed"] | cross,
-            at_n=jnp.where(event, n, c["at_n"]),
-            at_q=jnp.where(event[:, None], q_new[None, :], c["at_q"]),
-            at_work=jnp.where(event, total_work, c["at_work"]),
-            at_vback=jnp.where(event, vmax, c["at_vback"]),
-            conv_over=c["conv_over"] | conv | (hip_y <= min_height),
-            h_c=jnp.where(conv_now, foot[1], c["h_c"]),
-        )
-
-    c = jax.lax.while_loop(cond, body, init)
-    crossed = c["crossed"]
-    timed_out = ~c["resolved"]
-    fallen = ~crossed
-    x_next = jax.vmap(lambda qq: section_state(params, qq))(c["at_q"])
-    x_next = jnp.where(crossed[:, None], x_next, 0.0)
-    at_n = jnp.where(timed_out, c["n"], c["at_n"])
-    work = jnp.where(timed_out, c["e_pos"] - c["e_neg"], c["at_work"])
-    vback = jnp.where(timed_out, c["vmax"], c["at_vback"])
-    return SwingOutcome(
-        next_state=x_next, fallen=fallen, distance=jnp.where(crossed, x_next[:, 1], 0.0),
-        duration=at_n.astype(dtype) * params.dt, hip_work=work,
-        crossing_updates=jnp.where(crossed, c["at_n"], -1),
-        max_backward_rate=vback,
-        convergence_height=c["h_c"] if track_convergence else None,
-        updates=c["n"],
-    )
+    init = swing_init(params, q_post, action, heights, valid)
+    if early_stop:
+        def cond(c):
+            return swing_pending(params, c, track_convergence)
+    else:
+        def cond(c):
+            return c["n"] < params.max_updates
+    c = jax.lax.while_loop(cond, lambda c: swing_update(params, action, heights, c), init)
+    return swing_finalize(params, c, track_convergence)
 
 
 def step_unchecked(params: ModelParams, x, action: Action, heights, *,

@@ -110,5 +110,11 @@ def control_torque(action: Action, alpha, alpha_dot):
     """Gain-scheduled PD torque [N·m]: sector k = #(bounds < alpha/alpha_des),
     tau = KP_k (alpha_des - alpha) - KD_k alpha_dot."""
     ratio = alpha / action.alpha_des
-    k = jnp.sum(action.sector_bounds < ratio)
-    return action.kp[k] * (action.alpha_des - alpha) - action.kd[k] * alpha_dot
+    # Sector k = number of (increasing) bounds strictly below r, selected by a chain of
+    # elementwise selects rather than a gather, so it vectorises under vmap.
+    kp, kd = action.kp[..., 0], action.kd[..., 0]
+    for i in range(action.sector_bounds.shape[-1]):
+        above = ratio > action.sector_bounds[..., i]
+        kp = jnp.where(above, action.kp[..., i + 1], kp)
+        kd = jnp.where(above, action.kd[..., i + 1], kd)
+    return kp * (action.alpha_des - alpha) - kd * alpha_dot

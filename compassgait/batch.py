@@ -1,0 +1,208 @@
+"""Throughput-oriented batch evaluation of :func:`compassgait.step.step_unchecked`.
+
+``jax.vmap`` of the per-example swing (a ``lax.while_loop``) runs every lane of a batch until
+the slowest lane finishes, and keeps the whole batch's carry in memory on every update. Swings
+differ a lot in length (a few hundred updates to the 5 s limit), so :func:`step_batch` instead
+keeps a small, cache-resident *pool* of lanes busy: every ``refill_every`` updates, finished
+lanes write their outcome and take the next pending (state, action) item. Each lane runs the
+same per-example functions (:func:`~compassgait.step.swing_init`, ``swing_update``,
+``swing_finalize``) as :func:`~compassgait.step.step_unchecked`, so results are identical to a
+``vmap`` of it (tested). With several devices, items are split across them with
+``jax.shard_map`` (no communication), so the same call uses all local devices.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from compassgait.control.action import Action
+from compassgait.model.impact import impact
+from compassgait.model.kinematics import joint_state_unchecked
+from compassgait.model.params import ModelParams
+from compassgait.step import (
+    StepOutcome,
+    check_heights,
+    swing_finalize,
+    swing_init,
+    swing_pending,
+    swing_update,
+)
+
+DEFAULT_POOL = 512
+"""Lanes per device: small enough that the pool's carry stays in cache (measured)."""
+DEFAULT_REFILL_EVERY = 32
+"""Integration updates between pool refills (idle lanes waste at most this many)."""
+POOL_SHRINK = 4
+"""Pool size ratio between successive draining phases."""
+MIN_POOL = 8
+"""Smallest pool of the last draining phase."""
+
+
+def _tree_where(mask, new, old):
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda a: a[idx], tree)
+
+
+def _pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int,
+                refill_every: int, track_convergence: bool) -> StepOutcome:
+    """Single-device pool scheduler over items xs [N, 4] with per-item actions [N]."""
+    n_items = xs.shape[0]
+    pool = max(1, min(pool, n_items))
+
+    def pre(x, a):
+        q_pre, physical = joint_state_unchecked(params, x)
+        imp = impact(params, q_pre, a.impulse)
+        return imp.q_post, physical, imp.impulse_energy, imp.collision_loss
+
+    q_post, physical, e_imp, e_col = jax.vmap(pre)(xs, actions)
+
+    def init_lanes(items):
+        safe = jnp.clip(items, 0, n_items - 1)
+        acts = _take(actions, safe)
+        carry = jax.vmap(lambda q, a, v: swing_init(params, q, a, heights, v))(
+            q_post[safe], acts, physical[safe])
+        return carry, acts
+
+    items0 = jnp.arange(pool, dtype=jnp.int32)
+    carry0, acts0 = init_lanes(items0)
+    template = jax.eval_shape(lambda c: jax.vmap(
+        lambda cc: swing_finalize(params, cc, track_convergence))(c), carry0)
+    outputs0 = jax.tree_util.tree_map(
+        lambda s: jnp.zeros((n_items,) + s.shape[1:], s.dtype), template)
+
+    pending_fn = jax.vmap(lambda c: swing_pending(params, c, track_convergence))
+    update_fn = jax.vmap(lambda a, c, act: swing_update(params, a, heights, c, act))
+    finalize_fn = jax.vmap(lambda c: swing_finalize(params, c, track_convergence))
+
+    def body(state):
+        items, carry, acts, next_item, outputs = state
+
+        def inner(_, c):
+            # Lanes that finished mid-block idle on: once every height is resolved (and the
+            # convergence search is over) further updates change no recorded outcome, and
+            # the time limit is enforced exactly. See swing_update / updates_needed.
+            active = (items >= 0) & (c["n"] < params.max_updates)
+            return update_fn(acts, c, active)
+
+        carry = jax.lax.fori_loop(0, refill_every, inner, carry)
+        finished = (items >= 0) & ~pending_fn(carry)
+        res = finalize_fn(carry)
+        dest = jnp.where(finished, items, n_items)
+        outputs = jax.tree_util.tree_map(
+            lambda o, r: o.at[dest].set(r, mode="drop"), outputs, res)
+        free = finished | (items < 0)
+        rank = jnp.cumsum(free, dtype=jnp.int32) - 1
+        candidate = next_item + rank
+        new_items = jnp.where(free, jnp.where(candidate < n_items, candidate, -1), items)
+        next_item = jnp.minimum(next_item + jnp.sum(free, dtype=jnp.int32),
+                                jnp.int32(n_items))
+        fresh_carry, fresh_acts = init_lanes(new_items)
+        refill = free & (new_items >= 0)
+        carry = _tree_where(refill, fresh_carry, carry)
+        acts = _tree_where(refill, fresh_acts, acts)
+        return new_items, carry, acts, next_item, outputs
+
+    def compact(state, size):
+        # Keep the (at most ``size``) busy lanes: the queue is empty when this is called.
+        items, carry, acts, next_item, outputs = state
+        order = jnp.argsort(items < 0, stable=True)[:size]
+        return (items[order], _take(carry, order), _take(acts, order), next_item, outputs)
+
+    # Phases with shrinking pools: once the queue is drained, the last long swings would
+    # otherwise keep a mostly idle pool running (up to max_step_time).
+    sizes = [pool]
+    while sizes[-1] // POOL_SHRINK >= MIN_POOL:
+        sizes.append(sizes[-1] // POOL_SHRINK)
+    state = (jnp.where(items0 < n_items, items0, -1), carry0, acts0,
+             jnp.asarray(pool, jnp.int32), outputs0)
+    for i, size in enumerate(sizes):
+        if i > 0:
+            state = compact(state, size)
+        nxt = sizes[i + 1] if i + 1 < len(sizes) else 0
+
+        def cond(s, nxt=nxt):
+            busy = jnp.sum(s[0] >= 0)
+            return (s[3] < n_items) | (busy > nxt) | ((nxt == 0) & (busy > 0))
+
+        state = jax.lax.while_loop(cond, body, state)
+    out = state[4]
+    return StepOutcome(
+        next_state=out.next_state, fallen=out.fallen, distance=out.distance,
+        duration=out.duration, energy=e_imp[:, None] + out.hip_work,
+        crossing_updates=out.crossing_updates, max_backward_rate=out.max_backward_rate,
+        convergence_height=out.convergence_height, impulse_energy=e_imp,
+        collision_loss=e_col, physical=physical, updates=out.updates)
+
+
+@functools.partial(jax.jit, static_argnames=("pool", "refill_every", "track_convergence",
+                                             "n_devices"))
+def _step_batch_jit(params, xs, actions, heights, pool, refill_every, track_convergence,
+                    n_devices):
+    run = functools.partial(_pool_steps, params, pool=pool, refill_every=refill_every,
+                            track_convergence=track_convergence)
+    if n_devices == 1:
+        return run(xs, actions, heights)
+    mesh = Mesh(np.array(jax.devices()[:n_devices]), ("items",))
+    spec = PartitionSpec("items")
+    return jax.shard_map(lambda x, a, h: run(x, a, h), mesh=mesh,
+                         in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
+                         check_vma=False)(xs, actions, heights)
+
+
+def broadcast_actions(actions: Action, n: int) -> Action:
+    """A single Action -> stacked [n]; a stacked Action [n] is returned unchanged."""
+    if actions.alpha_des.ndim == 0:
+        return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), actions)
+    if actions.alpha_des.shape[0] != n:
+        raise ValueError(f"actions: stacked batch of {actions.alpha_des.shape[0]} does not match "
+                         f"{n} states")
+    return actions
+
+
+def step_batch(params: ModelParams, xs, actions: Action, heights, *,
+               track_convergence: bool = False, pool: int = DEFAULT_POOL,
+               refill_every: int = DEFAULT_REFILL_EVERY, devices: int | None = None
+               ) -> StepOutcome:
+    """:func:`~compassgait.step.step_unchecked` for many items, fast.
+
+    Args:
+        xs: Poincaré states [N, 4] (SI). Non-physical states come back fallen.
+        actions: one Action (shared) or a stacked Action [N] (one per state).
+        heights: terrain heights [K] [m].
+        track_convergence: also search the convergence height (GA); off by default.
+        pool: lanes per device; refill_every: updates between refills.
+        devices: number of local devices to split items over (default: all).
+    Returns:
+        StepOutcome with a leading [N] axis on every field.
+    """
+    xs = jnp.asarray(xs)
+    if xs.ndim != 2 or xs.shape[-1] != 4 or xs.shape[0] == 0:
+        raise ValueError(f"xs: expected a non-empty batch of Poincaré states [N, 4], got "
+                         f"shape {xs.shape}")
+    check_heights(heights)
+    heights = jnp.asarray(heights, dtype=xs.dtype)
+    n = xs.shape[0]
+    actions = broadcast_actions(actions, n)
+    n_dev = len(jax.devices()) if devices is None else int(devices)
+    if not 1 <= n_dev <= len(jax.devices()):
+        raise ValueError(f"devices={devices}: must lie in [1, {len(jax.devices())}]")
+    n_dev = min(n_dev, n)
+    pad = (-n) % n_dev
+    if pad:
+        xs = jnp.concatenate([xs, jnp.repeat(xs[-1:], pad, axis=0)])
+        actions = jax.tree_util.tree_map(
+            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), actions)
+    out = _step_batch_jit(params, xs, actions, heights, pool, refill_every,
+                          track_convergence, n_dev)
+    if pad:
+        out = jax.tree_util.tree_map(lambda a: a[:n], out)
+    return out
