@@ -74,47 +74,46 @@ def test_convergence_rule_on_synthetic_costs():
     assert ga.first_convergence(costs, window=3) == 6
 
 
-def _tiny_config(**kw):
-    opts = dict(n_offspring=3, n_test_states=2, max_generations=3, n_validation=4)
-    opts.update(kw)
-    return ga.GAConfig.thesis(5.0, **opts)
+TINY = dict(n_offspring=3, n_test_states=2, max_generations=4, n_validation=4, window=1,
+            tolerance=1.0)
+# run 0 has no energy/speed terms (cost ~ C_tf + C_fb, moves < 1 per generation: converges at
+# generation 1); run 1 has large weights (cost ~ 10 E, moves > 1: runs to the cap of 4)
+WEIGHTS_E, WEIGHTS_S = np.array([0.0, 10.0]), np.array([0.0, 10.0])
 
 
-def test_vmapped_runs_equal_separate_runs():
+@pytest.fixture(scope="module")
+def batch():
     params = ModelParams(max_step_time=1.0)
-    cfg = _tiny_config()
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    we, ws = np.array([2.0, 8.0]), np.array([8.0, 2.0])
-    batch = ga.run_many(params, keys, we, ws, cfg)
+    cfg = ga.GAConfig.thesis(5.0, **TINY)
+    return params, keys, cfg, ga.run_many(params, keys, WEIGHTS_E, WEIGHTS_S, cfg)
+
+
+def test_vmapped_runs_equal_separate_runs(batch):
+    params, keys, cfg, res = batch
     for r in range(2):
-        single = ga.run_ga(params, keys[r], ga.GAConfig.thesis(we[r], ws[r], n_offspring=3,
-                                                               n_test_states=2,
-                                                               max_generations=3,
-                                                               n_validation=4))
-        np.testing.assert_allclose(batch.best_cost[r], single.best_cost, rtol=1e-10)
-        np.testing.assert_allclose(batch.genome[r], single.genome, rtol=1e-10)
-        np.testing.assert_allclose(batch.validation.speed_mean[r], single.validation.speed_mean,
+        single = ga.run_ga(params, keys[r], ga.GAConfig.thesis(WEIGHTS_E[r], WEIGHTS_S[r],
+                                                               **TINY))
+        np.testing.assert_allclose(res.best_cost[r], single.best_cost, rtol=1e-10)
+        np.testing.assert_allclose(res.genome[r], single.genome, rtol=1e-10)
+        np.testing.assert_allclose(res.validation.speed_mean[r], single.validation.speed_mean,
                                    rtol=1e-10)
-    # history is complete and within the bounds
-    assert batch.best_genome.shape == (2, 3, 21)
-    assert np.all(np.asarray(batch.generation_valid))
-    assert np.all(np.asarray(batch.best_genome) >= np.asarray(cfg.lower) - 1e-12)
-    assert np.all(np.isfinite(np.asarray(batch.best_cost)))
-    # different weights change the cost landscape
-    assert not np.allclose(batch.best_cost[0], batch.best_cost[1])
+        assert int(res.n_generations[r]) == int(single.n_generations)
+    assert res.best_genome.shape == (2, 4, 21)
+    assert np.all(np.asarray(res.best_genome) >= np.asarray(cfg.lower) - 1e-12)
+    assert np.all(np.isfinite(np.asarray(res.best_cost)))
 
 
-def test_runs_of_different_length_batch():
-    params = ModelParams(max_step_time=1.0)
-    # tolerance huge and window 1 -> converges at generation 1 (2 generations run)
-    cfg = _tiny_config(window=1, tolerance=1e12, max_generations=4)
-    keys = jax.random.split(jax.random.PRNGKey(1), 2)
-    res = ga.run_many(params, keys, np.array([5.0, 5.0]), np.array([5.0, 5.0]), cfg)
-    np.testing.assert_array_equal(res.n_generations, [2, 2])
-    assert np.all(np.asarray(res.converged))
-    np.testing.assert_array_equal(res.generation_valid[0], [True, True, False, False])
-    # padding repeats the last valid generation
-    np.testing.assert_allclose(res.best_cost[0, 2:], res.best_cost[0, 1])
+def test_runs_of_different_length_batch(batch):
+    _, _, _, res = batch
+    n = np.asarray(res.n_generations)
+    assert n[0] < n[1]
+    for r in range(2):
+        valid = np.asarray(res.generation_valid[r])
+        assert valid.sum() == n[r] and np.all(valid[: n[r]])
+        # padding repeats the last valid generation
+        np.testing.assert_allclose(res.best_cost[r, n[r]:], res.best_cost[r, n[r] - 1])
+    assert bool(res.converged[0])
 
 
 def test_sweep_weights():
