@@ -105,3 +105,17 @@ def lumped(params: ModelParams) -> Lumped:
     lc2 = L - lc1
     inertia = m * (b - lc2) ** 2 + 0.5 * mh * lc2**2
     return Lumped(m1=m1, l1=L, lc1=lc1, lc2=lc2, inertia=inertia)
+
+
+def stack_params(params_list) -> ModelParams:
+    """Stack ModelParams (equal static fields) into one batched ModelParams [P] for vmap."""
+    import jax
+
+    items = list(params_list)
+    if not items:
+        raise ValueError("stack_params: empty sequence of params")
+    statics = {(p.dt, p.max_step_time, p.integrator) for p in items}
+    if len(statics) > 1:
+        raise ValueError(f"stack_params: static fields (dt, max_step_time, integrator) differ: "
+                         f"{sorted(statics)}; only array fields can be batched")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)
