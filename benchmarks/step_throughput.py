@@ -11,10 +11,23 @@ compile_seconds, batch/chunk sizes, JAX version and devices.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import sys
 import time
 
-import jax
+
+def _early_devices() -> None:
+    """``--host-devices N`` must set XLA_FLAGS before jax is imported."""
+    if "--host-devices" in sys.argv:
+        n = sys.argv[sys.argv.index("--host-devices") + 1]
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={n}")
+
+
+_early_devices()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -22,6 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from compassgait import thesis  # noqa: E402
+from compassgait.batch import step_batch  # noqa: E402
 from compassgait.control.action import Action  # noqa: E402
 from compassgait.io import write_json  # noqa: E402
 from compassgait.model.params import ModelParams  # noqa: E402
@@ -45,72 +59,100 @@ def walking_action() -> Action:
                          b[2] + w * (b[3] - b[2]), b[4] + w * (b[5] - b[4]))
 
 
-def make_runner(params, action, heights):
+def make_vmap_runner(params, action, heights):
+    """Baseline: jit(vmap(step_unchecked)) over fixed chunks (each waits on its slowest lane)."""
     @jax.jit
     def run(xs):
         out = jax.vmap(lambda x: step_unchecked(params, x, action, heights,
                                                 track_convergence=False))(xs)
-        return out.fallen, out.crossing_updates, out.updates, out.energy
+        return out.fallen, out.updates
     return run
 
 
-def run_all(run, states, chunk):
+def run_vmap(run, states, chunk):
     n = states.shape[0]
     pad = (-n) % chunk
     xs = np.concatenate([states, np.repeat(states[-1:], pad, axis=0)]) if pad else states
-    updates = 0
-    fallen = []
-    for i in range(0, xs.shape[0], chunk):
-        f, _, u, _ = run(jnp.asarray(xs[i:i + chunk]))
-        fallen.append(np.asarray(f))
-        updates += int(np.asarray(u)[: max(0, min(chunk, n - i))].sum())
-    return np.concatenate(fallen)[:n], updates
+    fallen = [np.asarray(run(jnp.asarray(xs[i:i + chunk]))[0]) for i in range(0, len(xs), chunk)]
+    return np.concatenate(fallen)[:n]
+
+
+def timed(fn, repeats):
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(fn())
+        walls.append(time.perf_counter() - t0)
+    return min(walls), walls, res
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--chunk", type=int, default=4096)
-    ap.add_argument("--states", type=int, default=None, help="use only the first N grid states")
+    ap.add_argument("--pool", type=int, default=None, help="lanes per device (step_batch)")
+    ap.add_argument("--refill-every", type=int, default=None)
+    ap.add_argument("--chunk", type=int, default=4096, help="chunk of the vmap baseline")
+    ap.add_argument("--states", type=int, default=None, help="use only N grid states (strided)")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--baseline-states", type=int, default=4096,
+                    help="states for the jit(vmap(step)) baseline (0 to skip)")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="split the CPU into N XLA host devices (sets XLA_FLAGS)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
     params = ModelParams()
     heights = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
+    action = walking_action()
     states = thesis_grid_states()
     if args.states:
-        states = states[: args.states]
-    run = make_runner(params, walking_action(), heights)
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(jnp.asarray(states[: args.chunk].repeat(1, 0)
-                                          if states.shape[0] >= args.chunk
-                                          else np.resize(states, (args.chunk, 4)))))
-    compile_s = time.perf_counter() - t0
-    walls = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        fallen, updates = run_all(run, states, args.chunk)
-        walls.append(time.perf_counter() - t0)
-    wall = min(walls)
+        states = states[:: max(1, states.shape[0] // args.states)][: args.states]
     n = states.shape[0]
+    kw = {}
+    if args.pool:
+        kw["pool"] = args.pool
+    if args.refill_every:
+        kw["refill_every"] = args.refill_every
+    xs = jnp.asarray(states)
+    t0 = time.perf_counter()
+    jax.block_until_ready(step_batch(params, xs, action, heights, **kw))
+    first_s = time.perf_counter() - t0
+    wall, walls, out = timed(lambda: step_batch(params, xs, action, heights, **kw), args.repeats)
+    compile_s = max(first_s - wall, 0.0)
+    updates = int(np.asarray(out.updates).sum())
     res = dict(
-        states=n, heights=int(heights.shape[0]), chunk=args.chunk, dtype="float64",
-        integrator=params.integrator, dt=params.dt, max_step_time=params.max_step_time,
+        states=n, heights=int(heights.shape[0]), dtype="float64", integrator=params.integrator,
+        dt=params.dt, max_step_time=params.max_step_time, method="compassgait.batch.step_batch",
+        pool_per_device=kw.get("pool", "default"), refill_every=kw.get("refill_every", "default"),
         wall_seconds=wall, all_wall_seconds=walls, compile_seconds=compile_s,
         swings_per_second=n / wall, step_outcomes_per_second=n * int(heights.shape[0]) / wall,
         lane_updates=updates, lane_updates_per_second=updates / wall,
-        mean_updates_per_swing=updates / n, fallen_fraction=float(fallen.mean()),
+        mean_updates_per_swing=updates / n,
+        fallen_fraction=float(np.asarray(out.fallen).mean()),
         ratio_vs_octave=n / wall / OCTAVE_SWINGS_PER_S,
         ratio_vs_drake_passive=n / wall / DRAKE_PASSIVE_STEPS_PER_S,
         jax_version=jax.__version__, devices=[str(d) for d in jax.devices()],
-        machine=platform.machine(), cpu_count=__import__("os").cpu_count(),
+        machine=platform.machine(), cpu_count=os.cpu_count(),
     )
-    print(f"{'quantity':<32}{'value':>16}")
-    for k in ("states", "heights", "chunk", "compile_seconds", "wall_seconds", "swings_per_second",
+    if args.baseline_states:
+        nb = min(args.baseline_states, n)
+        base_states = states[:: max(1, n // nb)][:nb]
+        run = make_vmap_runner(params, action, heights)
+        chunk = min(args.chunk, nb)
+        run_vmap(run, base_states[:chunk], chunk)  # compile
+        bwall, _, _ = timed(lambda: run_vmap(run, base_states, chunk), 1)
+        res.update(baseline_method="jit(vmap(step_unchecked)) in fixed chunks",
+                   baseline_states=nb, baseline_chunk=chunk,
+                   baseline_swings_per_second=nb / bwall,
+                   speedup_vs_vmap_baseline=(n / wall) / (nb / bwall))
+    print(f"{'quantity':<34}{'value':>16}")
+    for k in ("states", "heights", "compile_seconds", "wall_seconds", "swings_per_second",
               "step_outcomes_per_second", "mean_updates_per_swing", "lane_updates_per_second",
-              "fallen_fraction", "ratio_vs_octave", "ratio_vs_drake_passive"):
+              "fallen_fraction", "ratio_vs_octave", "ratio_vs_drake_passive",
+              "baseline_swings_per_second", "speedup_vs_vmap_baseline"):
+        if k not in res:
+            continue
         v = res[k]
-        print(f"{k:<32}{v:>16.4g}" if isinstance(v, float) else f"{k:<32}{v:>16}")
+        print(f"{k:<34}{v:>16.4g}" if isinstance(v, float) else f"{k:<34}{v:>16}")
     print(f"jax {jax.__version__} on {res['devices']}")
     if args.json:
         write_json(args.json, res)

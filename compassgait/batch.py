@@ -37,7 +37,7 @@ DEFAULT_POOL = 512
 """Lanes per device: small enough that the pool's carry stays in cache (measured)."""
 DEFAULT_REFILL_EVERY = 32
 """Integration updates between pool refills (idle lanes waste at most this many)."""
-POOL_SHRINK = 4
+POOL_SHRINK = 8
 """Pool size ratio between successive draining phases."""
 MIN_POOL = 8
 """Smallest pool of the last draining phase."""
@@ -52,9 +52,13 @@ def _take(tree, idx):
     return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
-def _pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int,
-                refill_every: int, track_convergence: bool) -> StepOutcome:
-    """Single-device pool scheduler over items xs [N, 4] with per-item actions [N]."""
+def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int = DEFAULT_POOL,
+               refill_every: int = DEFAULT_REFILL_EVERY,
+               track_convergence: bool = False) -> StepOutcome:
+    """Traceable single-device pool scheduler over items xs [N, 4] with per-item actions [N].
+
+    Use inside your own jit / shard_map; :func:`step_batch` is the checked, jitted entry.
+    """
     n_items = xs.shape[0]
     pool = max(1, min(pool, n_items))
 
@@ -147,7 +151,7 @@ def _pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int,
                                              "n_devices"))
 def _step_batch_jit(params, xs, actions, heights, pool, refill_every, track_convergence,
                     n_devices):
-    run = functools.partial(_pool_steps, params, pool=pool, refill_every=refill_every,
+    run = functools.partial(pool_steps, params, pool=pool, refill_every=refill_every,
                             track_convergence=track_convergence)
     if n_devices == 1:
         return run(xs, actions, heights)

@@ -14,7 +14,7 @@ Row 0 (the fall state) points to itself with zero distance/duration/energy and
 ``fallen=True``. This is the sparse transition tensor: (s, a) has at most K successors, with
 probability ``probs[k]`` each (see :mod:`compassgait.terrain`).
 
-:func:`build_table` runs ``jax.vmap`` of :func:`compassgait.step.step_unchecked` over
+:func:`build_table` runs the pooled batch evaluator :func:`compassgait.batch.pool_steps` over
 (state, action) pairs in fixed-size chunks, each chunk sharded over ``jax.devices()`` along
 one mesh axis (the same code runs on one CPU, several GPUs or several hosts). With ``path``
 it writes ``<path>`` (``.npz``) + ``<path minus .npz>.json`` (metadata: grid, heights,
@@ -38,11 +38,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait import thesis
+from compassgait.batch import pool_steps
 from compassgait.control.action import Action, stack_actions
 from compassgait.io import atomic_savez, write_json
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.model.params import ModelParams
-from compassgait.step import step_unchecked
 from compassgait.terrain import check_heights, thesis_heights
 
 TABLE_FORMAT_VERSION = 1
@@ -177,16 +177,17 @@ def _check_actions(actions: Action) -> int:
 
 
 def _chunk_core(params, grid: Grid, heights, actions, states, action_idx):
-    """states [C, 4], action_idx [C] -> dict of [C, K] arrays (vmap of the step over pairs)."""
+    """states [C, 4], action_idx [C] -> dict of [C, K] arrays.
 
-    def one(x, a_idx):
-        act = jax.tree_util.tree_map(lambda v: v[a_idx], actions)
-        out = step_unchecked(params, x, act, heights, track_convergence=False)
-        idx = jnp.where(out.fallen, FALL_STATE, grid.bin(out.next_state))
-        return {"next_index": idx.astype(jnp.int32), "distance": out.distance,
-                "duration": out.duration, "energy": out.energy, "fallen": out.fallen}
-
-    return jax.vmap(one)(states, action_idx)
+    The steps run through :func:`compassgait.batch.pool_steps` (a cache-resident pool of
+    lanes refilled as swings finish), which gives the same outcomes as a ``vmap`` of
+    :func:`~compassgait.step.step_unchecked` without waiting on each chunk's slowest swing.
+    """
+    acts = jax.tree_util.tree_map(lambda v: v[action_idx], actions)
+    out = pool_steps(params, states, acts, heights, track_convergence=False)
+    idx = jnp.where(out.fallen, FALL_STATE, grid.bin(out.next_state))
+    return {"next_index": idx.astype(jnp.int32), "distance": out.distance,
+            "duration": out.duration, "energy": out.energy, "fallen": out.fallen}
 
 
 _chunk_jit = jax.jit(_chunk_core)
@@ -194,15 +195,23 @@ _chunk_jit = jax.jit(_chunk_core)
 
 @functools.lru_cache(maxsize=8)
 def _sharded_chunk_jit(devices: tuple):
-    """The chunk function with the pair axis sharded over a 1-D mesh of ``devices``."""
+    """The chunk function with the pair axis split over a 1-D mesh of ``devices``.
+
+    Each device runs its own lane pool on its slice (``jax.shard_map``, no communication).
+    """
     from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
 
     mesh = Mesh(np.array(devices), (MESH_AXIS,))
-    shard, repl = NamedSharding(mesh, P(MESH_AXIS)), NamedSharding(mesh, P())
-    fn = jax.jit(_chunk_core, in_shardings=(repl, repl, repl, repl, shard, shard),
-                 out_shardings=shard)
-    return fn, shard
+    shard = NamedSharding(mesh, P(MESH_AXIS))
+
+    def sharded(params, grid, heights, actions, states, action_idx):
+        local = jax.shard_map(
+            lambda s, a: _chunk_core(params, grid, heights, actions, s, a), mesh=mesh,
+            in_specs=(P(MESH_AXIS), P(MESH_AXIS)), out_specs=P(MESH_AXIS), check_vma=False)
+        return local(states, action_idx)
+
+    return jax.jit(sharded), shard
 
 
 def _put(arr: np.ndarray, sharding):
