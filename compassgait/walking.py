@@ -193,6 +193,9 @@ def km_rule_first_stop(speeds, scts, fell_before, n_required: int = KM_WALKS_REQ
     sequence of km walks (speeds [R], scts [R], fell_before [R] bool). Uses
     :func:`km_rule_update`, the same code as the learning loop."""
     speeds = jnp.asarray(speeds, jnp.float64)
+    if np.shape(scts) != speeds.shape or np.shape(fell_before) != speeds.shape:
+        raise ValueError(f"speeds, scts, fell_before: expected equal shapes [R], got "
+                         f"{speeds.shape}, {np.shape(scts)}, {np.shape(fell_before)}")
 
     def body(st, xs):
         st, stop = km_rule_update(st, xs[0], xs[1], xs[2], rel_tol)
