@@ -77,6 +77,42 @@ def run_vmap(run, states, chunk):
     return np.concatenate(fallen)[:n]
 
 
+def c_baseline(params, action, heights, states):
+    """Compile and run benchmarks/c_baseline/swing.c on the same post-impact states.
+
+    Returns (swings, updates, seconds) or None if no C compiler is available.
+    """
+    import shutil
+    import subprocess
+    import tempfile
+
+    from compassgait.model.impact import impact
+    from compassgait.model.kinematics import joint_state_unchecked
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "c_baseline", "swing.c")
+    q_post = jax.vmap(lambda x: impact(params, joint_state_unchecked(params, x)[0],
+                                       action.impulse).q_post)(jnp.asarray(states))
+    ns = int(action.kp.shape[-1])
+    per = np.concatenate([np.asarray(q_post), np.full((len(states), 1), float(action.alpha_des)),
+                          np.tile(np.asarray(action.kp), (len(states), 1)),
+                          np.tile(np.asarray(action.kd), (len(states), 1))], axis=1)
+    prm = [float(params.leg_mass), float(params.hip_mass), float(params.leg_length),
+           float(params.leg_com), float(params.gravity), params.dt,
+           float(params.scuff_clearance), params.max_updates]
+    blob = np.concatenate([[len(states), len(heights), ns], prm,
+                           np.asarray(action.sector_bounds), np.asarray(heights), per.ravel()])
+    with tempfile.TemporaryDirectory() as tmp:
+        exe, inp = os.path.join(tmp, "swing"), os.path.join(tmp, "in.bin")
+        subprocess.run([cc, "-O2", "-o", exe, src, "-lm"], check=True)
+        blob.astype("<f8").tofile(inp)
+        out = subprocess.run([exe, inp], check=True, capture_output=True, text=True).stdout
+    n, updates, seconds, _ = out.split()
+    return int(n), int(updates), float(seconds)
+
+
 def timed(fn, repeats):
     walls = []
     for _ in range(repeats):
@@ -95,6 +131,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--baseline-states", type=int, default=4096,
                     help="states for the jit(vmap(step)) baseline (0 to skip)")
+    ap.add_argument("--no-c-baseline", action="store_true",
+                    help="skip the hand-written scalar C loop baseline")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="split the CPU into N XLA host devices (sets XLA_FLAGS)")
     ap.add_argument("--json", default=None)
@@ -144,11 +182,21 @@ def main(argv=None):
                    baseline_states=nb, baseline_chunk=chunk,
                    baseline_swings_per_second=nb / bwall,
                    speedup_vs_vmap_baseline=(n / wall) / (nb / bwall))
+    if not args.no_c_baseline:
+        cb = c_baseline(params, action, heights, states)
+        if cb is not None:
+            cn, cu, cs = cb
+            res.update(c_baseline_swings_per_second=cn / cs, c_baseline_updates_per_second=cu / cs,
+                       c_baseline_updates=cu,
+                       lane_updates_ratio_vs_c=(updates / wall) / (cu / cs),
+                       swings_ratio_vs_c=(n / wall) / (cn / cs))
     print(f"{'quantity':<34}{'value':>16}")
     for k in ("states", "heights", "compile_seconds", "wall_seconds", "swings_per_second",
               "step_outcomes_per_second", "mean_updates_per_swing", "lane_updates_per_second",
               "fallen_fraction", "ratio_vs_octave", "ratio_vs_drake_passive",
-              "baseline_swings_per_second", "speedup_vs_vmap_baseline"):
+              "baseline_swings_per_second", "speedup_vs_vmap_baseline",
+              "c_baseline_swings_per_second", "c_baseline_updates_per_second",
+              "lane_updates_ratio_vs_c", "swings_ratio_vs_c"):
         if k not in res:
             continue
         v = res[k]
