@@ -1,0 +1,385 @@
+"""Chapter 6: the hierarchical walking controller — learned, walked (chain and closed loop) and
+plotted (Fig. 6.1 weight sweep, operating-point clusters, learning loop, animation).
+
+Phases (each cached under <out>/phases/ or as a table file, so a rerun skips finished work):
+1. tune: the Table 6.1 descent (ramped profile; reused from ch4's summary when given) and a
+   flat-profile descent; single-step tradeoff curves at Table 6.1.
+2. tables: 9 step sizes x 6 heuristic weights with the printed Table 6.2 bounds, the same
+   with the tuned bounds, and a finer weight set (``fine_weights``) with the printed bounds.
+3. per table: one vmapped VI solve over the thesis triple + ``sweep.n_random`` random
+   (W_R, W_E, W_S) in [0, 1]^3; 1 km chain walks (a) for every triple; closed-loop walks (b)
+   for the thesis triple ('stop' and 'nearest' off-grid modes); chain MFPT vs the Monte
+   Carlo (censored) MFPT of (b); operating-point clusters.
+4. the thesis's on-trajectory learning loop (ten consecutive 1 km walks within 5 %).
+5. figures: fig6_1_energy_speed.png, learning_loop.png, walk.gif, state_trajectory.png.
+
+    python experiments/ch6_walking.py [--quick] [--set sweep.n_random=8] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONFIG = {
+    "seed": 0,
+    "grid_stride": [1, 1, 1, 1],  # per axis (X1..X4); 1 = the full Table 5.1 grid
+    "max_step_time": 5.0,
+    "chunk_size": 2048,
+    "sigma": 0.01,
+    "weights": [1.0, 1.25, 0.0325],  # (W_R, W_E, W_S) of the thesis's walk
+    "step_sizes_deg": None,  # None = the 9 of Table 5.1
+    "heuristic_weights": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
+    "fine_weights": 11,  # finer action set: linspace(0, 1, n) (0 = skip)
+    "tune": {"max_iterations": 50, "ch4_summary": "results/ch4_heuristic/summary.json"},
+    "sweep": {"n_random": 40, "batch_size": 2},
+    "km_m": 1000.0,
+    "chain_walk": {"n_walkers": 500, "max_steps": 6000},
+    "closed_loop": {"n_walkers": 64, "max_steps": 4000, "sweep_walkers": 8},
+    "learn": {"max_steps": 4_000_000, "max_km": 2000},
+    "animation": {"steps": 12, "fps": 20},
+}
+QUICK = {
+    "grid_stride": [3, 3, 3, 2],
+    "max_step_time": 2.0,
+    "tune": {"max_iterations": 5},
+    "sweep": {"n_random": 16, "batch_size": 4},
+    "chain_walk": {"n_walkers": 200, "max_steps": 4000},
+    "closed_loop": {"n_walkers": 8, "max_steps": 3000, "sweep_walkers": 2},
+    "learn": {"max_steps": 1_000_000},
+    "animation": {"steps": 8, "fps": 15},
+}
+TINY = {  # for tests of reproduce: seconds, not minutes
+    "grid_stride": [6, 3, 4, 4], "max_step_time": 1.5, "chunk_size": 512,
+    "step_sizes_deg": [25.0, 30.0], "heuristic_weights": [0.0, 1.0], "fine_weights": 3,
+    "tune": {"max_iterations": 1, "ch4_summary": None},
+    "sweep": {"n_random": 2, "batch_size": 3}, "km_m": 20.0,
+    "chain_walk": {"n_walkers": 8, "max_steps": 100},
+    "closed_loop": {"n_walkers": 2, "max_steps": 60, "sweep_walkers": 1},
+    "learn": {"max_steps": 20_000, "max_km": 100}, "animation": {"steps": 2, "fps": 5},
+}
+
+THESIS = {
+    "normalization": "thesis_3g (E / (3 g D))",
+    "walk_length_m": 1000.0,
+    "n_operating_points": 3,
+    "lumping_tolerance": {"speed_mps": 0.05, "sct": 0.05},
+    "n_actions": 54,
+    "n_control_sets": 6,
+    "table_6_2_bounds": [1.75, 6.27, 0.75, 2.29, 0.90, 1.35],
+    "statement": "three operating points, 'somewhat inferior' to the tuned single-step curve, "
+                 "speed range similar to it, much wider than the flat (no gain schedule) "
+                 "curve; walks over 1 km (Fig. 6.1, values not tabulated)",
+}
+
+
+def _phase(out: Path, name: str, key: dict, fn):
+    """Run ``fn()`` unless <out>/phases/<name>.json exists with the same ``key``."""
+    from compassgait.io import to_jsonable, write_json
+
+    path = out / "phases" / f"{name}.json"
+    key = to_jsonable(key)
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+            if old.get("key") == key:
+                print(f"[ch6] phase {name}: cached")
+                return old["value"]
+        except (OSError, json.JSONDecodeError):
+            pass
+    t0 = time.perf_counter()
+    value = to_jsonable(fn())
+    write_json(path, {"key": key, "value": value, "seconds": time.perf_counter() - t0})
+    print(f"[ch6] phase {name}: {time.perf_counter() - t0:.1f} s")
+    return value
+
+
+def main(argv=None, tiny: bool = False) -> dict:
+    """Run the experiment; ``tiny=True`` (with ``--quick``) uses the TINY settings (tests)."""
+    from compassgait.experiment import deep_update, parse_config
+
+    quick = deep_update(QUICK, TINY) if tiny else QUICK
+    cfg, out = parse_config("ch6_walking", __doc__.splitlines()[0], CONFIG, quick, argv)
+
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from compassgait import terrain, thesis, walking
+    from compassgait.analysis.animation import animate_walk, plot_state_trajectory
+    from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI
+    from compassgait.io import write_json
+    from compassgait.mdp import build_table
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.model.params import ModelParams
+    from compassgait.optimize.tuner import descend, evaluate_bounds
+
+    t_start = time.perf_counter()
+    label = " [quick: coarse grid]" if cfg["quick"] else ""
+    params = ModelParams(max_step_time=float(cfg["max_step_time"]))
+    grid = walking.strided_grid(cfg["grid_stride"])
+    steps_rad = (None if cfg["step_sizes_deg"] is None
+                 else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    x0 = walking.start_state()
+    s0 = int(grid.bin(x0))
+    probs = terrain.gaussian(float(cfg["sigma"]))
+    t61 = thesis.TABLE_6_1
+    x61 = thesis.state_si(t61["state"])
+    a61 = np.deg2rad(t61["alpha_des_deg"])
+    printed = np.asarray(thesis.TABLE_6_2_BOUNDS)
+    timings = {}
+
+    # --- 1. tuning at Table 6.1 -----------------------------------------------------------
+    def tune():
+        res = {}
+        ch4 = cfg["tune"]["ch4_summary"]
+        d61 = None
+        if ch4 and Path(ch4).exists():
+            d61 = json.loads(Path(ch4).read_text()).get("descent", {}).get("table_6_1")
+        if d61 is not None:
+            res["tuned_bounds"], res["tuned_source"] = d61["bounds"], str(ch4)
+        else:
+            d = descend(params, x61, a61, t61["terrain_m"],
+                        max_iterations=int(cfg["tune"]["max_iterations"]))
+            res["tuned_bounds"], res["tuned_source"] = d.bounds.tolist(), "descend here"
+        df = descend(params, x61, a61, t61["terrain_m"], kp_base=FLAT_KP_SI, kd_base=FLAT_KD_SI,
+                     max_iterations=int(cfg["tune"]["max_iterations"]))
+        res["flat_bounds"] = df.bounds.tolist()
+        for name, b, kp, kd in (("printed", printed, None, None),
+                                ("tuned", res["tuned_bounds"], None, None),
+                                ("flat", res["flat_bounds"], FLAT_KP_SI, FLAT_KD_SI)):
+            kw = {} if kp is None else {"kp_base": kp, "kd_base": kd}
+            c, m = evaluate_bounds(params, np.asarray(b)[None], x61, a61, t61["terrain_m"],
+                                   **kw)
+            res[f"curve_{name}"] = {"speed": np.asarray(c.speed[0]),
+                                    "sct_thesis_3g": np.asarray(c.sct[0]),
+                                    "sct_total_mass": np.asarray(c.sct_total_mass[0]),
+                                    "fallen": np.asarray(c.fallen[0]),
+                                    "metric": float(m.value[0])}
+        return res
+
+    t0 = time.perf_counter()
+    tuned = _phase(out, "tune", {"p": float(cfg["max_step_time"]), "t": cfg["tune"]}, tune)
+    timings["tune_s"] = time.perf_counter() - t0
+
+    # --- 2-3. tables, sweep, walks --------------------------------------------------------
+    rng = np.random.default_rng(int(cfg["seed"]))
+    triples = np.concatenate([np.asarray(cfg["weights"], float)[None],
+                              rng.uniform(0, 1, (int(cfg["sweep"]["n_random"]), 3))])
+    hw = np.asarray(cfg["heuristic_weights"], float)
+    variants = {"printed": (printed, hw), "tuned": (np.asarray(tuned["tuned_bounds"]), hw)}
+    if int(cfg["fine_weights"]) > 0:
+        variants["fine"] = (printed, np.linspace(0, 1, int(cfg["fine_weights"])))
+    km = float(cfg["km_m"])
+    cw, cl = cfg["chain_walk"], cfg["closed_loop"]
+    results, tables, action_sets = {}, {}, {}
+    for vi, (name, (bounds, ws)) in enumerate(variants.items()):
+        acts = walking.walking_action_set(bounds, ws, steps_rad)
+        action_sets[name] = acts
+        t0 = time.perf_counter()
+        table = build_table(params, grid, acts, path=out / f"table_{name}.npz",
+                            chunk_size=int(cfg["chunk_size"]))
+        tables[name] = table
+        timings[f"table_{name}_s"] = time.perf_counter() - t0
+
+        def run_variant(table=table, acts=acts, name=name, vi=vi, bounds=bounds, ws=ws):
+            res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
+                   "bounds": np.asarray(bounds), "heuristic_weights": ws}
+            t1 = time.perf_counter()
+            sol = walking.solve_weights(table, probs, triples,
+                                        batch_size=int(cfg["sweep"]["batch_size"]))
+            jax.block_until_ready(sol.values)
+            res["vi_seconds"] = time.perf_counter() - t1
+            res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
+            res["vi_iterations"] = np.asarray(sol.iterations)
+            pols = np.asarray(sol.policy)
+            t1 = time.perf_counter()
+            chain = []
+            for b in range(triples.shape[0]):
+                st = walking.chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
+                                         s0, int(cw["n_walkers"]), target_m=km,
+                                         max_steps=int(cw["max_steps"]))
+                chain.append(walking.walk_summary(st, params, km))
+            res["chain_seconds"] = time.perf_counter() - t1
+            res["chain"] = chain
+            m = mfpt(table, probs, pols[0])
+            res["chain_mfpt_thesis_triple"] = float(m.mfpt)
+            res["chain_mfpt_from_start"] = float(np.asarray(m.per_state)[s0])
+            t1 = time.perf_counter()
+            for mode in walking.OFF_GRID_MODES:
+                st = walking.closed_loop_walks(jax.random.PRNGKey(7), params, table, acts,
+                                               pols[0], x0, probs, int(cl["n_walkers"]),
+                                               target_m=km, max_steps=int(cl["max_steps"]),
+                                               off_grid=mode)
+                res[f"closed_loop_{mode}"] = walking.walk_summary(st, params, km)
+            res["closed_loop_seconds"] = time.perf_counter() - t1
+            res["closed_loop_walker_steps"] = sum(
+                res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"])
+                for m_ in walking.OFF_GRID_MODES)
+            nsw = int(cl["sweep_walkers"])
+            if vi == 0 and nsw > 0:
+                sweep_cl = []
+                for b in range(triples.shape[0]):
+                    st = walking.closed_loop_walks(jax.random.PRNGKey(200 + b), params, table,
+                                                   acts, pols[b], x0, probs, nsw, target_m=km,
+                                                   max_steps=int(cl["max_steps"]),
+                                                   off_grid="nearest")
+                    sweep_cl.append(walking.walk_summary(st, params, km))
+                res["closed_loop_sweep_nearest"] = sweep_cl
+            sp = np.array([c["speed_mps"] for c in chain])
+            sc = np.array([c["sct_thesis_3g"] for c in chain])
+            ok = np.array([c["completed_fraction"] > 0 for c in chain])
+            lab, cen = walking.operating_points(np.where(ok, sp, np.nan),
+                                                np.where(ok, sc, np.nan))
+            res["operating_points"] = {"n": int(cen.shape[0]), "centres": cen,
+                                       "labels": lab,
+                                       "normalization": "thesis_3g", "tol": walking.POINT_TOL}
+            klab, kcen = walking.kmeans_points(np.where(ok, sp, np.nan),
+                                               np.where(ok, sc, np.nan), 3, int(cfg["seed"]))
+            res["kmeans3"] = {"centres": kcen, "labels": klab}
+            res["policy_thesis_triple_actions_used"] = int(np.unique(pols[0][1:]).size)
+            np.save(out / f"policy_{name}.npy", pols[0])
+            return res
+
+        key = {"table": table.spec_hash, "triples": triples, "sigma": cfg["sigma"], "cw": cw,
+               "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"]}
+        t0 = time.perf_counter()
+        results[name] = _phase(out, f"walks_{name}", key, run_variant)
+        timings[f"walks_{name}_s"] = time.perf_counter() - t0
+
+    # --- 4. the thesis's learning loop ----------------------------------------------------
+    lc = cfg["learn"]
+
+    def learn():
+        table = tables["printed"]
+        t1 = time.perf_counter()
+        r = walking.learn_on_trajectory(jax.random.PRNGKey(int(cfg["seed"]) + 11), table,
+                                        probs, cfg["weights"], max_steps=int(lc["max_steps"]),
+                                        params=params, km_m=km, max_km=int(lc["max_km"]))
+        n = int(r.n_km)
+        res = {"steps": int(r.steps), "falls": int(r.falls), "n_km": n,
+               "converged": bool(r.converged), "seconds": time.perf_counter() - t1,
+               "km_speed": np.asarray(r.km_speed[:n]), "km_sct": np.asarray(r.km_sct[:n]),
+               "km_fell_before": np.asarray(r.km_fell_before[:n])}
+        st = walking.chain_walks(jax.random.PRNGKey(300), table, probs, r.policy, s0,
+                                 int(cw["n_walkers"]), target_m=km,
+                                 max_steps=int(cw["max_steps"]))
+        res["chain"] = walking.walk_summary(st, params, km)
+        st = walking.closed_loop_walks(jax.random.PRNGKey(301), params, table,
+                                       action_sets["printed"], r.policy, x0, probs,
+                                       int(cl["n_walkers"]), target_m=km,
+                                       max_steps=int(cl["max_steps"]), off_grid="nearest")
+        res["closed_loop_nearest"] = walking.walk_summary(st, params, km)
+        return res
+
+    t0 = time.perf_counter()
+    learned = _phase(out, "learn", {"table": tables["printed"].spec_hash, "lc": lc,
+                                    "w": cfg["weights"], "km": km}, learn)
+    timings["learn_s"] = time.perf_counter() - t0
+
+    # --- 5. figures ------------------------------------------------------------------------
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for name, style in (("printed", "k--"), ("tuned", "C2-"), ("flat", "C7:")):
+        c = tuned[f"curve_{name}"]
+        ok = ~np.asarray(c["fallen"], bool)
+        ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct_thesis_3g"])[ok], style,
+                marker=".", label=f"single step at Table 6.1, {name} bounds")
+    markers = {"printed": "o", "tuned": "s", "fine": "^"}
+    for name, res in results.items():
+        sp = np.array([c["speed_mps"] for c in res["chain"]])
+        sc = np.array([c["sct_thesis_3g"] for c in res["chain"]])
+        ok = np.array([c["completed_fraction"] > 0 for c in res["chain"]])
+        ax.scatter(sp[ok], sc[ok], marker=markers[name], s=22, alpha=0.6,
+                   label=f"1 km chain walks (a), {name} actions (A={res['n_actions']}), "
+                         f"{res['operating_points']['n']} distinct points")
+    if "closed_loop_sweep_nearest" in results["printed"]:
+        cs = results["printed"]["closed_loop_sweep_nearest"]
+        sp = np.array([c["speed_mps"] for c in cs])
+        sc = np.array([c["sct_thesis_3g"] for c in cs])
+        ok = np.isfinite(sc) & (sp > 0)
+        ax.scatter(sp[ok], sc[ok], marker="x", color="C3", s=30,
+                   label="closed loop on the continuous model (b), printed actions")
+    for c in np.asarray(results["printed"]["kmeans3"]["centres"]).reshape(-1, 2):
+        ax.plot(c[0], c[1], "*", ms=16, mfc="none", mec="C1")
+    ax.plot([], [], "*", ms=12, mfc="none", mec="C1", label="k-means (k = 3) centres, printed")
+    ax.set_xlabel("mean speed [m/s]")
+    ax.set_ylabel("SCT = E / (3 g D)  (thesis normalisation; x 1/2 for M = 6 kg)")
+    ax.set_title(f"Fig. 6.1: energy-speed results of {triples.shape[0]} weight triples, "
+                 f"sigma = {cfg['sigma']} m{label}", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "fig6_1_energy_speed.png", dpi=120)
+    plt.close(fig)
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    ks = np.arange(len(learned["km_speed"]))
+    a1.plot(ks, learned["km_speed"], ".-")
+    a1.set_ylabel("speed [m/s]")
+    a2.plot(ks, learned["km_sct"], ".-")
+    a2.set_ylabel("SCT E/(M g D), M = 6 kg")
+    a2.set_xlabel(f"finished {km:g} m walks during learning")
+    a1.set_title(f"On-trajectory learning: {learned['steps']} steps, {learned['falls']} falls, "
+                 f"stopping rule {'met' if learned['converged'] else 'NOT met'}{label}",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "learning_loop.png", dpi=120)
+    plt.close(fig)
+
+    ac = cfg["animation"]
+    pol = np.load(out / "policy_printed.npy")
+    acts = action_sets["printed"]
+    _, rec = walking.closed_loop_walks(jax.random.PRNGKey(5), params, tables["printed"], acts,
+                                       pol, x0, probs, 1, target_m=km,
+                                       max_steps=int(ac["steps"]), record=True,
+                                       off_grid="nearest")
+    active = np.asarray(rec.active[0])
+    n_anim = max(1, int(active.sum()))
+    xs = np.asarray(rec.x[0])[:n_anim]
+    hs = np.asarray(rec.height[0])[:n_anim]
+    aa = np.asarray(rec.action[0])[:n_anim]
+    step_acts = jax.tree_util.tree_map(lambda v: v[aa], acts)
+    animate_walk(out / "walk.gif", params, xs, hs, step_acts, fps=int(ac["fps"]),
+                 title=f"Closed-loop walk, weights {tuple(cfg['weights'])}, sigma "
+                       f"{cfg['sigma']} m{label}")
+    plot_state_trajectory(out / "state_trajectory.png", params, xs, hs, step_acts,
+                          title=f"State trajectory of the animated closed-loop walk{label}")
+
+    pr = results["printed"]
+    a_ = pr["chain"][0]
+    b_ = pr["closed_loop_stop"]
+    gap = {k: b_[k] - a_[k] for k in ("speed_mps", "sct_total_mass", "sct_thesis_3g",
+                                       "falls_per_km", "energy_per_step_j", "mean_steps")}
+    summary = {
+        "quick": cfg["quick"], "thesis": THESIS,
+        "units": {"speed": "m/s", "sct_total_mass": "E/(M g D), M = 6 kg",
+                  "sct_thesis_3g": "E/(3 g D) (the thesis's figures)", "energy": "J"},
+        "grid_shape": list(grid.shape), "start_state_index": s0,
+        "weights_thesis": cfg["weights"], "triples": triples,
+        "tune": tuned, "variants": results, "learn": learned,
+        "thesis_triple": {"chain_a": a_, "closed_loop_b_stop": b_,
+                          "closed_loop_b_nearest": pr["closed_loop_nearest"],
+                          "gap_b_minus_a_stop": gap,
+                          "chain_mfpt": pr["chain_mfpt_thesis_triple"],
+                          "chain_mfpt_from_start": pr["chain_mfpt_from_start"],
+                          "closed_loop_mfpt_censored_mle_stop": b_["mfpt_censored_mle"],
+                          "closed_loop_mfpt_censored_mle_nearest":
+                              pr["closed_loop_nearest"]["mfpt_censored_mle"]},
+        "n_operating_points": {k: v["operating_points"]["n"] for k, v in results.items()},
+        "timings_s": {**timings, "total": time.perf_counter() - t_start},
+    }
+    write_json(out / "summary.json", summary)
+    print(f"[ch6] thesis triple: chain (a) speed {a_['speed_mps']:.3f} m/s, SCT(6 kg) "
+          f"{a_['sct_total_mass']:.3f}; closed loop (b) speed {b_['speed_mps']:.3f}, SCT "
+          f"{b_['sct_total_mass']:.3f}, falls/km {b_['falls_per_km']:.3g}")
+    print(f"[ch6] distinct operating points: {summary['n_operating_points']}")
+    print(f"[ch6] wrote {out} in {summary['timings_s']['total']:.0f} s")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
