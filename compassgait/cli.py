@@ -9,6 +9,7 @@ import sys
 COMMAND_MODULES = (
     "compassgait.commands.step",
     "compassgait.commands.mdp",
+    "compassgait.commands.walk",
 )
 """Modules that each define ``register(subparsers)``; their subcommands set ``func``."""
 
