@@ -19,7 +19,7 @@ from compassgait.control.action import Action
 from compassgait.experiment import parse_config
 from compassgait.io import write_json
 from compassgait.model.dynamics import mechanical_energy, trig
-from compassgait.model.impact import floating_mass_matrix, impact
+from compassgait.model.impact import floating_mass_matrix, impact, solve_spd
 from compassgait.model.kinematics import TWO_PI, joint_state_unchecked, unit
 from compassgait.model.params import ModelParams
 from compassgait.step import swing_finalize, swing_init, swing_update
@@ -45,9 +45,9 @@ def impact_variant(params, q, impulse, push_angle=None, absolute_swap_rate=False
     mass_matrix, j_lead = floating_mass_matrix(params, q)
     v0 = jnp.stack([0.0, 0.0, q[2], q[3]])
     direction = unit(q[0]) if push_angle is None else unit(jnp.asarray(push_angle))
-    v1 = v0 + jnp.linalg.solve(mass_matrix, jnp.concatenate([impulse * direction, jnp.zeros(2)]))
-    minv_jt = jnp.linalg.solve(mass_matrix, j_lead.T)
-    v2 = v1 - minv_jt @ jnp.linalg.solve(j_lead @ minv_jt, j_lead @ v1)
+    v1 = v0 + solve_spd(mass_matrix, jnp.concatenate([impulse * direction, jnp.zeros(2)]))
+    minv_jt = solve_spd(mass_matrix, j_lead.T)
+    v2 = v1 - minv_jt @ solve_spd(j_lead @ minv_jt, j_lead @ v1)
     rate2 = v2[2] if absolute_swap_rate else -v2[3]
     q_post = jnp.stack([jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI), jnp.mod(-q[1], TWO_PI),
                         v2[2] + v2[3], rate2])

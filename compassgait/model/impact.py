@@ -35,6 +35,31 @@ class ImpactResult(eqx.Module):
     q_post_strike_rates: jnp.ndarray
 
 
+def solve_spd(a, b):
+    """Solve a x = b for a small symmetric positive-definite a [n, n] (b [n] or [n, m]).
+
+    Unrolled Cholesky with elementwise operations only. The impact's systems are 4x4 and
+    2x2; ``jnp.linalg.solve`` would call batched LAPACK, whose parallel batch map in jaxlib
+    0.10 was seen to deadlock intermittently on large vmapped batches (docs/performance.md).
+    """
+    n = a.shape[-1]
+    low = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j] - sum(low[i][k] * low[j][k] for k in range(j))
+            low[i][j] = jnp.sqrt(acc) if i == j else acc / low[j][j]
+    vec = b.ndim == 1
+    cols = b[:, None] if vec else b
+    y = []
+    for i in range(n):
+        y.append((cols[i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    out = jnp.stack(x)
+    return out[:, 0] if vec else out
+
+
 def _perp(v):
     return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
@@ -82,11 +107,11 @@ def impact(params: ModelParams, q, impulse):
     # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
     force = impulse * unit(q[0])
     gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
-    v1 = v0 + jnp.linalg.solve(mass_matrix, gen_impulse)
+    v1 = v0 + solve_spd(mass_matrix, gen_impulse)
     ke1 = 0.5 * v1 @ mass_matrix @ v1
     # Plastic strike: v2 = v1 - M^-1 J^T (J M^-1 J^T)^-1 J v1, so that J v2 = 0.
-    minv_jt = jnp.linalg.solve(mass_matrix, j_lead.T)
-    lam = jnp.linalg.solve(j_lead @ minv_jt, j_lead @ v1)
+    minv_jt = solve_spd(mass_matrix, j_lead.T)
+    lam = solve_spd(j_lead @ minv_jt, j_lead @ v1)
     v2 = v1 - minv_jt @ lam
     ke2 = 0.5 * v2 @ mass_matrix @ v2
     theta1_new = jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI)
