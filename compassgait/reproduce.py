@@ -258,7 +258,11 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
             continue
         st = (status or {}).get(name)
         if st:
-            lines += [f"{st['status']} ({st['seconds']:.0f} s); quick = {s.get('quick')}", ""]
+            quick_flag = s.get("quick")
+            cfg_path = out / name / "config.json"
+            if quick_flag is None and cfg_path.exists():  # experiments record it in config.json
+                quick_flag = json.loads(cfg_path.read_text()).get("quick")
+            lines += [f"{st['status']} ({st['seconds']:.0f} s); quick = {quick_flag}", ""]
         lines += ["| quantity | thesis | this project | note |", "|---|---|---|---|"]
         for r in _rows(name, s):
             lines.append("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |")
