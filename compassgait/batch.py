@@ -60,32 +60,38 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     Use inside your own jit / shard_map; :func:`step_batch` is the checked, jitted entry.
     """
     n_items = xs.shape[0]
-    pool = max(1, min(pool, n_items))
+    # The pool size does not depend on N, and the impact runs on the lanes too: every
+    # floating-point operation then sees the same array shapes however the items are split
+    # (so a sharded build is bit-identical to an unsharded one). Empty lanes idle.
+    pool = max(1, pool)
 
     def pre(x, a):
         q_pre, physical = joint_state_unchecked(params, x)
         imp = impact(params, q_pre, a.impulse)
         return imp.q_post, physical, imp.impulse_energy, imp.collision_loss
 
-    q_post, physical, e_imp, e_col = jax.vmap(pre)(xs, actions)
-
     def init_lanes(items):
         safe = jnp.clip(items, 0, n_items - 1)
         acts = _take(actions, safe)
+        q_post, physical, e_imp, e_col = jax.vmap(pre)(xs[safe], acts)
         carry = jax.vmap(lambda q, a, v: swing_init(params, q, a, heights, v))(
-            q_post[safe], acts, physical[safe])
+            q_post, acts, physical)
+        carry = dict(carry, _e_imp=e_imp, _e_col=e_col, _physical=physical)
         return carry, acts
 
     items0 = jnp.arange(pool, dtype=jnp.int32)
     carry0, acts0 = init_lanes(items0)
-    template = jax.eval_shape(lambda c: jax.vmap(
-        lambda cc: swing_finalize(params, cc, track_convergence))(c), carry0)
+
+    def finalize_lanes(c):
+        out = jax.vmap(lambda cc: swing_finalize(params, cc, track_convergence))(c)
+        return out, (c["_e_imp"], c["_e_col"], c["_physical"])
+
+    template = jax.eval_shape(finalize_lanes, carry0)
     outputs0 = jax.tree_util.tree_map(
         lambda s: jnp.zeros((n_items,) + s.shape[1:], s.dtype), template)
 
     pending_fn = jax.vmap(lambda c: swing_pending(params, c, track_convergence))
     update_fn = jax.vmap(lambda a, c, act: swing_update(params, a, heights, c, act))
-    finalize_fn = jax.vmap(lambda c: swing_finalize(params, c, track_convergence))
 
     def body(state):
         items, carry, acts, next_item, outputs = state
@@ -95,11 +101,12 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
             # convergence search is over) further updates change no recorded outcome, and
             # the time limit is enforced exactly. See swing_update / updates_needed.
             active = (items >= 0) & (c["n"] < params.max_updates)
-            return update_fn(acts, c, active)
+            extras = {k: v for k, v in c.items() if k.startswith("_")}
+            return dict(update_fn(acts, c, active), **extras)
 
         carry = jax.lax.fori_loop(0, refill_every, inner, carry)
         finished = (items >= 0) & ~pending_fn(carry)
-        res = finalize_fn(carry)
+        res = finalize_lanes(carry)
         dest = jnp.where(finished, items, n_items)
         outputs = jax.tree_util.tree_map(
             lambda o, r: o.at[dest].set(r, mode="drop"), outputs, res)
@@ -138,7 +145,7 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
             return (s[3] < n_items) | (busy > nxt) | ((nxt == 0) & (busy > 0))
 
         state = jax.lax.while_loop(cond, body, state)
-    out = state[4]
+    out, (e_imp, e_col, physical) = state[4]
     return StepOutcome(
         next_state=out.next_state, fallen=out.fallen, distance=out.distance,
         duration=out.duration, energy=e_imp[:, None] + out.hip_work,

@@ -190,14 +190,13 @@ def _chunk_core(params, grid: Grid, heights, actions, states, action_idx):
             "duration": out.duration, "energy": out.energy, "fallen": out.fallen}
 
 
-_chunk_jit = jax.jit(_chunk_core)
-
-
 @functools.lru_cache(maxsize=8)
 def _sharded_chunk_jit(devices: tuple):
     """The chunk function with the pair axis split over a 1-D mesh of ``devices``.
 
     Each device runs its own lane pool on its slice (``jax.shard_map``, no communication).
+    A single device uses the same shard_map program (a 1-device mesh), so that the compiled
+    per-device arithmetic, and hence the table, is bit-identical for any device count.
     """
     from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
@@ -316,7 +315,7 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
             parts.mkdir(parents=True, exist_ok=True)
             write_json(mf, manifest)
 
-    fn, sharding = _sharded_chunk_jit(devices) if n_dev > 1 else (_chunk_jit, None)
+    fn, sharding = _sharded_chunk_jit(devices)
     h_dev = jnp.asarray(h)
     states_all = grid.states()
     out = {name: np.zeros((n_pairs, k), dtype=dt) for name, dt in

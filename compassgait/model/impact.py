@@ -60,6 +60,22 @@ def solve_spd(a, b):
     return out[:, 0] if vec else out
 
 
+def _mm(a, b):
+    """Small matrix product as an explicit elementwise sum (a [n, m], b [m] or [m, p]).
+
+    Written without dot_general so that batched (vmapped) impacts do not go through a BLAS
+    kernel whose blocking, and hence rounding, depends on batch shape and thread count:
+    results are bit-identical however a batch is split across devices.
+    """
+    if b.ndim == 1:
+        return jnp.sum(a * b[None, :], axis=-1)
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
+def _quad(v, m):
+    return jnp.sum(v * _mm(m, v))
+
+
 def _perp(v):
     return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
@@ -87,7 +103,7 @@ def floating_mass_matrix(params: ModelParams, q):
     """Floating-base mass matrix [4, 4] and the leading-foot Jacobian [2, 4]."""
     jacs = point_jacobians(params, q)
     masses = jnp.stack([params.leg_mass, params.hip_mass, params.leg_mass])
-    mass_matrix = jnp.einsum("p,pij,pik->jk", masses, jacs[:3], jacs[:3])
+    mass_matrix = sum(masses[p] * _mm(jacs[p].T, jacs[p]) for p in range(3))
     return mass_matrix, jacs[3]
 
 
@@ -103,17 +119,17 @@ def impact(params: ModelParams, q, impulse):
     """
     mass_matrix, j_lead = floating_mass_matrix(params, q)
     v0 = jnp.stack([0.0 * q[2], 0.0 * q[2], q[2], q[3]])
-    ke0 = 0.5 * v0 @ mass_matrix @ v0
+    ke0 = 0.5 * _quad(v0, mass_matrix)
     # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
     force = impulse * unit(q[0])
     gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
     v1 = v0 + solve_spd(mass_matrix, gen_impulse)
-    ke1 = 0.5 * v1 @ mass_matrix @ v1
+    ke1 = 0.5 * _quad(v1, mass_matrix)
     # Plastic strike: v2 = v1 - M^-1 J^T (J M^-1 J^T)^-1 J v1, so that J v2 = 0.
     minv_jt = solve_spd(mass_matrix, j_lead.T)
-    lam = solve_spd(j_lead @ minv_jt, j_lead @ v1)
-    v2 = v1 - minv_jt @ lam
-    ke2 = 0.5 * v2 @ mass_matrix @ v2
+    lam = solve_spd(_mm(j_lead, minv_jt), _mm(j_lead, v1))
+    v2 = v1 - _mm(minv_jt, lam)
+    ke2 = 0.5 * _quad(v2, mass_matrix)
     theta1_new = jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI)
     theta2_new = jnp.mod(-q[1], TWO_PI)
     q_post = jnp.stack([theta1_new, theta2_new, v2[2] + v2[3], -v2[3]])

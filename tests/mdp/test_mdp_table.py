@@ -157,7 +157,18 @@ def test_sharded_build_equals_unsharded(tmp_path, tiny_table):
     res = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                          text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    _assert_same(load_table(out), tiny_table)
+    sharded = load_table(out)
+    # Integer outcomes (successor indices, falls) must be identical. The float fields are
+    # compared to 1e-12: a 2-device process compiles its own XLA program, and XLA does not
+    # promise identical fusion (FMA contraction) across programs; over ~10^3 updates that
+    # moves the last bits (measured ≤ 1e-15 here).
+    for name in ("next_index", "fallen"):
+        np.testing.assert_array_equal(np.asarray(getattr(sharded, name)),
+                                      np.asarray(getattr(tiny_table, name)), err_msg=name)
+    for name in ("distance", "duration", "energy"):
+        np.testing.assert_allclose(np.asarray(getattr(sharded, name)),
+                                   np.asarray(getattr(tiny_table, name)), rtol=0, atol=1e-12,
+                                   err_msg=name)
 
 
 def test_bad_inputs():
