@@ -148,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--build-states", type=int, default=2700)
     ap.add_argument("--full-build", action="store_true")
     ap.add_argument("--skip-build", action="store_true")
+    ap.add_argument("--synthetic-actions", default="9,54",
+                    help="comma-separated action counts of synthetic full-size tables to time "
+                         "('' for none)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -165,7 +168,7 @@ def main(argv=None) -> int:
     if args.table:
         res["solvers"].append(bench_solvers(load_table(args.table), "thesis table (9 actions)",
                                             sigmas))
-    for a in (9, 54):
+    for a in [int(v) for v in args.synthetic_actions.split(",") if v.strip()]:
         res["solvers"].append(bench_solvers(_synthetic(a), f"synthetic ({a} actions)", sigmas,
                                             with_mfpt=False))
     print(f"{'table':<28} {'sweep ms':>9} {'scipy ms':>9} {'x':>6} {'VI s':>7} {'iters':>6} "
