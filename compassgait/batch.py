@@ -35,7 +35,7 @@ from compassgait.step import (
 
 DEFAULT_POOL = 512
 """Lanes per device: small enough that the pool's carry stays in cache (measured)."""
-DEFAULT_REFILL_EVERY = 32
+DEFAULT_REFILL_EVERY = 128
 """Integration updates between pool refills (idle lanes waste at most this many)."""
 POOL_SHRINK = 8
 """Pool size ratio between successive draining phases."""
