@@ -40,6 +40,7 @@ import numpy as np
 from compassgait import thesis
 from compassgait.batch import pool_steps
 from compassgait.control.action import Action, stack_actions
+from compassgait.control.heuristic import heuristic_actions
 from compassgait.io import atomic_savez, write_json
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.model.params import ModelParams
@@ -154,14 +155,11 @@ def walking_actions(step_sizes_rad=None, weights=None,
                     bounds=thesis.TABLE_6_2_BOUNDS) -> Action:
     """Chapter 6: step sizes x heuristic weights (Eq. 4.1-4.3, ramped profile) [A = 9 x 6].
 
-    Action index = i_step * len(weights) + i_weight.
+    Action index = i_step * len(weights) + i_weight (see
+    :func:`compassgait.control.heuristic.heuristic_actions`, which builds it).
     """
-    sizes = thesis.step_sizes_rad() if step_sizes_rad is None else np.asarray(step_sizes_rad)
-    ws = np.asarray(thesis.HEURISTIC_WEIGHTS if weights is None else weights)
-    b = bounds
-    acts = [Action.ramped(float(a), b[0] + w * (b[1] - b[0]), b[2] + w * (b[3] - b[2]),
-                          b[4] + w * (b[5] - b[4])) for a in sizes for w in ws]
-    return stack_actions(acts)
+    ws = thesis.HEURISTIC_WEIGHTS if weights is None else weights
+    return heuristic_actions(bounds, ws, step_sizes_rad)
 
 
 # --- Building -----------------------------------------------------------------------------
