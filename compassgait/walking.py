@@ -37,7 +37,13 @@ from compassgait.control.action import Action
 from compassgait.control.heuristic import base_profile, heuristic_actions
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import TransitionTable
-from compassgait.mdp.value_iteration import DEFAULT_TOL, GAMMA, VIResult, bellman_q
+from compassgait.mdp.value_iteration import (
+    DEFAULT_TOL,
+    GAMMA,
+    VIResult,
+    bellman_q,
+    on_trajectory_backup,
+)
 from compassgait.model.params import ModelParams
 from compassgait.step import step_unchecked
 
@@ -243,13 +249,9 @@ def _learn_jit(key, next_index, distance, duration, energy, cost_bar, probs, gam
 
     def body(c):
         k, k_h, k_r = jax.random.split(c["key"], 3)
-        s, v = c["s"], c["v"]
-        q_s = cost_bar[s] + gamma * (v[next_index[s]] @ probs)
-        a = jnp.argmin(q_s)
-        v = v.at[s].set(q_s[a])
-        h = jax.random.categorical(k_h, logp)
-        s_next = next_index[s, a, h]
-        fell = s_next == FALL_STATE
+        s = c["s"]
+        v, a, h, s_next, fell = on_trajectory_backup(k_h, c["v"], s, next_index, cost_bar,
+                                                     probs, logp, gamma)
         d = c["d"] + jnp.where(fell, 0.0, distance[s, a, h])
         e = c["e"] + jnp.where(fell, 0.0, energy[s, a, h])
         t = c["tm"] + jnp.where(fell, 0.0, duration[s, a, h])

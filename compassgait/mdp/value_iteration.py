@@ -173,6 +173,20 @@ def greedy_policy(table: TransitionTable, probs, cost, values, gamma=GAMMA):
 
 # --- Asynchronous on-trajectory VI (the thesis's learning loop) ----------------------------
 
+def on_trajectory_backup(key, values, s, next_index, cost_bar, probs, logp, gamma):
+    """One step of the thesis's on-trajectory learning at state ``s``: back up V(s) with the
+    greedy action's value, take that action, sample the terrain (``key``).
+
+    Returns (values, action, height index, next state, fell).
+    """
+    q_s = cost_bar[s] + gamma * (values[next_index[s]] @ probs)
+    a = jnp.argmin(q_s)
+    values = values.at[s].set(q_s[a])
+    h = jax.random.categorical(key, logp)
+    s_next = next_index[s, a, h]
+    return values, a, h, s_next, s_next == FALL_STATE
+
+
 @functools.partial(jax.jit, static_argnames=("n_records", "record_every", "record_policies"))
 def _async_core(key, next_index, cost, probs, gamma, start_state, values0, n_records,
                 record_every, record_policies):
@@ -187,12 +201,8 @@ def _async_core(key, next_index, cost, probs, gamma, start_state, values0, n_rec
     def one_step(c, t):
         v, s, falls, k = c
         k, k_terrain, k_restart = jax.random.split(k, 3)
-        q_s = cost_bar[s] + gamma * (v[next_index[s]] @ probs)
-        a = jnp.argmin(q_s)
-        v = v.at[s].set(q_s[a])
-        h = jax.random.categorical(k_terrain, logp)
-        s_next = next_index[s, a, h]
-        fell = s_next == FALL_STATE
+        v, a, h, s_next, fell = on_trajectory_backup(k_terrain, v, s, next_index, cost_bar,
+                                                     probs, logp, gamma)
         s_next = jnp.where(fell, restart(k_restart), s_next)
         return (v, s_next, falls + fell.astype(jnp.int32), k), None
 
