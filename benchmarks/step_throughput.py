@@ -37,7 +37,9 @@ import numpy as np  # noqa: E402
 from compassgait import thesis  # noqa: E402
 from compassgait.batch import step_batch  # noqa: E402
 from compassgait.control.action import Action  # noqa: E402
+from compassgait.control.heuristic import heuristic_action  # noqa: E402
 from compassgait.io import write_json  # noqa: E402
+from compassgait.mdp.grid import Grid  # noqa: E402
 from compassgait.model.params import ModelParams  # noqa: E402
 from compassgait.step import step_unchecked  # noqa: E402
 
@@ -48,15 +50,13 @@ DRAKE_PASSIVE_STEPS_PER_S = 5951.998926164171
 
 
 def thesis_grid_states() -> np.ndarray:
-    axes = thesis.grid_axes_si()
-    mesh = np.meshgrid(*axes, indexing="ij")
-    return np.stack([m.ravel() for m in mesh], axis=-1)
+    """The 25,650 Table 5.1 states [N, 4] (SI), row-major (X1, X2, X3, X4)."""
+    return np.asarray(Grid.thesis().states())
 
 
 def walking_action() -> Action:
-    b, w = thesis.TABLE_6_2_BOUNDS, 0.4
-    return Action.ramped(27.5 * thesis.DEG, b[0] + w * (b[1] - b[0]),
-                         b[2] + w * (b[3] - b[2]), b[4] + w * (b[5] - b[4]))
+    """Table 6.2 heuristic at w = 0.4, alpha_des = 27.5 deg."""
+    return heuristic_action(thesis.TABLE_6_2_BOUNDS, 0.4, 27.5 * thesis.DEG)
 
 
 def make_vmap_runner(params, action, heights):

@@ -24,18 +24,21 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import equinox as eqx
+    import jax.numpy as jnp
+
     from compassgait import thesis
-    from compassgait.control.action import Action
+    from compassgait.control.heuristic import heuristic_action
     from compassgait.io import write_json
     from compassgait.model.params import ModelParams
     from compassgait.step import step
 
     if not 0.0 <= args.w <= 1.0:
         raise ValueError(f"--w={args.w}: heuristic weight must lie in [0, 1]")
-    b = thesis.TABLE_6_2_BOUNDS
-    impulse = b[0] + args.w * (b[1] - b[0]) if args.impulse is None else args.impulse
-    action = Action.ramped(args.alpha_des_deg * thesis.DEG, impulse,
-                           b[2] + args.w * (b[3] - b[2]), b[4] + args.w * (b[5] - b[4]))
+    action = heuristic_action(thesis.TABLE_6_2_BOUNDS, args.w, args.alpha_des_deg * thesis.DEG)
+    if args.impulse is not None:
+        action = eqx.tree_at(lambda a: a.impulse, action, jnp.asarray(args.impulse))
+    impulse = float(action.impulse)
     params = ModelParams(integrator=args.integrator)
     x = thesis.state_si(args.state)
     heights = np.array(thesis.TERRAIN_HEIGHTS_M)
