@@ -18,11 +18,16 @@ import time
 
 
 def _early_devices() -> None:
-    """``--host-devices N`` must set XLA_FLAGS before jax is imported."""
+    """``--host-devices N`` must set XLA_FLAGS before jax is imported; without it (and without
+    a user XLA_FLAGS) every available core becomes one XLA host device."""
     if "--host-devices" in sys.argv:
         n = sys.argv[sys.argv.index("--host-devices") + 1]
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                    f" --xla_force_host_platform_device_count={n}")
+    else:
+        from compassgait.devices import use_all_cores
+
+        use_all_cores()
 
 
 _early_devices()
@@ -134,7 +139,8 @@ def main(argv=None):
     ap.add_argument("--no-c-baseline", action="store_true",
                     help="skip the hand-written scalar C loop baseline")
     ap.add_argument("--host-devices", type=int, default=None,
-                    help="split the CPU into N XLA host devices (sets XLA_FLAGS)")
+                    help="split the CPU into N XLA host devices (sets XLA_FLAGS; default: "
+                         "one per available core unless XLA_FLAGS is set)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -169,6 +175,7 @@ def main(argv=None):
         ratio_vs_octave=n / wall / OCTAVE_SWINGS_PER_S,
         ratio_vs_drake_passive=n / wall / DRAKE_PASSIVE_STEPS_PER_S,
         jax_version=jax.__version__, devices=[str(d) for d in jax.devices()],
+        n_devices=len(jax.devices()),
         machine=platform.machine(), cpu_count=os.cpu_count(),
     )
     if args.baseline_states:

@@ -27,14 +27,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from compassgait.devices import device_header, use_all_cores
     from compassgait.experiment import enable_x64
 
+    if argv is None:  # a real command line (not an in-process call): every core by default
+        use_all_cores()
     enable_x64()
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
         ap.print_help()
         return 0
+    print(f"compassgait {args.command}: {device_header()}")
     try:
         return int(args.func(args) or 0)
     except (ValueError, KeyError) as exc:

@@ -78,6 +78,10 @@ def parse_config(name: str, description: str, config: dict, quick: dict,
 
     The resolved config (with ``quick`` flag) is written to ``<out>/config.json``.
     """
+    if argv is None:  # a real command line: every core by default (compassgait.devices)
+        from compassgait.devices import use_all_cores
+
+        use_all_cores()
     args = build_parser(name, description).parse_args(argv)
     return resolve_config(name, config, quick, args.quick, args.set, args.out)
 
@@ -88,6 +92,9 @@ def resolve_config(name: str, config: dict, quick: dict, use_quick: bool,
     cfg = deep_update(config, quick) if use_quick else copy.deepcopy(config)
     cfg = apply_overrides(cfg, overrides)
     cfg["quick"] = bool(use_quick)
+    from compassgait.devices import device_header
+
+    print(f"{name}{' (quick)' if use_quick else ''}: {device_header()}")
     out_dir = Path(out) if out else Path("results") / name
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "config.json", cfg)

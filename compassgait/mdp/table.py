@@ -371,6 +371,7 @@ def save_table(path, table: TransitionTable, *, spec: dict | None = None,
         "grid": table.grid.to_dict(),
         "heights": np.asarray(table.heights).tolist(),
         "spec": spec,
+        "n_devices": len(jax.devices()),  # provenance only (results do not depend on it)
     }
     write_json(metadata_path(path), meta)
     return path
