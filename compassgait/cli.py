@@ -41,9 +41,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"compassgait {args.command}: {device_header()}")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, KeyError) as exc:
-        print(f"compassgait {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, KeyError, OSError) as exc:
+        # User errors (bad option values, bad or unwritable files): one line, exit code 2,
+        # no traceback. Programming errors (anything else) still raise.
+        print(f"compassgait {args.command}: error: {error_line(exc)}", file=sys.stderr)
         return 2
+
+
+def error_line(exc: BaseException) -> str:
+    """A one-line message for a user error (``OSError`` names the file and the reason)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        msg = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    elif isinstance(exc, KeyError) and exc.args:
+        msg = str(exc.args[0])
+    else:
+        msg = str(exc) or exc.__class__.__name__
+    return " ".join(msg.split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -35,12 +35,73 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
+def _umask() -> int:
+    """The process umask (read without changing it where /proc allows)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    old = os.umask(0o022)  # portable fallback: read by setting and restoring
+    os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """Permission bits of a new output file: 0o666 minus the umask (like ``open(path, "w")``)."""
+    return 0o666 & ~_umask()
+
+
+def check_output_path(path: str | os.PathLike, option: str = "path", *,
+                      directory: bool = False, suffix: str | None = None) -> Path:
+    """Check, before any work, that ``path`` can be written; return it as a ``Path``.
+
+    A file output must not be an existing folder; a folder output (``directory=True``) must not
+    be an existing file. Missing parent folders are allowed (they are created when writing) as
+    long as the nearest existing ancestor is a folder in which a file can be created (probed
+    with a temporary file, so read-only mounts are caught even for root). ``suffix`` (e.g.
+    ``".npz"``) is required of a file name. Raises ``ValueError("<option> <path>: ...")``.
+    """
+    p = Path(path)
+    if str(path) == "":
+        raise ValueError(f"{option}: empty path")
+    if suffix is not None and p.suffix != suffix:
+        raise ValueError(f"{option} {p}: must end in {suffix}")
+    if p.exists():
+        if directory and not p.is_dir():
+            raise ValueError(f"{option} {p}: exists and is not a folder")
+        if not directory and p.is_dir():
+            raise ValueError(f"{option} {p}: is a folder, expected a file path")
+    anc = p if directory else p.parent
+    anc = anc if str(anc) else Path(".")
+    while not anc.exists():
+        if anc.parent == anc:
+            break
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"{option} {p}: {anc} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=anc, prefix=".cg-write-probe."):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{option} {p}: cannot write in {anc} "
+                         f"({exc.strerror or exc.__class__.__name__})") from None
+    return p
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename.
+
+    The file gets the usual permissions of a new file (0o666 minus the umask), not the 0o600
+    of the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        if hasattr(os, "fchmod"):  # POSIX
+            os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

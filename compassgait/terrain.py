@@ -34,17 +34,31 @@ def thesis_heights() -> np.ndarray:
     return np.array(thesis.TERRAIN_HEIGHTS_M, dtype=np.float64)
 
 
-def check_heights(heights) -> np.ndarray:
-    """Heights must be a non-empty finite 1-D vector with distinct values (metres)."""
-    h = np.asarray(heights, dtype=np.float64)
+def check_heights(heights, name: str = "heights") -> np.ndarray | None:
+    """The one terrain-heights validator (used by ``step``, ``step_batch``, tables and terrain).
+
+    Heights must be a non-empty, finite 1-D vector [K] of distinct values (metres). Returns them
+    as float64; traced (non-concrete) heights are not checked and give ``None``.
+    """
+    c = concrete(heights)
+    if c is None:
+        return None
+    h = np.asarray(c, dtype=np.float64)
     if h.ndim != 1 or h.size == 0:
-        raise ValueError(f"heights: expected a non-empty 1-D vector [K] in metres, got shape "
-                         f"{h.shape}")
+        raise ValueError(f"{name}: expected a non-empty 1-D vector of terrain heights [K] in "
+                         f"metres, got shape {h.shape}")
     if not np.all(np.isfinite(h)):
-        raise ValueError("heights: contains NaN or inf")
+        raise ValueError(f"{name}: contains NaN or inf")
     if np.unique(h).size != h.size:
-        raise ValueError(f"heights: values must be distinct, got {h.tolist()}")
+        raise ValueError(f"{name}: values must be distinct, got {h.tolist()}")
     return h
+
+
+def valid_sigma(sigma, mean=0.0):
+    """Traceable: whether ``sigma`` [m] (and ``mean`` [m]) are a valid roughness (finite,
+    sigma > 0); bool with sigma's shape."""
+    sigma = jnp.asarray(sigma)
+    return jnp.isfinite(sigma) & (sigma > 0) & jnp.isfinite(jnp.asarray(mean))
 
 
 def gaussian_probs(sigma, heights, mean=0.0, cutoff: float = PROB_CUTOFF):
@@ -53,16 +67,24 @@ def gaussian_probs(sigma, heights, mean=0.0, cutoff: float = PROB_CUTOFF):
     Bin of height h_i (in sorted order) is [mid_{i-1}, mid_i) with open outer bins; its mass
     is Phi((mid_i - mean)/sigma) - Phi((mid_{i-1} - mean)/sigma). Masses < cutoff -> 0, then
     renormalise.
+
+    Failure is data: for an invalid ``sigma`` (<= 0, NaN or inf; see :func:`valid_sigma`) the
+    result is all zeros, which sums to 0 and so is *not* a distribution (no NaN). Concrete
+    callers use :func:`gaussian`, which raises ``ValueError`` instead; traced callers that
+    cannot validate beforehand check ``valid_sigma(sigma)`` or ``probs.sum() == 1``.
     """
     heights = jnp.asarray(heights)
+    ok = valid_sigma(sigma, mean)
+    safe_sigma = jnp.where(ok, sigma, 1.0)  # keeps the dead branch (and its gradient) finite
     order = jnp.argsort(heights)
     hs = heights[order]
     mids = 0.5 * (hs[1:] + hs[:-1])
-    z = (mids - mean) / sigma
+    z = (mids - jnp.where(ok, mean, 0.0)) / safe_sigma
     cdf = jnp.concatenate([jnp.zeros(1, hs.dtype), ndtr(z), jnp.ones(1, hs.dtype)])
     mass_sorted = jnp.diff(cdf)
     mass_sorted = jnp.where(mass_sorted < cutoff, 0.0, mass_sorted)
     mass_sorted = mass_sorted / jnp.sum(mass_sorted)
+    mass_sorted = jnp.where(ok, mass_sorted, 0.0)
     return jnp.zeros_like(hs).at[order].set(mass_sorted)
 
 
@@ -164,4 +186,5 @@ def sample_heights(key, probs, heights=None, shape=()):
 __all__ = [
     "HEIGHT_MATCH_TOL_M", "PROB_CUTOFF", "SUM_TOL", "check_heights", "discrete", "gaussian",
     "gaussian_probs", "hurdles", "sample_heights", "sample_indices", "stairs", "thesis_heights",
+    "valid_sigma",
 ]

@@ -13,7 +13,46 @@ def _grid(name: str, stride: int):
     g = Grid.thesis()
     if stride < 1:
         raise ValueError(f"--stride={stride}: must be >= 1")
-    return g if stride == 1 else Grid(*(a[::stride] for a in g.axes))
+    smallest = min(g.shape)
+    if -(-smallest // stride) < 2:
+        raise ValueError(f"--stride={stride}: must be <= {smallest - 1} (every grid axis needs "
+                         "two values)")
+    return Grid.strided(stride)
+
+
+def _table_path(path: str):
+    """``--table``: an existing ``.npz`` file (``ValueError`` naming it otherwise)."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.suffix != ".npz":
+        raise ValueError(f"--table {p}: expected a transition table file ending in .npz")
+    if not p.is_file():
+        raise ValueError(f"--table {p}: table file not found (build it with "
+                         "'compassgait table --out ...')")
+    return p
+
+
+def _check_gamma(gamma) -> None:
+    from compassgait._validate import require_number
+
+    require_number("--gamma", gamma, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+
+
+def _check_solve_args(args) -> None:
+    from compassgait._validate import require_number, require_numbers
+    from compassgait.io import check_output_path
+
+    require_number("--sigma", args.sigma, lo=0.0, lo_open=True, unit="m")
+    _check_gamma(args.gamma)
+    require_number("--tol", args.tol, lo=0.0, lo_open=True)
+    if args.weights is not None:
+        if args.cost != "tradeoff":
+            raise ValueError("--weights: only used with --cost tradeoff")
+        require_numbers("--weights", args.weights, lo=0.0)
+    if args.json:
+        check_output_path(args.json, "--json")
+    _table_path(args.table)
 
 
 def register(sub) -> None:
@@ -22,44 +61,73 @@ def register(sub) -> None:
                                    "save the transition table (.npz + .json). An interrupted "
                                    "build resumes from its finished chunks; an existing table "
                                    "with the same inputs is reused.")
-    p.add_argument("--out", required=True, help="table file (.npz)")
+    p.add_argument("--out", required=True,
+                   help="table file (.npz; its metadata goes beside it as .json)")
     p.add_argument("--actions", choices=("robustness", "walking"), default="robustness",
-                   help="ch. 5 PD controller x 9 step sizes, or ch. 6 9 x 6 heuristic actions")
-    p.add_argument("--grid", default="thesis")
+                   help="ch. 5 PD controller x 9 step sizes, or ch. 6 9 x 6 heuristic actions "
+                        "(default %(default)s)")
+    p.add_argument("--grid", choices=("thesis",), default="thesis",
+                   help="state grid: 'thesis' = Table 5.1, 19 x 10 x 15 x 9 states "
+                        "(default %(default)s)")
     p.add_argument("--stride", type=int, default=1,
-                   help="keep every n-th value of each grid axis (coarse tables)")
-    p.add_argument("--max-step-time", type=float, default=5.0, help="swing time limit [s]")
-    p.add_argument("--chunk-size", type=int, default=2048)
-    p.add_argument("--overwrite", action="store_true")
+                   help="keep every n-th value of each grid axis, integer >= 1 (coarse tables; "
+                        "default %(default)s = the full grid)")
+    p.add_argument("--max-step-time", type=float, default=5.0,
+                   help="swing time limit > 0 [s] (default %(default)s)")
+    p.add_argument("--chunk-size", type=int, default=2048,
+                   help="(state, action) pairs simulated per saved chunk, integer >= 1; an "
+                        "interrupted build resumes per chunk (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="rebuild even if --out exists with other inputs, discarding its "
+                        "partial-build folder")
     p.set_defaults(func=run_table)
 
     p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)")
-    p.add_argument("--table", required=True)
-    p.add_argument("--sigma", type=float, default=0.01, help="Gaussian roughness [m]")
-    p.add_argument("--cost", choices=("robustness", "tradeoff"), default="robustness")
+    p.add_argument("--table", required=True, help="a saved transition table (.npz)")
+    p.add_argument("--sigma", type=float, default=0.01,
+                   help="Gaussian terrain roughness > 0 [m] (default %(default)s)")
+    p.add_argument("--cost", choices=("robustness", "tradeoff"), default="robustness",
+                   help="Eq. 5.3 robustness (fall = 1) or Eq. 6.1 tradeoff cost "
+                        "(default %(default)s)")
     p.add_argument("--weights", type=float, nargs=3, metavar=("W_R", "W_E", "W_S"),
-                   default=None, help="tradeoff weights (default the thesis's 1 1.25 0.0325)")
-    p.add_argument("--gamma", type=float, default=0.9)
-    p.add_argument("--tol", type=float, default=1e-10)
-    p.add_argument("--json", default=None, help="write values, policy and MFPT here")
+                   default=None, help="Eq. 6.1 tradeoff weights, finite and >= 0 (default "
+                                      "the thesis's 1 1.25 0.0325)")
+    p.add_argument("--gamma", type=float, default=0.9,
+                   help="discount factor in (0, 1) (default %(default)s)")
+    p.add_argument("--tol", type=float, default=1e-10,
+                   help="VI stopping tolerance > 0 on the value change (default %(default)s)")
+    p.add_argument("--json", default=None,
+                   help="write values, policy and MFPT to this file (default: none)")
     p.set_defaults(func=run_solve)
 
     p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)")
-    p.add_argument("--table", required=True)
+    p.add_argument("--table", required=True, help="a saved transition table (.npz)")
     p.add_argument("--sigmas", type=float, nargs="+",
-                   default=[0.00375, 0.005, 0.0075, 0.01, 0.0125])
-    p.add_argument("--gamma", type=float, default=0.9)
-    p.add_argument("--json", default=None)
-    p.add_argument("--figure", default=None, help="PNG path for the semi-log MFPT plot")
+                   default=[0.00375, 0.005, 0.0075, 0.01, 0.0125],
+                   help="Gaussian terrain roughness values, each > 0 [m] (default "
+                        "%(default)s)")
+    p.add_argument("--gamma", type=float, default=0.9,
+                   help="discount factor in (0, 1) (default %(default)s)")
+    p.add_argument("--json", default=None,
+                   help="write sigmas [m] and MFPTs [steps] to this file (default: none)")
+    p.add_argument("--figure", default=None,
+                   help="PNG file for the semi-log MFPT plot (default: none)")
     p.set_defaults(func=run_sweep)
 
 
 def run_table(args) -> int:
-    from compassgait.mdp import build_table, robustness_actions, walking_actions
+    from compassgait._validate import require_number
+    from compassgait.control.heuristic import heuristic_actions, robustness_actions
+    from compassgait.io import check_output_path
+    from compassgait.mdp import build_table
     from compassgait.model.params import ModelParams
 
+    require_number("--stride", args.stride, lo=1, integer=True)
+    require_number("--chunk-size", args.chunk_size, lo=1, integer=True)
+    require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
+    check_output_path(args.out, "--out", suffix=".npz")
     grid = _grid(args.grid, args.stride)
-    actions = robustness_actions() if args.actions == "robustness" else walking_actions()
+    actions = robustness_actions() if args.actions == "robustness" else heuristic_actions()
     t0 = time.perf_counter()
     tab = build_table(ModelParams(max_step_time=args.max_step_time), grid, actions,
                       path=args.out, chunk_size=args.chunk_size, overwrite=args.overwrite)
@@ -77,7 +145,8 @@ def run_solve(args) -> int:
     from compassgait.mdp.mfpt import mfpt
     from compassgait.mdp.value_iteration import robustness_cost, tradeoff_cost, value_iteration
 
-    tab = load_table(args.table)
+    _check_solve_args(args)
+    tab = load_table(_table_path(args.table))
     probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
     cost = (robustness_cost(tab) if args.cost == "robustness"
             else tradeoff_cost(tab, *(args.weights or ())))
@@ -101,14 +170,19 @@ def run_sweep(args) -> int:
     import numpy as np
 
     from compassgait import terrain
-    from compassgait.io import write_json
+    from compassgait._validate import require_numbers
+    from compassgait.io import check_output_path, write_json
     from compassgait.mdp import load_table
     from compassgait.mdp.mfpt import mfpt
     from compassgait.mdp.value_iteration import robustness_cost, value_iteration
 
+    require_numbers("--sigmas", args.sigmas, lo=0.0, lo_open=True, unit="m")
+    _check_gamma(args.gamma)
+    for opt in ("json", "figure"):
+        if getattr(args, opt):
+            check_output_path(getattr(args, opt), f"--{opt}")
     sig = np.asarray(args.sigmas, dtype=np.float64)
-    terrain.gaussian(sig)  # validates every sigma
-    tab = load_table(args.table)
+    tab = load_table(_table_path(args.table))
     cost = robustness_cost(tab)
 
     def one(s):
@@ -137,6 +211,9 @@ def run_sweep(args) -> int:
                      (f"; {(~ok).sum()} sigma(s) with MFPT = inf not shown" if (~ok).any()
                       else ""), fontsize=9)
         fig.tight_layout()
+        from pathlib import Path
+
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.figure, dpi=120)
         print(f"wrote {args.figure}")
     return 0

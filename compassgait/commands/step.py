@@ -12,32 +12,48 @@ def register(sub) -> None:
                                    "heuristic action at weight w, for each of the 17 thesis "
                                    "terrain heights, and print the outcome table.")
     p.add_argument("--state", type=float, nargs=4, metavar=("X1_M", "X2_M", "X3_DEGPS", "X4_DEGPS"),
-                   default=(0.0, 0.46, -70.0, 0.0), help="Poincaré state (default Table 6.1's)")
-    p.add_argument("--alpha-des-deg", type=float, default=27.5, help="step size [deg]")
-    p.add_argument("--w", type=float, default=0.4, help="heuristic weight in [0, 1] (Table 6.2)")
+                   default=(0.0, 0.46, -70.0, 0.0),
+                   help="Poincaré state X1 [m], X2 [m] (> 0), X3, X4 [deg/s] (default: Table "
+                        "6.1's %(default)s)")
+    p.add_argument("--alpha-des-deg", type=float, default=27.5,
+                   help="step size alpha_des in (0, 180) [deg] (default %(default)s)")
+    p.add_argument("--w", type=float, default=0.4,
+                   help="heuristic energy-speed weight in [0, 1] (Table 6.2; default %(default)s)")
     p.add_argument("--impulse", type=float, default=None,
-                   help="override the push-off impulse [N·s]")
+                   help="override the push-off impulse, finite and >= 0 [N·s] (default: the "
+                        "heuristic's impulse at --w)")
     p.add_argument("--integrator", choices=("semi_implicit_euler", "rk4"),
-                   default="semi_implicit_euler")
-    p.add_argument("--json", default=None, help="also write the outcome as JSON to this path")
+                   default="semi_implicit_euler", help="swing integrator (default %(default)s)")
+    p.add_argument("--json", default=None,
+                   help="also write the outcome as JSON to this file (default: none)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import equinox as eqx
     import jax.numpy as jnp
 
     from compassgait import thesis
+    from compassgait._validate import require_number
+    from compassgait.control.action import Action
     from compassgait.control.heuristic import heuristic_action
-    from compassgait.io import write_json
+    from compassgait.io import check_output_path, write_json
     from compassgait.model.params import ModelParams
     from compassgait.step import step
 
-    if not 0.0 <= args.w <= 1.0:
-        raise ValueError(f"--w={args.w}: heuristic weight must lie in [0, 1]")
-    action = heuristic_action(thesis.TABLE_6_2_BOUNDS, args.w, args.alpha_des_deg * thesis.DEG)
+    # Validate every option (and the output path) before simulating anything.
+    require_number("--w", args.w, lo=0.0, hi=1.0)
+    require_number("--alpha-des-deg", args.alpha_des_deg, lo=0.0, hi=180.0, lo_open=True,
+                   hi_open=True, unit="deg")
     if args.impulse is not None:
-        action = eqx.tree_at(lambda a: a.impulse, action, jnp.asarray(args.impulse))
+        require_number("--impulse", args.impulse, lo=0.0, unit="N·s")
+    for name, v in zip(("X1", "X2", "X3", "X4"), args.state, strict=True):
+        require_number(f"--state {name}", v)
+    if args.json:
+        check_output_path(args.json, "--json")
+    action = heuristic_action(thesis.TABLE_6_2_BOUNDS, args.w, args.alpha_des_deg * thesis.DEG)
+    if args.impulse is not None:  # through Action's constructor, so its checks apply
+        action = Action(alpha_des=action.alpha_des, impulse=jnp.asarray(args.impulse),
+                        kp=action.kp, kd=action.kd, sector_bounds=action.sector_bounds)
     impulse = float(action.impulse)
     params = ModelParams(integrator=args.integrator)
     x = thesis.state_si(args.state)

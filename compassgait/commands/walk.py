@@ -8,20 +8,29 @@ from pathlib import Path
 
 def _add_common(p) -> None:
     p.add_argument("--table", default="results/walk/table.npz",
-                   help="ch. 6 transition table (.npz); built (and cached) if missing")
+                   help="ch. 6 transition table (.npz); built (and cached) if missing "
+                        "(default %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="rebuild --table if it exists but was built from other inputs")
     p.add_argument("--stride", type=int, nargs="+", default=[3, 3, 3, 2],
-                   help="grid stride per axis X1..X4 when building (1 1 1 1 = Table 5.1; "
-                        "the default is a coarse grid, minutes to build)")
+                   help="grid stride per axis X1..X4 when building, 1 or 4 integers >= 1 "
+                        "(1 1 1 1 = Table 5.1; default %(default)s, a coarse grid, minutes to "
+                        "build)")
     p.add_argument("--fine-weights", type=int, default=0,
-                   help="use linspace(0, 1, n) heuristic weights instead of the thesis's 6")
-    p.add_argument("--max-step-time", type=float, default=5.0, help="swing time limit [s]")
-    p.add_argument("--sigma", type=float, default=0.01, help="Gaussian roughness [m]")
+                   help="use linspace(0, 1, n) heuristic weights, n >= 2, instead of the "
+                        "thesis's 6 (default %(default)s = the thesis's)")
+    p.add_argument("--max-step-time", type=float, default=5.0,
+                   help="swing time limit > 0 [s] (default %(default)s)")
+    p.add_argument("--sigma", type=float, default=0.01,
+                   help="Gaussian terrain roughness > 0 [m] (default %(default)s)")
     p.add_argument("--weights", type=float, nargs=3, metavar=("W_R", "W_E", "W_S"),
-                   default=[1.0, 1.25, 0.0325], help="Eq. 6.1 weights")
-    p.add_argument("--seed", type=int, default=0)
+                   default=[1.0, 1.25, 0.0325],
+                   help="Eq. 6.1 weights, finite and >= 0 (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="PRNG seed, integer >= 0 (default %(default)s)")
     p.add_argument("--off-grid", choices=("stop", "nearest"), default="stop",
                    help="closed loop: stop a walker whose state leaves the grid, or use the "
-                        "nearest edge bin's action")
+                        "nearest edge bin's action (default %(default)s)")
 
 
 def register(sub) -> None:
@@ -31,55 +40,108 @@ def register(sub) -> None:
                                    "iteration for the weights, then walk: (a) on the chain, "
                                    "(b) closed loop on the continuous model.")
     _add_common(p)
-    p.add_argument("--walkers", type=int, default=16, help="closed-loop walkers")
-    p.add_argument("--chain-walkers", type=int, default=500)
-    p.add_argument("--km", type=float, default=1.0, help="walk length [km]")
-    p.add_argument("--max-steps", type=int, default=4000)
+    p.add_argument("--walkers", type=int, default=16,
+                   help="closed-loop walkers on the continuous model, >= 1 (default "
+                        "%(default)s)")
+    p.add_argument("--chain-walkers", type=int, default=500,
+                   help="walkers on the MDP chain, >= 1 (default %(default)s)")
+    p.add_argument("--km", type=float, default=1.0,
+                   help="walk length > 0 [km] (default %(default)s)")
+    p.add_argument("--max-steps", type=int, default=4000,
+                   help="step limit per walker, >= 1 (default %(default)s)")
     p.add_argument("--learn", action="store_true",
                    help="use the thesis's on-trajectory learning loop instead of sync VI")
-    p.add_argument("--json", default=None, help="write the results here")
-    p.add_argument("--figure", default=None, help="PNG of the closed-loop state trajectory")
+    p.add_argument("--json", default=None, help="write the results to this file (default: none)")
+    p.add_argument("--figure", default=None,
+                   help="PNG file of the closed-loop state trajectory (default: none)")
     p.set_defaults(func=run_walk)
 
     p = sub.add_parser("animate", help="stick-figure GIF of a closed-loop walk")
     _add_common(p)
-    p.add_argument("--steps", type=int, default=10)
-    p.add_argument("--fps", type=int, default=20)
-    p.add_argument("--out", default="results/walk/walk.gif")
-    p.add_argument("--plot", default=None, help="also save the state-trajectory PNG here")
+    p.add_argument("--steps", type=int, default=10,
+                   help="steps to animate, >= 1 (default %(default)s)")
+    p.add_argument("--fps", type=int, default=20,
+                   help="GIF frames per second, >= 1 (default %(default)s)")
+    p.add_argument("--out", default="results/walk/walk.gif",
+                   help="GIF file (default %(default)s)")
+    p.add_argument("--plot", default=None,
+                   help="also save the state-trajectory PNG to this file (default: none)")
     p.set_defaults(func=run_animate)
 
     p = sub.add_parser("reproduce", help="run every experiment (ch. 3-6) and write summary.md",
                        description="Runs experiments/ch3..ch6 in order (skipping complete "
                                    "ones, so an interrupted run resumes), then writes "
                                    "<out>/summary.md with the thesis's values beside ours.")
+    from compassgait.reproduce import EXPERIMENTS
+
     p.add_argument("--quick", action="store_true",
                    help="coarse grids / few runs (about 10 minutes on 2 cores)")
-    p.add_argument("--out", default="results/reproduce")
-    p.add_argument("--only", nargs="+", default=None, help="subset of the experiments")
+    p.add_argument("--out", default="results/reproduce",
+                   help="output folder (default %(default)s)")
+    p.add_argument("--only", nargs="+", default=None, choices=EXPERIMENTS, metavar="NAME",
+                   help="run only these experiments, from: " + ", ".join(EXPERIMENTS) +
+                        " (default: all, in that order)")
     p.add_argument("--force", action="store_true", help="rerun complete experiments")
     p.set_defaults(func=run_reproduce)
 
 
-def _setup(args):
-    from compassgait import terrain, walking
-    from compassgait.mdp import build_table
-    from compassgait.model.params import ModelParams
+def _check_common(args) -> None:
+    """Validate the options shared by walk and animate (before any table build)."""
+    from compassgait._validate import require_number, require_numbers
+    from compassgait.io import check_output_path
 
     if len(args.stride) not in (1, 4):
         raise ValueError(f"--stride {args.stride}: give 1 or 4 integers")
-    if args.sigma <= 0:
-        raise ValueError(f"--sigma={args.sigma}: must be > 0 m")
+    from compassgait import thesis
+
+    lengths = [len(a) for a in thesis.grid_axes_si()]  # Table 5.1 axis lengths
+    per_axis = args.stride * 4 if len(args.stride) == 1 else args.stride
+    for i, (s, n) in enumerate(zip(per_axis, lengths, strict=True)):
+        require_number(f"--stride[{i}]", s, lo=1, hi=n - 1, integer=True)
+    if args.fine_weights != 0:
+        require_number("--fine-weights", args.fine_weights, lo=2, integer=True)
+    require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
+    require_number("--sigma", args.sigma, lo=0.0, lo_open=True, unit="m")
+    require_numbers("--weights", args.weights, lo=0.0)
+    require_number("--seed", args.seed, lo=0, integer=True)
+    check_output_path(args.table, "--table", suffix=".npz")
+
+
+def _check_cached_table(path, params, grid, acts) -> None:
+    """A cached ``--table`` built from other inputs: one line naming the fix (CLI options)."""
+    from compassgait.mdp.table import read_metadata, spec_hash, table_spec
+    from compassgait.terrain import thesis_heights
+
+    if not Path(path).exists():
+        return
+    spec = table_spec(params, grid, acts, thesis_heights())
+    meta = read_metadata(path)
+    if meta.get("spec_hash") != spec_hash(spec):
+        diff = sorted(k for k in spec if meta.get("spec", {}).get(k) != spec[k])
+        raise ValueError(f"--table {path} was built from different inputs (differing: {diff}); "
+                         "pass --overwrite to rebuild it, delete it, or choose another --table")
+
+
+def _setup(args):
+    from compassgait import terrain
+    from compassgait.control.heuristic import heuristic_actions
+    from compassgait.mdp import build_table
+    from compassgait.mdp.grid import Grid
+    from compassgait.model.params import ModelParams
+
+    _check_common(args)
     params = ModelParams(max_step_time=args.max_step_time)
-    grid = walking.strided_grid(args.stride if len(args.stride) == 4 else args.stride[0])
+    grid = Grid.strided(args.stride if len(args.stride) == 4 else args.stride[0])
     import numpy as np
 
     ws = (np.linspace(0, 1, args.fine_weights) if args.fine_weights > 1
           else np.asarray((0.0, 0.2, 0.4, 0.6, 0.8, 1.0)))
-    acts = walking.walking_action_set(weights=ws)
+    acts = heuristic_actions(weights=ws)
+    if not args.overwrite:
+        _check_cached_table(args.table, params, grid, acts)
     Path(args.table).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    table = build_table(params, grid, acts, path=args.table)
+    table = build_table(params, grid, acts, path=args.table, overwrite=args.overwrite)
     print(f"table {tuple(table.next_index.shape)} ready in {time.perf_counter() - t0:.1f} s")
     probs = terrain.gaussian(args.sigma)
     return params, acts, table, probs
@@ -88,39 +150,49 @@ def _setup(args):
 def _policy(args, table, probs, params):
     import jax
 
-    from compassgait import walking
+    from compassgait.mdp.learning import learn_on_trajectory
+    from compassgait.mdp.value_iteration import solve_weights
 
     if getattr(args, "learn", False):
-        r = walking.learn_on_trajectory(jax.random.PRNGKey(args.seed), table, probs,
+        r = learn_on_trajectory(jax.random.PRNGKey(args.seed), table, probs,
                                         args.weights, params=params)
         print(f"learning loop: {int(r.steps)} steps, {int(r.falls)} falls, stopping rule "
               f"{'met' if bool(r.converged) else 'NOT met'}")
         return r.policy
-    return walking.solve_weights(table, probs, args.weights).policy[0]
+    return solve_weights(table, probs, args.weights).policy[0]
 
 
 def run_walk(args) -> int:
     import jax
 
-    from compassgait import walking
-    from compassgait.io import write_json
+    from compassgait import thesis
+    from compassgait._validate import require_number
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.io import check_output_path, write_json
+    from compassgait.mdp.walk import chain_walks
 
+    require_number("--km", args.km, lo=0.0, lo_open=True, unit="km")
+    require_number("--walkers", args.walkers, lo=1, integer=True)
+    require_number("--chain-walkers", args.chain_walkers, lo=1, integer=True)
+    require_number("--max-steps", args.max_steps, lo=1, integer=True)
+    for opt in ("json", "figure"):
+        if getattr(args, opt):
+            check_output_path(getattr(args, opt), f"--{opt}")
     params, acts, table, probs = _setup(args)
-    if args.km <= 0 or args.walkers < 1 or args.chain_walkers < 1:
-        raise ValueError("--km must be > 0 and --walkers/--chain-walkers >= 1")
     pol = _policy(args, table, probs, params)
-    x0 = walking.start_state()
+    x0 = thesis.state_si(thesis.WALK_START_STATE)
     s0 = int(table.grid.bin(x0))
     target = 1000.0 * args.km
     t0 = time.perf_counter()
-    ch = walking.chain_walks(jax.random.PRNGKey(args.seed + 1), table, probs, pol, s0,
+    ch = chain_walks(jax.random.PRNGKey(args.seed + 1), table, probs, pol, s0,
                              args.chain_walkers, target_m=target,
                              max_steps=max(args.max_steps, 10))
-    a = walking.walk_summary(ch, params, target)
-    st = walking.closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table, acts, pol,
-                                   x0, probs, args.walkers, target_m=target,
+    a = walk_summary(ch, params, target)
+    st = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
+                           pol, x0, probs, args.walkers, heights=table.heights, target_m=target,
                                    max_steps=args.max_steps, off_grid=args.off_grid)
-    b = walking.walk_summary(st, params, target)
+    b = walk_summary(st, params, target)
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
             "mean_steps", "falls_per_km", "energy_per_step_j", "mfpt_censored_mle")
@@ -140,11 +212,13 @@ def _animate(args, params, acts, table, probs, pol, *, steps, gif, plot, fps=20)
     import jax
     import numpy as np
 
-    from compassgait import walking
+    from compassgait import thesis
     from compassgait.analysis.animation import animate_walk, plot_state_trajectory
+    from compassgait.closed_loop import closed_loop_walks
 
-    _, rec = walking.closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table, acts,
-                                       pol, walking.start_state(), probs, 1, max_steps=steps,
+    _, rec = closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts, pol,
+                               thesis.state_si(thesis.WALK_START_STATE), probs, 1,
+                               heights=table.heights, max_steps=steps,
                                        record=True, off_grid="nearest")
     n = max(1, int(np.asarray(rec.active[0]).sum()))
     xs, hs = np.asarray(rec.x[0])[:n], np.asarray(rec.height[0])[:n]
@@ -159,8 +233,14 @@ def _animate(args, params, acts, table, probs, pol, *, steps, gif, plot, fps=20)
 
 
 def run_animate(args) -> int:
-    if args.steps < 1:
-        raise ValueError(f"--steps={args.steps}: must be >= 1")
+    from compassgait._validate import require_number
+    from compassgait.io import check_output_path
+
+    require_number("--steps", args.steps, lo=1, integer=True)
+    require_number("--fps", args.fps, lo=1, integer=True)
+    check_output_path(args.out, "--out")
+    if args.plot:
+        check_output_path(args.plot, "--plot")
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     _animate(args, params, acts, table, probs, pol, steps=args.steps, gif=args.out,
@@ -169,8 +249,10 @@ def run_animate(args) -> int:
 
 
 def run_reproduce(args) -> int:
+    from compassgait.io import check_output_path
     from compassgait.reproduce import MAIN_FIGURE, reproduce
 
+    check_output_path(args.out, "--out", directory=True)
     t0 = time.perf_counter()
     status = reproduce(args.out, quick=args.quick, only=args.only, force=args.force)
     print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {args.out}/summary.md "

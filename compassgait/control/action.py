@@ -56,7 +56,11 @@ class Action(eqx.Module):
             if g is not None and not np.all(np.isfinite(g)):
                 raise ValueError(f"Action.{name}: contains NaN or inf")
         bnd = concrete(self.sector_bounds)
-        if bnd is not None and bnd.shape[-1] > 1 and not np.all(np.diff(bnd, axis=-1) > 0):
+        if bnd is not None and not np.all(np.isfinite(bnd)):
+            raise ValueError(f"Action.sector_bounds={bnd}: must be finite (bounds on "
+                             "alpha / alpha_des)")
+        if (bnd is not None and bnd.ndim >= 1 and bnd.shape[-1] > 1
+                and not np.all(np.diff(bnd, axis=-1) > 0)):
             raise ValueError(f"Action.sector_bounds={bnd}: must be strictly increasing")
 
     @classmethod
