@@ -100,8 +100,14 @@ class Grid(eqx.Module):
         return 1 + np.ravel_multi_index((i1, i2, i3, i4), self.shape)
 
     def bin(self, x):
-        """Traceable: Poincaré state(s) x [..., 4] (SI) -> state index [...] (int32, 0 = fall)."""
+        """Traceable: Poincaré state(s) x [..., 4] (SI) -> state index [...] (int32, 0 = fall).
+
+        A last axis other than 4 raises ``ValueError`` (shapes are static, also under jit).
+        """
         x = jnp.asarray(x)
+        if x.ndim == 0 or x.shape[-1] != 4:
+            raise ValueError(f"Grid.bin: x must have shape [..., 4] (X1, X2, X3, X4), got "
+                             f"{tuple(x.shape)}")
         flat = jnp.zeros(x.shape[:-1], jnp.int32)
         inside = jnp.ones(x.shape[:-1], bool)
         stride = 1

@@ -296,6 +296,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         manifest = {"spec_hash": shash, "chunk_size": csize, "n_chunks": n_chunks,
                     "n_pairs": n_pairs}
         mf = parts / "manifest.json"
+        if parts.exists() and overwrite:  # --overwrite: never resume stale chunks
+            shutil.rmtree(parts)
         if parts.exists() and mf.exists() and resume:
             try:
                 old = json.loads(mf.read_text())
@@ -396,6 +398,8 @@ def read_metadata(path) -> dict:
 def load_table(path, *, expected_hash: str | None = None) -> TransitionTable:
     """Load a saved table, verifying its data hash (and ``expected_hash`` if given)."""
     path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"table file {path} not found")
     meta = read_metadata(path)
     if meta.get("format") != TABLE_FORMAT_VERSION:
         raise ValueError(f"table {path}: format {meta.get('format')} != "
