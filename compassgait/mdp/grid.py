@@ -129,5 +129,14 @@ class Grid(eqx.Module):
     def from_dict(cls, d: dict) -> Grid:
         return cls(*(d[n] for n in AXIS_NAMES))
 
+    @classmethod
+    def fit(cls, states, weights=None, **kwargs) -> Grid:
+        """A grid fitted to (successor) states [M, 4] (SI) with weights [M]: ranges holding
+        ``coverage`` of the mass, finer where dense. See
+        :func:`compassgait.mdp.grid_fit.fit_axes` (keywords) and ``fit_grid`` (iterated)."""
+        from compassgait.mdp.grid_fit import fit_axes
+
+        return fit_axes(states, weights, **kwargs)
+
 
 __all__ = ["AXIS_NAMES", "FALL_STATE", "Grid"]

@@ -1,0 +1,340 @@
+"""Continuous successors of a grid, and a grid fitted to where they go (``Grid.fit``).
+
+The transition table stores each successor binned to its nearest grid state. Interpolated
+operators (:mod:`compassgait.mdp.interpolation`) and grid fitting need the successor states
+themselves, so :func:`simulate_successors` runs the same pooled evaluator as the table build
+(:func:`compassgait.batch.pool_steps`, sharded over ``jax.devices()``) and keeps
+``next_state`` [S, A, K, 4] beside the step outcomes. :meth:`Successors.table` bins them into
+the ordinary :class:`~compassgait.mdp.table.TransitionTable` (identical to
+:func:`~compassgait.mdp.build_table` on the same inputs), and :meth:`Successors.weights` gives
+the interpolation weights [S, A, K, V] under an off-grid rule:
+
+- ``off_grid='fall'`` (the thesis's and the table's rule): a successor outside the grid is the
+  absorbing state 0 (end of walk);
+- ``off_grid='clamp'``: it is projected onto the grid's box first (the chain then walks on from
+  the edge, like the closed loop's 'nearest' mode).
+
+Grid fitting (:func:`fit_axes`, attached as ``Grid.fit``) chooses each axis from a cloud of
+successor states weighted by their probability:
+
+1. range: the weighted ``tail`` and ``1 - tail`` quantiles with ``tail = (1 - coverage) / 8``
+   (a union bound over 8 tails: at least ``coverage`` of the mass lies inside the box);
+2. values: the base axis's values inside that range, plus its spacing continued outward
+   where the range extends past it (and the range ends themselves);
+3. refinement where dense (a per-axis form of Saglam & Byl's meshing rule "add a point when a
+   successor is farther than a threshold from every mesh point"): while the gap holding the
+   most mass holds more than ``max_gap_mass`` of it and is wider than ``2 min_spacing``,
+   insert its midpoint (at most ``max_added`` points per axis).
+
+:func:`fit_grid` iterates: simulate the successors of the current grid, fit, repeat until the
+fitted grid's own successors are covered (``coverage`` of their mass inside) or ``iterations``
+runs out. Saglam & Byl's unstructured mesh itself (scattered points added one at a time) is not
+used because everything downstream (row-major numbering, the Kuhn triangulation, the table
+files) assumes a tensor grid; applying their distance rule per axis keeps that structure.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from compassgait.batch import pool_steps
+from compassgait.control.action import Action
+from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.interpolation import N_VERTICES, check_rule, clamp_to_grid, state_weights
+from compassgait.mdp.table import TransitionTable, spec_hash, table_spec
+from compassgait.model.params import ModelParams
+from compassgait.terrain import check_heights, thesis_heights
+
+OFF_GRID_RULES = ("fall", "clamp")
+"""What a successor outside the grid becomes: the absorbing state, or its projection."""
+MESH_AXIS = "pairs"
+
+
+def check_off_grid(off_grid: str) -> str:
+    if off_grid not in OFF_GRID_RULES:
+        raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_RULES}")
+    return off_grid
+
+
+class Successors(eqx.Module):
+    """Every grid state x action x height simulated, successors kept continuous.
+
+    next_state [S, A, K, 4] (SI; zeros where the step fell and on row 0), fallen [S, A, K]
+    (row 0 True), distance [m], duration [s], energy [J] [S, A, K], heights [K] [m], grid.
+    """
+
+    next_state: jnp.ndarray
+    fallen: jnp.ndarray
+    distance: jnp.ndarray
+    duration: jnp.ndarray
+    energy: jnp.ndarray
+    heights: jnp.ndarray
+    grid: Grid
+    spec_hash: str = eqx.field(static=True, default="")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(np.shape(self.fallen))
+
+    def _states(self, off_grid: str):
+        x = jnp.asarray(self.next_state)
+        return clamp_to_grid(self.grid, x) if off_grid == "clamp" else x
+
+    def table(self, off_grid: str = "fall") -> TransitionTable:
+        """The nearest-bin transition table. ``fall``: identical to ``build_table``;
+        ``clamp``: off-grid successors binned at the box's edge (the box's half-open last
+        value is stepped below, so the edge bin is used)."""
+        check_off_grid(off_grid)
+        x = jnp.asarray(self.next_state)
+        if off_grid == "clamp":
+            lo = jnp.stack([jnp.asarray(a)[0] for a in self.grid.axes])
+            hi = jnp.stack([jnp.nextafter(jnp.asarray(a)[-1], -jnp.inf)
+                            for a in self.grid.axes])
+            x = jnp.clip(x, lo, hi)
+        idx = jnp.where(self.fallen, FALL_STATE, self.grid.bin(x)).astype(jnp.int32)
+        return TransitionTable(next_index=idx, distance=self.distance, duration=self.duration,
+                               energy=self.energy, fallen=self.fallen, heights=self.heights,
+                               grid=self.grid, spec_hash=self.spec_hash)
+
+    def weights(self, rule: str = "simplex", off_grid: str = "fall"):
+        """Interpolation of every successor: (index [S, A, K, V] int32, weight [S, A, K, V]).
+
+        A fallen step gets index 0 with weight 1; so does an off-grid successor under
+        ``off_grid='fall'``. V = 1, 5 or 16 (``nearest``, ``simplex``, ``multilinear``).
+        """
+        check_rule(rule)
+        check_off_grid(off_grid)
+        return _weights_jit(self.grid, self._states(off_grid), jnp.asarray(self.fallen), rule)
+
+    def inside_fraction(self, probs) -> float:
+        """Probability-weighted fraction of non-fallen successors (rows 1..N) inside the grid's
+        closed box (every coordinate within [first, last])."""
+        return coverage(self.grid, self.next_state[1:], ~np.asarray(self.fallen[1:]),
+                        probs)
+
+    def cloud(self, probs):
+        """(states [M, 4], weights [M]) of the non-fallen successors of rows 1..N, each with
+        its terrain probability (weights sum to 1)."""
+        x = np.asarray(self.next_state[1:]).reshape(-1, 4)
+        p = np.broadcast_to(np.asarray(probs, np.float64), np.shape(self.fallen[1:]))
+        ok = ~np.asarray(self.fallen[1:]).ravel() & (p.ravel() > 0)
+        w = p.ravel()[ok]
+        return x[ok], w / w.sum()
+
+
+@functools.partial(jax.jit, static_argnames=("rule",))
+def _weights_jit(grid, states, fallen, rule):
+    shp = fallen.shape
+    idx, w = jax.vmap(lambda s: state_weights(grid, s, rule))(states.reshape(-1, 4))
+    v = N_VERTICES[rule]
+    idx, w = idx.reshape(*shp, v), w.reshape(*shp, v)
+    first = jnp.zeros((v,), w.dtype).at[0].set(1.0)
+    idx = jnp.where(fallen[..., None], FALL_STATE, idx)
+    w = jnp.where(fallen[..., None], first, w)
+    return idx.astype(jnp.int32), w
+
+
+def coverage(grid: Grid, states, mask, probs) -> float:
+    """Probability-weighted fraction of ``states [..., K, 4]`` with ``mask [..., K]`` that lie in
+    the grid's closed box; probs [K]."""
+    x = np.asarray(states)
+    m = np.asarray(mask, bool)
+    p = np.broadcast_to(np.asarray(probs, np.float64), m.shape) * m
+    inside = np.ones(m.shape, bool)
+    for d, a in enumerate(grid.axes):
+        a = np.asarray(a)
+        inside &= (x[..., d] >= a[0]) & (x[..., d] <= a[-1])
+    tot = p.sum()
+    return float((p * inside).sum() / tot) if tot > 0 else 1.0
+
+
+# --- Simulation -------------------------------------------------------------------------------
+
+def _chunk_core(params, heights, actions, states, action_idx):
+    acts = jax.tree_util.tree_map(lambda v: v[action_idx], actions)
+    out = pool_steps(params, states, acts, heights, track_convergence=False)
+    nxt = jnp.where(out.fallen[..., None], 0.0, out.next_state)
+    return {"next_state": nxt, "fallen": out.fallen, "distance": out.distance,
+            "duration": out.duration, "energy": out.energy}
+
+
+@functools.lru_cache(maxsize=8)
+def _sharded(devices: tuple):
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.array(devices), (MESH_AXIS,))
+
+    def fn(params, heights, actions, states, action_idx):
+        return jax.shard_map(
+            lambda s, a: _chunk_core(params, heights, actions, s, a), mesh=mesh,
+            in_specs=(P(MESH_AXIS), P(MESH_AXIS)), out_specs=P(MESH_AXIS),
+            check_vma=False)(states, action_idx)
+
+    return jax.jit(fn), NamedSharding(mesh, P(MESH_AXIS))
+
+
+def simulate_successors(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
+                        chunk_size: int = 2048, progress: bool = False,
+                        devices=None) -> Successors:
+    """Simulate every grid state x action x height; keep the continuous successors.
+
+    Same inputs and evaluator as :func:`compassgait.mdp.build_table` (so ``.table()`` equals
+    it); memory ~ S A K x 8 floats (the full 54-action Table 5.1: 25,651 x 54 x 17 -> 0.75 GB
+    of next states).
+    """
+    if not isinstance(grid, Grid):
+        raise ValueError("grid: expected a compassgait.mdp.Grid")
+    if not isinstance(actions, Action) or len(np.shape(actions.alpha_des)) != 1:
+        raise ValueError("actions: expected a stacked Action [A] (compassgait.stack_actions)")
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size={chunk_size}: must be >= 1")
+    h = thesis_heights() if heights is None else check_heights(heights)
+    n_act = int(np.shape(actions.alpha_des)[0])
+    shash = spec_hash(table_spec(params, grid, actions, h))
+    devices = tuple(jax.devices() if devices is None else devices)
+    csize = -(-int(chunk_size) // len(devices)) * len(devices)
+    n_grid, k = grid.n_grid, h.shape[0]
+    n_pairs = n_grid * n_act
+    fn, shard = _sharded(devices)
+    states_all = grid.states()
+    out = {"next_state": np.zeros((n_pairs, k, 4)), "fallen": np.zeros((n_pairs, k), bool),
+           "distance": np.zeros((n_pairs, k)), "duration": np.zeros((n_pairs, k)),
+           "energy": np.zeros((n_pairs, k))}
+    put = lambda a: jax.make_array_from_callback(a.shape, shard, lambda i: a[i])  # noqa: E731
+    from tqdm.auto import tqdm
+
+    n_chunks = -(-n_pairs // csize)
+    for i in tqdm(range(n_chunks), desc="successors", disable=not progress):
+        lo, hi = i * csize, min((i + 1) * csize, n_pairs)
+        pair = np.arange(lo, lo + csize) % n_pairs
+        res = fn(params, jnp.asarray(h), actions, put(states_all[pair // n_act]),
+                 put((pair % n_act).astype(np.int32)))
+        for name in out:
+            out[name][lo:hi] = np.asarray(res[name])[: hi - lo]
+    full = {}
+    for name, arr in out.items():
+        f = np.zeros((grid.n_states, n_act) + arr.shape[1:], arr.dtype)
+        f[1:] = arr.reshape((n_grid, n_act) + arr.shape[1:])
+        full[name] = f
+    full["fallen"][FALL_STATE] = True
+    return Successors(heights=jnp.asarray(h), grid=grid, spec_hash=shash,
+                      **{n: jnp.asarray(v) for n, v in full.items()})
+
+
+# --- Fitting ----------------------------------------------------------------------------------
+
+def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    cw /= cw[-1]
+    return float(x[order][min(np.searchsorted(cw, q, side="left"), x.size - 1)])
+
+
+def fit_axis(base, samples, weights, *, tail: float, max_gap_mass: float,
+             min_spacing: float, max_added: int) -> np.ndarray:
+    """One axis (see the module docstring, steps 1-3). base [n] increasing; samples [M]."""
+    base = np.asarray(base, np.float64)
+    x = np.asarray(samples, np.float64)
+    w = np.asarray(weights, np.float64)
+    lo, hi = _weighted_quantile(x, w, tail), _weighted_quantile(x, w, 1.0 - tail)
+    if not hi > lo:  # a degenerate cloud: keep a small interval around it
+        lo, hi = lo - min_spacing, hi + min_spacing
+    h0, h1 = base[1] - base[0], base[-1] - base[-2]
+    vals = list(base[(base > lo) & (base < hi)])
+    v = base[0] - h0
+    while v > lo:
+        vals.append(v)
+        v -= h0
+    v = base[-1] + h1
+    while v < hi:
+        vals.append(v)
+        v += h1
+    # interior values (rounded, to merge the float noise of the extension) at least
+    # min_spacing / 2 from the range ends (no tiny edge cells); the ends themselves exact
+    mid = np.unique(np.round(np.asarray(vals, np.float64), 12))
+    mid = mid[(mid - lo >= 0.5 * min_spacing) & (hi - mid >= 0.5 * min_spacing)]
+    vals = np.concatenate([[lo], mid, [hi]])
+    inside = (x >= lo) & (x <= hi)
+    xs, ws = x[inside], w[inside] / max(w[inside].sum(), 1e-300)
+    for _ in range(int(max_added)):
+        cell = np.clip(np.searchsorted(vals, xs, side="right") - 1, 0, vals.size - 2)
+        mass = np.bincount(cell, weights=ws, minlength=vals.size - 1)
+        width = np.diff(vals)
+        mass = np.where(width > 2.0 * min_spacing, mass, 0.0)
+        j = int(np.argmax(mass))
+        if mass[j] <= max_gap_mass:
+            break
+        vals = np.insert(vals, j + 1, 0.5 * (vals[j] + vals[j + 1]))
+    return vals
+
+
+def fit_axes(states, weights=None, *, base: Grid | None = None, coverage: float = 0.999,
+             max_gap_mass: float = 0.15, min_spacing=None, max_added: int = 6) -> Grid:
+    """``Grid.fit``: a grid whose box holds ``coverage`` of the (weighted) states [M, 4] (SI).
+
+    base: the grid whose values and spacing are kept and extended (default Table 5.1);
+    min_spacing [4]: the finest spacing refinement may create (default half of each base
+    axis's smallest spacing); max_added: refinement points per axis. See the module
+    docstring for the rule.
+    """
+    base = Grid.thesis() if base is None else base
+    x = np.asarray(states, np.float64).reshape(-1, 4)
+    w = np.ones(x.shape[0]) if weights is None else np.asarray(weights, np.float64).ravel()
+    if x.shape[0] == 0 or w.shape != (x.shape[0],):
+        raise ValueError(f"states, weights: expected [M, 4] and [M] with M >= 1, got "
+                         f"{x.shape}, {w.shape}")
+    ok = np.all(np.isfinite(x), axis=1) & (w > 0)
+    if not ok.any():
+        raise ValueError("states: no finite state with positive weight to fit to")
+    if not 0.5 < coverage < 1.0:
+        raise ValueError(f"coverage={coverage}: must lie in (0.5, 1)")
+    if not 0.0 < max_gap_mass <= 1.0:
+        raise ValueError(f"max_gap_mass={max_gap_mass}: must lie in (0, 1]")
+    ms = (np.array([0.5 * np.min(np.diff(np.asarray(a))) for a in base.axes])
+          if min_spacing is None else np.broadcast_to(np.asarray(min_spacing, float), (4,)))
+    tail = (1.0 - coverage) / 8.0
+    axes = [fit_axis(np.asarray(base.axes[d]), x[ok, d], w[ok], tail=tail,
+                     max_gap_mass=max_gap_mass, min_spacing=float(ms[d]),
+                     max_added=max_added) for d in range(4)]
+    return Grid(*axes)
+
+
+def fit_grid(params: ModelParams, actions: Action, probs, heights=None, *,
+             base: Grid | None = None, coverage: float = 0.999, iterations: int = 3,
+             chunk_size: int = 2048, progress: bool = False, **fit_kw):
+    """Iterated fit: simulate the current grid's successors, :func:`fit_axes` to them, repeat
+    until the fitted grid's own successors have ``coverage`` of their mass inside.
+
+    Returns (grid, successors of that grid, history: list of dicts with n_states and the
+    coverage of each grid's successors).
+    """
+    base0 = Grid.thesis() if base is None else base
+    g = base0
+    history = []
+    succ = simulate_successors(params, g, actions, heights, chunk_size=chunk_size,
+                               progress=progress)
+    for it in range(int(iterations)):
+        cov = succ.inside_fraction(probs)
+        history.append({"iteration": it, "n_grid": g.n_grid, "shape": list(g.shape),
+                        "coverage": cov})
+        if it > 0 and cov >= coverage:
+            break
+        xs, ws = succ.cloud(probs)
+        g = fit_axes(xs, ws, base=base0, coverage=coverage,
+                     **fit_kw)
+        succ = simulate_successors(params, g, actions, heights, chunk_size=chunk_size,
+                                   progress=progress)
+    else:
+        history.append({"iteration": int(iterations), "n_grid": g.n_grid,
+                        "shape": list(g.shape), "coverage": succ.inside_fraction(probs)})
+    return g, succ, history
+
+
+__all__ = ["OFF_GRID_RULES", "Successors", "coverage", "fit_axes", "fit_axis", "fit_grid",
+           "simulate_successors"]

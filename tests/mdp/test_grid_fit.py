@@ -1,0 +1,79 @@
+"""Continuous successors (and the table binned from them) and the fitted grid.
+
+Oracles: build_table on the same inputs (an independent code path through the table builder),
+direct counting of the mass inside a box, and the construction rules of the fit (ranges from
+quantiles, base spacing continued outward, midpoints inserted where mass concentrates).
+"""
+
+import numpy as np
+import pytest
+
+from compassgait.mdp import FALL_STATE, Grid
+from compassgait.mdp.grid_fit import coverage, fit_axes, simulate_successors
+
+from conftest import TINY_GRID, TINY_HEIGHTS, TINY_PARAMS, tiny_actions
+
+
+@pytest.fixture(scope="module")
+def tiny_successors():
+    return simulate_successors(TINY_PARAMS, TINY_GRID, tiny_actions(), TINY_HEIGHTS,
+                               chunk_size=64)
+
+
+def test_successors_bin_to_the_built_table(tiny_successors, tiny_table):
+    t = tiny_successors.table("fall")
+    assert t.spec_hash == tiny_table.spec_hash
+    np.testing.assert_array_equal(np.asarray(t.next_index), np.asarray(tiny_table.next_index))
+    np.testing.assert_array_equal(np.asarray(t.fallen), np.asarray(tiny_table.fallen))
+    # same evaluator, possibly a different XLA program: floats agree to rounding
+    for name in ("distance", "duration", "energy"):
+        np.testing.assert_allclose(np.asarray(getattr(t, name)),
+                                   np.asarray(getattr(tiny_table, name)), atol=1e-12)
+
+
+def test_weights_follow_status_and_off_grid_rule(tiny_successors):
+    s = tiny_successors
+    fallen = np.asarray(s.fallen)
+    for off in ("fall", "clamp"):
+        idx, w = (np.asarray(a) for a in s.weights("simplex", off))
+        assert idx.shape == (*fallen.shape, 5)
+        np.testing.assert_allclose(w.sum(-1), 1.0, atol=1e-14)
+        assert np.all(idx[fallen] == FALL_STATE) and np.all(w[fallen][:, 0] == 1.0)
+    # nearest weights are the table's successors
+    idx, w = s.weights("nearest", "fall")
+    np.testing.assert_array_equal(np.asarray(idx)[..., 0], np.asarray(s.table().next_index))
+    # clamp: no successor of a standing step goes to the fall state
+    idx_c, _ = s.weights("simplex", "clamp")
+    assert np.all(np.asarray(idx_c)[~fallen][:, 0] != FALL_STATE)
+    assert np.all(np.asarray(s.table("clamp").next_index)[~fallen] != FALL_STATE)
+
+
+def test_fit_covers_the_cloud_and_follows_it():
+    rng = np.random.default_rng(0)
+    base = Grid(np.linspace(0, 1, 5), np.linspace(0, 1, 5), np.linspace(0, 1, 5),
+                np.linspace(0, 1, 5))
+    # axis 0 wider than the base, axis 1 narrower, axis 2 dense around 0.3, axis 3 as base
+    x = np.stack([rng.uniform(-0.6, 1.7, 20000), rng.uniform(0.2, 0.6, 20000),
+                  0.3 + 0.02 * rng.standard_normal(20000), rng.uniform(0, 1, 20000)], 1)
+    g = Grid.fit(x, base=base, coverage=0.999, max_gap_mass=0.2, max_added=6,
+                 min_spacing=0.02)
+    ones = np.ones(x.shape[0])
+    assert coverage(g, x, ones.astype(bool), ones) >= 0.999  # direct count
+    # extended with the base spacing 0.25 beyond [0, 1]
+    a0 = np.asarray(g.x1)
+    assert a0[0] < -0.5 and a0[-1] > 1.6
+    np.testing.assert_allclose(np.diff(a0)[1:-1][:2], 0.25)
+    # shrunk to the cloud's range
+    a1 = np.asarray(g.x2)
+    assert 0.19 < a1[0] < 0.21 and 0.59 < a1[-1] < 0.61
+    # refined where dense: the spacing next to 0.3 is finer than the base's
+    a2 = np.asarray(g.x3)
+    j = np.searchsorted(a2, 0.3)
+    assert a2[j] - a2[j - 1] < 0.25 / 2
+
+
+def test_fit_validates():
+    with pytest.raises(ValueError, match="coverage"):
+        fit_axes(np.zeros((3, 4)), coverage=1.0)
+    with pytest.raises(ValueError, match="states"):
+        fit_axes(np.zeros((0, 4)))
