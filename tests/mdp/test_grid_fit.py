@@ -7,11 +7,10 @@ quantiles, base spacing continued outward, midpoints inserted where mass concent
 
 import numpy as np
 import pytest
+from conftest import TINY_GRID, TINY_HEIGHTS, TINY_PARAMS, tiny_actions
 
 from compassgait.mdp import FALL_STATE, Grid
 from compassgait.mdp.grid_fit import coverage, fit_axes, simulate_successors
-
-from conftest import TINY_GRID, TINY_HEIGHTS, TINY_PARAMS, tiny_actions
 
 
 @pytest.fixture(scope="module")
