@@ -104,7 +104,14 @@ def _apply_i_minus_q(q: sp.csr_matrix, f: np.ndarray, m: np.ndarray) -> np.ndarr
 
 def mfpt_numpy(next_pi, probs) -> dict:
     """Host implementation of :func:`mfpt` on the policy chain ``next_pi [S, K]``."""
-    q, f = chain_matrices(next_pi, probs)
+    return mfpt_matrices(*chain_matrices(next_pi, probs))
+
+
+def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray) -> dict:
+    """:func:`mfpt_numpy` for any substochastic chain: Q [N, N] (CSR, without the fall state)
+    and its one-step fall probabilities f [N] (e.g. an interpolated operator's chain)."""
+    q = sp.csr_matrix(q)
+    f = np.asarray(f, np.float64)
     n = q.shape[0]
     per = np.full(n, np.inf)
     nu = np.zeros(n)
@@ -182,5 +189,5 @@ def mfpt(table: TransitionTable, probs, policy) -> MFPTResult:
     return mfpt_from_chain(next_pi, jnp.asarray(probs))
 
 
-__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_from_chain", "mfpt_numpy",
-           "policy_chain"]
+__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_from_chain", "mfpt_matrices",
+           "mfpt_numpy", "policy_chain"]
