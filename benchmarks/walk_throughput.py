@@ -32,14 +32,19 @@ def main(argv=None) -> dict:
     import jax
     import numpy as np
 
-    from compassgait import terrain, walking
+    from compassgait import terrain, thesis
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.control.heuristic import heuristic_actions
     from compassgait.io import write_json
     from compassgait.mdp import build_table
+    from compassgait.mdp.grid import Grid
+    from compassgait.mdp.value_iteration import solve_weights
+    from compassgait.mdp.walk import chain_walks
     from compassgait.model.params import ModelParams
 
     params = ModelParams(max_step_time=args.max_step_time)
-    grid = walking.strided_grid(args.stride)
-    acts = walking.walking_action_set()
+    grid = Grid.strided(args.stride)
+    acts = heuristic_actions()
     res = {"device": str(jax.devices()[0]), "grid_shape": list(grid.shape),
            "n_actions": int(acts.alpha_des.shape[0])}
     t0 = time.perf_counter()
@@ -49,25 +54,25 @@ def main(argv=None) -> dict:
     probs = terrain.gaussian(0.01)
     rng = np.random.default_rng(0)
     triples = rng.uniform(0, 1, (args.triples, 3))
-    walking.solve_weights(table, probs, triples[:1])  # compile
+    solve_weights(table, probs, triples[:1])  # compile
     t0 = time.perf_counter()
-    sol = walking.solve_weights(table, probs, triples, batch_size=args.batch_size)
+    sol = solve_weights(table, probs, triples, batch_size=args.batch_size)
     jax.block_until_ready(sol.values)
     res["vi_s_per_triple"] = (time.perf_counter() - t0) / args.triples
     res["vi_iterations_mean"] = float(np.mean(np.asarray(sol.iterations)))
-    x0 = walking.start_state()
+    x0 = thesis.state_si(thesis.WALK_START_STATE)
     s0 = int(grid.bin(x0))
     pol = sol.policy[0]
-    walking.chain_walks(jax.random.PRNGKey(0), table, probs, pol, s0, 500, max_steps=3000)
+    chain_walks(jax.random.PRNGKey(0), table, probs, pol, s0, 500, max_steps=3000)
     t0 = time.perf_counter()
-    st = walking.chain_walks(jax.random.PRNGKey(1), table, probs, pol, s0, 500,
+    st = chain_walks(jax.random.PRNGKey(1), table, probs, pol, s0, 500,
                              max_steps=3000)
     jax.block_until_ready(st.distance)
     res["chain_walker_steps_per_s"] = 500 * 3000 / (time.perf_counter() - t0)
 
     def closed(key):
-        out = walking.closed_loop_walks(key, params, table, acts, pol, x0, probs,
-                                        args.walkers, max_steps=args.steps,
+        out = closed_loop_walks(key, params, table.grid, acts, pol, x0, probs,
+                                        args.walkers, heights=table.heights, max_steps=args.steps,
                                         target_m=1e9, off_grid="nearest")
         jax.block_until_ready(out.distance)
         return out

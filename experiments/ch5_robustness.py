@@ -36,15 +36,6 @@ THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on th
                     "steps at low roughness. Thesis data (Fig. 5.6) not tabulated.")
 
 
-def _grid(stride: int):
-    from compassgait.mdp import Grid
-
-    g = Grid.thesis()
-    if stride == 1:
-        return g
-    return Grid(*(a[::stride] for a in g.axes))
-
-
 def main(argv=None) -> dict:
     from compassgait.experiment import parse_config
 
@@ -59,19 +50,17 @@ def main(argv=None) -> dict:
     import numpy as np
 
     from compassgait import terrain
+    from compassgait.control.heuristic import robustness_actions
     from compassgait.io import write_json
-    from compassgait.mdp import build_table, robustness_actions
+    from compassgait.mdp import Grid, build_table
+    from compassgait.mdp.learning import async_value_iteration
     from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import (
-        async_value_iteration,
-        robustness_cost,
-        value_iteration,
-    )
+    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
     from compassgait.mdp.walk import walk
     from compassgait.model.params import ModelParams
 
     params = ModelParams(max_step_time=float(cfg["max_step_time"]))
-    grid = _grid(int(cfg["grid_stride"]))
+    grid = Grid.strided(cfg["grid_stride"])
     actions = robustness_actions()
     path = cfg["table_path"] or str(out / "table.npz")
     t0 = time.perf_counter()

@@ -110,22 +110,28 @@ def main(argv=None, tiny: bool = False) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import terrain, thesis, walking
+    from compassgait import terrain, thesis
     from compassgait.analysis.animation import animate_walk, plot_state_trajectory
-    from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI
+    from compassgait.analysis.walks import POINT_TOL, kmeans_points, operating_points, walk_summary
+    from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
+    from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
     from compassgait.io import write_json
     from compassgait.mdp import build_table
+    from compassgait.mdp.grid import Grid
+    from compassgait.mdp.learning import learn_on_trajectory
     from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import solve_weights
+    from compassgait.mdp.walk import chain_walks
     from compassgait.model.params import ModelParams
     from compassgait.optimize.tuner import descend, evaluate_bounds
 
     t_start = time.perf_counter()
     label = " [quick: coarse grid]" if cfg["quick"] else ""
     params = ModelParams(max_step_time=float(cfg["max_step_time"]))
-    grid = walking.strided_grid(cfg["grid_stride"])
+    grid = Grid.strided(cfg["grid_stride"])
     steps_rad = (None if cfg["step_sizes_deg"] is None
                  else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
-    x0 = walking.start_state()
+    x0 = thesis.state_si(thesis.WALK_START_STATE)
     s0 = int(grid.bin(x0))
     probs = terrain.gaussian(float(cfg["sigma"]))
     t61 = thesis.TABLE_6_1
@@ -179,7 +185,7 @@ def main(argv=None, tiny: bool = False) -> dict:
     cw, cl = cfg["chain_walk"], cfg["closed_loop"]
     results, tables, action_sets = {}, {}, {}
     for vi, (name, (bounds, ws)) in enumerate(variants.items()):
-        acts = walking.walking_action_set(bounds, ws, steps_rad)
+        acts = heuristic_actions(bounds, ws, steps_rad)
         action_sets[name] = acts
         t0 = time.perf_counter()
         table = build_table(params, grid, acts, path=out / f"table_{name}.npz",
@@ -191,7 +197,7 @@ def main(argv=None, tiny: bool = False) -> dict:
             res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
                    "bounds": np.asarray(bounds), "heuristic_weights": ws}
             t1 = time.perf_counter()
-            sol = walking.solve_weights(table, probs, triples,
+            sol = solve_weights(table, probs, triples,
                                         batch_size=int(cfg["sweep"]["batch_size"]))
             jax.block_until_ready(sol.values)
             res["vi_seconds"] = time.perf_counter() - t1
@@ -201,45 +207,47 @@ def main(argv=None, tiny: bool = False) -> dict:
             t1 = time.perf_counter()
             chain = []
             for b in range(triples.shape[0]):
-                st = walking.chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
+                st = chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
                                          s0, int(cw["n_walkers"]), target_m=km,
                                          max_steps=int(cw["max_steps"]))
-                chain.append(walking.walk_summary(st, params, km))
+                chain.append(walk_summary(st, params, km))
             res["chain_seconds"] = time.perf_counter() - t1
             res["chain"] = chain
             m = mfpt(table, probs, pols[0])
             res["chain_mfpt_thesis_triple"] = float(m.mfpt)
             res["chain_mfpt_from_start"] = float(np.asarray(m.per_state)[s0])
             t1 = time.perf_counter()
-            for mode in walking.OFF_GRID_MODES:
-                st = walking.closed_loop_walks(jax.random.PRNGKey(7), params, table, acts,
+            for mode in OFF_GRID_MODES:
+                st = closed_loop_walks(jax.random.PRNGKey(7), params, table.grid, acts,
                                                pols[0], x0, probs, int(cl["n_walkers"]),
+                                               heights=table.heights,
                                                target_m=km, max_steps=int(cl["max_steps"]),
                                                off_grid=mode)
-                res[f"closed_loop_{mode}"] = walking.walk_summary(st, params, km)
+                res[f"closed_loop_{mode}"] = walk_summary(st, params, km)
             res["closed_loop_seconds"] = time.perf_counter() - t1
             res["closed_loop_walker_steps"] = sum(
                 res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"])
-                for m_ in walking.OFF_GRID_MODES)
+                for m_ in OFF_GRID_MODES)
             nsw = int(cl["sweep_walkers"])
             if vi == 0 and nsw > 0:
                 sweep_cl = []
                 for b in range(triples.shape[0]):
-                    st = walking.closed_loop_walks(jax.random.PRNGKey(200 + b), params, table,
-                                                   acts, pols[b], x0, probs, nsw, target_m=km,
+                    st = closed_loop_walks(jax.random.PRNGKey(200 + b), params, table.grid,
+                                                   acts, pols[b], x0, probs, nsw,
+                                                   heights=table.heights, target_m=km,
                                                    max_steps=int(cl["max_steps"]),
                                                    off_grid="nearest")
-                    sweep_cl.append(walking.walk_summary(st, params, km))
+                    sweep_cl.append(walk_summary(st, params, km))
                 res["closed_loop_sweep_nearest"] = sweep_cl
             sp = np.array([c["speed_mps"] for c in chain])
             sc = np.array([c["sct_thesis_3g"] for c in chain])
             ok = np.array([c["completed_fraction"] > 0 for c in chain])
-            lab, cen = walking.operating_points(np.where(ok, sp, np.nan),
+            lab, cen = operating_points(np.where(ok, sp, np.nan),
                                                 np.where(ok, sc, np.nan))
             res["operating_points"] = {"n": int(cen.shape[0]), "centres": cen,
                                        "labels": lab,
-                                       "normalization": "thesis_3g", "tol": walking.POINT_TOL}
-            klab, kcen = walking.kmeans_points(np.where(ok, sp, np.nan),
+                                       "normalization": "thesis_3g", "tol": POINT_TOL}
+            klab, kcen = kmeans_points(np.where(ok, sp, np.nan),
                                                np.where(ok, sc, np.nan), 3, int(cfg["seed"]))
             res["kmeans3"] = {"centres": kcen, "labels": klab}
             res["policy_thesis_triple_actions_used"] = int(np.unique(pols[0][1:]).size)
@@ -258,7 +266,7 @@ def main(argv=None, tiny: bool = False) -> dict:
     def learn():
         table = tables["printed"]
         t1 = time.perf_counter()
-        r = walking.learn_on_trajectory(jax.random.PRNGKey(int(cfg["seed"]) + 11), table,
+        r = learn_on_trajectory(jax.random.PRNGKey(int(cfg["seed"]) + 11), table,
                                         probs, cfg["weights"], max_steps=int(lc["max_steps"]),
                                         params=params, km_m=km, max_km=int(lc["max_km"]))
         n = int(r.n_km)
@@ -266,15 +274,16 @@ def main(argv=None, tiny: bool = False) -> dict:
                "converged": bool(r.converged), "seconds": time.perf_counter() - t1,
                "km_speed": np.asarray(r.km_speed[:n]), "km_sct": np.asarray(r.km_sct[:n]),
                "km_fell_before": np.asarray(r.km_fell_before[:n])}
-        st = walking.chain_walks(jax.random.PRNGKey(300), table, probs, r.policy, s0,
+        st = chain_walks(jax.random.PRNGKey(300), table, probs, r.policy, s0,
                                  int(cw["n_walkers"]), target_m=km,
                                  max_steps=int(cw["max_steps"]))
-        res["chain"] = walking.walk_summary(st, params, km)
-        st = walking.closed_loop_walks(jax.random.PRNGKey(301), params, table,
+        res["chain"] = walk_summary(st, params, km)
+        st = closed_loop_walks(jax.random.PRNGKey(301), params, table.grid,
                                        action_sets["printed"], r.policy, x0, probs,
-                                       int(cl["n_walkers"]), target_m=km,
+                                       int(cl["n_walkers"]), heights=table.heights,
+                                       target_m=km,
                                        max_steps=int(cl["max_steps"]), off_grid="nearest")
-        res["closed_loop_nearest"] = walking.walk_summary(st, params, km)
+        res["closed_loop_nearest"] = walk_summary(st, params, km)
         return res
 
     t0 = time.perf_counter()
@@ -333,8 +342,9 @@ def main(argv=None, tiny: bool = False) -> dict:
     ac = cfg["animation"]
     pol = np.load(out / "policy_printed.npy")
     acts = action_sets["printed"]
-    _, rec = walking.closed_loop_walks(jax.random.PRNGKey(5), params, tables["printed"], acts,
-                                       pol, x0, probs, 1, target_m=km,
+    _, rec = closed_loop_walks(jax.random.PRNGKey(5), params, tables["printed"].grid,
+                                       acts, pol, x0, probs, 1,
+                                       heights=tables["printed"].heights, target_m=km,
                                        max_steps=int(ac["steps"]), record=True,
                                        off_grid="nearest")
     active = np.asarray(rec.active[0])

@@ -18,6 +18,16 @@ def speed(distance, duration):
     return jnp.where(duration > 0, distance / safe, 0.0)
 
 
+def sct_mass_kg(params: ModelParams | None = None, normalization: str = "total_mass"):
+    """The mass M [kg] of the SCT E / (M g D): the total mass 2 m + m_h (``"total_mass"``, the
+    project's choice) or the appendix's 3 kg (``"thesis_3g"``). The one SCT normalisation used by
+    the tuner, the walks and the learning loop."""
+    if normalization not in NORMALIZATIONS:
+        raise ValueError(f"normalization={normalization!r}: must be one of {NORMALIZATIONS}")
+    params = ModelParams() if params is None else params
+    return params.total_mass if normalization == "total_mass" else THESIS_SCT_MASS_KG
+
+
 def sct(energy, distance, params: ModelParams | None = None, normalization: str = "total_mass"):
     """Specific cost of transport E / (M g D).
 
@@ -25,10 +35,8 @@ def sct(energy, distance, params: ModelParams | None = None, normalization: str 
     ``"thesis_3g"`` uses M = 3 kg as the appendix does (its reported SCTs are 2x ours).
     Returns +inf where D <= 0 (no distance, infinite cost per metre).
     """
-    if normalization not in NORMALIZATIONS:
-        raise ValueError(f"normalization={normalization!r}: must be one of {NORMALIZATIONS}")
+    mass = sct_mass_kg(params, normalization)
     params = ModelParams() if params is None else params
-    mass = params.total_mass if normalization == "total_mass" else THESIS_SCT_MASS_KG
     energy, distance = jnp.asarray(energy), jnp.asarray(distance)
     denom = mass * params.gravity * distance
     safe = jnp.where(distance > 0, denom, 1.0)

@@ -23,7 +23,7 @@ import numpy as np
 
 from compassgait import thesis
 from compassgait._validate import concrete
-from compassgait.control.action import Action
+from compassgait.control.action import Action, stack_actions
 
 NUM_BOUNDS = 6
 """(bI1, bI2, bP1, bP2, bD1, bD2)."""
@@ -96,7 +96,7 @@ def heuristic_action(bounds, w, alpha_des, kp_base=RAMPED_KP_SI, kd_base=RAMPED_
 
 
 def heuristic_actions(bounds=thesis.TABLE_6_2_BOUNDS, weights=thesis.HEURISTIC_WEIGHTS,
-                      step_sizes=None, kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI) -> Action:
+                      step_sizes_rad=None, kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI) -> Action:
     """The chapter-6 action set: every (step size, weight) pair as one stacked Action [A].
 
     Order: step-size major, weight minor, i.e. action ``a = i_step * len(weights) + i_weight``
@@ -105,9 +105,12 @@ def heuristic_actions(bounds=thesis.TABLE_6_2_BOUNDS, weights=thesis.HEURISTIC_W
     sizes linspace(15, 40, 9) deg -> A = 54.
 
     Args:
-        bounds: [6] heuristic bounds. weights: [W] in [0, 1]. step_sizes: [N] alpha_des [rad].
+        bounds: [6] heuristic bounds. weights: [W] in [0, 1] (the heuristic's w).
+        step_sizes_rad: [N] alpha_des [rad]. kp_base, kd_base: [sectors] base gain profile
+        (SI; ``base_profile("flat")`` for the flat one).
     """
-    step_sizes = thesis.step_sizes_rad() if step_sizes is None else np.asarray(step_sizes)
+    step_sizes = (thesis.step_sizes_rad() if step_sizes_rad is None
+                  else np.asarray(step_sizes_rad))
     weights = np.asarray(weights, dtype=np.float64)
     if step_sizes.ndim != 1 or step_sizes.size == 0:
         raise ValueError(f"step_sizes: expected a non-empty 1-D vector [rad], "
@@ -118,6 +121,12 @@ def heuristic_actions(bounds=thesis.TABLE_6_2_BOUNDS, weights=thesis.HEURISTIC_W
     alpha = np.repeat(step_sizes, weights.size)
     w = np.tile(weights, step_sizes.size)
     return heuristic_action(np.asarray(bounds, dtype=np.float64), w, alpha, kp_base, kd_base)
+
+
+def robustness_actions(step_sizes_rad=None) -> Action:
+    """Chapter 5: the plain PD controller at each step size (default the 9 thesis ones) [A]."""
+    sizes = thesis.step_sizes_rad() if step_sizes_rad is None else np.asarray(step_sizes_rad)
+    return stack_actions([Action.robustness_pd(float(a)) for a in sizes])
 
 
 def action_index(i_step: int, i_weight: int, num_weights: int) -> int:

@@ -1,5 +1,11 @@
-"""The Markov decision process of chapters 5-6: state grid, transition table, value iteration,
-mean first-passage time and walks on the chain."""
+"""The Markov decision process of chapters 5-6.
+
+:mod:`.grid` the state grid (Table 5.1) and binning; :mod:`.table` the stored transition
+table (``TransitionTable``, its spec/hash, save/load) and its builder; :mod:`.costs` Eq. 5.3 and
+Eq. 6.1; :mod:`.value_iteration` synchronous VI (one core, batched); :mod:`.learning` the
+on-trajectory VI and the learning loop; :mod:`.mfpt` mean first-passage time; :mod:`.walk`
+walks on the chain.
+"""
 
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import (
@@ -7,12 +13,8 @@ from compassgait.mdp.table import (
     build_table,
     load_table,
     read_metadata,
-    robustness_actions,
     save_table,
-    walking_actions,
 )
 
-__all__ = [
-    "FALL_STATE", "Grid", "TransitionTable", "build_table", "load_table", "read_metadata",
-    "robustness_actions", "save_table", "walking_actions",
-]
+__all__ = ["FALL_STATE", "Grid", "TransitionTable", "build_table", "load_table",
+           "read_metadata", "save_table"]

@@ -1,10 +1,13 @@
-"""Sustained walks on the Markov chain: many walkers in parallel on a transition table.
+"""Walks on the Markov chain: many walkers in parallel on a transition table (one walker).
 
 Each walker follows ``policy`` from its start state; every step samples a terrain height from
-``probs`` and moves to ``next_index[s, policy[s], k]``, accumulating the step's distance, until
-the fall state (or ``max_steps``). One walker is a ``lax.scan``; walkers are a ``jax.vmap`` of
-it. ``steps`` counts the steps taken including the one that fell (the quantity whose mean is
-the MFPT); a walker still standing after ``max_steps`` is censored (``fell`` False).
+``probs`` with ``fold_in(key_w, t)`` (``key_w = split(key, W)[w]``) and moves to
+``next_index[s, policy[s], k]``, accumulating the step's distance, energy and duration, until
+the fall state, ``target_m`` metres or ``max_steps``. One walker is a ``lax.scan``; walkers are
+a ``jax.vmap`` of it. Every walk on the chain — the chapter-5 MFPT walks (:func:`walk`, no
+target) and the chapter-6 sustained walks (:func:`chain_walks`, 1 km) — is this walker and
+returns one stats type, :class:`WalkStats` (the closed loop on the continuous model fills the
+same type, :mod:`compassgait.closed_loop`).
 """
 
 from __future__ import annotations
@@ -20,10 +23,40 @@ from compassgait._validate import concrete
 from compassgait.mdp.grid import FALL_STATE
 from compassgait.mdp.table import TransitionTable
 
+KM_M = 1000.0
+"""Length of one sustained walk [m] (the thesis's 1 km)."""
+
+
+class WalkStats(eqx.Module):
+    """Per walker [W] (or [B, W]).
+
+    distance [m], energy [J], duration [s] and steps: sums over the successful steps;
+    fell: a step fell (on the chain: the successor is the fall state, which includes leaving
+    the grid); left_grid: the closed-loop walker's true state binned outside the grid (no policy
+    there; a termination, not a physical fall; always False on the chain); done: reached the
+    target distance; final_state: the grid state index the walker ended in (chain) or the bin of
+    its last true state (closed loop; 0 when off the grid).
+    """
+
+    distance: jnp.ndarray
+    energy: jnp.ndarray
+    duration: jnp.ndarray
+    steps: jnp.ndarray
+    fell: jnp.ndarray
+    left_grid: jnp.ndarray
+    done: jnp.ndarray
+    final_state: jnp.ndarray
+
+    @property
+    def steps_taken(self):
+        """Steps taken including the one that fell [W] (the quantity whose mean is the MFPT)."""
+        return self.steps + self.fell.astype(self.steps.dtype)
+
 
 class WalkResult(eqx.Module):
-    """Per walker [W]: steps (int32, including the falling step), distance [m] (sum over the
-    successful steps), fell (bool; False = censored at max_steps), final_state (int32)."""
+    """The chapter-5 view of a chain walk (:func:`walk`), per walker [W]: steps (int32,
+    including the falling step), distance [m] (sum over the successful steps), fell (bool;
+    False = censored at max_steps), final_state (int32; 0 after a fall)."""
 
     steps: jnp.ndarray
     distance: jnp.ndarray
@@ -31,57 +64,121 @@ class WalkResult(eqx.Module):
     final_state: jnp.ndarray
 
 
-def walk_one(key, next_pi, dist_pi, logp, start, max_steps: int):
-    """One walker on the policy chain (next_pi [S, K], dist_pi [S, K]); a scan of max_steps."""
+def init_stats(dtype, state=FALL_STATE) -> WalkStats:
+    """Empty :class:`WalkStats` for one walker starting in grid state ``state``."""
+    z = jnp.zeros((), dtype)
+    f = jnp.zeros((), bool)
+    return WalkStats(distance=z, energy=z, duration=z, steps=jnp.zeros((), jnp.int32),
+                     fell=f, left_grid=f, done=f,
+                     final_state=jnp.asarray(state, jnp.int32))
+
+
+def accumulate(st: WalkStats, ok, d, e, t, fell, left, target_m, state) -> WalkStats:
+    """Add one step to a walker's stats: ``ok`` (the step succeeded) adds d [m], e [J], t [s];
+    ``fell``/``left`` latch; ``state`` is the walker's state index after the step."""
+    dist = st.distance + jnp.where(ok, d, 0.0)
+    return WalkStats(distance=dist, energy=st.energy + jnp.where(ok, e, 0.0),
+                     duration=st.duration + jnp.where(ok, t, 0.0),
+                     steps=st.steps + ok.astype(jnp.int32), fell=st.fell | fell,
+                     left_grid=st.left_grid | left, done=st.done | (ok & (dist >= target_m)),
+                     final_state=jnp.asarray(state, jnp.int32))
+
+
+def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
+                 max_steps: int) -> WalkStats:
+    """One walker on the policy chain (next_pi, dist_pi, dur_pi, en_pi: [S, K]; logp [K]).
+
+    A ``lax.scan`` of ``max_steps`` steps; the walker stops accumulating after a fall or at
+    ``target_m`` (pass ``inf`` for no target).
+    """
 
     def body(c, t):
-        s, steps, dist, alive = c
+        s, st = c
         k = jax.random.categorical(jax.random.fold_in(key, t), logp)
+        active = ~st.fell & ~st.done
         s_next = next_pi[s, k]
-        ok = s_next != FALL_STATE
-        steps = steps + alive.astype(jnp.int32)
-        dist = dist + jnp.where(alive & ok, dist_pi[s, k], 0.0)
-        alive_next = alive & ok
-        s = jnp.where(alive, jnp.where(ok, s_next, FALL_STATE), s)
-        return (s, steps, dist, alive_next), None
+        ok = active & (s_next != FALL_STATE)
+        fell = active & ~ok
+        s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
+        st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], fell,
+                        jnp.asarray(False), target_m, s_new)
+        return (jnp.where(ok, s_next, s), st), None
 
-    c0 = (jnp.asarray(start, jnp.int32), jnp.zeros((), jnp.int32),
-          jnp.zeros((), dist_pi.dtype), jnp.asarray(start) != FALL_STATE)
-    (s, steps, dist, alive), _ = jax.lax.scan(body, c0, jnp.arange(max_steps))
-    return WalkResult(steps=steps, distance=dist, fell=~alive, final_state=s)
+    start = jnp.asarray(start, jnp.int32)
+    (_, st), _ = jax.lax.scan(body, (start, init_stats(dist_pi.dtype, start)),
+                              jnp.arange(max_steps))
+    return st
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps",))
-def _walk_jit(key, next_index, distance, probs, policy, starts, max_steps):
+def _chain_jit(key, next_index, distance, duration, energy, probs, policy, starts, target_m,
+               max_steps):
     s = jnp.arange(next_index.shape[0])
-    next_pi, dist_pi = next_index[s, policy], distance[s, policy]
+    pi = (next_index[s, policy], distance[s, policy], duration[s, policy], energy[s, policy])
     keys = jax.random.split(key, starts.shape[0])
-    f = lambda k, st: walk_one(k, next_pi, dist_pi, jnp.log(probs), st, max_steps)
-    return jax.vmap(f)(keys, starts)
+    return jax.vmap(lambda k, st: chain_walker(k, *pi, jnp.log(probs), st, target_m,
+                                               max_steps))(keys, starts)
 
 
-def walk(key, table: TransitionTable, probs, policy, start, n_walkers: int,
-         max_steps: int) -> WalkResult:
-    """Simulate ``n_walkers`` walkers for up to ``max_steps`` steps each.
-
-    start: a grid state index (1..N) for all walkers, or an int array [W] of them.
-    Returns a :class:`WalkResult` with fields of shape [W].
-    """
-    if not isinstance(table, TransitionTable):
-        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
+def check_walk_args(n_walkers, max_steps, target_m) -> None:
+    """Walker count and step limit >= 1, target distance > 0 m (``inf``: no target)."""
     if int(n_walkers) < 1 or int(max_steps) < 1:
         raise ValueError(f"n_walkers={n_walkers}, max_steps={max_steps}: must be >= 1")
+    if not target_m > 0:
+        raise ValueError(f"target_m={target_m}: must be > 0 m")
+
+
+def _check_table_inputs(table, probs, policy, start, n_walkers, start_name) -> jnp.ndarray:
+    if not isinstance(table, TransitionTable):
+        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
     st = concrete(start)
     if st is not None:
         st = np.broadcast_to(np.asarray(st, dtype=np.int32), (int(n_walkers),))
         if np.any(st < 1) or np.any(st >= table.n_states):
-            raise ValueError(f"start: grid state indices must lie in [1, {table.n_states - 1}]")
-    starts = jnp.broadcast_to(jnp.asarray(start, jnp.int32), (int(n_walkers),))
+            raise ValueError(f"{start_name}: grid state indices must lie in "
+                             f"[1, {table.n_states - 1}] "
+                             "(did the start state bin off the grid?)")
     pol = concrete(policy)
     if pol is not None and pol.shape != (table.n_states,):
         raise ValueError(f"policy: expected shape [S] = [{table.n_states}], got {pol.shape}")
-    return _walk_jit(key, table.next_index, table.distance, jnp.asarray(probs),
-                     jnp.asarray(policy, jnp.int32), starts, int(max_steps))
+    p = concrete(probs)
+    if p is not None and p.shape != (table.n_heights,):
+        raise ValueError(f"probs: expected [K] = [{table.n_heights}], got {p.shape}")
+    return jnp.broadcast_to(jnp.asarray(start, jnp.int32), (int(n_walkers),))
+
+
+def chain_walks(key, table: TransitionTable, probs, policy, start_index, n_walkers: int, *,
+                target_m: float = KM_M, max_steps: int = 10_000) -> WalkStats:
+    """``n_walkers`` walks on the discretised chain from grid state(s) ``start_index`` (an
+    index 1..N, or an int array [W]), until ``target_m`` metres, a fall (successor 0, incl.
+    leaving the grid) or ``max_steps``.
+
+    policy [S]. Returns :class:`WalkStats` [W]. ``jax.vmap`` over policies works
+    (``_chain_jit`` is pure).
+    """
+    check_walk_args(n_walkers, max_steps, target_m)
+    starts = _check_table_inputs(table, probs, policy, start_index, n_walkers, "start_index")
+    return _chain_jit(key, table.next_index, table.distance, table.duration, table.energy,
+                      jnp.asarray(probs), jnp.asarray(policy, jnp.int32), starts,
+                      float(target_m), int(max_steps))
+
+
+def walk(key, table: TransitionTable, probs, policy, start, n_walkers: int,
+         max_steps: int) -> WalkResult:
+    """Chapter-5 walks: :func:`chain_walks` with no target distance, for up to ``max_steps``
+    steps each (same keys, same walker).
+
+    start: a grid state index (1..N) for all walkers, or an int array [W] of them.
+    Returns a :class:`WalkResult` with fields of shape [W] (``steps`` includes the falling
+    step, so its mean over fallen walkers estimates the MFPT).
+    """
+    check_walk_args(n_walkers, max_steps, float("inf"))
+    starts = _check_table_inputs(table, probs, policy, start, n_walkers, "start")
+    st = _chain_jit(key, table.next_index, table.distance, table.duration, table.energy,
+                    jnp.asarray(probs), jnp.asarray(policy, jnp.int32), starts, float("inf"),
+                    int(max_steps))
+    return WalkResult(steps=st.steps_taken, distance=st.distance, fell=st.fell,
+                      final_state=st.final_state)
 
 
 def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
@@ -94,4 +191,7 @@ def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
     return float(steps.mean()), float(steps.std(ddof=1) / np.sqrt(steps.size))
 
 
-__all__ = ["WalkResult", "monte_carlo_mfpt", "walk", "walk_one"]
+__all__ = [
+    "KM_M", "WalkResult", "WalkStats", "accumulate", "chain_walker", "chain_walks",
+    "check_walk_args", "init_stats", "monte_carlo_mfpt", "walk",
+]

@@ -38,7 +38,7 @@ import numpy as np
 import optax
 
 from compassgait import thesis
-from compassgait.analysis.metrics import THESIS_SCT_MASS_KG
+from compassgait.analysis.metrics import sct_mass_kg
 from compassgait.control.heuristic import (
     NUM_BOUNDS,
     RAMPED_KD_SI,
@@ -60,7 +60,6 @@ SOFT_SPEED_TEMPERATURE = 0.01
 """Temperature [m/s] of the log-sum-exp soft max/min speed in the smoothed metric."""
 REVISIT_ATOL = 1e-9
 """Two bound sets closer than this in every entry count as the same point (revisit stop)."""
-NORMALIZATIONS = ("thesis_3g", "total_mass")
 
 
 def curve_weights(n: int = NUM_CURVE_POINTS) -> np.ndarray:
@@ -153,12 +152,6 @@ class Curve(eqx.Module):
     fallen: jnp.ndarray
 
 
-def _sct_mass(params, normalization):
-    if normalization not in NORMALIZATIONS:
-        raise ValueError(f"normalization={normalization!r}: must be one of {NORMALIZATIONS}")
-    return params.total_mass if normalization == "total_mass" else THESIS_SCT_MASS_KG
-
-
 def _smooth_crossing(params, out, terrain):
     """Sub-sample crossing time and distance: the crossing sample's overshoot below the
     terrain divided by the foot's vertical speed. Returns (distance [m], duration [s])."""
@@ -178,7 +171,7 @@ def _smooth_crossing(params, out, terrain):
 def _curves(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base, normalization,
             smooth: bool):
     """Run the W steps once; return (exact Curve, smoothed Curve or None)."""
-    mass = _sct_mass(params, normalization)
+    mass = sct_mass_kg(params, normalization)
     actions = heuristic_action(bounds, weights, alpha_des, kp_base, kd_base)
     heights = jnp.reshape(jnp.asarray(terrain, jnp.asarray(bounds).dtype), (1,))
     g = params.gravity
@@ -236,7 +229,7 @@ def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=
     bounds = jnp.asarray(bounds, jnp.float64)
     if bounds.ndim != 2 or bounds.shape[1] != NUM_BOUNDS:
         raise ValueError(f"bounds: expected [B, 6], got shape {bounds.shape}")
-    _sct_mass(params, normalization)
+    sct_mass_kg(params, normalization)
     return _probe_jit(params, bounds, jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des),
                       jnp.asarray(terrain, jnp.float64), jnp.asarray(weights),
                       jnp.asarray(kp_base), jnp.asarray(kd_base), normalization,
@@ -388,7 +381,7 @@ def gradient_tune(params: ModelParams, x, alpha_des, terrain,
     if not learning_rate > 0:
         raise ValueError(f"learning_rate={learning_rate}: must be > 0")
     weights = curve_weights() if weights is None else np.asarray(weights, np.float64)
-    _sct_mass(params, normalization)
+    sct_mass_kg(params, normalization)
     args = (jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des), jnp.asarray(terrain,
             jnp.float64), jnp.asarray(weights), jnp.asarray(kp_base), jnp.asarray(kd_base))
     opt = optax.adam(learning_rate)

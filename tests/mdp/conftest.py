@@ -4,7 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from compassgait.mdp import Grid, TransitionTable, build_table, robustness_actions
+from compassgait.control.heuristic import robustness_actions
+from compassgait.mdp import Grid, TransitionTable, build_table
 from compassgait.model.params import ModelParams
 from compassgait.thesis import step_sizes_rad
 

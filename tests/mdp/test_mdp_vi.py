@@ -8,8 +8,8 @@ import pytest
 from conftest import synthetic_table
 
 from compassgait import terrain
+from compassgait.mdp.learning import async_value_iteration
 from compassgait.mdp.value_iteration import (
-    async_value_iteration,
     robustness_cost,
     tradeoff_cost,
     value_iteration,

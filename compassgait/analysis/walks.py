@@ -1,0 +1,128 @@
+"""Summaries of walks (chain or closed loop), Monte Carlo MFPT from walks and the thesis's
+operating-point clustering (chapter 6).
+
+All SCTs go through :func:`compassgait.analysis.metrics.sct_mass_kg` (the one normalisation).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from compassgait.analysis.metrics import sct_mass_kg
+from compassgait.mdp.walk import KM_M, WalkStats
+from compassgait.model.params import ModelParams
+
+POINT_TOL = (0.05, 0.05)
+"""The thesis's lumping tolerance for operating points: (speed m/s, SCT)."""
+
+
+def mfpt_from_walks(steps_taken, fell) -> dict:
+    """Monte Carlo MFPT estimates from walks [W] that may be censored (still standing).
+
+    ``steps_taken`` counts the falling step. ``censored_mle`` = total steps / falls: the MLE
+    of the mean of a geometric time to fall from censored walks (inf when nothing fell; valid
+    when the per-step fall chance is roughly constant along the walk, as from the
+    quasi-stationary distribution). ``fallen_mean`` (None if nothing fell) is unbiased only
+    when nothing was censored; ``censored_lower_bound`` is the mean over all walkers.
+    """
+    st = np.asarray(steps_taken, np.float64).ravel()
+    f = np.asarray(fell, bool).ravel()
+    n_fell = int(f.sum())
+    return {
+        "falls": n_fell, "censored": int((~f).sum()),
+        "censored_mle": float(st.sum() / n_fell) if n_fell > 0 else float("inf"),
+        "fallen_mean": float(st[f].mean()) if n_fell > 0 else None,
+        "censored_lower_bound": float(st.mean()),
+    }
+
+
+def walk_summary(stats: WalkStats, params: ModelParams | None = None,
+                 target_m: float = KM_M) -> dict:
+    """Reduce walks [W] to the chapter-6 numbers (plain floats).
+
+    speed = total distance / total time [m/s]; sct_total_mass = E / (M g D) with M the total
+    mass, sct_thesis_3g = E / (3 g D); mean_steps per walker; falls_per_km = terminations
+    (falls + leaving the grid) per km walked; energy_per_step_j; completed fraction;
+    mfpt_censored_mle = (steps + terminations) / terminations — the geometric-time MLE of the
+    mean steps to a fall from censored walks (inf when nothing fell; valid only when the
+    per-step fall chance is roughly constant along the walk).
+    """
+    params = ModelParams() if params is None else params
+    d = np.asarray(stats.distance, np.float64).ravel()
+    e = np.asarray(stats.energy, np.float64).ravel()
+    t = np.asarray(stats.duration, np.float64).ravel()
+    n = np.asarray(stats.steps).ravel()
+    fell = np.asarray(stats.fell).ravel()
+    left = np.asarray(stats.left_grid).ravel()
+    done = np.asarray(stats.done).ravel()
+    g = float(params.gravity)
+    m_total = float(sct_mass_kg(params, "total_mass"))
+    m_3g = float(sct_mass_kg(params, "thesis_3g"))
+    dsum, esum, tsum, nsum = d.sum(), e.sum(), t.sum(), n.sum()
+    term = int(fell.sum() + left.sum())
+    per_walker_speed = np.where(t > 0, d / np.where(t > 0, t, 1), np.nan)
+    per_walker_sct = np.where(d > 0, e / (m_total * g * np.where(d > 0, d, 1)),
+                              np.nan)
+    return {
+        "n_walkers": int(d.size), "target_m": float(target_m),
+        "completed_fraction": float(done.mean()),
+        "falls": int(fell.sum()), "left_grid": int(left.sum()),
+        "distance_total_m": float(dsum), "mean_distance_m": float(d.mean()),
+        "speed_mps": float(dsum / tsum) if tsum > 0 else 0.0,
+        "speed_mps_walker_mean": float(np.nanmean(per_walker_speed))
+        if np.any(np.isfinite(per_walker_speed)) else 0.0,
+        "sct_total_mass": float(esum / (m_total * g * dsum))
+        if dsum > 0 else float("inf"),
+        "sct_thesis_3g": float(esum / (m_3g * g * dsum)) if dsum > 0
+        else float("inf"),
+        "sct_total_mass_walker_mean": float(np.nanmean(per_walker_sct))
+        if np.any(np.isfinite(per_walker_sct)) else float("inf"),
+        "mean_steps": float(n.mean()),
+        "step_length_m": float(dsum / nsum) if nsum > 0 else 0.0,
+        "falls_per_km": float(term / (dsum / KM_M)) if dsum > 0 else float("inf"),
+        "energy_per_step_j": float(esum / nsum) if nsum > 0 else 0.0,
+        "mfpt_censored_mle": mfpt_from_walks(n + fell + left, fell | left)["censored_mle"],
+    }
+
+
+def operating_points(speed, sct, tol=POINT_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Lump (speed, SCT) points the thesis's way: complete-linkage clusters in which every
+    pair differs by at most 2 tol per coordinate (so each member lies within ~tol of the
+    cluster mean). Returns (labels [B] in 0..C-1, centres [C, 2]). Non-finite points get -1.
+    """
+    from scipy.cluster.hierarchy import fcluster, linkage
+
+    pts = np.stack([np.asarray(speed, float), np.asarray(sct, float)], axis=1)
+    ok = np.all(np.isfinite(pts), axis=1)
+    labels = np.full(pts.shape[0], -1)
+    if ok.sum() == 0:
+        return labels, np.zeros((0, 2))
+    if ok.sum() == 1:
+        labels[ok] = 0
+        return labels, pts[ok]
+    scaled = pts[ok] / np.asarray(tol, float)
+    lab = fcluster(linkage(scaled, method="complete", metric="chebyshev"), t=2.0,
+                   criterion="distance") - 1
+    labels[ok] = lab
+    centres = np.array([pts[ok][lab == c].mean(0) for c in range(lab.max() + 1)])
+    return labels, centres
+
+
+def kmeans_points(speed, sct, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """k-means (scipy.cluster.vq.kmeans2, '++' init) of the finite (speed, SCT) points;
+    returns (labels [B], -1 for non-finite; centres [k', 2], k' = min(k, #points))."""
+    from scipy.cluster.vq import kmeans2
+
+    pts = np.stack([np.asarray(speed, float), np.asarray(sct, float)], axis=1)
+    ok = np.all(np.isfinite(pts), axis=1)
+    labels = np.full(pts.shape[0], -1)
+    kk = int(min(k, ok.sum()))
+    if kk < 1:
+        return labels, np.zeros((0, 2))
+    cent, lab = kmeans2(pts[ok], kk, minit="++", seed=seed)
+    labels[ok] = lab
+    return labels, cent
+
+
+
+__all__ = ["POINT_TOL", "kmeans_points", "mfpt_from_walks", "operating_points", "walk_summary"]
