@@ -52,6 +52,20 @@ class Grid(eqx.Module):
         """Table 5.1: 19 x 10 x 15 x 9 = 25,650 grid states (SI)."""
         return cls(*thesis.grid_axes_si())
 
+    @classmethod
+    def strided(cls, stride=1, base: Grid | None = None) -> Grid:
+        """``base`` (default Table 5.1) keeping every ``stride``-th value per axis; ``stride``
+        is one int or four (x1..x4), each an integer >= 1."""
+        raw = np.asarray(stride)
+        if raw.shape not in ((), (4,)) or raw.dtype.kind not in "iu":
+            raise ValueError(f"stride={stride!r}: expected one integer or 4 integers (x1..x4), "
+                             "each >= 1")
+        s = np.broadcast_to(raw, (4,))
+        if np.any(s < 1):
+            raise ValueError(f"stride={stride}: every axis stride must be an integer >= 1")
+        g = cls.thesis() if base is None else base
+        return cls(*(np.asarray(a)[::int(k)] for a, k in zip(g.axes, s, strict=True)))
+
     @property
     def axes(self) -> tuple:
         """(x1, x2, x3, x4) as stored (NumPy arrays; tracers under jit)."""

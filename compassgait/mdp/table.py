@@ -37,10 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from compassgait import thesis
 from compassgait.batch import pool_steps
-from compassgait.control.action import Action, stack_actions
-from compassgait.control.heuristic import heuristic_actions
+from compassgait.control.action import Action
 from compassgait.io import atomic_savez, write_json
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.model.params import ModelParams
@@ -106,7 +104,7 @@ def _leaves_dict(module) -> dict:
 
 def table_spec(params: ModelParams, grid: Grid, actions: Action, heights) -> dict:
     """JSON-able description of everything the table depends on (hashed into ``spec_hash``)."""
-    from compassgait import __version__
+    from compassgait._version import __version__
 
     return {
         "format": TABLE_FORMAT_VERSION,
@@ -141,25 +139,6 @@ def metadata_path(path) -> Path:
 def parts_dir(path) -> Path:
     p = Path(path)
     return p.with_suffix(".parts")
-
-
-# --- Thesis action sets -------------------------------------------------------------------
-
-def robustness_actions(step_sizes_rad=None) -> Action:
-    """Chapter 5: the plain PD controller at each step size (default the 9 thesis ones) [A]."""
-    sizes = thesis.step_sizes_rad() if step_sizes_rad is None else np.asarray(step_sizes_rad)
-    return stack_actions([Action.robustness_pd(float(a)) for a in sizes])
-
-
-def walking_actions(step_sizes_rad=None, weights=None,
-                    bounds=thesis.TABLE_6_2_BOUNDS) -> Action:
-    """Chapter 6: step sizes x heuristic weights (Eq. 4.1-4.3, ramped profile) [A = 9 x 6].
-
-    Action index = i_step * len(weights) + i_weight (see
-    :func:`compassgait.control.heuristic.heuristic_actions`, which builds it).
-    """
-    ws = thesis.HEURISTIC_WEIGHTS if weights is None else weights
-    return heuristic_actions(bounds, ws, step_sizes_rad)
 
 
 # --- Building -----------------------------------------------------------------------------
@@ -425,6 +404,6 @@ def load_table(path, *, expected_hash: str | None = None) -> TransitionTable:
 
 __all__ = [
     "ARRAY_FIELDS", "DEFAULT_CHUNK_SIZE", "TABLE_FORMAT_VERSION", "TransitionTable",
-    "build_table", "data_hash", "load_table", "read_metadata", "robustness_actions",
-    "save_table", "spec_hash", "table_spec", "walking_actions",
+    "build_table", "data_hash", "load_table", "read_metadata", "save_table", "spec_hash",
+    "table_spec",
 ]
