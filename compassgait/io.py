@@ -66,13 +66,13 @@ def check_output_path(path: str | os.PathLike, option: str = "path", *,
     p = Path(path)
     if str(path) == "":
         raise ValueError(f"{option}: empty path")
-    if suffix is not None and p.suffix != suffix:
-        raise ValueError(f"{option} {p}: must end in {suffix}")
     if p.exists():
         if directory and not p.is_dir():
             raise ValueError(f"{option} {p}: exists and is not a folder")
         if not directory and p.is_dir():
             raise ValueError(f"{option} {p}: is a folder, expected a file path")
+    if suffix is not None and p.suffix != suffix:
+        raise ValueError(f"{option} {p}: must end in {suffix}")
     anc = p if directory else p.parent
     anc = anc if str(anc) else Path(".")
     while not anc.exists():

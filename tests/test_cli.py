@@ -46,3 +46,50 @@ def test_readme_python_example_runs():
     block = re.search(r"```python\n(.*?)```", text, re.S)
     assert block, "README has a python example"
     exec(compile(block.group(1), "README.md", "exec"), {})
+
+
+def _subcommand_parsers():
+    import argparse
+
+    ap = build_parser()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_option_has_a_description_and_shows_its_default():
+    """Each option of each subcommand has a one-line help; an option with a default value says
+    it (argparse's %(default)s or an explicit 'default ...' in the text)."""
+    import argparse
+
+    for name, p in _subcommand_parsers().items():
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            opt = f"{name} {a.option_strings or a.dest}"
+            assert a.help and a.help.strip(), f"{opt}: no help text"
+            flag = isinstance(a, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+            if not flag and not a.required and a.default is not None:
+                assert "default" in a.help, f"{opt}: help does not show the default"
+
+
+def test_help_names_units_and_choices(capsys):
+    texts = {}
+    for name in ("table", "solve", "sweep-roughness", "walk", "reproduce", "step"):
+        with pytest.raises(SystemExit):
+            main([name, "--help"])
+        texts[name] = " ".join(capsys.readouterr().out.split())
+    assert "Table 5.1" in texts["table"] and "resumes per chunk" in texts["table"]
+    assert "[m]" in texts["sweep-roughness"] and "0.00375" in texts["sweep-roughness"]
+    assert "[km]" in texts["walk"] and "[s]" in texts["walk"]
+    for exp in ("ch3_genetic", "ch4_heuristic", "ch5_robustness", "ch6_walking"):
+        assert exp in texts["reproduce"]
+    assert "[N·s]" in texts["step"] and "[deg]" in texts["step"]
+
+
+def test_user_errors_are_one_line_without_traceback(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["step", "--json", str(blocker / "out.json")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--json" in err and "Traceback" not in err
+    assert blocker.read_text() == "x"
