@@ -111,6 +111,15 @@ class Successors(eqx.Module):
         check_off_grid(off_grid)
         return _weights_jit(self.grid, self._states(off_grid), jnp.asarray(self.fallen), rule)
 
+    def operator(self, rule: str = "simplex", off_grid: str = "fall", support=None):
+        """The :class:`~compassgait.mdp.operator.TransitionOperator` of these successors under
+        ``rule`` (``nearest`` with ``fall`` is ``from_table(self.table())``)."""
+        from compassgait.mdp.operator import TransitionOperator
+
+        idx, w = self.weights(rule, off_grid)
+        return TransitionOperator.from_successors(np.asarray(idx), np.asarray(w),
+                                                  support=support)
+
     def inside_fraction(self, probs) -> float:
         """Probability-weighted fraction of non-fallen successors (rows 1..N) inside the grid's
         closed box (every coordinate within [first, last])."""

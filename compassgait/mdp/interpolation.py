@@ -31,8 +31,10 @@ at the call site (:func:`interpolation_weights` does that for [N, 4]).
 
 from __future__ import annotations
 
+import functools
 import itertools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -162,5 +164,170 @@ def interpolated_policy_lookup(grid: Grid, q, x, rule: str = "simplex", clamp: b
     return a, on_grid, q_x
 
 
-__all__ = ["N_VERTICES", "RULES", "check_rule", "clamp_to_grid", "interpolate",
-           "interpolated_policy_lookup", "interpolation_weights", "state_weights"]
+# --- Value iteration, MFPT and chain walks on an interpolated operator ---------------------
+#
+# The operator is :class:`compassgait.mdp.operator.TransitionOperator` built from the weights
+# (``TransitionOperator.from_successors(index, weight)``, or ``Successors.operator``); the
+# functions below solve, evaluate and walk the chain it defines for any V (V = 1 is the
+# nearest-bin chain of the table).
+
+
+class OperatorVIResult(eqx.Module):
+    """Value iteration on an operator for B costs: values [B, S], policy [B, S] (int32,
+    argmin Q, lowest index on ties), q [B, S, A], iterations, residual (max over B),
+    converged."""
+
+    values: jnp.ndarray
+    policy: jnp.ndarray
+    q: jnp.ndarray
+    iterations: jnp.ndarray
+    residual: jnp.ndarray
+    converged: jnp.ndarray
+
+
+@functools.partial(jax.jit, static_argnames=("max_iters",))
+def _operator_vi(op, mass, cost_bar, gamma, tol, max_iters):
+    # cost_bar [S, A, B]; values [S, B]
+    def cond(c):
+        return (c[1] < max_iters) & (c[2] >= tol)
+
+    def body(c):
+        v, it, _ = c
+        v_new = jnp.min(op.q_values(v, mass, cost_bar, gamma), axis=1)
+        return v_new, it + 1, jnp.max(jnp.abs(v_new - v))
+
+    v0 = jnp.zeros(cost_bar.shape[::2], cost_bar.dtype)
+    v, it, res = jax.lax.while_loop(cond, body, (v0, jnp.zeros((), jnp.int32),
+                                                 jnp.asarray(jnp.inf, cost_bar.dtype)))
+    q = op.q_values(v, mass, cost_bar, gamma)
+    return OperatorVIResult(values=v.T, policy=jnp.argmin(q, axis=1).T.astype(jnp.int32),
+                            q=jnp.moveaxis(q, -1, 0), iterations=it, residual=res,
+                            converged=res < tol)
+
+
+def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
+                             max_iters: int = 10_000) -> OperatorVIResult:
+    """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
+    [B, S, A] (all B problems share ``probs`` [K] and each sweep streams the operator once).
+    """
+    c = jnp.asarray(cost_bar)
+    if c.ndim == 2:
+        c = c[None]
+    if c.shape[1:] != (op.n_states, op.n_actions):
+        raise ValueError(f"cost_bar: expected [B, S, A] with S, A = {op.n_states}, "
+                         f"{op.n_actions}, got {tuple(np.shape(cost_bar))}")
+    if not 0.0 <= float(gamma) < 1.0:
+        raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
+    mass = op.entry_probs(jnp.asarray(probs, c.dtype))
+    return _operator_vi(op, mass, jnp.moveaxis(c, 0, -1), jnp.asarray(gamma, c.dtype),
+                        jnp.asarray(tol, c.dtype), int(max_iters))
+
+
+def fall_mass(index, weight, probs):
+    """Probability that (s, a) ends in the fall state (a fall, or off the grid under the
+    'fall' rule): sum_k p_k sum_v weight [index == 0]; index, weight [S, A, K, V] -> [S, A]."""
+    w0 = jnp.where(jnp.asarray(index) == FALL_STATE, jnp.asarray(weight), 0.0)
+    return jnp.einsum("sakv,k->sa", w0, jnp.asarray(probs, w0.dtype))
+
+
+def policy_chain_matrices(op, probs, policy, fall):
+    """The policy's chain without the fall state: (Q [N, N] CSR, f [N]) in NumPy.
+
+    op: the operator; probs [K]; policy [S]; fall [S, A] (:func:`fall_mass`)."""
+    import scipy.sparse as sp
+
+    pol = np.asarray(policy)
+    er = np.asarray(op.entry_row)
+    ec = np.asarray(op.entry_col)
+    mass = np.asarray(op.entry_probs(jnp.asarray(probs)))[:, 0]
+    a_n = op.n_actions
+    s = np.where(er >= 0, er // a_n, 0)
+    sel = (er >= 0) & (s >= 1) & (er % a_n == pol[s]) & (mass > 0)
+    n = op.n_states - 1
+    q = sp.csr_matrix((mass[sel], (s[sel] - 1, ec[sel].astype(np.int64) - 1)), shape=(n, n))
+    f = np.asarray(fall)[np.arange(1, op.n_states), pol[1:]]
+    return q, np.clip(f, 0.0, 1.0)
+
+
+def operator_mfpt(op, probs, policy, fall) -> dict:
+    """MFPT (quasi-stationary distribution, per-state steps) of ``policy`` on the operator's
+    chain (see :func:`compassgait.mdp.mfpt.mfpt_matrices`): dict with mfpt, lambda2,
+    one_minus_lambda2, per_state [S], qsd [S]."""
+    from compassgait.mdp.mfpt import mfpt_matrices
+
+    return mfpt_matrices(*policy_chain_matrices(op, probs, policy, fall))
+
+
+def weighted_chain_walker(key, idx_pi, w_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
+                          max_steps: int):
+    """One walker on a weighted chain: idx_pi, w_pi [S, K, V]; dist/dur/en_pi [S, K].
+
+    Each step samples the height k with ``fold_in(key, t)`` (as
+    :func:`compassgait.mdp.walk.chain_walker`, so V = 1 gives its walks exactly) and then the
+    vertex v ~ w_pi[s, k] with ``fold_in(fold_in(key, t), 1)``. Returns WalkStats.
+    """
+    from compassgait.mdp.walk import accumulate, init_stats
+
+    def body(c, t):
+        s, st = c
+        kt = jax.random.fold_in(key, t)
+        k = jax.random.categorical(kt, logp)
+        w = w_pi[s, k]
+        v = jax.random.categorical(jax.random.fold_in(kt, 1),
+                                   jnp.log(jnp.where(w > 0, w, 0.0)))
+        active = ~st.fell & ~st.done
+        s_next = idx_pi[s, k, v]
+        ok = active & (s_next != FALL_STATE)
+        fell = active & ~ok
+        s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
+        st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], fell,
+                        jnp.asarray(False), target_m, s_new)
+        return (jnp.where(ok, s_next, s), st), None
+
+    start = jnp.asarray(start, jnp.int32)
+    (_, st), _ = jax.lax.scan(body, (start, init_stats(dist_pi.dtype, start)),
+                              jnp.arange(max_steps))
+    return st
+
+
+@functools.partial(jax.jit, static_argnames=("max_steps",))
+def _weighted_walks_jit(key, index, weight, distance, duration, energy, probs, policy, starts,
+                        target_m, max_steps):
+    s = jnp.arange(index.shape[0])
+    pi = (index[s, policy], weight[s, policy], distance[s, policy], duration[s, policy],
+          energy[s, policy])
+    keys = jax.random.split(key, starts.shape[0])
+    return jax.vmap(lambda k, st: weighted_chain_walker(k, *pi, jnp.log(probs), st, target_m,
+                                                        max_steps))(keys, starts)
+
+
+def weighted_chain_walks(key, index, weight, table, probs, policy, starts, *,
+                         target_m: float = 1000.0, max_steps: int = 10_000):
+    """Walks on the interpolated chain: index, weight [S, A, K, V]; ``table`` supplies the step
+    outcomes (distance, duration, energy [S, A, K]); policy [S]; starts [W] grid states
+    (e.g. sampled from the start state's interpolation weights). Returns WalkStats [W]."""
+    starts = jnp.asarray(starts, jnp.int32)
+    if starts.ndim != 1 or starts.shape[0] < 1:
+        raise ValueError(f"starts: expected grid state indices [W], got shape {starts.shape}")
+    if int(max_steps) < 1 or not target_m > 0:
+        raise ValueError(f"max_steps={max_steps}, target_m={target_m}: must be >= 1 and > 0")
+    return _weighted_walks_jit(key, jnp.asarray(index), jnp.asarray(weight), table.distance,
+                               table.duration, table.energy, jnp.asarray(probs),
+                               jnp.asarray(policy, jnp.int32), starts, float(target_m),
+                               int(max_steps))
+
+
+def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
+    """n grid states drawn from the interpolation weights of the continuous state x0 [4]
+    (the chain's start distribution); ValueError if x0 is outside the grid."""
+    idx, w = state_weights(grid, jnp.asarray(x0), rule)
+    if int(idx[0]) == FALL_STATE:
+        raise ValueError(f"x0={np.asarray(x0).tolist()}: outside the grid")
+    v = jax.random.categorical(key, jnp.log(jnp.where(w > 0, w, 0.0)), shape=(int(n),))
+    return idx[v]
+
+
+__all__ = ["N_VERTICES", "OperatorVIResult", "RULES", "check_rule", "clamp_to_grid",
+           "fall_mass", "interpolate", "interpolated_policy_lookup", "interpolation_weights",
+           "operator_mfpt", "operator_value_iteration", "policy_chain_matrices",
+           "sample_starts", "state_weights", "weighted_chain_walker", "weighted_chain_walks"]

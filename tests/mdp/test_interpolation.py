@@ -143,3 +143,116 @@ def test_policy_lookup_nearest_matches_binned_policy_and_simplex_interpolates_q(
     a_in = interpolated_policy_lookup(GRID, q, np.array([0.0, 0.4, -1.0, GRID.x4[-1]]),
                                       "simplex")[0]
     assert bool(on_c) and int(a_c) == int(a_in)
+
+
+# --- the interpolated chain: MFPT, VI and walks on the operator ------------------------------
+
+def _toy_line():
+    """A 1-D chain on the x1 axis (0, 1, 2) of a 3 x 2 x 2 x 2 grid (other coordinates at
+    their first value, so only x1 interpolates). Successors: 0 -> 0.5, 1 -> 1.25, 2 -> 2.5
+    (off the grid = fall); every state off the line falls at once."""
+    from compassgait.mdp.operator import TransitionOperator
+
+    g = Grid([0.0, 1.0, 2.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])
+    line = [int(g.index_of(i, 0, 0, 0)) for i in range(3)]
+    nxt = np.full((g.n_states, 1, 1, 4), np.nan)  # NaN: outside -> index 0 weight 1 (fall)
+    for s, x in zip(line, (0.5, 1.25, 2.5), strict=True):
+        nxt[s, 0, 0] = (x, 0.0, 0.0, 0.0)
+    ops = {}
+    for rule in ("nearest", "simplex"):
+        idx, w = interpolation_weights(g, nxt, rule)
+        ops[rule] = (TransitionOperator.from_successors(np.asarray(idx), np.asarray(w)),
+                     idx, w)
+    return g, line, ops
+
+
+def test_toy_chain_mfpt_by_hand():
+    from compassgait.mdp.interpolation import fall_mass, operator_mfpt
+
+    g, line, ops = _toy_line()
+    probs = np.array([1.0])
+    pol = np.zeros(g.n_states, np.int32)
+    op, idx, w = ops["simplex"]
+    r = operator_mfpt(op, probs, pol, np.asarray(fall_mass(idx, w, probs)))
+    # By hand: Q on the line = [[.5, .5, 0], [0, .75, .25], [0, 0, 0]], state 2 falls surely.
+    # m2 = 1; m1 = 1 + .75 m1 + .25 m2 -> 5; m0 = 1 + .5 m0 + .5 m1 -> 7. Perron root of Q is
+    # .75 (QSD (0, 3/4, 1/4)), so MFPT = 1 / (1 - .75) = 4.
+    np.testing.assert_allclose(r["per_state"][line], [7.0, 5.0, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(r["mfpt"], 4.0, rtol=1e-10)
+    np.testing.assert_allclose(r["qsd"][line], [0.0, 0.75, 0.25], atol=1e-10)
+    # nearest: 0.5 -> x1 = 1 (midpoint to the upper bin), 1.25 -> 1 itself: a closed class
+    # that never falls, MFPT = inf (the binning artefact the interpolation removes)
+    op_n, idx_n, w_n = ops["nearest"]
+    rn = operator_mfpt(op_n, probs, pol, np.asarray(fall_mass(idx_n, w_n, probs)))
+    assert np.isinf(rn["mfpt"]) and np.isinf(rn["per_state"][line[1]])
+
+
+def test_toy_chain_walks_match_per_state_mfpt():
+    from compassgait.mdp import TransitionTable
+    from compassgait.mdp.interpolation import weighted_chain_walks
+
+    g, line, ops = _toy_line()
+    _, idx, w = ops["simplex"]
+    z = jnp.zeros((g.n_states, 1, 1))
+    tab = TransitionTable(next_index=jnp.zeros((g.n_states, 1, 1), jnp.int32), distance=z + 1.0,
+                          duration=z + 1.0, energy=z + 1.0, fallen=z > 0,
+                          heights=jnp.zeros(1), grid=g)
+    n = 4000
+    st = weighted_chain_walks(jax.random.PRNGKey(0), idx, w, tab, jnp.ones(1),
+                              jnp.zeros(g.n_states, jnp.int32), jnp.full(n, line[0]),
+                              target_m=1e9, max_steps=200)
+    steps = np.asarray(st.steps) + np.asarray(st.fell)  # including the falling step
+    assert np.all(np.asarray(st.fell))
+    # m0 = 7 by hand; steps = 1 + Geom(1/2) + Geom(1/4) - ... : variance 2 + 12 = 14
+    assert abs(steps.mean() - 7.0) < 5 * np.sqrt(14.0 / n)
+
+
+def test_weighted_walks_with_one_vertex_are_the_chain_walks():
+    from conftest import synthetic_table
+
+    from compassgait import chain_walks
+    from compassgait.mdp.interpolation import weighted_chain_walks
+
+    tab = synthetic_table(1)
+    rng = np.random.default_rng(0)
+    pol = rng.integers(0, tab.n_actions, tab.n_states).astype(np.int32)
+    probs = jnp.asarray([0.1, 0.4, 0.3, 0.2])
+    key = jax.random.PRNGKey(3)
+    a = chain_walks(key, tab, probs, pol, 2, 64, target_m=5.0, max_steps=40)
+    b = weighted_chain_walks(key, tab.next_index[..., None], jnp.ones(tab.next_index.shape + (1,)),
+                             tab, probs, pol, jnp.full(64, 2), target_m=5.0, max_steps=40)
+    for f in ("steps", "fell", "done", "final_state"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+    np.testing.assert_allclose(np.asarray(a.distance), np.asarray(b.distance), rtol=1e-15)
+
+
+def test_operator_vi_matches_dense_vi():
+    from compassgait.mdp.interpolation import operator_value_iteration
+    from compassgait.mdp.operator import TransitionOperator
+
+    rng = np.random.default_rng(7)
+    s_n, a_n, k_n, v_n = 30, 3, 4, 5
+    idx = rng.integers(0, s_n, (s_n, a_n, k_n, v_n))
+    w = rng.random((s_n, a_n, k_n, v_n))
+    w /= w.sum(-1, keepdims=True)
+    probs = np.array([0.1, 0.2, 0.3, 0.4])
+    cost = -rng.random((2, s_n, a_n))
+    cost[:, 0] = 0.0
+    op = TransitionOperator.from_successors(idx, w)
+    r = operator_value_iteration(op, probs, cost, gamma=0.9, tol=1e-13)
+    # dense oracle: P[s, a, j] = sum_k p_k sum_v w [idx == j]; V(fall) = 0; row 0 is the fall
+    p = np.zeros((s_n, a_n, s_n))
+    for s in range(1, s_n):
+        for a in range(a_n):
+            for k in range(k_n):
+                for v in range(v_n):
+                    p[s, a, idx[s, a, k, v]] += probs[k] * w[s, a, k, v]
+    p[:, :, 0] = 0.0
+    for b in range(2):
+        v = np.zeros(s_n)
+        for _ in range(400):
+            v = np.min(cost[b] + 0.9 * p @ v, axis=1)
+        # 400 sweeps: 0.9^400 ~ 5e-19 of |V| <= 10
+        np.testing.assert_allclose(np.asarray(r.values[b]), v, atol=1e-11)
+        np.testing.assert_array_equal(np.asarray(r.policy[b]),
+                                      np.argmin(cost[b] + 0.9 * p @ v, axis=1))
