@@ -49,13 +49,22 @@ def lookup_state(grid: Grid, x, off_grid: str = "stop"):
 
 
 def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x, height,
-                     off_grid: str = "stop"):
+                     off_grid: str = "stop", interpolation: str = "nearest"):
     """One closed-loop step of one walker: bin the true state x [4] (see
     :func:`lookup_state`), take ``policy`` there, simulate the true step at ``height``.
+    With ``interpolation`` 'simplex' or 'multilinear', ``policy`` is Q [S, A] and the action
+    is the greedy one of the interpolated Q at x
+    (:func:`compassgait.mdp.interpolation.interpolated_policy_lookup`).
     Returns (on_grid, action index, StepOutcome [1])."""
-    s = lookup_state(grid, x, off_grid)
-    on_grid = s != FALL_STATE
-    a = policy[s]
+    if interpolation == "nearest":
+        s = lookup_state(grid, x, off_grid)
+        on_grid = s != FALL_STATE
+        a = policy[s]
+    else:
+        from compassgait.mdp.interpolation import interpolated_policy_lookup
+
+        a, on_grid, _ = interpolated_policy_lookup(grid, policy, x, interpolation,
+                                                   clamp=off_grid == "nearest")
     act = jax.tree_util.tree_map(lambda v: v[a], actions)
     # Off the grid (no policy) the step is skipped: a non-physical input returns at once.
     x_in = jnp.where(on_grid, x, 0.0)
@@ -64,14 +73,15 @@ def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x
 
 
 def _closed_walker(params, grid, actions, policy, logp, heights, key, x0, target_m,
-                   max_steps, continuous_sigma, record, off_grid):
+                   max_steps, continuous_sigma, record, off_grid, interpolation="nearest"):
     def body(c, t):
         x, st = c
         active = ~st.fell & ~st.left_grid & ~st.done
         h = sample_height(jax.random.fold_in(key, t), logp, heights, continuous_sigma)
         # finished walkers feed a non-physical state: their swing ends immediately
         on_grid, a, out = closed_loop_step(params, grid, actions, policy,
-                                           jnp.where(active, x, 0.0), h, off_grid)
+                                           jnp.where(active, x, 0.0), h, off_grid,
+                                           interpolation)
         fallen = out.fallen[0]
         ok = active & on_grid & ~fallen
         x_new = jnp.where(ok, out.next_state[0], x)
@@ -88,13 +98,13 @@ def _closed_walker(params, grid, actions, policy, logp, heights, key, x0, target
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
-                                             "off_grid"))
+                                             "off_grid", "interpolation"))
 def _closed_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
-                continuous_sigma, record, off_grid):
+                continuous_sigma, record, off_grid, interpolation="nearest"):
     logp = jnp.log(probs)
     return jax.vmap(lambda k: _closed_walker(params, grid, actions, policy, logp, heights, k,
                                              x0, target_m, max_steps, continuous_sigma,
-                                             record, off_grid))(keys)
+                                             record, off_grid, interpolation))(keys)
 
 
 class WalkRecord(eqx.Module):
@@ -110,7 +120,8 @@ class WalkRecord(eqx.Module):
 def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, policy, x0,
                       probs, n_walkers: int, *, heights, target_m: float = KM_M,
                       max_steps: int = 4000, continuous_sigma: float | None = None,
-                      record: bool = False, off_grid: str = "stop"):
+                      record: bool = False, off_grid: str = "stop",
+                      interpolation: str = "nearest"):
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -120,6 +131,8 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     (``left_grid``), at ``target_m`` or after ``max_steps``; ``off_grid='nearest'`` instead
     looks the policy up at the nearest edge bin and walks on (see :func:`lookup_state`).
     Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``).
+    ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
+    and each step takes the greedy action of Q interpolated at the true state.
     """
     if isinstance(grid, TransitionTable):
         raise ValueError("grid: expected a compassgait.mdp.Grid (pass table.grid and "
@@ -139,9 +152,17 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
         raise ValueError(f"x0: expected one Poincaré state [4], got shape {x0.shape}")
     if int(grid.bin(x0)) == FALL_STATE:
         raise ValueError(f"x0={np.asarray(x0).tolist()}: bins off the grid (no policy there)")
-    policy = jnp.asarray(policy, jnp.int32)
-    if policy.shape != (grid.n_states,):
-        raise ValueError(f"policy: expected [S] = [{grid.n_states}], got {policy.shape}")
+    from compassgait.mdp.interpolation import check_rule
+
+    if check_rule(interpolation) == "nearest":
+        policy = jnp.asarray(policy, jnp.int32)
+        if policy.shape != (grid.n_states,):
+            raise ValueError(f"policy: expected [S] = [{grid.n_states}], got {policy.shape}")
+    else:
+        policy = jnp.asarray(policy, jnp.float64)
+        if policy.ndim != 2 or policy.shape[0] != grid.n_states:
+            raise ValueError(f"policy: with interpolation={interpolation!r} expected Q values "
+                             f"[S, A] with S = {grid.n_states}, got {policy.shape}")
     if continuous_sigma is not None and not continuous_sigma > 0:
         raise ValueError(f"continuous_sigma={continuous_sigma}: must be > 0 m or None")
     keys = jax.random.split(key, int(n_walkers))
@@ -149,7 +170,7 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
                           int(max_steps),
                           None if continuous_sigma is None else float(continuous_sigma),
-                          bool(record), off_grid)
+                          bool(record), off_grid, interpolation)
     if record:
         return st, WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
     return st
