@@ -228,6 +228,8 @@ def deep_update(base: dict, new: dict) -> dict:
 def build_parser(name: str, description: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=name, description=description)
     ap.add_argument("--quick", action="store_true", help="small, fast settings (labelled quick)")
+    ap.add_argument("--tiny", action="store_true",
+                    help="seconds-long settings for tests (implies --quick; numbers meaningless)")
     ap.add_argument("--out", default=None, help=f"output folder (default results/{name})")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config entry (repeatable), e.g. --set seeds=3")
@@ -235,14 +237,16 @@ def build_parser(name: str, description: str) -> argparse.ArgumentParser:
 
 
 def parse_config(name: str, description: str, config: dict, quick: dict,
-                 argv: list[str] | None = None, *,
+                 argv: list[str] | None = None, *, tiny: dict | None = None,
                  rules: dict | None = None) -> tuple[dict, Path]:
     """Parse the command line; return (resolved config, output folder).
 
     ``--set`` errors (unknown key, wrong type, out of range: see :func:`resolve_config`) end
     the program like any argparse error: one line on stderr, exit code 2, no traceback.
 
-    The resolved config (with ``quick`` flag) is written to ``<out>/config.json``.
+    ``tiny``: the experiment's seconds-long overrides, applied on top of ``quick`` with
+    ``--tiny`` (tests of the orchestration). The resolved config (with ``quick`` flag) is
+    written to ``<out>/config.json``.
     """
     if argv is None:  # a real command line: every core by default (compassgait.devices)
         from compassgait.devices import use_all_cores
@@ -251,7 +255,10 @@ def parse_config(name: str, description: str, config: dict, quick: dict,
     ap = build_parser(name, description)
     args = ap.parse_args(argv)
     try:
-        return resolve_config(name, config, quick, args.quick, args.set, args.out, rules=rules)
+        if args.tiny:
+            quick = deep_update(quick, tiny or {})
+        return resolve_config(name, config, quick, args.quick or args.tiny, args.set, args.out,
+                              rules=rules)
     except (ValueError, KeyError) as exc:  # a user error: one line (argparse style), exit 2
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         ap.error(" ".join(str(msg).split()))

@@ -1,16 +1,20 @@
 """``compassgait reproduce``: run every experiment (chapters 3-6), then write ``summary.md``.
 
-Each experiment ``experiments/<name>.py`` is called through its ``main(argv)`` with
-``--out <DIR>/<name>`` (and ``--quick``). A phase is *complete* when its expected files exist
-and ``<DIR>/<name>/.reproduce.json`` records the same arguments; complete phases are skipped,
-so an interrupted run is rerun without redoing finished phases (the experiments' own caches —
-transition tables, GA chunks, ch6 phases — resume the interrupted one). ``summary.md`` puts
-each of the thesis's reported values beside the project's, read from the summary.json files.
+Each experiment :mod:`compassgait.experiments.<name>` is called through its ``main(argv)``
+with ``--out <DIR>/<name>`` (and ``--quick`` or ``--tiny``). Quick, full and tiny runs never
+share a folder: the default ``<DIR>`` is ``results/reproduce/<mode>``, and a folder that holds
+another mode's results is refused. A phase is *complete* when its expected files exist and
+``<DIR>/<name>/.reproduce.json`` records the same key — the arguments and the package's code
+version (:func:`compassgait.cache.code_version`); complete phases are reused (their measured
+time is kept), so an interrupted run is rerun without redoing finished phases (the
+experiments' own content-keyed caches — transition tables, GA chunks, ch6 phases — resume the
+interrupted one). ``summary.md`` puts each of the thesis's reported values beside the
+project's, read from the summary.json files.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
 import time
 from collections.abc import Callable
@@ -27,81 +31,103 @@ EXPECTED_FILES = {
                     "learning_loop.png", "walk.gif", "state_trajectory.png"),
 }
 MARKER = ".reproduce.json"
+MODE_MARKER = ".reproduce_mode.json"
+DEFAULT_ROOT = Path("results") / "reproduce"
+"""Default parent folder; the run goes to ``DEFAULT_ROOT / mode``."""
+MODES = ("quick", "full", "tiny")
 MAIN_FIGURE = "ch6_walking/fig6_1_energy_speed.png"
 """The figure the README shows."""
-TINY_SETS = {
-    "ch3_genetic": ["n_ratios=2", "n_seeds=1", "max_generations=2", "n_test_states=1",
-                    "n_validation=4", "n_offspring=4", "max_step_time_s=1.5"],
-    "ch4_heuristic": ["sel_generations=3", "n_walks=50", "descent_iterations=1",
-                      "gradient_iterations=1", "max_step_time_s=1.5", "second_ga.n_ratios=1",
-                      "second_ga.n_seeds=1", "second_ga.max_generations=2",
-                      "second_ga.n_test_states=1", "second_ga.n_validation=4"],
-    "ch5_robustness": ["grid_stride=6", "max_step_time=1.5", "chunk_size=512",
-                       "sigmas.num=3", "async.n_steps=2000", "async.record_every=1000",
-                       "walk.n_walkers=4", "walk.max_steps=100"],
-    "ch6_walking": [],  # ch6 has its own TINY dict (main(argv, tiny=True))
-}
-"""``--set`` overrides that shrink each experiment to seconds (tests only)."""
 
 
-def experiments_dir() -> Path:
-    """The repository's ``experiments/`` folder (next to the package)."""
-    return Path(__file__).resolve().parent.parent / "experiments"
+def run_mode(quick: bool, tiny: bool) -> str:
+    """'tiny' (tests), 'quick' or 'full'."""
+    return "tiny" if tiny else ("quick" if quick else "full")
+
+
+def default_out(quick: bool = True, tiny: bool = False) -> Path:
+    """``results/reproduce/<mode>``."""
+    return DEFAULT_ROOT / run_mode(quick, tiny)
 
 
 def load_main(name: str) -> Callable:
-    """``main`` of ``experiments/<name>.py`` (loaded by path: experiments/ is no package)."""
-    path = experiments_dir() / f"{name}.py"
-    if not path.exists():
-        raise ValueError(f"experiment {name!r}: {path} not found")
-    spec = importlib.util.spec_from_file_location(f"_cg_experiment_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+    """``main`` of :mod:`compassgait.experiments.<name>`."""
+    if name not in EXPERIMENTS:
+        raise ValueError(f"experiment {name!r}: unknown; choose from {EXPERIMENTS}")
+    return importlib.import_module(f"compassgait.experiments.{name}").main
 
 
 def experiment_argv(name: str, out: Path, quick: bool, tiny: bool) -> list[str]:
     argv = ["--out", str(out / name)]
-    if quick or tiny:
+    if tiny:
+        argv.append("--tiny")
+    elif quick:
         argv.append("--quick")
     if name == "ch4_heuristic":
         argv += ["--set", f"ga_summary={out / 'ch3_genetic' / 'summary.json'}"]
     if name == "ch6_walking":
         argv += ["--set", f"tune.ch4_summary={out / 'ch4_heuristic' / 'summary.json'}"]
-    if tiny:
-        for s in TINY_SETS[name]:
-            argv += ["--set", s]
     return argv
 
 
-def is_complete(out: Path, name: str, argv: list[str]) -> bool:
+def phase_key(argv: list[str]) -> dict:
+    """What a finished phase depends on: its arguments and the package's code version."""
+    from compassgait.cache import full_key
+
+    return full_key({"argv": argv})
+
+
+def completed_record(out: Path, name: str, argv: list[str]) -> dict | None:
+    """The marker of a complete phase with the same key (None if incomplete or stale)."""
     d = out / name
     if not all((d / f).exists() for f in EXPECTED_FILES[name]):
-        return False
+        return None
     try:
         rec = json.loads((d / MARKER).read_text())
     except (OSError, json.JSONDecodeError):
-        return False
-    return rec.get("argv") == argv
+        return None
+    return rec if rec.get("key") == phase_key(argv) else None
 
 
-def reproduce(out="results/reproduce", *, quick: bool = True, tiny: bool = False,
+def _claim_folder(out: Path, mode: str) -> None:
+    """Record the run mode of ``out``; refuse a folder that holds another mode's results."""
+    from compassgait.io import write_json
+
+    marker = out / MODE_MARKER
+    if marker.exists():
+        try:
+            old = json.loads(marker.read_text()).get("mode")
+        except (OSError, json.JSONDecodeError):
+            old = None
+        if old is not None and old != mode:
+            raise ValueError(f"--out {out}: holds {old} results; a {mode} run would mix them. "
+                             f"Use another --out (default {DEFAULT_ROOT / mode}) or delete it")
+    elif any(out.glob("*/summary.json")):
+        raise ValueError(f"--out {out}: holds results of an unknown run mode; use another "
+                         f"--out (default {DEFAULT_ROOT / mode}) or delete it")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(marker, {"mode": mode})
+
+
+def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
               only=None, force: bool = False, mains: dict | None = None,
               progress: bool = True) -> dict:
-    """Run the experiments in order, skipping complete ones; write ``<out>/summary.md``.
+    """Run the experiments in order, reusing complete ones; write ``<out>/summary.md``.
 
-    only: subset of :data:`EXPERIMENTS`; force: rerun complete phases; mains: name -> main
-    callables (default: loaded from ``experiments/``; tests inject small ones).
-    Returns {name: {"status": "ran" | "skipped", "seconds": s}}.
+    out: default ``results/reproduce/<quick|full|tiny>``; only: subset of
+    :data:`EXPERIMENTS`; force: rerun complete phases; mains: name -> main callables (default
+    :mod:`compassgait.experiments`; tests inject small ones).
+    Returns {name: {"status": "ran" | "reused", "seconds": s}} (for a reused phase, the
+    seconds measured when it ran).
     """
     from compassgait.io import write_json
 
-    out = Path(out)
     names = list(EXPERIMENTS if only is None else only)
     bad = [n for n in names if n not in EXPERIMENTS]
     if bad:
         raise ValueError(f"only={bad}: unknown experiments; choose from {EXPERIMENTS}")
-    out.mkdir(parents=True, exist_ok=True)
+    mode = run_mode(quick, tiny)
+    out = default_out(quick, tiny) if out is None else Path(out)
+    _claim_folder(out, mode)
     status = {}
     from tqdm.auto import tqdm
 
@@ -109,22 +135,21 @@ def reproduce(out="results/reproduce", *, quick: bool = True, tiny: bool = False
     for name in bar:
         bar.set_postfix_str(name)
         argv = experiment_argv(name, out, quick, tiny)
-        if not force and is_complete(out, name, argv):
-            status[name] = {"status": "skipped", "seconds": 0.0}
-            print(f"[reproduce] {name}: complete, skipped")
+        rec = None if force else completed_record(out, name, argv)
+        if rec is not None:
+            status[name] = {"status": "reused", "seconds": float(rec.get("seconds", 0.0))}
+            print(f"[reproduce] {name}: complete (same arguments and code), reused "
+                  f"(ran in {status[name]['seconds']:.0f} s)")
             continue
         main = (mains or {}).get(name) or load_main(name)
         print(f"[reproduce] {name}: running {' '.join(argv)}")
         t0 = time.perf_counter()
-        if name == "ch6_walking" and tiny and mains is None:
-            main(argv, tiny=True)
-        else:
-            main(argv)
+        main(argv)
         dt = time.perf_counter() - t0
         missing = [f for f in EXPECTED_FILES[name] if not (out / name / f).exists()]
         if missing:
             raise RuntimeError(f"experiment {name} finished without writing {missing}")
-        write_json(out / name / MARKER, {"argv": argv, "seconds": dt})
+        write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt})
         status[name] = {"status": "ran", "seconds": dt}
         print(f"[reproduce] {name}: done in {dt:.0f} s")
     write_summary_md(out, quick=quick or tiny, status=status)
@@ -262,7 +287,9 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
             cfg_path = out / name / "config.json"
             if quick_flag is None and cfg_path.exists():  # experiments record it in config.json
                 quick_flag = json.loads(cfg_path.read_text()).get("quick")
-            lines += [f"{st['status']} ({st['seconds']:.0f} s); quick = {quick_flag}", ""]
+            how = "ran" if st["status"] == "ran" else "reused; measured when it ran"
+            lines += [f"{st['status']} ({how}: {st['seconds']:.0f} s); quick = {quick_flag}",
+                      ""]
         lines += ["| quantity | thesis | this project | note |", "|---|---|---|---|"]
         for r in _rows(name, s):
             lines.append("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |")
@@ -276,5 +303,5 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
     return path
 
 
-__all__ = ["EXPECTED_FILES", "EXPERIMENTS", "MAIN_FIGURE", "load_main", "reproduce",
-           "write_summary_md"]
+__all__ = ["DEFAULT_ROOT", "EXPECTED_FILES", "EXPERIMENTS", "MAIN_FIGURE", "MODES",
+           "default_out", "load_main", "reproduce", "run_mode", "write_summary_md"]

@@ -33,10 +33,19 @@ def test_reproduce_skips_complete_phases_and_reruns_incomplete(tmp_path):
     calls.clear()
     st = rp.reproduce(tmp_path, quick=True, mains=mains, progress=False)
     assert calls == ["ch5_robustness"]
-    assert st["ch3_genetic"]["status"] == "skipped"
-    # different arguments (full instead of quick) are not "complete"
+    assert st["ch3_genetic"]["status"] == "reused"
+    assert st["ch3_genetic"]["seconds"] >= 0.0  # the time measured when it ran, kept
+    # a full run never reuses (or overwrites) a quick folder: refused, nothing rerun
     calls.clear()
-    rp.reproduce(tmp_path, quick=False, only=["ch3_genetic"], mains=mains, progress=False)
+    with pytest.raises(ValueError, match="holds quick results"):
+        rp.reproduce(tmp_path, quick=False, only=["ch3_genetic"], mains=mains, progress=False)
+    assert calls == []
+    # a changed key (here the code version) makes a phase stale: it reruns
+    marker = tmp_path / "ch3_genetic" / rp.MARKER
+    rec = json.loads(marker.read_text())
+    rec["key"]["code"] = "0" * 16
+    write_json(marker, rec)
+    rp.reproduce(tmp_path, quick=True, only=["ch3_genetic"], mains=mains, progress=False)
     assert calls == ["ch3_genetic"]
     md = (tmp_path / "summary.md").read_text()
     assert "| GA points | 55 | 3 |" in md
@@ -58,4 +67,4 @@ def test_reproduce_tiny_ch6_real(tmp_path):
     md = (tmp_path / "summary.md").read_text()
     assert "QUICK RUN" in md and "distinct operating points" in md
     st = rp.reproduce(tmp_path, tiny=True, only=["ch6_walking"], progress=False)
-    assert st["ch6_walking"]["status"] == "skipped"
+    assert st["ch6_walking"]["status"] == "reused"

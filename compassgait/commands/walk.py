@@ -69,15 +69,17 @@ def register(sub) -> None:
     p.set_defaults(func=run_animate)
 
     p = sub.add_parser("reproduce", help="run every experiment (ch. 3-6) and write summary.md",
-                       description="Runs experiments/ch3..ch6 in order (skipping complete "
-                                   "ones, so an interrupted run resumes), then writes "
-                                   "<out>/summary.md with the thesis's values beside ours.")
+                       description="Runs the experiments ch3..ch6 in order (reusing complete "
+                                   "ones with the same arguments and code, so an interrupted run "
+                                   "resumes), then writes <out>/summary.md with the thesis's "
+                                   "values beside ours.")
     from compassgait.reproduce import EXPERIMENTS
 
     p.add_argument("--quick", action="store_true",
                    help="coarse grids / few runs (about 10 minutes on 2 cores)")
-    p.add_argument("--out", default="results/reproduce",
-                   help="output folder (default %(default)s)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default results/reproduce/quick or "
+                        "results/reproduce/full; quick and full never share a folder)")
     p.add_argument("--only", nargs="+", default=None, choices=EXPERIMENTS, metavar="NAME",
                    help="run only these experiments, from: " + ", ".join(EXPERIMENTS) +
                         " (default: all, in that order)")
@@ -250,11 +252,12 @@ def run_animate(args) -> int:
 
 def run_reproduce(args) -> int:
     from compassgait.io import check_output_path
-    from compassgait.reproduce import MAIN_FIGURE, reproduce
+    from compassgait.reproduce import MAIN_FIGURE, default_out, reproduce
 
-    check_output_path(args.out, "--out", directory=True)
+    out = default_out(args.quick) if args.out is None else args.out
+    check_output_path(out, "--out", directory=True)
     t0 = time.perf_counter()
-    status = reproduce(args.out, quick=args.quick, only=args.only, force=args.force)
-    print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {args.out}/summary.md "
-          f"and {args.out}/{MAIN_FIGURE}")
+    status = reproduce(out, quick=args.quick, only=args.only, force=args.force)
+    print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md "
+          f"and {out}/{MAIN_FIGURE}")
     return 0

@@ -6,7 +6,7 @@ validated point, quadratic fit with R², the frontier), Fig. 4.1-4.3 (impulse an
 with linear fits), Fig. 4.12 (mean gain profile next to the thesis's), summary.json and a
 history file (ga_history.npz) that ch4_heuristic reads for the selection-pressure analysis.
 
-The sweep is the library's one vmapped call (``compassgait.optimize.ga.run_many``), issued per
+The sweep is the library's one pooled call (``compassgait.optimize.ga.run_many``), issued per
 seed chunk so that a killed run resumes from the finished chunks (results/<name>/chunks/).
 
     python experiments/ch3_genetic.py [--quick] [--set n_seeds=3] [--out DIR]
@@ -34,6 +34,9 @@ CONFIG = {
 }
 QUICK = {"n_ratios": 5, "n_seeds": 2, "max_generations": 30, "n_test_states": 2,
          "n_validation": 100}
+TINY = {"n_ratios": 2, "n_seeds": 1, "max_generations": 2, "n_test_states": 1,
+        "n_validation": 4, "n_offspring": 4, "max_step_time_s": 1.5}
+"""Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
 
 THESIS = {
     "normalization": "thesis_3g (E / (3 g D))",
@@ -51,7 +54,7 @@ def _run_chunks(cfg, out_dir: Path):
     import jax
     from tqdm import tqdm
 
-    from compassgait.io import atomic_savez
+    from compassgait.cache import cached_arrays
     from compassgait.model.params import ModelParams
     from compassgait.optimize import ga
 
@@ -62,35 +65,38 @@ def _run_chunks(cfg, out_dir: Path):
                               n_validation=cfg["n_validation"])
     we, ws = ga.sweep_weights(cfg["ratio_max"], cfg["ratio_min"], cfg["n_ratios"])
     root = jax.random.PRNGKey(cfg["seed"])
-    chunk_dir = out_dir / "chunks"
-    chunk_dir.mkdir(parents=True, exist_ok=True)
-    chunks, wall = [], 0.0
+    # a chunk depends on every setting except how many chunks there are (and the quick label)
+    chunk_key = {k: v for k, v in cfg.items() if k not in ("n_seeds", "quick")}
+    chunks, reused = [], 0
     for s in tqdm(range(cfg["n_seeds"]), desc="GA sweep (seed chunks)"):
-        path = chunk_dir / f"seed{s}.npz"
-        if path.exists():
-            chunks.append(dict(np.load(path)))
-            continue
-        keys = jax.random.split(jax.random.fold_in(root, s), we.size)
-        t0 = time.perf_counter()
-        res = ga.run_many(params, keys, we, ws, gcfg)
-        jax.block_until_ready(res)
-        dt = time.perf_counter() - t0
-        wall += dt
-        flat = {k: np.asarray(v) for k, v in vars(res).items() if k != "validation"}
-        flat.update({f"val_{k}": np.asarray(v) for k, v in vars(res.validation).items()})
-        flat.update(w_energy=we, w_speed=ws, seed=np.full(we.size, s), wall_s=np.array(dt))
-        atomic_savez(path, **flat)
+        def run(s=s):
+            keys = jax.random.split(jax.random.fold_in(root, s), we.size)
+            t0 = time.perf_counter()
+            res = ga.run_many(keys, params, we, ws, gcfg)
+            jax.block_until_ready(res)
+            dt = time.perf_counter() - t0
+            flat = {k: np.asarray(v) for k, v in vars(res).items() if k != "validation"}
+            flat.update({f"val_{k}": np.asarray(v) for k, v in vars(res.validation).items()})
+            flat.update(w_energy=we, w_speed=ws, seed=np.full(we.size, s), wall_s=np.array(dt))
+            return flat
+
+        flat, was_reused = cached_arrays(out_dir / "chunks", f"seed{s}",
+                                         {**chunk_key, "seed_chunk": s}, run,
+                                         label=f"ch3 chunk {s}")
+        reused += was_reused
         chunks.append(flat)
+    if reused:
+        print(f"[ch3] resumed {reused} of {cfg['n_seeds']} seed chunks from {out_dir / 'chunks'}")
     merged = {k: np.concatenate([c[k] for c in chunks]) if np.ndim(chunks[0][k]) else
               np.array([c[k] for c in chunks]) for k in chunks[0]}
     return merged, gcfg
 
 
 def main(argv=None) -> int:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from compassgait.experiment import parse_config
 
-    cfg, out_dir = parse_config("ch3_genetic", __doc__.splitlines()[0], CONFIG, QUICK, argv)
+    cfg, out_dir = parse_config("ch3_genetic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -37,6 +37,11 @@ CONFIG = {
 QUICK = {"sel_generations": 40, "descent_iterations": 6, "gradient_iterations": 5,
          "second_ga": {"n_ratios": 3, "n_seeds": 1, "max_generations": 25, "n_test_states": 2,
                        "n_validation": 50}}
+TINY = {"sel_generations": 3, "n_walks": 50, "descent_iterations": 1,
+        "gradient_iterations": 1, "max_step_time_s": 1.5,
+        "second_ga": {"n_ratios": 1, "n_seeds": 1, "max_generations": 2, "n_test_states": 1,
+                      "n_validation": 4}}
+"""Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
 
 THESIS = {
     "normalization": "thesis_3g (E / (3 g D))",
@@ -71,7 +76,7 @@ def _selection(cfg, params, out_dir, plt):
 
     gcfg = ga.GAConfig.thesis(cfg["sel_w_energy"], max_generations=cfg["sel_generations"],
                               window=cfg["sel_generations"])  # run past convergence
-    res = ga.run_ga(params, jax.random.PRNGKey(cfg["seed"]), gcfg)
+    res = ga.run_ga(jax.random.PRNGKey(cfg["seed"]), params, gcfg)
     costs = np.asarray(res.best_cost)
     conv = ga.first_convergence(costs, 10, 1.0)
     hist = ga.genome_thesis_units(np.asarray(res.best_genome))
@@ -213,7 +218,7 @@ def _second_state_ga(cfg, params, tab):
                       jnp.asarray(tab["alpha_des_deg"] * thesis.DEG),
                       jnp.asarray(float(tab["terrain_m"]))))
     we, ws = ga.sweep_weights(10.0, 1 / 43, sg["n_ratios"])
-    res, we, ws = ga.sweep(params, jax.random.PRNGKey(cfg["seed"] + 7), g2, we, ws,
+    res, we, ws = ga.sweep(jax.random.PRNGKey(cfg["seed"] + 7), params, g2, we, ws,
                            sg["n_seeds"])
     v = res.validation
     ok = np.asarray(v.validated)
@@ -224,10 +229,10 @@ def _second_state_ga(cfg, params, tab):
 
 
 def main(argv=None) -> int:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from compassgait.experiment import parse_config
 
-    cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv)
+    cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
     import matplotlib
 
     matplotlib.use("Agg")

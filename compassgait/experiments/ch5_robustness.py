@@ -30,6 +30,10 @@ QUICK = {
     "async": {"n_steps": 200_000, "record_every": 10_000},
     "walk": {"n_walkers": 200, "max_steps": 50_000},
 }
+TINY = {"grid_stride": 6, "max_step_time": 1.5, "chunk_size": 512, "sigmas": {"num": 3},
+        "async": {"n_steps": 2000, "record_every": 1000},
+        "walk": {"n_walkers": 4, "max_steps": 100}}
+"""Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
 
 THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on the order of a "
                     "kilometre (MFPT ~1e3 steps);\nByl & Tedrake (2009) report up to ~1e14 "
@@ -39,7 +43,8 @@ THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on th
 def main(argv=None) -> dict:
     from compassgait.experiment import parse_config
 
-    cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv)
+    cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
 
     import jax
     import jax.numpy as jnp

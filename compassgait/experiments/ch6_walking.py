@@ -76,33 +76,13 @@ THESIS = {
 }
 
 
-def _phase(out: Path, name: str, key: dict, fn):
-    """Run ``fn()`` unless <out>/phases/<name>.json exists with the same ``key``."""
-    from compassgait.io import to_jsonable, write_json
+def main(argv=None) -> dict:
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
+    from compassgait.cache import cached_phase, key_hash
+    from compassgait.experiment import parse_config
 
-    path = out / "phases" / f"{name}.json"
-    key = to_jsonable(key)
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-            if old.get("key") == key:
-                print(f"[ch6] phase {name}: cached")
-                return old["value"]
-        except (OSError, json.JSONDecodeError):
-            pass
-    t0 = time.perf_counter()
-    value = to_jsonable(fn())
-    write_json(path, {"key": key, "value": value, "seconds": time.perf_counter() - t0})
-    print(f"[ch6] phase {name}: {time.perf_counter() - t0:.1f} s")
-    return value
-
-
-def main(argv=None, tiny: bool = False) -> dict:
-    """Run the experiment; ``tiny=True`` (with ``--quick``) uses the TINY settings (tests)."""
-    from compassgait.experiment import deep_update, parse_config
-
-    quick = deep_update(QUICK, TINY) if tiny else QUICK
-    cfg, out = parse_config("ch6_walking", __doc__.splitlines()[0], CONFIG, quick, argv)
+    cfg, out = parse_config("ch6_walking", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                            tiny=TINY)
 
     import jax
     import matplotlib
@@ -170,7 +150,12 @@ def main(argv=None, tiny: bool = False) -> dict:
         return res
 
     t0 = time.perf_counter()
-    tuned = _phase(out, "tune", {"p": float(cfg["max_step_time"]), "t": cfg["tune"]}, tune)
+    ch4_path = Path(str(cfg["tune"].get("ch4_summary") or ""))
+    tune_key = {"p": float(cfg["max_step_time"]), "t": cfg["tune"],
+                # the ch4 descent it reads, by content (a rerun of ch4 invalidates this phase)
+                "ch4": key_hash(json.loads(ch4_path.read_text())) if ch4_path.is_file()
+                else None}
+    tuned = cached_phase(out / "phases", "tune", tune_key, tune)
     timings["tune_s"] = time.perf_counter() - t0
 
     # --- 2-3. tables, sweep, walks --------------------------------------------------------
@@ -255,9 +240,9 @@ def main(argv=None, tiny: bool = False) -> dict:
             return res
 
         key = {"table": table.spec_hash, "triples": triples, "sigma": cfg["sigma"], "cw": cw,
-               "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"]}
+               "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"], "seed": cfg["seed"]}
         t0 = time.perf_counter()
-        results[name] = _phase(out, f"walks_{name}", key, run_variant)
+        results[name] = cached_phase(out / "phases", f"walks_{name}", key, run_variant)
         timings[f"walks_{name}_s"] = time.perf_counter() - t0
 
     # --- 4. the thesis's learning loop ----------------------------------------------------
@@ -287,8 +272,10 @@ def main(argv=None, tiny: bool = False) -> dict:
         return res
 
     t0 = time.perf_counter()
-    learned = _phase(out, "learn", {"table": tables["printed"].spec_hash, "lc": lc,
-                                    "w": cfg["weights"], "km": km}, learn)
+    learned = cached_phase(out / "phases", "learn",
+                           {"table": tables["printed"].spec_hash, "lc": lc, "w": cfg["weights"],
+                            "km": km, "sigma": cfg["sigma"], "seed": cfg["seed"],
+                            "cw": cw, "cl": cl}, learn)
     timings["learn_s"] = time.perf_counter() - t0
 
     # --- 5. figures ------------------------------------------------------------------------

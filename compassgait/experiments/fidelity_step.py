@@ -32,6 +32,8 @@ CONFIG = {
     "appendix_window_s": 1.5,
 }
 QUICK: dict = {}
+TINY: dict = {}
+"""(One step per case: quick and tiny are the full settings.)"""
 
 
 def heuristic(cfg) -> Action:
@@ -80,7 +82,8 @@ def summarize(params, x_out, fallen, energy, duration):
 
 
 def main(argv=None) -> dict:
-    cfg, out_dir = parse_config("fidelity_step", __doc__.splitlines()[0], CONFIG, QUICK, argv)
+    cfg, out_dir = parse_config("fidelity_step", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
     params = ModelParams(max_step_time=cfg["appendix_window_s"] - 1e-3)  # 1499 updates
     heights = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
     action = heuristic(cfg)

@@ -1,0 +1,393 @@
+"""Beyond the thesis: does the discretisation decide the answer? Nearest vs simplex transitions
+on Table 5.1 at several strides and on a grid fitted to the reachable successors.
+
+For every grid (Table 5.1 at each stride in ``strides``, and ``Grid.fit`` iterated from the
+``fitted.base_stride`` grid) the 9 x 6 walking action set is simulated once with the
+successors kept continuous (:func:`compassgait.mdp.grid_fit.simulate_successors`). For each rule
+in ``rules`` the transition operator is built from the same simulation (``nearest``: the
+thesis's binning; ``simplex``: Kuhn-simplex barycentric weights), value iteration is solved for
+the thesis's Eq. 6.1 weight triple and for the robustness cost (Eq. 5.3) at ``sigma``, and:
+
+- (a) walks on the chain (start sampled from the start state's weights), 1 km target;
+- (b) closed-loop walks on the continuous model with the strict off-grid rule (a walker whose
+  true state leaves the grid stops), the policy looked up with the same rule (greedy action of
+  the interpolated Q for ``simplex``);
+- MFPT of the chain (quasi-stationary distribution) vs the closed loop's censored MLE;
+- the low-roughness MFPT of the robustness policy (is MFPT = inf an artefact of binning?).
+
+Writes <out>/{summary.json, config.json, fig_discretisation_gap.png}; successors are cached as
+<out>/successors/<grid>.npz (reused while their spec hash matches).
+
+    python experiments/discretisation.py [--quick] [--set strides=[3,2]] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONFIG = {
+    "seed": 0,
+    "max_step_time": 5.0,
+    "chunk_size": 2048,
+    "sigma": 0.01,
+    "weights": [1.0, 1.25, 0.0325],  # (W_R, W_E, W_S): the thesis's walking triple
+    "step_sizes_deg": None,  # None = the 9 of Table 5.1
+    "heuristic_weights": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
+    "strides": [3, 2, 1],  # Table 5.1 strides (an int, or 4 ints per entry)
+    "rules": ["nearest", "simplex"],
+    "fitted": {"enabled": True, "base_stride": 2, "coverage": 0.999, "iterations": 2,
+               "max_gap_mass": 0.15, "max_added": 4},
+    "low_sigmas": [0.004, 0.006, 0.008],  # robustness MFPT: finite or inf?
+    "gamma": 0.9,
+    "tol": 1e-10,
+    "km_m": 1000.0,
+    "chain_walk": {"n_walkers": 500, "max_steps": 6000},
+    "closed_loop": {"n_walkers": 32, "max_steps": 4000},
+}
+QUICK = {
+    "strides": [3, 2],
+    "max_step_time": 2.0,
+    "chain_walk": {"n_walkers": 300, "max_steps": 4000},
+    "closed_loop": {"n_walkers": 16, "max_steps": 3000},
+}
+TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
+    "strides": [[6, 3, 4, 4]], "max_step_time": 1.5, "chunk_size": 512,
+    "step_sizes_deg": [25.0, 30.0], "heuristic_weights": [0.0, 1.0],
+    "fitted": {"base_stride": [6, 3, 4, 4], "iterations": 1, "max_added": 1},
+    "low_sigmas": [0.005], "km_m": 5.0,
+    "chain_walk": {"n_walkers": 8, "max_steps": 30},
+    "closed_loop": {"n_walkers": 2, "max_steps": 20},
+}
+
+_STRIDE = {"lo": 1, "integer": True}
+RULES = {
+    "seed": {"lo": 0, "integer": True}, "max_step_time": {"lo": 0.0, "lo_open": True},
+    "chunk_size": {"lo": 1, "integer": True}, "sigma": {"lo": 0.0, "lo_open": True},
+    "weights": {"lo": 0.0}, "heuristic_weights": {"lo": 0.0, "hi": 1.0},
+    "step_sizes_deg": {"lo": 0.0, "lo_open": True, "hi": 180.0, "hi_open": True},
+    "fitted.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True, "hi_open": True},
+    "fitted.iterations": {"lo": 1, "integer": True},
+    "fitted.max_gap_mass": {"lo": 0.0, "hi": 1.0, "lo_open": True},
+    "fitted.max_added": {"lo": 0, "integer": True},
+    "low_sigmas": {"lo": 0.0, "lo_open": True}, "gamma": {"lo": 0.0, "hi": 1.0,
+                                                         "hi_open": True},
+    "tol": {"lo": 0.0, "lo_open": True}, "km_m": {"lo": 0.0, "lo_open": True},
+    "chain_walk.n_walkers": {"lo": 1, "integer": True},
+    "chain_walk.max_steps": {"lo": 1, "integer": True},
+    "closed_loop.n_walkers": {"lo": 1, "integer": True},
+    "closed_loop.max_steps": {"lo": 1, "integer": True},
+}
+"""Allowed ranges of the config entries (checked before any work)."""
+
+COSTS = ("tradeoff", "robustness")
+
+
+def _check(cfg):
+    from compassgait.mdp.interpolation import check_rule
+
+    for r in cfg["rules"]:
+        if check_rule(r) == "multilinear":
+            raise ValueError("--set rules: 'multilinear' is not part of this study "
+                             "(nearest, simplex)")
+    for s in list(cfg["strides"]) + [cfg["fitted"]["base_stride"]]:
+        a = np.asarray(s)
+        if a.shape not in ((), (4,)) or np.any(a < 1):
+            raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
+                             f"got {s!r}")
+
+
+def _strided(stride):
+    """Table 5.1 keeping every stride-th value per axis (one int or 4)."""
+    from compassgait.mdp.grid import Grid
+
+    s = np.broadcast_to(np.asarray(stride, int), (4,))
+    return Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, s, strict=True)))
+
+
+def _label(stride) -> str:
+    a = np.atleast_1d(np.asarray(stride, int))
+    return "stride" + "x".join(str(int(v)) for v in a)
+
+
+def _successors(out: Path, label: str, params, grid, actions, heights, chunk_size):
+    """simulate_successors, cached as <out>/successors/<label>.npz keyed by the spec hash."""
+    from compassgait.mdp.grid import Grid
+    from compassgait.mdp.grid_fit import Successors, simulate_successors
+    from compassgait.mdp.table import spec_hash, table_spec
+
+    d = out / "successors"
+    d.mkdir(parents=True, exist_ok=True)
+    f = d / f"{label}.npz"
+    shash = spec_hash(table_spec(params, grid, actions, heights))
+    if f.exists():
+        try:
+            with np.load(f) as z:
+                if str(z["spec_hash"]) == shash:
+                    import jax.numpy as jnp
+
+                    print(f"[discretisation] successors {label}: cached")
+                    g = Grid(z["x1"], z["x2"], z["x3"], z["x4"])
+                    return Successors(**{n: jnp.asarray(z[n]) for n in
+                                         ("next_state", "fallen", "distance", "duration",
+                                          "energy", "heights")}, grid=g, spec_hash=shash)
+        except (OSError, ValueError, KeyError):
+            pass
+    t0 = time.perf_counter()
+    succ = simulate_successors(params, grid, actions, heights, chunk_size=chunk_size,
+                               progress=False)
+    print(f"[discretisation] successors {label} {succ.shape}: "
+          f"{time.perf_counter() - t0:.1f} s")
+    from compassgait.io import atomic_savez
+
+    atomic_savez(f, spec_hash=np.asarray(shash), x1=grid.x1, x2=grid.x2, x3=grid.x3,
+                 x4=grid.x4, **{n: np.asarray(getattr(succ, n)) for n in
+                                ("next_state", "fallen", "distance", "duration", "energy",
+                                 "heights")})
+    return succ
+
+
+def _rel(a, b):
+    return float(abs(b - a) / abs(a)) if a not in (0.0,) and np.isfinite(a) and \
+        np.isfinite(b) else float("inf")
+
+
+def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
+    """Every rule x cost on one simulated grid -> list of result dicts."""
+    import jax
+    import jax.numpy as jnp
+
+    from compassgait import terrain
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.mdp.costs import (
+        expected_cost,
+        expected_cost_terms,
+        robustness_cost,
+        weighted_cost_bar,
+    )
+    from compassgait.mdp.interpolation import (
+        fall_mass,
+        interpolate,
+        operator_mfpt,
+        operator_value_iteration,
+        sample_starts,
+        state_weights,
+    )
+
+    table = succ.table("fall")
+    grid = table.grid
+    heights = np.asarray(table.heights)
+    probs = jnp.asarray(probs)
+    cost_t = weighted_cost_bar(expected_cost_terms(table, probs), jnp.asarray(cfg["weights"]))
+    cost_r = expected_cost(robustness_cost(table), probs)
+    target = float(cfg["km_m"])
+    rows = []
+    for rule in cfg["rules"]:
+        t0 = time.perf_counter()
+        idx, w = succ.weights(rule, "fall")
+        op = succ.operator(rule, "fall")
+        t_op = time.perf_counter() - t0
+        fall = np.asarray(fall_mass(idx, w, probs))
+        t0 = time.perf_counter()
+        vi = operator_value_iteration(op, probs, jnp.stack([cost_t, cost_r]),
+                                      gamma=cfg["gamma"], tol=cfg["tol"])
+        t_vi = time.perf_counter() - t0
+        xi, xw = state_weights(grid, jnp.asarray(x0), rule)
+        low = {}
+        for s_low in cfg["low_sigmas"]:
+            p_low = jnp.asarray(terrain.gaussian(s_low, heights))
+            r_low = operator_value_iteration(op, p_low, expected_cost(robustness_cost(table),
+                                                                      p_low),
+                                             gamma=cfg["gamma"], tol=cfg["tol"])
+            m_low = operator_mfpt(op, p_low, np.asarray(r_low.policy[0]),
+                                  np.asarray(fall_mass(idx, w, p_low)))
+            low[f"{s_low:g}"] = float(m_low["mfpt"])
+        for b, cost in enumerate(COSTS):
+            pol = np.asarray(vi.policy[b])
+            m = operator_mfpt(op, probs, pol, fall)
+            m_start = float(interpolate(jnp.asarray(m["per_state"]), xi, xw))
+            k_a, k_b, key = jax.random.split(key, 3)
+            starts = sample_starts(jax.random.fold_in(k_a, 1), grid, x0,
+                                   cfg["chain_walk"]["n_walkers"], rule)
+            from compassgait.mdp.interpolation import weighted_chain_walks
+
+            t0 = time.perf_counter()
+            st_a = weighted_chain_walks(k_a, idx, w, table, probs, pol, starts, target_m=target,
+                                        max_steps=cfg["chain_walk"]["max_steps"])
+            a = walk_summary(st_a, params, target)
+            t_a = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            policy_arg = pol if rule == "nearest" else np.asarray(vi.q[b])
+            st_b = closed_loop_walks(k_b, params, grid, actions, policy_arg, x0, probs,
+                                     cfg["closed_loop"]["n_walkers"], heights=heights,
+                                     target_m=target, max_steps=cfg["closed_loop"]["max_steps"],
+                                     off_grid="stop", interpolation=rule)
+            bb = walk_summary(st_b, params, target)
+            t_b = time.perf_counter() - t0
+            mc = bb["mfpt_censored_mle"]
+            row = {
+                "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
+                "cost": cost, "vi_iterations": int(vi.iterations),
+                "operator_entries": int(op.n_stored), "operator_build_s": t_op,
+                "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,
+                "mfpt_chain_qsd": float(m["mfpt"]), "mfpt_chain_from_start": m_start,
+                "mfpt_closed_loop_mle": mc,
+                "mfpt_ratio_chain_over_closed": (float(m["mfpt"]) / mc
+                                                 if np.isfinite(mc) and mc > 0
+                                                 else float("nan")),
+                "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
+                "chain": a, "closed_loop": bb,
+                "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
+                "sct_gap_rel": _rel(a["sct_total_mass"], bb["sct_total_mass"]),
+                "completed_gap": float(bb["completed_fraction"] - a["completed_fraction"]),
+            }
+            rows.append(row)
+            print(f"[discretisation] {label:>14} {rule:>8} {cost:>10}: chain v="
+                  f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
+                  f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
+                  f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}")
+    return rows
+
+
+def _figure(path: Path, rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 3, figsize=(13, 4))
+    for rule, mk in (("nearest", "o-"), ("simplex", "s-")):
+        sel = sorted((r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
+                      and not r["grid"].startswith("fitted")), key=lambda r: r["n_grid"])
+        fit = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
+               and r["grid"].startswith("fitted")]
+        for ax, _key, fn in ((axs[0], "speed_gap_rel", lambda r: 100 * r["speed_gap_rel"]),
+                            (axs[1], "completed", lambda r: r["closed_loop"][
+                                "completed_fraction"] * 100),
+                            (axs[2], "mfpt", lambda r: r["mfpt_ratio_chain_over_closed"])):
+            if sel:
+                line, = ax.plot([r["n_grid"] for r in sel], [fn(r) for r in sel], mk,
+                                label=f"{rule} (Table 5.1 strides)")
+                if fit:
+                    ax.plot([r["n_grid"] for r in fit], [fn(r) for r in fit], "*",
+                            ms=12, color=line.get_color(), label=f"{rule} (fitted grid)")
+    axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
+    axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
+    axs[2].set_ylabel("MFPT chain (QSD) / closed-loop MLE")
+    axs[2].set_yscale("log")
+    for ax in axs:
+        ax.set_xscale("log")
+        ax.set_xlabel("grid states N")
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=8)
+    fig.suptitle("Chain (a) vs closed loop (b), thesis weights, sigma = 0.01 m", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    from compassgait.experiment import CONFIG_RULES, parse_config
+
+    CONFIG_RULES.setdefault("discretisation", {**RULES, "__check__": _check})
+    cfg, out = parse_config("discretisation", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                            tiny=TINY)
+
+    import jax
+
+    from compassgait import terrain, thesis
+    from compassgait.control.heuristic import heuristic_actions
+    from compassgait.io import write_json
+    from compassgait.mdp.grid import Grid
+    from compassgait.mdp.grid_fit import fit_axes
+    from compassgait.model.params import ModelParams
+
+    t_start = time.perf_counter()
+    params = ModelParams(max_step_time=cfg["max_step_time"])
+    sizes = (None if cfg["step_sizes_deg"] is None
+             else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], sizes)
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    probs = terrain.gaussian(cfg["sigma"], heights)
+    x0 = thesis.state_si(thesis.WALK_START_STATE)
+    key = jax.random.PRNGKey(cfg["seed"])
+
+    grids = [(_label(s), _strided(s)) for s in cfg["strides"]]
+    fit_info = None
+    if cfg["fitted"]["enabled"]:
+        fc = cfg["fitted"]
+        g = _strided(fc["base_stride"])
+        base = g
+        history = []
+        for it in range(int(fc["iterations"])):
+            lab = "fitbase" if it == 0 else f"fitted{it}"
+            succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
+            cov = succ.inside_fraction(probs)
+            history.append({"grid": lab, "n_grid": g.n_grid, "shape": list(g.shape),
+                            "coverage": cov})
+            xs, ws = succ.cloud(probs)
+            g = fit_axes(xs, ws, base=base, coverage=fc["coverage"],
+                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
+        lab = "fitted"
+        succ_fit = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
+        history.append({"grid": lab, "n_grid": g.n_grid, "shape": list(g.shape),
+                        "coverage": succ_fit.inside_fraction(probs)})
+        fit_info = {"history": history, "axes_si": g.to_dict(), "n_grid": g.n_grid,
+                    "table_5_1_n_grid": Grid.thesis().n_grid,
+                    "axes_thesis_units": {
+                        "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
+                        "x3_degps": list(map(float, np.rad2deg(g.x3))),
+                        "x4_degps": list(map(float, np.rad2deg(g.x4)))}}
+        print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
+              f"(Table 5.1: 25,650); coverage history "
+              f"{[round(h['coverage'], 5) for h in history]}")
+
+    rows, coverage = [], {}
+    for lab, g in grids:
+        succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
+        coverage[lab] = succ.inside_fraction(probs)
+        key, k = jax.random.split(key)
+        rows += evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
+    if fit_info is not None:
+        coverage["fitted"] = fit_info["history"][-1]["coverage"]
+        key, k = jax.random.split(key)
+        rows += evaluate_grid(cfg, "fitted", succ_fit, params, actions, x0, probs, k)
+
+    fig = out / "fig_discretisation_gap.png"
+    _figure(fig, rows)
+
+    def best(rule):
+        sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"]
+        return min(sel, key=lambda r: r["speed_gap_rel"]) if sel else None
+
+    targets = {}
+    for rule in cfg["rules"]:
+        r = best(rule)
+        if r is None:
+            continue
+        ratio = r["mfpt_ratio_chain_over_closed"]
+        targets[rule] = {
+            "grid": r["grid"], "closed_loop_completed": r["closed_loop"]["completed_fraction"],
+            "completed_ge_95pct": r["closed_loop"]["completed_fraction"] >= 0.95,
+            "speed_gap_rel": r["speed_gap_rel"], "sct_gap_rel": r["sct_gap_rel"],
+            "speed_sct_within_2pct": r["speed_gap_rel"] <= 0.02 and r["sct_gap_rel"] <= 0.02,
+            "mfpt_ratio": ratio,
+            "mfpt_within_factor_2": bool(np.isfinite(ratio) and 0.5 <= ratio <= 2.0),
+        }
+    summary = {
+        "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],
+        "weights": cfg["weights"], "off_grid_rule": "fall (chain) / stop (closed loop)",
+        "coverage_of_successors": coverage, "fitted_grid": fit_info, "cases": rows,
+        "targets_best_grid": targets, "figure": fig.name,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    write_json(out / "summary.json", summary)
+    print(f"[discretisation] wrote {out / 'summary.json'} ({summary['wall_s']:.0f} s)")
+    return json.loads((out / "summary.json").read_text())
+
+
+__all__ = ["CONFIG", "QUICK", "RULES", "TINY", "evaluate_grid", "main"]
