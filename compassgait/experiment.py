@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import math
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +25,20 @@ def enable_x64() -> None:
     jax.config.update("jax_enable_x64", True)
 
 
+class _NonFinite(ast.NodeTransformer):
+    """``nan`` / ``inf`` as float literals, so the range checks (not a type error) name them."""
+
+    def visit_Name(self, node):
+        if node.id.lower() in ("nan", "inf", "infinity"):
+            return ast.copy_location(ast.Constant(float(node.id.lower())), node)
+        return node
+
+
 def _parse_value(text: str) -> Any:
     try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        low = text.strip().lower()
-        if low in ("nan", "inf", "+inf", "-inf", "infinity", "-infinity"):
-            return float(low)  # parsed, so the range check names it (not a type error)
+        tree = _NonFinite().visit(ast.parse(text.strip(), mode="eval"))
+        return ast.literal_eval(tree)
+    except (ValueError, SyntaxError, TypeError):
         return text
 
 
@@ -209,10 +217,54 @@ def validate_config(cfg: dict, rules: dict | None) -> dict:
                 require_number(f"--set {key}[{i}]", item, **kw)
         else:
             require_number(f"--set {key}", v, **kw)
+    _require_finite_leaves(cfg)
     check = (rules or {}).get("__check__")
     if check is not None:
         check(cfg)
     return cfg
+
+
+def _require_finite_leaves(node, prefix: str = "") -> None:
+    """No config entry is NaN or inf, ruled or not (e.g. a state vector)."""
+    items = (node.items() if isinstance(node, dict)
+             else enumerate(node) if isinstance(node, (list, tuple)) else ())
+    for k, v in items:
+        key = f"{prefix}.{k}" if isinstance(node, dict) and prefix else (
+            str(k) if isinstance(node, dict) else f"{prefix}[{k}]")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"--set {key}={v}: must be a finite number")
+        _require_finite_leaves(v, key)
+
+
+RESULT_FILES = ("summary.json", ".reproduce.json")
+"""Files that say "these results are complete"; removed when the config they describe changes."""
+
+
+def retire_stale_results(out_dir: Path, cfg: dict) -> list[str]:
+    """If ``out_dir`` holds results of a different config, remove their completion files
+    (``summary.json`` and reproduce's marker) before the new run starts, so no summary ever sits
+    beside a ``config.json`` it does not describe; the content-keyed caches inside stay and are
+    reused where still valid. Returns the top-level config entries that differ (printed)."""
+    import json
+
+    old_path = out_dir / "config.json"
+    try:
+        old = json.loads(old_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        old = None
+    from compassgait.io import to_jsonable
+
+    new = json.loads(json.dumps(to_jsonable(cfg)))
+    if old is None or old == new:
+        return []
+    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    gone = [f for f in RESULT_FILES if (out_dir / f).exists()]
+    for f in gone:
+        (out_dir / f).unlink()
+    if gone:
+        print(f"[{out_dir}] config changed (differs in: {', '.join(diff)}); the previous "
+              "results there are superseded by this run")
+    return diff
 
 
 def deep_update(base: dict, new: dict) -> dict:
@@ -287,5 +339,6 @@ def resolve_config(name: str, config: dict, quick: dict, use_quick: bool,
     print(f"{name}{' (quick)' if use_quick else ''}: {device_header()}")
     out_dir = Path(out) if out else Path("results") / name
     out_dir.mkdir(parents=True, exist_ok=True)
+    retire_stale_results(out_dir, cfg)
     write_json(out_dir / "config.json", cfg)
     return cfg, out_dir

@@ -401,13 +401,15 @@ def test_ch5_set_errors_exit_before_work(override, key, tmp_path, capsys, earlie
     ("ch6_walking", "km_m=-1", "km_m"),
     ("ch6_walking", "weights=[1.0, nan, 0.0]", "weights"),
     ("ch6_walking", "closed_loop.n_walkers=0", "closed_loop.n_walkers"),
+    ("fidelity_step", "state_thesis_units=[0.0, nan, -70.0, 0.0]", "state_thesis_units[1]"),
+    ("fidelity_step", "w=1.5", "w"),
 ])
 def test_other_experiments_validate_their_config(name, override, key, tmp_path):
-    """The experiments' real CONFIG/QUICK (wherever reproduce loads them from)."""
-    from compassgait.reproduce import load_main
+    """The experiments' real CONFIG/QUICK (modules of the compassgait.experiments package)."""
+    import importlib
 
-    module_globals = load_main(name).__globals__
-    config, quick = module_globals["CONFIG"], module_globals["QUICK"]
+    mod = importlib.import_module(f"compassgait.experiments.{name}")
+    config, quick = mod.CONFIG, mod.QUICK
     with pytest.raises((ValueError, KeyError), match=key.replace("[", r"\[").replace("]", r"\]")):
         resolve_config(name, config, quick, True, [override], str(tmp_path / "out"))
     assert not (tmp_path / "out").exists()
