@@ -89,7 +89,6 @@ def main(argv=None) -> dict:
 
     cfg, out_dir = parse("evosax_compare", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
-    import jax.numpy as jnp
     import matplotlib
 
     matplotlib.use("Agg")
