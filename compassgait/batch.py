@@ -54,12 +54,15 @@ def _take(tree, idx):
 
 def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int = DEFAULT_POOL,
                refill_every: int = DEFAULT_REFILL_EVERY,
-               track_convergence: bool = False) -> StepOutcome:
+               track_convergence: bool = False, n_valid=None) -> StepOutcome:
     """Traceable single-device pool scheduler over items xs [N, 4] with per-item actions [N].
 
-    Use inside your own jit / shard_map; :func:`step_batch` is the checked, jitted entry.
+    ``n_valid`` (traced int, default N): only items ``0 .. n_valid - 1`` are run; the outputs
+    of the rest stay zero. Use inside your own jit / shard_map; :func:`step_batch` is the
+    checked, jitted entry and :func:`pooled_steps` the traceable multi-device one.
     """
     n_items = xs.shape[0]
+    n_valid = jnp.asarray(n_items if n_valid is None else n_valid, jnp.int32)
     # The pool size does not depend on N, and the impact runs on the lanes too: every
     # floating-point operation then sees the same array shapes however the items are split
     # (so a sharded build is bit-identical to an unsharded one). Empty lanes idle.
@@ -113,9 +116,8 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
         free = finished | (items < 0)
         rank = jnp.cumsum(free, dtype=jnp.int32) - 1
         candidate = next_item + rank
-        new_items = jnp.where(free, jnp.where(candidate < n_items, candidate, -1), items)
-        next_item = jnp.minimum(next_item + jnp.sum(free, dtype=jnp.int32),
-                                jnp.int32(n_items))
+        new_items = jnp.where(free, jnp.where(candidate < n_valid, candidate, -1), items)
+        next_item = jnp.minimum(next_item + jnp.sum(free, dtype=jnp.int32), n_valid)
         fresh_carry, fresh_acts = init_lanes(new_items)
         refill = free & (new_items >= 0)
         carry = _tree_where(refill, fresh_carry, carry)
@@ -133,8 +135,8 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     sizes = [pool]
     while sizes[-1] // POOL_SHRINK >= MIN_POOL:
         sizes.append(sizes[-1] // POOL_SHRINK)
-    state = (jnp.where(items0 < n_items, items0, -1), carry0, acts0,
-             jnp.asarray(pool, jnp.int32), outputs0)
+    state = (jnp.where(items0 < n_valid, items0, -1), carry0, acts0,
+             jnp.minimum(jnp.int32(pool), n_valid), outputs0)
     for i, size in enumerate(sizes):
         if i > 0:
             state = compact(state, size)
@@ -142,7 +144,7 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
 
         def cond(s, nxt=nxt):
             busy = jnp.sum(s[0] >= 0)
-            return (s[3] < n_items) | (busy > nxt) | ((nxt == 0) & (busy > 0))
+            return (s[3] < n_valid) | (busy > nxt) | ((nxt == 0) & (busy > 0))
 
         state = jax.lax.while_loop(cond, body, state)
     out, (e_imp, e_col, physical) = state[4]
@@ -217,3 +219,64 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
     if pad:
         out = jax.tree_util.tree_map(lambda a: a[:n], out)
     return out
+
+
+def _balanced_layout(valid, n_devices: int):
+    """Spread the valid items of ``valid`` [M] evenly over ``n_devices`` blocks of P slots.
+
+    Returns (layout [D·P]: item index per slot, counts [D]: valid items at the front of each
+    block, position [M]: the slot holding each item). Valid items keep their order and go
+    round-robin over the blocks, so every device gets the same share whichever items are valid.
+    """
+    m = valid.shape[0]
+    d = n_devices
+    p = -(-m // d)
+    order = jnp.argsort(~valid, stable=True).astype(jnp.int32)
+    n_valid = jnp.sum(valid, dtype=jnp.int32)
+    j = jnp.arange(d * p, dtype=jnp.int32)
+    slot = (j % d) * p + j // d
+    src = jnp.where(j < m, order[jnp.minimum(j, m - 1)], 0)
+    layout = jnp.zeros(d * p, jnp.int32).at[slot].set(src)
+    counts = jnp.clip((n_valid - jnp.arange(d, dtype=jnp.int32) + d - 1) // d, 0, p)
+    position = jnp.zeros(m, jnp.int32).at[order].set(slot[:m])
+    return layout, counts, position
+
+
+def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, *,
+                 n_devices: int = 1, pool: int = DEFAULT_POOL,
+                 refill_every: int = DEFAULT_REFILL_EVERY,
+                 track_convergence: bool = False) -> StepOutcome:
+    """Traceable pooled evaluation of many items over ``n_devices`` local devices.
+
+    The building block for callers that evaluate inside their own jitted loops (the GA's
+    generations, the closed loop's steps). Same per-item results as
+    :func:`~compassgait.step.step_unchecked` (and :func:`step_batch`).
+
+    Args:
+        xs: Poincaré states [M, 4] (SI); actions: stacked Action [M]; heights [K] [m].
+        valid: bool [M] (default all): items with ``valid`` False are not run, their
+            outputs are unspecified (mask them); the valid ones are spread evenly over the
+            devices, so a batch with few valid items costs only those.
+        n_devices: static; split over ``jax.devices()[:n_devices]`` with ``jax.shard_map``.
+        pool: lanes per device (capped at M).
+    Returns:
+        StepOutcome with a leading [M] axis on every field.
+    """
+    m = xs.shape[0]
+    if valid is None:
+        valid = jnp.ones((m,), bool)
+    layout, counts, position = _balanced_layout(valid, n_devices)
+    xs_l = xs[layout]
+    acts_l = _take(actions, layout)
+    # Lanes per device depend on M, never on n_devices: every float operation then sees the
+    # same shapes however the items are split, so results do not depend on the device count.
+    run = functools.partial(pool_steps, params, pool=min(pool, m),
+                            refill_every=refill_every, track_convergence=track_convergence)
+    # shard_map even on one device: the per-device program is then the same for every
+    # device count (XLA fuses across a plain call differently, changing last bits).
+    mesh = Mesh(np.array(jax.devices()[:n_devices]), ("items",))
+    spec = PartitionSpec("items")
+    out = jax.shard_map(lambda x, a, h, c: run(x, a, h, n_valid=c[0]), mesh=mesh,
+                        in_specs=(spec, spec, PartitionSpec(), spec), out_specs=spec,
+                        check_vma=False)(xs_l, acts_l, heights, counts)
+    return _take(out, position)

@@ -123,7 +123,7 @@ def main(argv=None) -> dict:
 
     # common final scoring: the same validation states for both winners of a run
     vkeys = jax.vmap(lambda k: jax.random.fold_in(k, ga.VALIDATION_STREAM))(keys)
-    val = jax.jit(jax.vmap(lambda k, g, c: ga.validate(params, k, g, c)))
+    val = jax.jit(jax.vmap(lambda k, g, c: ga.validate(k, params, g, c)))
     v_ga, v_cma = val(vkeys, res.genome, configs), val(vkeys, cma_sol, configs)
     score = jax.jit(jax.vmap(lambda k, g, c: fit.ga_fitness(
         k, params, g[None], eqx_replace_n(c, cfg["n_validation"]))[0]))

@@ -1,25 +1,31 @@
-"""The single-step genetic algorithm of thesis chapter 3 (digest §4), as one pure function.
+"""The single-step genetic algorithm of thesis chapter 3 (digest §4), as pure functions.
 
-A run is ``run_ga(params, key, config) -> GAResult``: a ``lax.while_loop`` over generations with
-one parent and ``n_offspring`` Gaussian-mutated, clipped children per generation, each child
-tested on ``n_test_states`` states drawn uniformly from the Table 3.2 box (all children x all
-states in one vmapped :func:`compassgait.step.step_unchecked` call), the cost of Eq. 3.3-3.11,
-and the convergence rule of §"Convergence" (best cost within ``tolerance`` of each of the
-previous ``window`` generations' best costs, capped at ``max_generations``). The winner (the
-last generation's best child) is validated on ``n_validation`` fresh states.
+A run is ``run_ga(key, params, config) -> GAResult``: a loop over generations with one parent
+and ``n_offspring`` Gaussian-mutated, clipped children per generation, each child tested on
+``n_test_states`` states drawn uniformly from the Table 3.2 box, the cost of Eq. 3.3-3.11, and
+the convergence rule of §"Convergence" (best cost within ``tolerance`` of each of the previous
+``window`` generations' best costs, capped at ``max_generations``). The winner (the last
+generation's best child) is validated on ``n_validation`` fresh states.
 
 Genome layout [21]: ``(P [N·s], KP[10] [N·m/rad], KD[10] [N·m·s/rad])`` (SI; the thesis's
 per-degree Table 3.1 values are converted once in :meth:`GAConfig.thesis`).
 
-Randomness: generation ``g`` uses ``fold_in(key, g)`` and validation ``fold_in(key,
-VALIDATION_STREAM)``, so a vmapped batch of runs equals separate runs with the same keys, and a
-run's history does not depend on how long other runs in its batch take. Runs of different
-length batch under ``jax.vmap``: the while loop continues until every run is done and the
-finished runs' carries are frozen by the loop's done mask (their history is padded; see
-``GAResult.generation_valid``).
-"""
+Evaluation: :func:`run_ga`, :func:`run_many` and :func:`sweep` advance all their runs together,
+one generation per iteration, and send every unfinished run's children x test states through
+one pooled evaluation (:func:`compassgait.batch.pooled_steps`: each lane takes its next step as
+soon as its previous one ends, split over the local devices), so a generation does not wait for
+its slowest swing per lane. :func:`run_ga_unchecked` is the same algorithm for one run written
+with a ``vmap`` of :func:`~compassgait.step.step_unchecked` (the per-example core to ``vmap``
+yourself, e.g. over per-run terrain); both give bit-identical results (tested).
 
+Randomness: generation ``g`` uses ``fold_in(key, g)`` and validation ``fold_in(key,
+VALIDATION_STREAM)``, so a batch of runs equals separate runs with the same keys, and a run's
+history does not depend on how long other runs in its batch take. Finished runs are frozen
+while the others continue (their history is padded; see ``GAResult.generation_valid``).
+"""
 from __future__ import annotations
+
+import functools
 
 import equinox as eqx
 import jax
@@ -30,9 +36,10 @@ from compassgait import thesis
 from compassgait._validate import concrete
 from compassgait.analysis.metrics import sct as sct_fn
 from compassgait.analysis.metrics import speed as speed_fn
+from compassgait.batch import DEFAULT_POOL, DEFAULT_REFILL_EVERY, pooled_steps
 from compassgait.control.action import Action
 from compassgait.model.params import ModelParams
-from compassgait.step import step_unchecked
+from compassgait.step import StepOutcome, step_unchecked
 
 NUM_SECTORS = len(thesis.SECTOR_BOUNDS) + 1
 GENOME_SIZE = 1 + 2 * NUM_SECTORS
@@ -187,7 +194,8 @@ class GAResult(eqx.Module):
     energy [J] and fraction of failed test steps; generation_valid [G]: generations actually
     run (entries after the stop repeat the last valid one). n_generations: generations run;
     converged: whether the rule fired (False = hit the cap); genome [21]: the winner;
-    validation: :class:`ValidationStats`.
+    validation: :class:`ValidationStats`; updates: integration updates the run's steps
+    needed, validation included (throughput accounting).
     """
 
     best_cost: jnp.ndarray
@@ -200,6 +208,7 @@ class GAResult(eqx.Module):
     converged: jnp.ndarray
     genome: jnp.ndarray
     validation: ValidationStats
+    updates: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------------------------
@@ -271,39 +280,78 @@ def first_convergence(costs, window: int = 10, tolerance: float = 1.0) -> int:
     return int(np.argmax(flags)) if flags.any() else -1
 
 
-def _outcomes(params, genomes, states, config: GAConfig):
-    """All children [O] x states [N] in one vmapped step: -> (cost, failed, speed, energy)
-    each [O, N]."""
-    actions = genome_to_action(genomes, config.alpha_des)
-    heights = jnp.reshape(config.terrain, (1,)).astype(genomes.dtype)
+class _Carry(eqx.Module):
+    """One run's generation-loop state (leading [R] axis when batched). G = max_generations.
 
-    def one(action, x):
-        out = step_unchecked(params, x, action, heights, track_convergence=True)
-        spd = speed_fn(out.distance[0], out.duration[0])
-        cost = ga_cost(out.fallen[0], out.convergence_height, out.max_backward_rate[0],
-                       out.energy[0], spd, config.terrain, config.w_energy, config.w_speed,
-                       config.fall_penalty)
-        failed = step_failed(out.fallen[0], out.convergence_height, config.terrain)
-        return cost, failed, spd, out.energy[0], out.distance[0]
+    g: generations run so far; parent [21]: current parent genome (SI); done / converged: the
+    rule fired; cost/genome/speed/energy/failed [G] (+[21]): per-generation records of the
+    best child (best mean cost, its genome, mean speed [m/s], mean energy [J], failed
+    fraction); valid [G]: generations actually run; updates: integration updates simulated.
+    """
 
-    per_state = jax.vmap(one, in_axes=(None, 0))
-    return jax.vmap(per_state, in_axes=(0, None))(actions, states)
-
-
-def _masked_stats(values, keep):
-    """(mean, median, std) of ``values`` [n] over ``keep``; 0 where nothing is kept."""
-    v = jnp.where(keep, values, jnp.nan)
-    any_kept = jnp.any(keep)
-    safe = jnp.where(any_kept, v, 0.0)
-    stats = (jnp.nanmean(safe), jnp.nanmedian(safe), jnp.nanstd(safe))
-    return tuple(jnp.where(any_kept, s, 0.0) for s in stats)
+    g: jnp.ndarray
+    parent: jnp.ndarray
+    done: jnp.ndarray
+    converged: jnp.ndarray
+    cost: jnp.ndarray
+    genome: jnp.ndarray
+    speed: jnp.ndarray
+    energy: jnp.ndarray
+    failed: jnp.ndarray
+    valid: jnp.ndarray
+    updates: jnp.ndarray
 
 
-def validate(params: ModelParams, key, genome, config: GAConfig) -> ValidationStats:
-    """The genome on ``config.n_validation`` states drawn uniformly from the box."""
-    states = sample_states(key, config.state_low, config.state_high, config.n_validation)
-    _, failed, spd, energy, dist = _outcomes(params, genome[None, :], states, config)
-    failed, spd, energy, dist = failed[0], spd[0], energy[0], dist[0]
+def _init_carry(config: GAConfig) -> _Carry:
+    G, dtype = config.max_generations, config.initial.dtype
+    parent0 = jnp.clip(config.initial, config.lower, config.upper)
+    return _Carry(g=jnp.zeros((), jnp.int32), parent=parent0, done=jnp.zeros((), bool),
+                  converged=jnp.zeros((), bool), cost=jnp.full((G,), jnp.inf, dtype),
+                  genome=jnp.broadcast_to(parent0, (G, GENOME_SIZE)),
+                  speed=jnp.zeros((G,), dtype), energy=jnp.zeros((G,), dtype),
+                  failed=jnp.zeros((G,), dtype), valid=jnp.zeros((G,), bool),
+                  updates=jnp.zeros((), jnp.int64 if dtype == jnp.float64 else jnp.int32))
+
+
+def _generation_inputs(key, c: _Carry, config: GAConfig):
+    """Generation ``c.g``'s children [O, 21] and test states [N, 4] (fold_in(key, g))."""
+    k_mut, k_state = jax.random.split(jax.random.fold_in(key, c.g))
+    children = mutate(k_mut, c.parent, config.mutation_std, config.lower, config.upper,
+                      config.n_offspring)
+    states = sample_states(k_state, config.state_low, config.state_high, config.n_test_states)
+    return children, states
+
+
+def _scores(out: StepOutcome, config: GAConfig):
+    """(cost, failed, speed, energy, distance) of step outcomes with one height (any batch
+    shape of ``out``'s leading axes; ``config`` leaves broadcast against it)."""
+    dist, dur = out.distance[..., 0], out.duration[..., 0]
+    spd = speed_fn(dist, dur)
+    cost = ga_cost(out.fallen[..., 0], out.convergence_height, out.max_backward_rate[..., 0],
+                   out.energy[..., 0], spd, config.terrain, config.w_energy, config.w_speed,
+                   config.fall_penalty)
+    failed = step_failed(out.fallen[..., 0], out.convergence_height, config.terrain)
+    return cost, failed, spd, out.energy[..., 0], dist
+
+
+def _next_generation(c: _Carry, children, cost, failed, spd, energy, updates,
+                     config: GAConfig) -> _Carry:
+    """Select the best child of [O] (scores [O, N]) and record generation ``c.g``."""
+    g, dtype = c.g, c.cost.dtype
+    mean_cost = jnp.mean(cost, axis=1)
+    best = jnp.argmin(mean_cost)
+    costs = c.cost.at[g].set(mean_cost[best])
+    conv = is_converged(costs, g, config.window, config.tolerance)
+    return _Carry(g=g + 1, parent=children[best], done=conv, converged=conv, cost=costs,
+                  genome=c.genome.at[g].set(children[best]),
+                  speed=c.speed.at[g].set(jnp.mean(spd[best])),
+                  energy=c.energy.at[g].set(jnp.mean(energy[best])),
+                  failed=c.failed.at[g].set(jnp.mean(failed[best].astype(dtype))),
+                  valid=c.valid.at[g].set(True), updates=c.updates + updates)
+
+
+def _validation_stats(params, failed, spd, energy, dist) -> ValidationStats:
+    """Statistics of the winner's validation steps (each [V])."""
     keep = ~failed
     s_tot = sct_fn(energy, jnp.where(keep, dist, 1.0), params, "total_mass")
     s_3g = sct_fn(energy, jnp.where(keep, dist, 1.0), params, "thesis_3g")
@@ -320,74 +368,172 @@ def validate(params: ModelParams, key, genome, config: GAConfig) -> ValidationSt
                            sct_thesis_3g_std=ts)
 
 
-def run_ga_unchecked(params: ModelParams, key, config: GAConfig) -> GAResult:
-    """Traced core of :func:`run_ga` (vmap it over keys and/or config leaves)."""
-    G, dtype = config.max_generations, config.initial.dtype
-    parent0 = jnp.clip(config.initial, config.lower, config.upper)
-    init = dict(
-        g=jnp.zeros((), jnp.int32), parent=parent0, done=jnp.zeros((), bool),
-        converged=jnp.zeros((), bool),
-        cost=jnp.full((G,), jnp.inf, dtype), genome=jnp.broadcast_to(parent0, (G, GENOME_SIZE)),
-        speed=jnp.zeros((G,), dtype), energy=jnp.zeros((G,), dtype),
-        failed=jnp.zeros((G,), dtype), valid=jnp.zeros((G,), bool),
-    )
-
-    def cond(c):
-        return (c["g"] < G) & ~c["done"]
-
-    def body(c):
-        g = c["g"]
-        k_mut, k_state = jax.random.split(jax.random.fold_in(key, g))
-        children = mutate(k_mut, c["parent"], config.mutation_std, config.lower, config.upper,
-                          config.n_offspring)
-        states = sample_states(k_state, config.state_low, config.state_high,
-                               config.n_test_states)
-        cost, failed, spd, energy, _ = _outcomes(params, children, states, config)
-        mean_cost = jnp.mean(cost, axis=1)
-        best = jnp.argmin(mean_cost)
-        costs = c["cost"].at[g].set(mean_cost[best])
-        conv = is_converged(costs, g, config.window, config.tolerance)
-        return dict(
-            g=g + 1, parent=children[best], done=conv, converged=conv,
-            cost=costs, genome=c["genome"].at[g].set(children[best]),
-            speed=c["speed"].at[g].set(jnp.mean(spd[best])),
-            energy=c["energy"].at[g].set(jnp.mean(energy[best])),
-            failed=c["failed"].at[g].set(jnp.mean(failed[best].astype(dtype))),
-            valid=c["valid"].at[g].set(True),
-        )
-
-    c = jax.lax.while_loop(cond, body, init)
-    n = c["g"]
+def _result(c: _Carry, stats: ValidationStats, val_updates) -> GAResult:
+    """GAResult of one finished run (history padded with the last valid generation)."""
+    G = c.cost.shape[0]
+    n = c.g
     last = jnp.maximum(n - 1, 0)
     gens = jnp.arange(G)
 
     def pad(arr):
-        fill = arr[last]
         mask = (gens < n).reshape((G,) + (1,) * (arr.ndim - 1))
-        return jnp.where(mask, arr, fill)
+        return jnp.where(mask, arr, arr[last])
 
-    winner = c["parent"]
-    stats = validate(params, jax.random.fold_in(key, VALIDATION_STREAM), winner, config)
-    return GAResult(best_cost=pad(c["cost"]), best_genome=pad(c["genome"]),
-                    best_speed=pad(c["speed"]), best_energy=pad(c["energy"]),
-                    best_failed_fraction=pad(c["failed"]), generation_valid=c["valid"],
-                    n_generations=n, converged=c["converged"], genome=winner,
-                    validation=stats)
+    return GAResult(best_cost=pad(c.cost), best_genome=pad(c.genome),
+                    best_speed=pad(c.speed), best_energy=pad(c.energy),
+                    best_failed_fraction=pad(c.failed), generation_valid=c.valid,
+                    n_generations=n, converged=c.converged, genome=c.parent,
+                    validation=stats, updates=c.updates + val_updates)
 
 
-@jax.jit
-def _run_ga_jit(params, key, config):
-    return run_ga_unchecked(params, key, config)
+def _masked_stats(values, keep):
+    """(mean, median, std) of ``values`` [n] over ``keep``; 0 where nothing is kept."""
+    v = jnp.where(keep, values, jnp.nan)
+    any_kept = jnp.any(keep)
+    safe = jnp.where(any_kept, v, 0.0)
+    stats = (jnp.nanmean(safe), jnp.nanmedian(safe), jnp.nanstd(safe))
+    return tuple(jnp.where(any_kept, s, 0.0) for s in stats)
 
 
-@jax.jit
-def _run_many_jit(params, keys, configs):
-    return jax.vmap(run_ga_unchecked, in_axes=(None, 0, 0))(params, keys, configs)
+# ---------------------------------------------------------------------------------------------
+# The per-example core (vmap it): every step through a vmapped step_unchecked
 
 
-def run_ga(params: ModelParams, key, config: GAConfig) -> GAResult:
-    """One GA run to convergence (or ``max_generations``) plus validation. Pure and jitted."""
-    return _run_ga_jit(params, key, config)
+def _outcomes(params, genomes, states, config: GAConfig):
+    """All children [O] x states [N] in one vmapped step: -> (cost, failed, speed, energy,
+    distance, updates) each [O, N]."""
+    actions = genome_to_action(genomes, config.alpha_des)
+    heights = jnp.reshape(config.terrain, (1,)).astype(genomes.dtype)
+
+    def one(action, x):
+        out = step_unchecked(params, x, action, heights, track_convergence=True)
+        return _scores(out, config) + (out.updates,)
+
+    per_state = jax.vmap(one, in_axes=(None, 0))
+    return jax.vmap(per_state, in_axes=(0, None))(actions, states)
+
+
+def validate(key, params: ModelParams, genome, config: GAConfig) -> ValidationStats:
+    """The genome on ``config.n_validation`` states drawn uniformly from the box."""
+    states = sample_states(key, config.state_low, config.state_high, config.n_validation)
+    _, failed, spd, energy, dist, _ = _outcomes(params, genome[None, :], states, config)
+    return _validation_stats(params, failed[0], spd[0], energy[0], dist[0])
+
+
+def run_ga_unchecked(key, params: ModelParams, config: GAConfig) -> GAResult:
+    """Per-example traced core (vmap it over keys and/or config leaves, terrain included).
+
+    Every generation is one ``vmap`` of :func:`~compassgait.step.step_unchecked` over
+    children x states, which waits for its slowest step; :func:`run_ga` / :func:`run_many` /
+    :func:`sweep` run the same algorithm through the pooled evaluator instead (identical
+    results, tested) and are much faster.
+    """
+    def body(c):
+        children, states = _generation_inputs(key, c, config)
+        cost, failed, spd, energy, _, upd = _outcomes(params, children, states, config)
+        return _next_generation(c, children, cost, failed, spd, energy,
+                                jnp.sum(upd, dtype=c.updates.dtype), config)
+
+    c = jax.lax.while_loop(lambda c: (c.g < config.max_generations) & ~c.done, body,
+                           _init_carry(config))
+    states = sample_states(jax.random.fold_in(key, VALIDATION_STREAM), config.state_low,
+                           config.state_high, config.n_validation)
+    _, failed, spd, energy, dist, upd = _outcomes(params, c.parent[None, :], states, config)
+    stats = _validation_stats(params, failed[0], spd[0], energy[0], dist[0])
+    return _result(c, stats, jnp.sum(upd, dtype=c.updates.dtype))
+
+
+# ---------------------------------------------------------------------------------------------
+# The pooled driver: R runs, each generation's steps through compassgait.batch's lane pool
+
+
+def _pooled_outcomes(params, genomes, states, valid, configs: GAConfig, *, n_devices: int,
+                     pool: int, refill_every: int):
+    """Runs [R] x children [C] x states [N] through the lane pool; runs with ``valid[r]``
+    False are skipped (their outputs are garbage). genomes [R, C, 21], states [R, N, 4];
+    configs leaves carry the [R] axis. Returns (cost, failed, speed, energy, distance,
+    updates), each [R, C, N]."""
+    R, C = genomes.shape[:2]
+    N = states.shape[1]
+    actions = genome_to_action(genomes, configs.alpha_des[:, None])
+    actions = jax.tree_util.tree_map(
+        lambda a: jnp.broadcast_to(a[:, :, None], (R, C, N) + a.shape[2:]).reshape(
+            (R * C * N,) + a.shape[2:]), actions)
+    xs = jnp.broadcast_to(states[:, None], (R, C, N, states.shape[-1])).reshape(R * C * N, -1)
+    item_valid = jnp.broadcast_to(valid[:, None], (R, C * N)).reshape(-1)
+    heights = jnp.reshape(configs.terrain[0], (1,)).astype(genomes.dtype)
+    out = pooled_steps(params, xs, actions, heights, item_valid, n_devices=n_devices,
+                       pool=pool, refill_every=refill_every, track_convergence=True)
+    out = jax.tree_util.tree_map(lambda a: a.reshape((R, C, N) + a.shape[1:]), out)
+    per_run = jax.tree_util.tree_map(lambda a: a.reshape(a.shape + (1, 1)), configs)
+    return _scores(out, per_run) + (out.updates,)
+
+
+def run_many_unchecked(keys, params: ModelParams, configs: GAConfig, *,
+                       n_devices: int = 1, pool: int = DEFAULT_POOL,
+                       refill_every: int = DEFAULT_REFILL_EVERY) -> GAResult:
+    """Traced pooled core: R runs (``keys`` [R], ``configs`` leaves with a leading [R] axis,
+    one terrain height shared by all runs) in one generation loop.
+
+    Each iteration advances every unfinished run by one generation; all their children x
+    test states go through one pooled evaluation (:func:`compassgait.batch.pooled_steps`),
+    in which every lane takes the next step as soon as its previous one ends, split over
+    ``n_devices`` devices. Finished runs are frozen (as ``vmap`` of :func:`run_ga_unchecked`
+    does) and cost nothing. Bit-identical to ``vmap(run_ga_unchecked)`` for the same keys.
+    """
+    R = keys.shape[0]
+    G = configs.max_generations
+    kw = dict(n_devices=n_devices, pool=pool, refill_every=refill_every)
+    c0 = jax.vmap(_init_carry)(configs)
+
+    def body(c):
+        active = (c.g < G) & ~c.done
+        children, states = jax.vmap(_generation_inputs)(keys, c, configs)
+        cost, failed, spd, energy, _, upd = _pooled_outcomes(
+            params, children, states, active, configs, **kw)
+        new = jax.vmap(lambda cc, ch, a, b, s, e, u, cf: _next_generation(
+            cc, ch, a, b, s, e, jnp.sum(u, dtype=cc.updates.dtype), cf))(
+            c, children, cost, failed, spd, energy, upd, configs)
+        return jax.tree_util.tree_map(
+            lambda n, o: jnp.where(active.reshape((R,) + (1,) * (n.ndim - 1)), n, o), new, c)
+
+    c = jax.lax.while_loop(lambda c: jnp.any((c.g < G) & ~c.done), body, c0)
+    states = jax.vmap(lambda k, cf: sample_states(
+        jax.random.fold_in(k, VALIDATION_STREAM), cf.state_low, cf.state_high,
+        cf.n_validation))(keys, configs)
+    _, failed, spd, energy, dist, upd = _pooled_outcomes(
+        params, c.parent[:, None, :], states, jnp.ones((R,), bool), configs, **kw)
+    stats = jax.vmap(lambda f, s, e, d: _validation_stats(params, f, s, e, d))(
+        failed[:, 0], spd[:, 0], energy[:, 0], dist[:, 0])
+    val_updates = jnp.sum(upd[:, 0], axis=-1, dtype=c.updates.dtype)
+    return jax.vmap(_result)(c, stats, val_updates)
+
+
+@functools.partial(jax.jit, static_argnames=("n_devices", "pool", "refill_every"))
+def _run_many_jit(keys, params, configs, n_devices, pool, refill_every):
+    return run_many_unchecked(keys, params, configs, n_devices=n_devices, pool=pool,
+                              refill_every=refill_every)
+
+
+def _n_devices(devices: int | None) -> int:
+    n_all = len(jax.devices())
+    n = n_all if devices is None else int(devices)
+    if not 1 <= n <= n_all:
+        raise ValueError(f"devices={devices}: must lie in [1, {n_all}]")
+    return n
+
+
+def run_ga(key, params: ModelParams, config: GAConfig, *, devices: int | None = None
+           ) -> GAResult:
+    """One GA run to convergence (or ``max_generations``) plus validation. Pure and jitted.
+
+    Each generation's children x test states go through the pooled evaluator, split over
+    ``devices`` local devices (default: all). Same result as :func:`run_ga_unchecked`.
+    """
+    out = _run_many_jit(jnp.asarray(key)[None], params,
+                        jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], config),
+                        _n_devices(devices), DEFAULT_POOL, DEFAULT_REFILL_EVERY)
+    return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
 def stack_configs(config: GAConfig, w_energy, w_speed) -> GAConfig:
@@ -401,17 +547,20 @@ def stack_configs(config: GAConfig, w_energy, w_speed) -> GAConfig:
     return eqx.tree_at(lambda c: (c.w_energy, c.w_speed), stacked, (w_energy, w_speed))
 
 
-def run_many(params: ModelParams, keys, w_energy, w_speed, config: GAConfig) -> GAResult:
-    """R runs in one vmapped call: run r uses ``keys[r]``, ``w_energy[r]``, ``w_speed[r]``.
+def run_many(keys, params: ModelParams, w_energy, w_speed, config: GAConfig, *,
+             devices: int | None = None) -> GAResult:
+    """R runs in one pooled call: run r uses ``keys[r]``, ``w_energy[r]``, ``w_speed[r]``.
 
-    Every field of the result gains a leading axis [R].
+    Every field of the result gains a leading axis [R]. Each run's history equals
+    :func:`run_ga` with the same key and weights (runs do not interact).
     """
     keys = jnp.asarray(keys)
     configs = stack_configs(config, w_energy, w_speed)
-    if keys.shape[0] != configs.w_energy.shape[0]:
+    if keys.ndim < 1 or keys.shape[0] != configs.w_energy.shape[0]:
         raise ValueError(f"keys: expected {configs.w_energy.shape[0]} keys (one per run), "
-                         f"got {keys.shape[0]}")
-    return _run_many_jit(params, keys, configs)
+                         f"got shape {keys.shape}")
+    return _run_many_jit(keys, params, configs, _n_devices(devices), DEFAULT_POOL,
+                         DEFAULT_REFILL_EVERY)
 
 
 def sweep_weights(ratio_max: float = 10.0, ratio_min: float = 1.0 / 43.0, n_ratios: int = 11,
@@ -426,8 +575,8 @@ def sweep_weights(ratio_max: float = 10.0, ratio_min: float = 1.0 / 43.0, n_rati
     return weight_sum * r / (1 + r), weight_sum / (1 + r)
 
 
-def sweep(params: ModelParams, key, config: GAConfig, w_energy, w_speed,
-          n_seeds: int) -> tuple[GAResult, np.ndarray, np.ndarray]:
+def sweep(key, params: ModelParams, config: GAConfig, w_energy, w_speed, n_seeds: int, *,
+          devices: int | None = None) -> tuple[GAResult, np.ndarray, np.ndarray]:
     """The §3 data-collection sweep in one call: every weight pair x ``n_seeds`` seeds.
 
     Returns (results with leading axis [R = n_weights * n_seeds] (weight major, seed minor),
@@ -440,7 +589,7 @@ def sweep(params: ModelParams, key, config: GAConfig, w_energy, w_speed,
     we = np.repeat(w_energy, n_seeds)
     ws = np.repeat(w_speed, n_seeds)
     keys = jax.random.split(key, we.shape[0])
-    return run_many(params, keys, we, ws, config), we, ws
+    return run_many(keys, params, we, ws, config, devices=devices), we, ws
 
 
 def genome_thesis_units(genome) -> dict:

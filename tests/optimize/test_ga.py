@@ -1,5 +1,5 @@
 """GA pieces: cost terms by hand, mutation statistics and clipping, the convergence rule, and
-the vmapped GA against separate runs (tiny settings)."""
+the pooled GA driver against the vmapped per-example core (tiny settings)."""
 
 import jax
 import jax.numpy as jnp
@@ -79,6 +79,13 @@ TINY = dict(n_offspring=3, n_test_states=2, max_generations=4, n_validation=4, w
 # run 0 has no energy/speed terms (cost ~ C_tf + C_fb, moves < 1 per generation: converges at
 # generation 1); run 1 has large weights (cost ~ 10 E, moves > 1: runs to the cap of 4)
 WEIGHTS_E, WEIGHTS_S = np.array([0.0, 10.0]), np.array([0.0, 10.0])
+# The pooled evaluator and a vmap of step_unchecked run the same float64 arithmetic, but XLA
+# fuses (and contracts into FMAs) differently, so energies, convergence heights and rates can
+# differ in the last bit or two (measured: <= 7e-15 J, 4e-16 rad/s; tests/test_step.py uses
+# the same argument). Every decision must agree exactly: the children are the same bits
+# (same keys), so the selected genomes, generation counts, flags and failure counts are
+# compared with ==, and the float records with a relative 1e-12 (>> ulp, << any cost gap).
+RTOL = 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -86,22 +93,39 @@ def batch():
     params = ModelParams(max_step_time=1.0)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     cfg = ga.GAConfig.thesis(5.0, **TINY)
-    return params, keys, cfg, ga.run_many(params, keys, WEIGHTS_E, WEIGHTS_S, cfg)
+    return params, keys, cfg, ga.run_many(keys, params, WEIGHTS_E, WEIGHTS_S, cfg)
 
 
-def test_vmapped_runs_equal_separate_runs(batch):
+def _assert_same_runs(a, b):
+    for name in ("best_genome", "genome", "n_generations", "converged", "generation_valid",
+                 "updates"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(a.validation.n_failed, b.validation.n_failed)
+    for name in ("best_cost", "best_speed", "best_energy", "best_failed_fraction"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=RTOL, atol=0,
+                                   err_msg=name)
+    for x, y in zip(jax.tree_util.tree_leaves(a.validation),
+                    jax.tree_util.tree_leaves(b.validation)):
+        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=RTOL,
+                                   atol=1e-15)
+
+
+def test_pooled_runs_equal_vmapped_core(batch):
+    """run_many (pooled generations) == jit(vmap(run_ga_unchecked)) (the vmapped-step core)."""
     params, keys, cfg, res = batch
-    for r in range(2):
-        single = ga.run_ga(params, keys[r], ga.GAConfig.thesis(WEIGHTS_E[r], WEIGHTS_S[r],
-                                                               **TINY))
-        np.testing.assert_allclose(res.best_cost[r], single.best_cost, rtol=1e-10)
-        np.testing.assert_allclose(res.genome[r], single.genome, rtol=1e-10)
-        np.testing.assert_allclose(res.validation.speed_mean[r], single.validation.speed_mean,
-                                   rtol=1e-10)
-        assert int(res.n_generations[r]) == int(single.n_generations)
+    configs = ga.stack_configs(cfg, WEIGHTS_E, WEIGHTS_S)
+    ref = jax.jit(jax.vmap(ga.run_ga_unchecked, in_axes=(0, None, 0)))(keys, params, configs)
+    _assert_same_runs(res, ref)
     assert res.best_genome.shape == (2, 4, 21)
     assert np.all(np.asarray(res.best_genome) >= np.asarray(cfg.lower) - 1e-12)
     assert np.all(np.isfinite(np.asarray(res.best_cost)))
+
+
+def test_runs_do_not_interact(batch):
+    """A run's result does not depend on the other runs of its batch (here: their order)."""
+    params, keys, cfg, res = batch
+    flipped = ga.run_many(keys[::-1], params, WEIGHTS_E[::-1], WEIGHTS_S[::-1], cfg)
+    _assert_same_runs(res, jax.tree_util.tree_map(lambda a: a[::-1], flipped))
 
 
 def test_runs_of_different_length_batch(batch):
@@ -114,6 +138,18 @@ def test_runs_of_different_length_batch(batch):
         # padding repeats the last valid generation
         np.testing.assert_allclose(res.best_cost[r, n[r]:], res.best_cost[r, n[r] - 1])
     assert bool(res.converged[0])
+    # throughput accounting: each step needs >= 1 update, and at most max_updates
+    steps = n * TINY["n_offspring"] * TINY["n_test_states"] + TINY["n_validation"]
+    upd = np.asarray(res.updates)
+    assert np.all(upd >= steps) and np.all(upd <= steps * 1000)
+
+
+def test_run_ga_checks_devices(batch):
+    params, keys, cfg, _ = batch
+    with pytest.raises(ValueError, match="devices"):
+        ga.run_ga(keys[0], params, cfg, devices=len(jax.devices()) + 1)
+    with pytest.raises(ValueError, match="keys"):
+        ga.run_many(keys[:1], params, WEIGHTS_E, WEIGHTS_S, cfg)
 
 
 def test_sweep_weights():
