@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,7 +27,9 @@ from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
 from compassgait.step import (
     StepOutcome,
+    SwingCarry,
     check_heights,
+    step_energy,
     swing_finalize,
     swing_init,
     swing_pending,
@@ -41,6 +44,15 @@ POOL_SHRINK = 8
 """Pool size ratio between successive draining phases."""
 MIN_POOL = 8
 """Smallest pool of the last draining phase."""
+
+
+class _Lane(eqx.Module):
+    """One pool lane: the swing carry plus the item's impact results (scalars [J], bool)."""
+
+    swing: SwingCarry
+    impulse_energy: jnp.ndarray
+    collision_loss: jnp.ndarray
+    physical: jnp.ndarray
 
 
 def _tree_where(mask, new, old):
@@ -79,15 +91,14 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
         q_post, physical, e_imp, e_col = jax.vmap(pre)(xs[safe], acts)
         carry = jax.vmap(lambda q, a, v: swing_init(params, q, a, heights, v))(
             q_post, acts, physical)
-        carry = dict(carry, _e_imp=e_imp, _e_col=e_col, _physical=physical)
-        return carry, acts
+        return _Lane(carry, e_imp, e_col, physical), acts
 
     items0 = jnp.arange(pool, dtype=jnp.int32)
     carry0, acts0 = init_lanes(items0)
 
     def finalize_lanes(c):
-        out = jax.vmap(lambda cc: swing_finalize(params, cc, track_convergence))(c)
-        return out, (c["_e_imp"], c["_e_col"], c["_physical"])
+        out = jax.vmap(lambda cc: swing_finalize(params, cc, track_convergence))(c.swing)
+        return out, (c.impulse_energy, c.collision_loss, c.physical)
 
     template = jax.eval_shape(finalize_lanes, carry0)
     outputs0 = jax.tree_util.tree_map(
@@ -103,12 +114,12 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
             # Lanes that finished mid-block idle on: once every height is resolved (and the
             # convergence search is over) further updates change no recorded outcome, and
             # the time limit is enforced exactly. See swing_update / updates_needed.
-            active = (items >= 0) & (c["n"] < params.max_updates)
-            extras = {k: v for k, v in c.items() if k.startswith("_")}
-            return dict(update_fn(acts, c, active), **extras)
+            active = (items >= 0) & (c.swing.n < params.max_updates)
+            return _Lane(update_fn(acts, c.swing, active), c.impulse_energy, c.collision_loss,
+                         c.physical)
 
         carry = jax.lax.fori_loop(0, refill_every, inner, carry)
-        finished = (items >= 0) & ~pending_fn(carry)
+        finished = (items >= 0) & ~pending_fn(carry.swing)
         res = finalize_lanes(carry)
         dest = jnp.where(finished, items, n_items)
         outputs = jax.tree_util.tree_map(
@@ -150,10 +161,10 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     out, (e_imp, e_col, physical) = state[4]
     return StepOutcome(
         next_state=out.next_state, fallen=out.fallen, distance=out.distance,
-        duration=out.duration, energy=e_imp[:, None] + out.hip_work,
+        duration=out.duration, energy=step_energy(e_imp[:, None], out.hip_work, out.status),
         crossing_updates=out.crossing_updates, max_backward_rate=out.max_backward_rate,
         convergence_height=out.convergence_height, impulse_energy=e_imp,
-        collision_loss=e_col, physical=physical, updates=out.updates)
+        collision_loss=e_col, physical=physical, updates=out.updates, status=out.status)
 
 
 @functools.partial(jax.jit, static_argnames=("pool", "refill_every", "track_convergence",

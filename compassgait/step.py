@@ -15,30 +15,44 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from compassgait import status as st
 from compassgait._validate import concrete, require_finite
 from compassgait.control.action import Action, control_torque
 from compassgait.model.dynamics import Trig, dynamics_from_trig, trig
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import check_states, joint_state_unchecked, section_state
 from compassgait.model.params import ModelParams
+from compassgait.terrain import check_heights
 
 CONVERGENCE_ANGLE_TOL_RAD = np.deg2rad(1.0)
 """|alpha - alpha_des| below which the controller counts as converged (digest §4)."""
 CONVERGENCE_RATE_TOL_RADPS = np.deg2rad(5.0)
 """|alpha_dot| below which the controller counts as converged (digest §4)."""
+MAX_JOINT_RATE_RADPS = 100.0
+"""Physical bound on |theta1_dot| and |theta2_dot| at a crossing [rad/s]: 100 rad/s moves the
+foot of a 1 m leg at 100 m/s. The thesis's grid spans |X3| <= 2.4 rad/s and |X4| <= 0.35 rad/s,
+and walking crossings stay below ~10 rad/s; a faster crossing is a numerical blow-up (e.g. an
+absurd gain), reported as ``status.OVERSPEED``."""
+FOOT_PENETRATION_TOL_M = 0.1
+"""How far [m] the swing foot may be below min(0, height) ahead of the scuff zone before the
+crossing (the thesis assumes leg retraction, so a rigid swing foot passes a little below the
+ground; measured on walking steps in docs/model.md). Deeper is ``status.FOOT_BELOW_TERRAIN``."""
 
 
 class SwingOutcome(eqx.Module):
     """Per-height outcome of one swing. Shapes: K = number of terrain heights.
 
-    next_state [K, 4]: Poincaré state at the crossing sample (zeros where fallen).
-    fallen [K]: no crossing within max_step_time, or the hip at/below the terrain first.
+    status [K] int32: :mod:`compassgait.status` code of each height (CROSSED = success).
+    next_state [K, 4]: Poincaré state at the crossing sample (zeros where not crossed).
+    fallen [K]: ``status != CROSSED`` (no crossing within max_step_time, the hip at/below the
+        terrain first, a non-physical input or a non-physical outcome).
     distance [K]: next X2 [m] (0 where fallen).
     duration [K]: time to the crossing [s]; where fallen, time until the fall was detected.
-    hip_work [K]: positive + |negative| hip work up to the crossing (or fall) [J].
+    hip_work [K]: positive + |negative| hip work up to the crossing (or fall) [J]; 0 where the
+        outcome is non-physical (status codes 4-7), so energies stay finite.
     crossing_updates [K]: integration updates from the post-impact state (-1 where fallen).
     max_backward_rate [K]: largest stance rate theta1_dot [rad/s] up to the crossing
-        (positive = backward; negative means the walker always moved forward).
+        (positive = backward; negative means the walker always moved forward); 0 if not finite.
     convergence_height: swing-foot height [m] at the first sample with |alpha - alpha_des|
         < 1 deg and |alpha_dot| < 5 deg/s, integrating on as if no collision. If it never
         converges before the hip reaches the lowest terrain height or the time limit,
@@ -55,14 +69,17 @@ class SwingOutcome(eqx.Module):
     max_backward_rate: jnp.ndarray
     convergence_height: jnp.ndarray | None
     updates: jnp.ndarray
+    status: jnp.ndarray
 
 
 class StepOutcome(eqx.Module):
     """Outcome of :func:`step` for K terrain heights (see :class:`SwingOutcome` for fields).
 
-    energy [K] = impulse_energy + hip_work [J] (digest §2); impulse_energy and
-    collision_loss are scalars [J]; physical says whether the input state was physical
-    (non-physical states are reported fallen for every height).
+    status [K] int32: :mod:`compassgait.status` code per height; ``fallen = status != CROSSED``.
+    energy [K] = impulse_energy + hip_work [J] (digest §2), 0 where the status is a
+    non-physical input or outcome (see :func:`step_energy`); impulse_energy and collision_loss
+    are scalars [J] as computed (diagnostics, not clamped); physical says whether the input state
+    was physical (non-physical states get ``status = NONPHYSICAL_INPUT`` for every height).
     """
 
     next_state: jnp.ndarray
@@ -77,19 +94,74 @@ class StepOutcome(eqx.Module):
     collision_loss: jnp.ndarray
     physical: jnp.ndarray
     updates: jnp.ndarray
+    status: jnp.ndarray
+
+
+class SwingCarry(eqx.Module):
+    """Loop carry of one example's swing (K = number of terrain heights, S = K + 2 slots).
+
+    Scalars unless a shape is given; angles [rad], rates [rad/s], heights [m], work [J].
+
+    n: integration updates run so far (int32). q [4]: joint state after them.
+    trig: trigonometric terms of ``q`` (reused by the next update).
+    y_prev: swing-foot height [m] at the previous sample (downward-crossing test).
+    e_pos, e_neg: positive and negative hip work so far [J] (e_neg <= 0).
+    vmax: largest stance rate theta1_dot so far [rad/s].
+    valid: the input state was physical (False: every height is NONPHYSICAL_INPUT).
+    resolved [K]: the height's outcome is fixed (crossed or hip down). crossed [K]: crossed.
+    below [K]: before its event, the swing foot was ahead of the scuff zone and more than
+        FOOT_PENETRATION_TOL_M below min(0, height).
+    lift_n: first sample index (0 = post-impact) with a negative stance-foot normal force,
+        ``max_updates + 1`` if none yet or not checked (``ModelParams.check_liftoff``; int32).
+    slot [K]: event slot of each height (int32). Heights resolved in the same update share one
+        slot, so the per-update cost is a [K] int32 select plus one slot write instead of
+        [K, 7] float selects. Slots 0..K-1: event updates; slot K: the initial sample;
+        slot K+1: discarded writes. n_slots: slots used (int32).
+    ev_n [S], ev_q [S, 4], ev_work [S], ev_vback [S]: per slot, the update count, joint state,
+        hip work (e_pos - e_neg) and vmax at the event.
+    conv_over: the convergence search is over. conv_n: update at which it ended (int32).
+    h_c: convergence height [m] (-leg_length until found).
+    """
+
+    n: jnp.ndarray
+    q: jnp.ndarray
+    trig: Trig
+    y_prev: jnp.ndarray
+    e_pos: jnp.ndarray
+    e_neg: jnp.ndarray
+    vmax: jnp.ndarray
+    valid: jnp.ndarray
+    resolved: jnp.ndarray
+    crossed: jnp.ndarray
+    below: jnp.ndarray
+    lift_n: jnp.ndarray
+    slot: jnp.ndarray
+    n_slots: jnp.ndarray
+    ev_n: jnp.ndarray
+    ev_q: jnp.ndarray
+    ev_work: jnp.ndarray
+    ev_vback: jnp.ndarray
+    conv_over: jnp.ndarray
+    conv_n: jnp.ndarray
+    h_c: jnp.ndarray
 
 
 def _advance(params: ModelParams, q, t: Trig, tau):
-    """One integration update of length dt with the torque held (zero-order hold).
+    """One integration update of length dt with the torque held (zero-order hold): q_next [4].
 
     ``t`` holds the trigonometric terms of ``q`` (reused from the previous update's probes).
     """
+    return _advance_acc(params, q, t, tau)[0]
+
+
+def _advance_acc(params: ModelParams, q, t: Trig, tau):
+    """:func:`_advance` that also returns the accelerations at ``q`` [2]."""
     dt = params.dt
     if params.integrator == "semi_implicit_euler":
         acc = dynamics_from_trig(params, t, q[2:], tau)
         w = q[2:] + acc * dt
         th = q[:2] + w * dt
-        return jnp.concatenate([th, w])
+        return jnp.concatenate([th, w]), acc
 
     def f(s, ts):
         return jnp.concatenate([s[2:], dynamics_from_trig(params, ts, s[2:], tau)])
@@ -101,7 +173,22 @@ def _advance(params: ModelParams, q, t: Trig, tau):
     k3 = f(s3, trig(s3))
     s4 = q + dt * k3
     k4 = f(s4, trig(s4))
-    return q + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return q + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4), k1[2:]
+
+
+def stance_normal_force(params: ModelParams, q, t: Trig, acc):
+    """Ground normal force on the stance foot [N] (ramp-normal; negative = the foot would lift).
+
+    From Newton's law for the three point masses (stance-leg mass at L - b from the foot, hip at
+    L, swing-leg mass at b from the hip): N = M g cos(slope) + sum_i m_i a_i,y, with a_i,y the
+    ramp-normal acceleration of mass i at joint state q [4] with accelerations acc [2].
+    """
+    m, mh, L, b = params.leg_mass, params.hip_mass, params.leg_length, params.leg_com
+    w1, w12 = q[2], q[2] + q[3]
+    a1, a12 = acc[0], acc[0] + acc[1]
+    lever = m * (L - b) + mh * L + m * L
+    may = lever * (t.c1 * a1 - t.s1 * w1**2) + m * b * (t.c12 * a12 - t.s12 * w12**2)
+    return (2 * m + mh) * params.gravity * jnp.cos(params.slope) + may
 
 
 def _probes(params: ModelParams, action: Action, q, t: Trig):
@@ -116,7 +203,7 @@ def _probes(params: ModelParams, action: Action, q, t: Trig):
     return foot_x, foot_y, hip_y, converged
 
 
-def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True) -> dict:
+def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True) -> SwingCarry:
     """Initial swing carry for one example (post-impact joint state q_post [4], heights [K])."""
     heights = jnp.asarray(heights)
     valid = jnp.asarray(valid, dtype=bool)
@@ -125,13 +212,11 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
     t0 = trig(q_post)
     _, foot_y, hip_y, conv = _probes(params, action, q_post, t0)
     dead0 = (hip_y <= heights) | ~valid
-    return dict(
+    return SwingCarry(
         n=jnp.zeros((), jnp.int32), q=q_post, trig=t0, y_prev=foot_y,
         e_pos=jnp.zeros((), dtype), e_neg=jnp.zeros((), dtype), vmax=q_post[2],
-        resolved=dead0, crossed=jnp.zeros(k, bool),
-        # Event records: heights resolved in the same update share one slot, so the per-update
-        # cost is a [K] int32 select plus one slot write instead of [K, 7] float selects.
-        # Slots 0..K-1: event updates; slot K: the initial sample; slot K+1: discarded writes.
+        valid=valid, resolved=dead0, crossed=jnp.zeros(k, bool), below=jnp.zeros(k, bool),
+        lift_n=jnp.asarray(params.max_updates + 1, jnp.int32),
         slot=jnp.where(dead0, k, k + 1).astype(jnp.int32), n_slots=jnp.zeros((), jnp.int32),
         ev_n=jnp.zeros(k + 2, jnp.int32),
         ev_q=jnp.zeros((k + 2, 4), dtype).at[k].set(q_post),
@@ -143,85 +228,125 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
     )
 
 
-def swing_pending(params: ModelParams, c: dict, track_convergence: bool = True):
+def swing_pending(params: ModelParams, c: SwingCarry, track_convergence: bool = True):
     """Whether the example still needs integration updates (some height unresolved, or the
     convergence height not yet found when tracked) and has time left."""
-    pending = ~jnp.all(c["resolved"])
+    pending = ~jnp.all(c.resolved)
     if track_convergence:
-        pending = pending | ~c["conv_over"]
-    return pending & (c["n"] < params.max_updates)
+        pending = pending | ~c.conv_over
+    return pending & (c.n < params.max_updates)
 
 
-def swing_update(params: ModelParams, action: Action, heights, c: dict, active=True) -> dict:
+def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
+                 active=True) -> SwingCarry:
     """One integration update of one example's swing; ``active=False`` leaves it unchanged."""
     heights = jnp.asarray(heights)
     active = jnp.asarray(active, dtype=bool)
-    q = c["q"]
+    q = c.q
     tau = control_torque(action, q[1] - jnp.pi, q[3])
-    q_adv = _advance(params, q, c["trig"], tau)
+    q_adv, acc = _advance_acc(params, q, c.trig, tau)
     q_new = jnp.where(active, q_adv, q)
     t_new = trig(q_new)
     work = jnp.where(active, tau * (q_new[1] - q[1]), 0.0)
-    e_pos = c["e_pos"] + jnp.maximum(work, 0.0)
-    e_neg = c["e_neg"] + jnp.minimum(work, 0.0)
-    vmax = jnp.maximum(c["vmax"], q_new[2])
-    n = c["n"] + active.astype(jnp.int32)
+    e_pos = c.e_pos + jnp.maximum(work, 0.0)
+    e_neg = c.e_neg + jnp.minimum(work, 0.0)
+    vmax = jnp.maximum(c.vmax, q_new[2])
+    n = c.n + active.astype(jnp.int32)
     foot_x, foot_y, hip_y, conv = _probes(params, action, q_new, t_new)
-    open_ = ~c["resolved"] & active
+    open_ = ~c.resolved & active
     dead = open_ & (hip_y <= heights)
-    cross = (open_ & ~dead & (foot_y <= heights) & (heights < c["y_prev"])
+    cross = (open_ & ~dead & (foot_y <= heights) & (heights < c.y_prev)
              & (foot_x > params.scuff_clearance))
     event = dead | cross
+    below = c.below | (open_ & ~event & (foot_x > params.scuff_clearance)
+                       & (foot_y < jnp.minimum(heights, 0.0) - FOOT_PENETRATION_TOL_M))
+    if params.check_liftoff:
+        lifting = active & (stance_normal_force(params, q, c.trig, acc) < 0)
+        lift_n = jnp.where(lifting & (c.lift_n > c.n), c.n, c.lift_n)
+    else:
+        lift_n = c.lift_n
     any_event = jnp.any(event)
     k = heights.shape[0]
-    write = jnp.where(any_event, c["n_slots"], k + 1)
-    conv_now = ~c["conv_over"] & conv & active
-    conv_over = c["conv_over"] | (active & (conv | (hip_y <= jnp.min(heights))))
-    return dict(
-        n=n, q=q_new, trig=t_new, y_prev=jnp.where(active, foot_y, c["y_prev"]),
-        e_pos=e_pos, e_neg=e_neg, vmax=vmax,
-        resolved=c["resolved"] | event, crossed=c["crossed"] | cross,
-        slot=jnp.where(event, c["n_slots"], c["slot"]),
-        n_slots=c["n_slots"] + any_event.astype(jnp.int32),
-        ev_n=c["ev_n"].at[write].set(n),
-        ev_q=c["ev_q"].at[write].set(q_new),
-        ev_work=c["ev_work"].at[write].set(e_pos - e_neg),
-        ev_vback=c["ev_vback"].at[write].set(vmax),
+    write = jnp.where(any_event, c.n_slots, k + 1)
+    conv_now = ~c.conv_over & conv & active
+    conv_over = c.conv_over | (active & (conv | (hip_y <= jnp.min(heights))))
+    return SwingCarry(
+        n=n, q=q_new, trig=t_new, y_prev=jnp.where(active, foot_y, c.y_prev),
+        e_pos=e_pos, e_neg=e_neg, vmax=vmax, valid=c.valid,
+        resolved=c.resolved | event, crossed=c.crossed | cross, below=below, lift_n=lift_n,
+        slot=jnp.where(event, c.n_slots, c.slot),
+        n_slots=c.n_slots + any_event.astype(jnp.int32),
+        ev_n=c.ev_n.at[write].set(n),
+        ev_q=c.ev_q.at[write].set(q_new),
+        ev_work=c.ev_work.at[write].set(e_pos - e_neg),
+        ev_vback=c.ev_vback.at[write].set(vmax),
         conv_over=conv_over,
-        conv_n=jnp.where(conv_over & ~c["conv_over"], n, c["conv_n"]),
-        h_c=jnp.where(conv_now, foot_y, c["h_c"]),
+        conv_n=jnp.where(conv_over & ~c.conv_over, n, c.conv_n),
+        h_c=jnp.where(conv_now, foot_y, c.h_c),
     )
 
 
-def swing_finalize(params: ModelParams, c: dict, track_convergence: bool = True) -> SwingOutcome:
+def swing_status(crossed, resolved, valid, x_event, work, below, lifted):
+    """Status codes [K] from a finished swing's per-height records (see :mod:`status`).
+
+    x_event [K, 4]: Poincaré state at each height's event sample; work [K]: hip work [J];
+    below, lifted [K]: the foot-below-terrain and stance-liftoff records before the event.
+    """
+    finite = jnp.all(jnp.isfinite(x_event), axis=-1) & jnp.isfinite(work)
+    fast = ~finite | jnp.any(~(jnp.abs(x_event[:, 2:]) <= MAX_JOINT_RATE_RADPS), axis=-1)
+    s = jnp.full(crossed.shape, st.CROSSED, jnp.int32)
+    s = jnp.where(crossed & ~(x_event[:, 1] > 0), st.NONPOSITIVE_STEP, s)
+    s = jnp.where(crossed & fast, st.OVERSPEED, s)
+    s = jnp.where(crossed & below, st.FOOT_BELOW_TERRAIN, s)
+    s = jnp.where(crossed & lifted, st.STANCE_LIFTOFF, s)
+    s = jnp.where(~crossed & resolved, st.HIP_DOWN, s)
+    s = jnp.where(~resolved, st.TIMED_OUT, s)
+    s = jnp.where(~crossed & fast, st.OVERSPEED, s)  # a "fall" that is a numerical blow-up
+    return jnp.where(valid, s, st.NONPHYSICAL_INPUT)
+
+
+def step_energy(impulse_energy, hip_work, status):
+    """Energy [K] of a step [J]: impulse_energy (scalar) + hip_work [K] (digest §2), and 0 where
+    the status is non-physical (input or outcome, codes 3-7): such steps are not walking steps,
+    and their raw energies can be absurd (1e36 J with leg masses of 1e-4 kg, issue 14)."""
+    bad = (status == st.NONPHYSICAL_INPUT) | st.is_nonphysical_outcome(status)
+    return jnp.where(bad, 0.0, impulse_energy + hip_work)
+
+
+def swing_finalize(params: ModelParams, c: SwingCarry,
+                   track_convergence: bool = True) -> SwingOutcome:
     """Per-height outcome from a finished swing carry."""
-    dtype = c["q"].dtype
-    crossed = c["crossed"]
-    timed_out = ~c["resolved"]
-    slot = c["slot"]
-    x_next = jax.vmap(lambda qq: section_state(params, qq))(c["ev_q"][slot])
-    x_next = jnp.where(crossed[:, None], x_next, 0.0)
-    at_n = jnp.where(timed_out, c["n"], c["ev_n"][slot])
-    work = jnp.where(timed_out, c["e_pos"] - c["e_neg"], c["ev_work"][slot])
-    vback = jnp.where(timed_out, c["vmax"], c["ev_vback"][slot])
+    dtype = c.q.dtype
+    crossed = c.crossed
+    timed_out = ~c.resolved
+    slot = c.slot
+    x_event = jax.vmap(lambda qq: section_state(params, qq))(c.ev_q[slot])
+    at_n = jnp.where(timed_out, c.n, c.ev_n[slot])
+    work = jnp.where(timed_out, c.e_pos - c.e_neg, c.ev_work[slot])
+    vback = jnp.where(timed_out, c.vmax, c.ev_vback[slot])
+    x_end = jnp.where(timed_out[:, None], section_state(params, c.q)[None, :], x_event)
+    status = swing_status(crossed, c.resolved, c.valid, x_end, work, c.below, c.lift_n < at_n)
+    ok = status == st.CROSSED
+    bad_outcome = st.is_nonphysical_outcome(status) | ~jnp.isfinite(work)
     return SwingOutcome(
-        next_state=x_next, fallen=~crossed, distance=jnp.where(crossed, x_next[:, 1], 0.0),
-        duration=at_n.astype(dtype) * params.dt, hip_work=work,
-        crossing_updates=jnp.where(crossed, at_n, -1),
-        max_backward_rate=vback,
-        convergence_height=c["h_c"] if track_convergence else None,
-        updates=updates_needed(c, track_convergence),
+        next_state=jnp.where(ok[:, None], x_event, 0.0), fallen=~ok,
+        distance=jnp.where(ok, x_event[:, 1], 0.0),
+        duration=at_n.astype(dtype) * params.dt, hip_work=jnp.where(bad_outcome, 0.0, work),
+        crossing_updates=jnp.where(ok, at_n, -1),
+        max_backward_rate=jnp.where(jnp.isfinite(vback), vback, 0.0),
+        convergence_height=c.h_c if track_convergence else None,
+        updates=updates_needed(c, track_convergence), status=status,
     )
 
 
-def updates_needed(c: dict, track_convergence: bool = True):
+def updates_needed(c: SwingCarry, track_convergence: bool = True):
     """Integration updates the example needed: the last event (or the limit, if some height
     timed out), and the end of the convergence search when tracked. Equals the update count
     of an early-stopped loop, and stays exact when a lane idles past its finish."""
-    resolved_n = jnp.max(jnp.where(c["resolved"], c["ev_n"][c["slot"]], 0))
-    needed = jnp.where(jnp.all(c["resolved"]), resolved_n, c["n"])
+    resolved_n = jnp.max(jnp.where(c.resolved, c.ev_n[c.slot], 0))
+    needed = jnp.where(jnp.all(c.resolved), resolved_n, c.n)
     if track_convergence:
-        needed = jnp.maximum(needed, jnp.where(c["conv_over"], c["conv_n"], c["n"]))
+        needed = jnp.maximum(needed, jnp.where(c.conv_over, c.conv_n, c.n))
     return needed
 
 
@@ -236,7 +361,7 @@ def swing_unchecked(params: ModelParams, q_post, action: Action, heights, *,
             return swing_pending(params, c, track_convergence)
     else:
         def cond(c):
-            return c["n"] < params.max_updates
+            return c.n < params.max_updates
     c = jax.lax.while_loop(cond, lambda c: swing_update(params, action, heights, c), init)
     return swing_finalize(params, c, track_convergence)
 
@@ -245,7 +370,7 @@ def step_unchecked(params: ModelParams, x, action: Action, heights, *,
                    track_convergence: bool = True, early_stop: bool = True) -> StepOutcome:
     """Traced core of :func:`step`: joint_state -> impact -> swing, no Python-level checks.
 
-    Non-physical states give ``physical=False`` and every height fallen (never NaN).
+    Non-physical states give ``physical=False`` and every height NONPHYSICAL_INPUT (never NaN).
     """
     x = jnp.asarray(x)
     q_pre, physical = joint_state_unchecked(params, x)
@@ -254,10 +379,11 @@ def step_unchecked(params: ModelParams, x, action: Action, heights, *,
                          track_convergence=track_convergence, early_stop=early_stop)
     return StepOutcome(
         next_state=sw.next_state, fallen=sw.fallen, distance=sw.distance,
-        duration=sw.duration, energy=imp.impulse_energy + sw.hip_work,
+        duration=sw.duration, energy=step_energy(imp.impulse_energy, sw.hip_work, sw.status),
         crossing_updates=sw.crossing_updates, max_backward_rate=sw.max_backward_rate,
         convergence_height=sw.convergence_height, impulse_energy=imp.impulse_energy,
         collision_loss=imp.collision_loss, physical=physical, updates=sw.updates,
+        status=sw.status,
     )
 
 
@@ -271,17 +397,6 @@ def _step_jit(params, x, action, heights, track_convergence=True, early_stop=Tru
 def _swing_jit(params, q_post, action, heights, track_convergence=True, early_stop=True):
     return swing_unchecked(params, q_post, action, heights,
                            track_convergence=track_convergence, early_stop=early_stop)
-
-
-def check_heights(heights, name: str = "heights") -> np.ndarray:
-    """Terrain heights must be a non-empty 1-D finite vector [K] (metres)."""
-    h = concrete(heights)
-    if h is None:
-        return None
-    if h.ndim != 1 or h.shape[0] == 0:
-        raise ValueError(f"{name}: expected a non-empty 1-D vector of terrain heights [K] "
-                         f"in metres, got shape {h.shape}")
-    return require_finite(name, h)
 
 
 def step(params: ModelParams, x, action: Action, heights, *, track_convergence: bool = True,

@@ -52,12 +52,12 @@ def step_trajectory_unchecked(params: ModelParams, x, action: Action, height,
     def body(c, _):
         active = swing_pending(params, c, track_convergence=False)
         c = swing_update(params, action, heights, c, active)
-        return c, (c["q"], active)
+        return c, (c.q, active)
 
     c, (qs, active) = jax.lax.scan(body, c0, None, length=int(n_updates))
     t = (jnp.arange(int(n_updates)) + 1) * params.dt
     return StepTrajectory(q_pre=q_pre, q_post=imp.q_post, q=qs, active=active, time=t,
-                          crossed=c["crossed"][0])
+                          crossed=c.crossed[0])
 
 
 @functools.partial(jax.jit, static_argnames=("n_updates",))

@@ -26,8 +26,14 @@ class ModelParams(eqx.Module):
     step counts as fallen, ``scuff_clearance`` [m] the distance the swing foot must be ahead of
     the stance pivot before a terrain crossing counts (leg retraction).
 
-    ``dt``, ``max_step_time`` and ``integrator`` are static: they fix loop lengths and code
-    paths. The other fields are array leaves, so stacked params ``vmap``.
+    ``check_liftoff=True`` also reports a step whose stance foot would lift off (a negative
+    ground normal force before the crossing) as ``status.STANCE_LIFTOFF``. It is off by default
+    because the thesis's model pins the stance foot (the pivot may pull): its walking steps
+    start with a large hip torque that makes the normal force negative right after the impact
+    (about -141 N at Table 6.1's state and walking action), so the check would fail them all.
+
+    ``dt``, ``max_step_time``, ``integrator`` and ``check_liftoff`` are static: they fix loop
+    lengths and code paths. The other fields are array leaves, so stacked params ``vmap``.
     """
 
     leg_mass: float | jnp.ndarray = 2.0
@@ -40,6 +46,7 @@ class ModelParams(eqx.Module):
     dt: float = eqx.field(static=True, default=1e-3)
     max_step_time: float = eqx.field(static=True, default=5.0)
     integrator: str = eqx.field(static=True, default="semi_implicit_euler")
+    check_liftoff: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         for name in ("leg_mass", "hip_mass", "leg_length", "gravity"):
@@ -114,8 +121,9 @@ def stack_params(params_list) -> ModelParams:
     items = list(params_list)
     if not items:
         raise ValueError("stack_params: empty sequence of params")
-    statics = {(p.dt, p.max_step_time, p.integrator) for p in items}
+    statics = {(p.dt, p.max_step_time, p.integrator, p.check_liftoff) for p in items}
     if len(statics) > 1:
-        raise ValueError(f"stack_params: static fields (dt, max_step_time, integrator) differ: "
-                         f"{sorted(statics)}; only array fields can be batched")
+        raise ValueError(f"stack_params: static fields (dt, max_step_time, integrator, "
+                         f"check_liftoff) differ: {sorted(statics)}; only array fields can be "
+                         "batched")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)

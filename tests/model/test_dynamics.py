@@ -66,7 +66,7 @@ def _passive_energy_drift(integrator, dt, seconds):
 
         def body(c, _):
             c = swing_update(params, zero, heights, c)
-            ke, pe = mechanical_energy(params, c["q"])
+            ke, pe = mechanical_energy(params, c.q)
             return c, ke + pe
 
         _, e = jax.lax.scan(body, c, None, length=n)
