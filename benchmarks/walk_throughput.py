@@ -1,17 +1,26 @@
 """Chapter-6 pipeline phase times: table build, VI per weight triple, chain walks, closed-loop
-walker-steps per second.
+walker-steps per second (pooled walks), beside the step benchmark's swings/s in the same process.
 
-    python benchmarks/walk_throughput.py [--stride 3 3 3 2] [--triples 8] [--walkers 16]
-        [--steps 500] [--json PATH]
+    python benchmarks/walk_throughput.py [--stride 3 3 3 2] [--triples 8] [--walkers 512]
+        [--steps 200] [--step-states 8192] [--scan-walkers 64] [--json PATH]
 
 Runs on a strided Table 5.1 grid (default coarse) with the 54 thesis actions; the table is
-cached at --table. Timings are wall-clock on whatever machine runs it (noisy when shared).
+cached at --table. ``closed_loop_walker_steps_per_second`` counts every simulated step (the
+falling one included); ``closed_loop_ratio_vs_step`` divides it by ``step_swings_per_second``
+(``step_batch`` on ``--step-states`` Table 5.1 states x 17 heights, the step benchmark's
+workload) measured in the same run. ``--scan-walkers`` also times the per-walker ``lax.scan``
+reference (every step waits for the slowest walker's swing). Without XLA_FLAGS every core is
+one XLA host device. Timings are wall-clock on whatever machine runs it (noisy when shared).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(argv=None) -> dict:
@@ -21,11 +30,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-step-time", type=float, default=5.0)
     ap.add_argument("--triples", type=int, default=8)
     ap.add_argument("--batch-size", type=int, default=4)
-    ap.add_argument("--walkers", type=int, default=16)
-    ap.add_argument("--steps", type=int, default=500, help="closed-loop steps per walker")
+    ap.add_argument("--walkers", type=int, default=512)
+    ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per walker")
+    ap.add_argument("--step-states", type=int, default=8192,
+                    help="Table 5.1 states of the same-process step benchmark (0 to skip)")
+    ap.add_argument("--scan-walkers", type=int, default=64,
+                    help="walkers of the lax.scan reference timing (0 to skip)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
+    from compassgait.devices import use_all_cores
+
+    use_all_cores()
     from compassgait.experiment import enable_x64
 
     enable_x64()
@@ -45,7 +61,8 @@ def main(argv=None) -> dict:
     params = ModelParams(max_step_time=args.max_step_time)
     grid = Grid.strided(args.stride)
     acts = heuristic_actions()
-    res = {"device": str(jax.devices()[0]), "grid_shape": list(grid.shape),
+    res = {"device": str(jax.devices()[0]), "n_devices": len(jax.devices()),
+           "grid_shape": list(grid.shape),
            "n_actions": int(acts.alpha_des.shape[0])}
     t0 = time.perf_counter()
     table = build_table(params, grid, acts, path=args.table)
@@ -70,23 +87,63 @@ def main(argv=None) -> dict:
     jax.block_until_ready(st.distance)
     res["chain_walker_steps_per_s"] = 500 * 3000 / (time.perf_counter() - t0)
 
-    def closed(key):
-        out = closed_loop_walks(key, params, table.grid, acts, pol, x0, probs,
-                                        args.walkers, heights=table.heights, max_steps=args.steps,
-                                        target_m=1e9, off_grid="nearest")
+    def closed(key, n_walkers):
+        out = closed_loop_walks(key, params, table.grid, acts, pol, x0, probs, n_walkers,
+                                heights=table.heights, max_steps=args.steps, target_m=1e9,
+                                off_grid="nearest")
         jax.block_until_ready(out.distance)
         return out
 
     t0 = time.perf_counter()
-    closed(jax.random.PRNGKey(2))
+    closed(jax.random.PRNGKey(2), args.walkers)
     res["closed_loop_first_call_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    st = closed(jax.random.PRNGKey(3))
+    st = closed(jax.random.PRNGKey(3), args.walkers)
     dt = time.perf_counter() - t0
-    taken = int(np.asarray(st.steps).sum())
+    taken = int(np.asarray(st.steps_taken).sum())
+    res["closed_loop_walkers"] = args.walkers
     res["closed_loop_walker_steps"] = taken
-    res["closed_loop_walker_steps_per_s"] = taken / dt
+    res["closed_loop_walker_steps_per_second"] = taken / dt
     res["closed_loop_s"] = dt
+    res["closed_loop_fell_fraction"] = float(np.asarray(st.fell).mean())
+    if args.scan_walkers:
+        # the per-walker lax.scan reference (what closed_loop_walks ran before the pool)
+        import jax.numpy as jnp
+
+        from compassgait import closed_loop
+
+        def scan(key):
+            out, _ = closed_loop._closed_jit(
+                params, table.grid, acts, jnp.asarray(pol, jnp.int32), jnp.asarray(probs),
+                jnp.asarray(table.heights), jax.random.split(key, args.scan_walkers),
+                jnp.asarray(x0), 1e9, args.steps, None, False, "nearest", "nearest")
+            jax.block_until_ready(out.distance)
+            return out
+
+        scan(jax.random.PRNGKey(2))
+        t0 = time.perf_counter()
+        st = scan(jax.random.PRNGKey(3))
+        dts = time.perf_counter() - t0
+        res["scan_walkers"] = args.scan_walkers
+        res["scan_walker_steps_per_second"] = int(np.asarray(st.steps_taken).sum()) / dts
+    if args.step_states:
+        import jax.numpy as jnp
+        from step_throughput import thesis_grid_states, walking_action
+
+        from compassgait.batch import step_batch
+
+        states = thesis_grid_states()
+        xs = jnp.asarray(states[:: max(1, states.shape[0] // args.step_states)]
+                         [: args.step_states])
+        h17 = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
+        sp, act = ModelParams(), walking_action()
+        jax.block_until_ready(step_batch(sp, xs, act, h17))
+        t0 = time.perf_counter()
+        jax.block_until_ready(step_batch(sp, xs, act, h17))
+        res["step_states"] = int(xs.shape[0])
+        res["step_swings_per_second"] = xs.shape[0] / (time.perf_counter() - t0)
+        res["closed_loop_ratio_vs_step"] = (res["closed_loop_walker_steps_per_second"]
+                                            / res["step_swings_per_second"])
     print(f"{'phase':<36}{'value':>14}")
     for k, v in res.items():
         print(f"{k:<36}{v!s:>14}" if not isinstance(v, float) else f"{k:<36}{v:>14.4g}")

@@ -1,8 +1,10 @@
 """Closed-loop walks on the continuous model (chapter 6, (b)).
 
 At every step the policy is looked up at the bin of the walker's *true* state, and the true step
-:func:`compassgait.step.step_unchecked` is simulated with a sampled terrain height. Walkers are a
-``jax.vmap`` of a ``lax.scan`` over steps; a fallen (or finished) walker stops accumulating.
+is simulated with a sampled terrain height. :func:`closed_loop_walks` runs the walkers in a pool
+of lanes (as :func:`compassgait.batch.step_batch` runs steps): each walker takes its next step
+as soon as its previous one ends. ``_closed_walker`` is the same walk for one walker as a
+``lax.scan`` of :func:`closed_loop_step` (the per-example reference; identical results, tested).
 The stats type is the chain's, :class:`compassgait.mdp.walk.WalkStats`, so chain (a) and closed
 loop (b) reduce through the same :func:`compassgait.analysis.walks.walk_summary`.
 """
@@ -15,13 +17,33 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
+from compassgait.batch import (
+    DEFAULT_POOL,
+    DEFAULT_REFILL_EVERY,
+    MIN_POOL,
+    POOL_SHRINK,
+    _balanced_layout,
+    _take,
+    _tree_where,
+)
 from compassgait.control.action import Action
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import TransitionTable
-from compassgait.mdp.walk import KM_M, accumulate, check_walk_args, init_stats
+from compassgait.mdp.walk import KM_M, WalkStats, accumulate, check_walk_args, init_stats
+from compassgait.model.impact import impact
+from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
-from compassgait.step import step_unchecked
+from compassgait.step import (
+    SwingCarry,
+    step_energy,
+    step_unchecked,
+    swing_finalize,
+    swing_init,
+    swing_pending,
+    swing_update,
+)
 
 
 def sample_height(key, logp, heights, continuous_sigma):
@@ -48,6 +70,22 @@ def lookup_state(grid: Grid, x, off_grid: str = "stop"):
     return grid.bin(x)
 
 
+def policy_action(grid: Grid, policy, x, off_grid: str = "stop",
+                  interpolation: str = "nearest"):
+    """(on_grid, action index) the closed loop takes at true state x [4]: ``policy`` [S] at
+    the bin of x (:func:`lookup_state`), or with ``interpolation`` 'simplex'/'multilinear'
+    the greedy action of Q = ``policy`` [S, A] interpolated at x
+    (:func:`compassgait.mdp.interpolation.interpolated_policy_lookup`)."""
+    if interpolation == "nearest":
+        s = lookup_state(grid, x, off_grid)
+        return s != FALL_STATE, policy[s]
+    from compassgait.mdp.interpolation import interpolated_policy_lookup
+
+    a, on_grid, _ = interpolated_policy_lookup(grid, policy, x, interpolation,
+                                               clamp=off_grid == "nearest")
+    return on_grid, a
+
+
 def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x, height,
                      off_grid: str = "stop", interpolation: str = "nearest"):
     """One closed-loop step of one walker: bin the true state x [4] (see
@@ -56,15 +94,7 @@ def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x
     is the greedy one of the interpolated Q at x
     (:func:`compassgait.mdp.interpolation.interpolated_policy_lookup`).
     Returns (on_grid, action index, StepOutcome [1])."""
-    if interpolation == "nearest":
-        s = lookup_state(grid, x, off_grid)
-        on_grid = s != FALL_STATE
-        a = policy[s]
-    else:
-        from compassgait.mdp.interpolation import interpolated_policy_lookup
-
-        a, on_grid, _ = interpolated_policy_lookup(grid, policy, x, interpolation,
-                                                   clamp=off_grid == "nearest")
+    on_grid, a = policy_action(grid, policy, x, off_grid, interpolation)
     act = jax.tree_util.tree_map(lambda v: v[a], actions)
     # Off the grid (no policy) the step is skipped: a non-physical input returns at once.
     x_in = jnp.where(on_grid, x, 0.0)
@@ -107,6 +137,185 @@ def _closed_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
                                              record, off_grid, interpolation))(keys)
 
 
+# ---------------------------------------------------------------------------------------------
+# Pooled walks: every walker takes its next step as soon as its previous one ends
+
+
+class _WalkLane(eqx.Module):
+    """One lane of the walker pool (scalars unless shaped).
+
+    walker: walker index on this device (-1: empty lane); x [4]: pre-step true state (SI);
+    t: steps attempted (the scan index of the step in flight); stats: its WalkStats so far;
+    swing: the swing in flight (one height); impulse_energy [J]: its push-off energy;
+    on_grid / action / height [m]: the step's lookup and terrain.
+    """
+
+    walker: jnp.ndarray
+    x: jnp.ndarray
+    t: jnp.ndarray
+    stats: WalkStats
+    swing: SwingCarry
+    impulse_energy: jnp.ndarray
+    on_grid: jnp.ndarray
+    action: jnp.ndarray
+    height: jnp.ndarray
+
+
+def _begin_step(params, grid, actions, policy, logp, heights, continuous_sigma, off_grid,
+                interpolation, key, x, t):
+    """Start step ``t`` of one walker at true state x [4]: height, lookup, push-off, impact
+    and the swing's initial carry (the same operations as :func:`closed_loop_step`)."""
+    h = sample_height(jax.random.fold_in(key, t), logp, heights, continuous_sigma)
+    on_grid, a = policy_action(grid, policy, x, off_grid, interpolation)
+    act = jax.tree_util.tree_map(lambda v: v[a], actions)
+    x_in = jnp.where(on_grid, x, 0.0)
+    q_pre, physical = joint_state_unchecked(params, x_in)
+    imp = impact(params, q_pre, act.impulse)
+    sw = swing_init(params, imp.q_post, act, jnp.reshape(h, (1,)), physical)
+    return sw, imp.impulse_energy, on_grid, a, h, act
+
+
+def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m, n_valid, *,
+               max_steps: int, continuous_sigma, record: bool, off_grid: str,
+               interpolation: str, pool: int, refill_every: int):
+    """Single-device walker pool over walkers 0 .. n_valid - 1 of ``keys`` [W]: (WalkStats [W],
+    final x [W, 4], record arrays [W, T] or None)."""
+    n_w = keys.shape[0]
+    dtype = x0.dtype
+    stats0 = init_stats(dtype, grid.bin(x0))
+    begin = jax.vmap(lambda k, x, t: _begin_step(params, grid, actions, policy, logp, heights,
+                                                 continuous_sigma, off_grid, interpolation,
+                                                 k, x, t))
+    update = jax.vmap(lambda act, c, h, on: swing_update(params, act, jnp.reshape(h, (1,)), c,
+                                                         on))
+    pending = jax.vmap(lambda c: swing_pending(params, c, False))
+    finalize = jax.vmap(lambda c: swing_finalize(params, c, False))
+
+    def start(walker, x, t, stats):
+        sw, e_imp, on_grid, a, h, act = begin(keys[jnp.clip(walker, 0, n_w - 1)], x, t)
+        return _WalkLane(walker, x, t, stats, sw, e_imp, on_grid, a, h), act
+
+    lanes0 = jnp.arange(pool, dtype=jnp.int32)
+    bcast = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+        lambda a: jnp.broadcast_to(a, (pool,) + jnp.shape(a)), tree)
+    lane0, act0 = start(jnp.where(lanes0 < n_valid, lanes0, -1), bcast(x0),
+                        jnp.zeros((pool,), jnp.int32), bcast(stats0))
+    out_stats = jax.tree_util.tree_map(lambda a: jnp.zeros((n_w,) + a.shape[1:], a.dtype),
+                                       lane0.stats)
+    out_x = jnp.zeros((n_w, 4), dtype)
+    if record:
+        rec0 = (jnp.zeros((n_w, max_steps, 4), dtype), jnp.zeros((n_w, max_steps), dtype),
+                jnp.zeros((n_w, max_steps), jnp.int32), jnp.zeros((n_w, max_steps), bool))
+    else:
+        rec0 = ()
+
+    def body(state):
+        lane, act, next_w, out_stats, out_x, rec = state
+
+        def inner(_, c):
+            on = (c.walker >= 0) & (c.swing.n < params.max_updates)
+            return eqx.tree_at(lambda l: l.swing, c, update(act, c.swing, c.height, on))
+
+        lane = jax.lax.fori_loop(0, refill_every, inner, lane)
+        finished = (lane.walker >= 0) & ~pending(lane.swing)
+        # the step's outcome, as _closed_walker's body computes it for an active walker
+        out = finalize(lane.swing)
+        energy = step_energy(lane.impulse_energy[:, None], out.hip_work, out.status)[:, 0]
+        fallen = out.fallen[:, 0]
+        ok = lane.on_grid & ~fallen
+        x_new = jnp.where(ok[:, None], out.next_state[:, 0], lane.x)
+        state_new = jnp.where(ok, grid.bin(x_new), FALL_STATE)
+        st_new = jax.vmap(accumulate, in_axes=(0, 0, 0, 0, 0, 0, 0, None, 0))(
+            lane.stats, ok, out.distance[:, 0], energy, out.duration[:, 0],
+            lane.on_grid & fallen, ~lane.on_grid, target_m, state_new)
+        if record:
+            w_rec = jnp.where(finished, lane.walker, n_w)
+            rec = (rec[0].at[w_rec, lane.t].set(lane.x, mode="drop"),
+                   rec[1].at[w_rec, lane.t].set(lane.height, mode="drop"),
+                   rec[2].at[w_rec, lane.t].set(lane.action, mode="drop"),
+                   rec[3].at[w_rec, lane.t].set(True, mode="drop"))
+        stats = _tree_where(finished, st_new, lane.stats)
+        x = jnp.where(finished[:, None], x_new, lane.x)
+        t = jnp.where(finished, lane.t + 1, lane.t)
+        cont = finished & ~stats.fell & ~stats.left_grid & ~stats.done & (t < max_steps)
+        ended = finished & ~cont
+        dest = jnp.where(ended, lane.walker, n_w)
+        out_stats = jax.tree_util.tree_map(lambda o, r: o.at[dest].set(r, mode="drop"),
+                                           out_stats, stats)
+        out_x = out_x.at[dest].set(x, mode="drop")
+        # free lanes take the next waiting walker (from x0, t = 0)
+        free = ended | (lane.walker < 0)
+        rank = jnp.cumsum(free, dtype=jnp.int32) - 1
+        cand = next_w + rank
+        walker = jnp.where(free, jnp.where(cand < n_valid, cand, -1), lane.walker)
+        next_w = jnp.minimum(next_w + jnp.sum(free, dtype=jnp.int32), n_valid)
+        fresh = free & (walker >= 0)
+        x = jnp.where(fresh[:, None], x0, x)
+        t = jnp.where(fresh, 0, t)
+        stats = _tree_where(fresh, bcast(stats0), stats)
+        new_lane, new_act = start(walker, x, t, stats)
+        restart = cont | fresh
+        lane = _tree_where(restart, new_lane, eqx.tree_at(lambda l: l.walker, lane, walker))
+        act = _tree_where(restart, new_act, act)
+        return lane, act, next_w, out_stats, out_x, rec
+
+    def compact(state, size):
+        lane, act, next_w, out_stats, out_x, rec = state
+        order = jnp.argsort(lane.walker < 0, stable=True)[:size]
+        return (_take(lane, order), _take(act, order), next_w, out_stats, out_x, rec)
+
+    sizes = [pool]
+    while sizes[-1] // POOL_SHRINK >= MIN_POOL:
+        sizes.append(sizes[-1] // POOL_SHRINK)
+    state = (lane0, act0, jnp.minimum(jnp.int32(pool), n_valid), out_stats, out_x, rec0)
+    for i, size in enumerate(sizes):
+        if i > 0:
+            state = compact(state, size)
+        nxt = sizes[i + 1] if i + 1 < len(sizes) else 0
+
+        def cond(s, nxt=nxt):
+            busy = jnp.sum(s[0].walker >= 0)
+            return (s[2] < n_valid) | (busy > nxt) | ((nxt == 0) & (busy > 0))
+
+        state = jax.lax.while_loop(cond, body, state)
+    _, _, _, out_stats, out_x, rec = state
+    return out_stats, out_x, (rec if record else None)
+
+
+@functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
+                                             "off_grid", "interpolation", "n_devices", "pool",
+                                             "refill_every"))
+def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
+                continuous_sigma, record, off_grid, interpolation, n_devices, pool,
+                refill_every):
+    logp = jnp.log(probs)
+    n_w = keys.shape[0]
+    layout, counts, position = _balanced_layout(jnp.ones((n_w,), bool), n_devices)
+    run = functools.partial(
+        _walk_pool, params, grid, actions, policy, logp, heights, max_steps=max_steps,
+        continuous_sigma=continuous_sigma, record=record, off_grid=off_grid,
+        interpolation=interpolation, pool=min(pool, n_w), refill_every=refill_every)
+    mesh = Mesh(np.array(jax.devices()[:n_devices]), ("walkers",))
+    spec = PartitionSpec("walkers")
+    st, x_end, rec = jax.shard_map(
+        lambda k, c: run(k, x0, target_m, c[0]), mesh=mesh, in_specs=(spec, spec),
+        out_specs=spec, check_vma=False)(keys[layout], counts)
+    st, x_end, rec = _take((st, x_end, rec), position)
+    if not record:
+        return st, None
+    # Steps not taken (after the walker stopped) are recorded as _closed_walker records them:
+    # the frozen state, the sampled height, the action looked up at x = 0, active False.
+    t_all = jnp.arange(max_steps)
+    h = jax.vmap(lambda k: jax.vmap(lambda t: sample_height(
+        jax.random.fold_in(k, t), logp, heights, continuous_sigma))(t_all))(keys)
+    a_idle = policy_action(grid, policy, jnp.zeros_like(x0), off_grid, interpolation)[1]
+    rx, rh, ra, active = rec
+    rx = jnp.where(active[..., None], rx, x_end[:, None, :])
+    rh = jnp.where(active, rh, h)
+    ra = jnp.where(active, ra, a_idle)
+    return st, (rx, rh, ra, active)
+
+
 class WalkRecord(eqx.Module):
     """Per-step record of closed-loop walkers [W, T]: pre-step state x [W, T, 4], terrain
     height [m], action index, active (the step was taken)."""
@@ -121,7 +330,7 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
                       probs, n_walkers: int, *, heights, target_m: float = KM_M,
                       max_steps: int = 4000, continuous_sigma: float | None = None,
                       record: bool = False, off_grid: str = "stop",
-                      interpolation: str = "nearest"):
+                      interpolation: str = "nearest", devices: int | None = None):
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -133,6 +342,11 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``).
     ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
     and each step takes the greedy action of Q interpolated at the true state.
+
+    Walkers run in a pool of lanes split over ``devices`` local devices (default all): each
+    walker takes its next step as soon as its previous one ends, and a stopped walker's lane
+    takes the next waiting walker, so no walker waits for the slowest swing of a step. Same
+    results as the per-walker ``lax.scan`` core (``_closed_walker``; tested).
     """
     if isinstance(grid, TransitionTable):
         raise ValueError("grid: expected a compassgait.mdp.Grid (pass table.grid and "
@@ -165,12 +379,17 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
                              f"[S, A] with S = {grid.n_states}, got {policy.shape}")
     if continuous_sigma is not None and not continuous_sigma > 0:
         raise ValueError(f"continuous_sigma={continuous_sigma}: must be > 0 m or None")
+    n_all = len(jax.devices())
+    n_dev = n_all if devices is None else int(devices)
+    if not 1 <= n_dev <= n_all:
+        raise ValueError(f"devices={devices}: must lie in [1, {n_all}]")
     keys = jax.random.split(key, int(n_walkers))
-    st, rec = _closed_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
+    st, rec = _pooled_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
                           int(max_steps),
                           None if continuous_sigma is None else float(continuous_sigma),
-                          bool(record), off_grid, interpolation)
+                          bool(record), off_grid, interpolation, min(n_dev, int(n_walkers)),
+                          DEFAULT_POOL, DEFAULT_REFILL_EVERY)
     if record:
         return st, WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
     return st
@@ -179,5 +398,5 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
 
 __all__ = [
     "OFF_GRID_MODES", "WalkRecord", "closed_loop_step", "closed_loop_walks", "lookup_state",
-    "sample_height",
+    "policy_action", "sample_height",
 ]
