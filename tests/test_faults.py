@@ -289,15 +289,13 @@ def test_table_overwrite_clears_a_stale_parts_folder(tmp_path, capsys, monkeypat
 
     builder = sys.modules[cg.mdp.build_table.__module__]
 
-    def stub_chunk_jit(devices):
-        def fn(params, grid, heights, actions, states, a_idx):
-            n, k = states.shape[0], heights.shape[0]
-            return {"next_index": np.zeros((n, k), np.int32), "distance": np.ones((n, k)),
-                    "duration": np.ones((n, k)), "energy": np.ones((n, k)),
-                    "fallen": np.ones((n, k), bool)}
-        return fn, None
+    def stub_chunk(params, heights, actions, states, a_idx, grid=None, *, devices):
+        n, k = states.shape[0], heights.shape[0]
+        return {"next_index": np.zeros((n, k), np.int32), "distance": np.ones((n, k)),
+                "duration": np.ones((n, k)), "energy": np.ones((n, k)),
+                "fallen": np.ones((n, k), bool), "status": np.ones((n, k), np.int8)}
 
-    monkeypatch.setattr(builder, "_sharded_chunk_jit", stub_chunk_jit)
+    monkeypatch.setattr(builder, "simulate_chunk", stub_chunk)
     out = tmp_path / "t.npz"
     parts = tmp_path / "t.parts"
     parts.mkdir()

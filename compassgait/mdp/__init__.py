@@ -7,10 +7,10 @@ on-trajectory VI and the learning loop; :mod:`.mfpt` mean first-passage time; :m
 walks on the chain.
 """
 
+from compassgait.mdp.build import build_table
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import (
     TransitionTable,
-    build_table,
     load_table,
     read_metadata,
     save_table,

@@ -42,17 +42,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from compassgait.batch import pool_steps
 from compassgait.control.action import Action
+from compassgait.mdp.build import simulate_chunk
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.interpolation import N_VERTICES, check_rule, clamp_to_grid, state_weights
 from compassgait.mdp.table import TransitionTable, spec_hash, table_spec
 from compassgait.model.params import ModelParams
+from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading
 from compassgait.terrain import check_heights, thesis_heights
 
 OFF_GRID_RULES = ("fall", "clamp")
 """What a successor outside the grid becomes: the absorbing state, or its projection."""
-MESH_AXIS = "pairs"
+WEIGHTS_BLOCK = 1 << 18
+"""Successors per block when computing interpolation weights (bounds the temporaries)."""
 
 
 def check_off_grid(off_grid: str) -> str:
@@ -109,7 +111,21 @@ class Successors(eqx.Module):
         """
         check_rule(rule)
         check_off_grid(off_grid)
-        return _weights_jit(self.grid, self._states(off_grid), jnp.asarray(self.fallen), rule)
+        shp = tuple(np.shape(self.fallen))
+        x = np.asarray(self._states(off_grid)).reshape(-1, 4)
+        fl = np.asarray(self.fallen).reshape(-1)
+        n, v = fl.size, N_VERTICES[rule]
+        block = min(WEIGHTS_BLOCK, n)
+        idx = np.zeros((n, v), np.int32)
+        w = np.zeros((n, v), x.dtype)
+        for lo in range(0, n, block):  # fixed-size blocks (one compile, bounded memory)
+            hi = min(lo + block, n)
+            xb = np.zeros((block, 4), x.dtype)
+            fb = np.ones(block, bool)
+            xb[: hi - lo], fb[: hi - lo] = x[lo:hi], fl[lo:hi]
+            ib, wb = _weights_jit(self.grid, jnp.asarray(xb), jnp.asarray(fb), rule)
+            idx[lo:hi], w[lo:hi] = np.asarray(ib)[: hi - lo], np.asarray(wb)[: hi - lo]
+        return idx.reshape(*shp, v), w.reshape(*shp, v)
 
     def operator(self, rule: str = "simplex", off_grid: str = "fall", support=None):
         """The :class:`~compassgait.mdp.operator.TransitionOperator` of these successors under
@@ -164,30 +180,6 @@ def coverage(grid: Grid, states, mask, probs) -> float:
 
 # --- Simulation -------------------------------------------------------------------------------
 
-def _chunk_core(params, heights, actions, states, action_idx):
-    acts = jax.tree_util.tree_map(lambda v: v[action_idx], actions)
-    out = pool_steps(params, states, acts, heights, track_convergence=False)
-    nxt = jnp.where(out.fallen[..., None], 0.0, out.next_state)
-    return {"next_state": nxt, "fallen": out.fallen, "distance": out.distance,
-            "duration": out.duration, "energy": out.energy}
-
-
-@functools.lru_cache(maxsize=8)
-def _sharded(devices: tuple):
-    from jax.sharding import Mesh, NamedSharding
-    from jax.sharding import PartitionSpec as P
-
-    mesh = Mesh(np.array(devices), (MESH_AXIS,))
-
-    def fn(params, heights, actions, states, action_idx):
-        return jax.shard_map(
-            lambda s, a: _chunk_core(params, heights, actions, s, a), mesh=mesh,
-            in_specs=(P(MESH_AXIS), P(MESH_AXIS)), out_specs=P(MESH_AXIS),
-            check_vma=False)(states, action_idx)
-
-    return jax.jit(fn), NamedSharding(mesh, P(MESH_AXIS))
-
-
 def simulate_successors(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
                         chunk_size: int = 2048, progress: bool = False,
                         devices=None) -> Successors:
@@ -210,22 +202,23 @@ def simulate_successors(params: ModelParams, grid: Grid, actions: Action, height
     csize = -(-int(chunk_size) // len(devices)) * len(devices)
     n_grid, k = grid.n_grid, h.shape[0]
     n_pairs = n_grid * n_act
-    fn, shard = _sharded(devices)
+    shard = leading_sharding(mesh_1d(devices))
     states_all = grid.states()
     out = {"next_state": np.zeros((n_pairs, k, 4)), "fallen": np.zeros((n_pairs, k), bool),
            "distance": np.zeros((n_pairs, k)), "duration": np.zeros((n_pairs, k)),
            "energy": np.zeros((n_pairs, k))}
-    put = lambda a: jax.make_array_from_callback(a.shape, shard, lambda i: a[i])  # noqa: E731
     from tqdm.auto import tqdm
 
     n_chunks = -(-n_pairs // csize)
     for i in tqdm(range(n_chunks), desc="successors", disable=not progress):
         lo, hi = i * csize, min((i + 1) * csize, n_pairs)
         pair = np.arange(lo, lo + csize) % n_pairs
-        res = fn(params, jnp.asarray(h), actions, put(states_all[pair // n_act]),
-                 put((pair % n_act).astype(np.int32)))
+        res = simulate_chunk(params, jnp.asarray(h), actions,
+                             put_leading(states_all[pair // n_act], shard),
+                             put_leading((pair % n_act).astype(np.int32), shard),
+                             devices=devices)
         for name in out:
-            out[name][lo:hi] = np.asarray(res[name])[: hi - lo]
+            out[name][lo:hi] = fetch(res[name])[: hi - lo]
     full = {}
     for name, arr in out.items():
         f = np.zeros((grid.n_states, n_act) + arr.shape[1:], arr.dtype)
@@ -234,6 +227,77 @@ def simulate_successors(params: ModelParams, grid: Grid, actions: Action, height
     full["fallen"][FALL_STATE] = True
     return Successors(heights=jnp.asarray(h), grid=grid, spec_hash=shash,
                       **{n: jnp.asarray(v) for n, v in full.items()})
+
+
+# --- Files ------------------------------------------------------------------------------------
+
+_SUCC_FIELDS = ("next_state", "fallen", "distance", "duration", "energy", "heights")
+
+
+def save_successors(path, succ: Successors):
+    """Write ``succ`` to ``path`` (.npz, atomic): arrays, grid axes and spec hash."""
+    from compassgait.io import atomic_savez
+
+    g = succ.grid
+    atomic_savez(path, spec_hash=np.asarray(succ.spec_hash), x1=np.asarray(g.x1),
+                 x2=np.asarray(g.x2), x3=np.asarray(g.x3), x4=np.asarray(g.x4),
+                 **{n: np.asarray(getattr(succ, n)) for n in _SUCC_FIELDS})
+    return path
+
+
+def load_successors(path, expected_hash: str | None = None) -> Successors | None:
+    """Read a :func:`save_successors` file; None if missing, unreadable or of another spec."""
+    try:
+        with np.load(path) as z:
+            shash = str(z["spec_hash"])
+            if expected_hash is not None and shash != expected_hash:
+                return None
+            g = Grid(z["x1"], z["x2"], z["x3"], z["x4"])
+            return Successors(grid=g, spec_hash=shash,
+                              **{n: jnp.asarray(z[n]) for n in _SUCC_FIELDS})
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def successors_path(table_path):
+    """``<table stem>.successors.npz`` beside a table file."""
+    from pathlib import Path
+
+    p = Path(table_path)
+    return p.with_name(p.stem + ".successors.npz")
+
+
+def successors_for_table(table_path, *, chunk_size: int = 2048,
+                         progress: bool = True) -> Successors:
+    """The continuous successors of a saved table: loaded from ``<stem>.successors.npz`` when
+    its spec hash matches the table's, else re-simulated from the inputs recorded in the
+    table's metadata (params, grid, actions, heights; the rebuilt spec must hash to the
+    table's) and saved there."""
+    from compassgait.mdp.table import read_metadata
+
+    meta = read_metadata(table_path)
+    shash = meta["spec_hash"]
+    sp = successors_path(table_path)
+    succ = load_successors(sp, shash) if sp.exists() else None
+    if succ is not None:
+        return succ
+    spec = meta.get("spec") or {}
+    try:
+        params = ModelParams(**spec["params"])
+        actions = Action(**{k: np.asarray(v) for k, v in spec["actions"].items()})
+        grid = Grid.from_dict(spec["grid"])
+        heights = np.asarray(spec["heights"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"table {table_path}: its metadata does not record the inputs needed "
+                         f"to re-simulate the successors ({exc})") from exc
+    if spec_hash(table_spec(params, grid, actions, heights)) != shash:
+        raise ValueError(f"table {table_path}: the inputs rebuilt from its metadata do not "
+                         "hash to its spec_hash (built by another package version?); rebuild "
+                         "the table")
+    succ = simulate_successors(params, grid, actions, heights, chunk_size=chunk_size,
+                               progress=progress)
+    save_successors(sp, succ)
+    return succ
 
 
 # --- Fitting ----------------------------------------------------------------------------------
@@ -346,4 +410,5 @@ def fit_grid(params: ModelParams, actions: Action, probs, heights=None, *,
 
 
 __all__ = ["OFF_GRID_RULES", "Successors", "coverage", "fit_axes", "fit_axis", "fit_grid",
-           "simulate_successors"]
+           "load_successors", "save_successors", "simulate_successors", "successors_for_table",
+           "successors_path"]

@@ -1,0 +1,228 @@
+"""Building the transition table: every grid state x action x height, chunked and resumable.
+
+:func:`build_table` runs :func:`simulate_chunk` (the pooled batch evaluator
+:func:`compassgait.batch.pool_steps`, sharded over devices by :mod:`compassgait.sharding`)
+over (state, action) pairs in fixed-size chunks and bins the successors on the grid. With a
+``path`` it writes the table (:func:`compassgait.mdp.table.save_table`); finished chunks go to
+``<stem>.parts/`` first, so an interrupted build resumes where it stopped. A cached table is
+reused only if its ``spec_hash`` (inputs + the step layer's code version) matches.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from compassgait import status as step_status
+from compassgait.batch import pool_steps
+from compassgait.control.action import Action
+from compassgait.io import atomic_savez, write_json
+from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.table import (
+    ARRAY_FIELDS,
+    OFF_GRID,
+    TransitionTable,
+    load_table,
+    parts_dir,
+    read_metadata,
+    save_table,
+    spec_hash,
+    table_spec,
+)
+from compassgait.model.params import ModelParams
+from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
+from compassgait.terrain import check_heights, thesis_heights
+
+DEFAULT_CHUNK_SIZE = 2048
+"""(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array."""
+
+
+def _check_actions(actions: Action) -> int:
+    if not isinstance(actions, Action):
+        raise ValueError("actions: expected a stacked Action (compassgait.stack_actions)")
+    a = np.shape(actions.alpha_des)
+    if len(a) != 1 or a[0] == 0:
+        raise ValueError(f"actions: expected a stacked Action with one batch axis [A], got "
+                         f"alpha_des shape {a}")
+    return int(a[0])
+
+
+def simulate_pairs(params: ModelParams, heights, actions: Action, states, action_idx,
+                   grid: Grid | None = None) -> dict:
+    """One device's share: states [C, 4], action_idx [C] -> dict of [C, K] outcomes.
+
+    The steps run through :func:`compassgait.batch.pool_steps` (a cache-resident pool of
+    lanes refilled as swings finish), which gives the same outcomes as a ``vmap`` of
+    :func:`~compassgait.step.step_unchecked` without waiting on each chunk's slowest swing.
+    Returns next_state [C, K, 4] (SI, 0 where the step failed), distance, duration, energy,
+    fallen and status [C, K]; with a ``grid`` also next_index [C, K] (the binned successor, 0
+    for a failed step or one that left the grid) and status ``OFF_GRID`` for the latter.
+    """
+    acts = jax.tree_util.tree_map(lambda v: v[action_idx], actions)
+    out = pool_steps(params, states, acts, heights, track_convergence=False)
+    res = {"next_state": jnp.where(out.fallen[..., None], 0.0, out.next_state),
+           "distance": out.distance, "duration": out.duration, "energy": out.energy,
+           "fallen": out.fallen, "status": out.status.astype(jnp.int8)}
+    if grid is not None:
+        idx = jnp.where(out.fallen, FALL_STATE, grid.bin(out.next_state))
+        res["next_index"] = idx.astype(jnp.int32)
+        res["status"] = jnp.where(~out.fallen & (idx == FALL_STATE), OFF_GRID,
+                                  res["status"]).astype(jnp.int8)
+    return res
+
+
+@functools.partial(jax.jit, static_argnames=("devices",))
+def simulate_chunk(params: ModelParams, heights, actions: Action, states, action_idx,
+                   grid: Grid | None = None, *, devices: tuple) -> dict:
+    """:func:`simulate_pairs` with the pair axis split over a 1-D mesh of ``devices``.
+
+    Each device runs its own lane pool on its slice (``jax.shard_map``, no communication).
+    A single device uses the same shard_map program (a 1-device mesh), so that the compiled
+    per-device arithmetic, and hence the table, is bit-identical for any device count.
+    """
+    mesh = mesh_1d(devices)
+    return shard_leading(lambda s, a: simulate_pairs(params, heights, actions, s, a, grid),
+                         mesh, (True, True))(states, action_idx)
+
+
+def _load_chunk(f: Path, n: int, k: int) -> dict | None:
+    try:
+        with np.load(f) as z:
+            d = {name: np.asarray(z[name]) for name in ARRAY_FIELDS}
+    except Exception:
+        return None
+    if any(v.shape != (n, k) for v in d.values()):
+        return None
+    return d
+
+
+def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
+                path=None, chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = True,
+                devices=None, resume: bool = True, overwrite: bool = False,
+                keep_parts: bool = False,
+                on_chunk: Callable[[int, int], None] | None = None) -> TransitionTable:
+    """Simulate every grid state x action x height and bin the successors (see module doc).
+
+    Args:
+        params: model parameters (``max_step_time`` bounds each swing).
+        grid: the state grid (N states; the table has S = N + 1 rows).
+        actions: stacked :class:`Action` [A].
+        heights: terrain heights [K] (m); default the thesis's 17.
+        path: optional ``.npz`` cache. If it exists with the same ``spec_hash`` it is loaded
+            (after verifying ``data_hash``); a different hash raises ``ValueError`` unless
+            ``overwrite``. Partial results go to ``<stem>.parts/`` and are resumed.
+        chunk_size: pairs per chunk (rounded up to a multiple of the device count).
+        progress: show a tqdm bar over chunks.
+        devices: devices to shard each chunk over (default ``jax.devices()``).
+        resume: reuse finished chunks of an interrupted build (same spec and chunk size).
+        keep_parts: keep the chunk folder after the final table is written.
+        on_chunk: called as ``on_chunk(i, n_chunks)`` after chunk ``i`` is finished and saved.
+    Returns:
+        the :class:`TransitionTable`.
+    """
+    if not isinstance(grid, Grid):
+        raise ValueError("grid: expected a compassgait.mdp.Grid")
+    h = thesis_heights() if heights is None else check_heights(heights)
+    n_act = _check_actions(actions)
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size={chunk_size}: must be >= 1")
+    spec = table_spec(params, grid, actions, h)
+    shash = spec_hash(spec)
+
+    path = None if path is None else Path(path)
+    if path is not None and path.suffix != ".npz":
+        raise ValueError(f"path={path}: the table file must end in .npz")
+    if path is not None and path.exists() and not overwrite:
+        meta = read_metadata(path)
+        if meta.get("spec_hash") != shash:
+            diff = sorted(k for k in spec if meta.get("spec", {}).get(k) != spec[k])
+            raise ValueError(
+                f"cached table {path} was built from different inputs (spec_hash "
+                f"{str(meta.get('spec_hash'))[:12]} != {shash[:12]}; differing: {diff}); "
+                "delete it, pass overwrite=True, or choose another path")
+        return load_table(path)
+
+    devices = tuple(jax.devices() if devices is None else devices)
+    n_dev = len(devices)
+    csize = -(-int(chunk_size) // n_dev) * n_dev
+    n_grid, k = grid.n_grid, h.shape[0]
+    n_pairs = n_grid * n_act
+    n_chunks = -(-n_pairs // csize)
+    writer = jax.process_index() == 0
+
+    parts = None
+    if path is not None:
+        parts = parts_dir(path)
+        manifest = {"spec_hash": shash, "chunk_size": csize, "n_chunks": n_chunks,
+                    "n_pairs": n_pairs}
+        mf = parts / "manifest.json"
+        if parts.exists() and overwrite:  # --overwrite: never resume stale chunks
+            shutil.rmtree(parts)
+        if parts.exists() and mf.exists() and resume:
+            try:
+                old = json.loads(mf.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ValueError(f"partial build {parts}: unreadable manifest ({exc}); delete "
+                                 "the folder to start over") from exc
+            if old != manifest:
+                raise ValueError(
+                    f"partial build {parts} belongs to a different build (its manifest "
+                    f"{ {k_: old.get(k_) for k_ in manifest} } != {manifest}); delete the "
+                    "folder, or resume with the same inputs and chunk_size")
+        elif parts.exists():
+            shutil.rmtree(parts)
+        if writer:
+            parts.mkdir(parents=True, exist_ok=True)
+            write_json(mf, manifest)
+
+    sharding = leading_sharding(mesh_1d(devices))
+    h_dev = jnp.asarray(h)
+    states_all = grid.states()
+    out = {name: np.zeros((n_pairs, k), dtype=dt) for name, dt in
+           (("next_index", np.int32), ("distance", np.float64), ("duration", np.float64),
+            ("energy", np.float64), ("fallen", bool), ("status", np.int8))}
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(range(n_chunks), desc="transition table", unit="chunk", disable=not progress)
+    for i in bar:
+        lo, hi = i * csize, min((i + 1) * csize, n_pairs)
+        cf = None if parts is None else parts / f"chunk_{i:06d}.npz"
+        done = _load_chunk(cf, hi - lo, k) if (cf is not None and cf.exists()) else None
+        if done is None:
+            pair = np.arange(lo, lo + csize) % n_pairs
+            s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
+            res = simulate_chunk(params, h_dev, actions, put_leading(states_all[s_idx], sharding),
+                                 put_leading(a_idx, sharding), grid, devices=devices)
+            done = {name: fetch(res[name])[: hi - lo] for name in ARRAY_FIELDS}
+            if cf is not None and writer:
+                atomic_savez(cf, **done)
+            if on_chunk is not None:
+                on_chunk(i, n_chunks)
+        for name in ARRAY_FIELDS:
+            out[name][lo:hi] = done[name]
+
+    arrays = {}
+    for name, arr in out.items():
+        full = np.zeros((grid.n_states, n_act, k), dtype=arr.dtype)
+        full[1:] = arr.reshape(n_grid, n_act, k)
+        arrays[name] = full
+    arrays["fallen"][FALL_STATE] = True
+    arrays["status"][FALL_STATE] = step_status.HIP_DOWN  # the absorbing fall state
+    table = TransitionTable(heights=jnp.asarray(h), grid=grid, spec_hash=shash,
+                            **{n: jnp.asarray(v) for n, v in arrays.items()})
+    if path is not None and writer:
+        save_table(path, table, spec=spec, arrays=arrays)
+        if not keep_parts and parts is not None:
+            shutil.rmtree(parts, ignore_errors=True)
+    return table
+
+
+__all__ = ["DEFAULT_CHUNK_SIZE", "build_table", "simulate_chunk", "simulate_pairs"]
