@@ -317,6 +317,34 @@ def weighted_chain_walks(key, index, weight, table, probs, policy, starts, *,
                                int(max_steps))
 
 
+def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *, gamma=0.9,
+                       tol=1e-10, off_grid: str = "fall"):
+    """VI + MFPT of a saved table with interpolated successors (the CLI's ``solve
+    --interpolation``): cost [S, A, K] (e.g. ``robustness_cost(table)``). The continuous
+    successors come from :func:`compassgait.mdp.grid_fit.successors_for_table`.
+
+    Returns (OperatorVIResult with B = 1 squeezed, MFPTResult).
+    """
+    from compassgait.mdp.costs import expected_cost
+    from compassgait.mdp.grid_fit import successors_for_table
+    from compassgait.mdp.mfpt import MFPTResult
+
+    succ = successors_for_table(table_path)
+    if succ.spec_hash != table.spec_hash:
+        raise ValueError("table and successors were built from different inputs")
+    idx, w = succ.weights(rule, off_grid)
+    from compassgait.mdp.operator import TransitionOperator
+
+    op = TransitionOperator.from_successors(idx, w)
+    r = operator_value_iteration(op, probs, expected_cost(jnp.asarray(cost), jnp.asarray(probs)),
+                                 gamma=gamma, tol=tol)
+    r = jax.tree_util.tree_map(lambda v: v[0] if np.ndim(v) > 0 else v, r)
+    m = operator_mfpt(op, probs, np.asarray(r.policy), np.asarray(fall_mass(idx, w, probs)))
+    return r, MFPTResult(mfpt=m["mfpt"], lambda2=m["lambda2"],
+                         one_minus_lambda2=m["one_minus_lambda2"], per_state=m["per_state"],
+                         qsd=m["qsd"], iterations=m["iterations"])
+
+
 def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
     """n grid states drawn from the interpolation weights of the continuous state x0 [4]
     (the chain's start distribution); ValueError if x0 is outside the grid."""
@@ -330,4 +358,5 @@ def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
 __all__ = ["N_VERTICES", "OperatorVIResult", "RULES", "check_rule", "clamp_to_grid",
            "fall_mass", "interpolate", "interpolated_policy_lookup", "interpolation_weights",
            "operator_mfpt", "operator_value_iteration", "policy_chain_matrices",
-           "sample_starts", "state_weights", "weighted_chain_walker", "weighted_chain_walks"]
+           "sample_starts", "solve_interpolated", "state_weights", "weighted_chain_walker",
+           "weighted_chain_walks"]
