@@ -149,13 +149,26 @@ def async_value_iteration(key, table: TransitionTable, probs, cost, n_steps: int
                        v0, n_steps // record_every, int(record_every), bool(record_policies))
 
 
-def km_rule_init(n_required: int = KM_WALKS_REQUIRED, dtype=jnp.float64) -> dict:
+class KmRule(eqx.Module):
+    """State of the 10 x 1 km stopping rule: ring buffers of the last N finished walks.
+
+    speed [N] (m/s) and sct [N] (E / (M g D), total mass) of the walks; streak: consecutive
+    walks without a fall in between (int32); pos: next ring slot (int32).
+    """
+
+    speed: jnp.ndarray
+    sct: jnp.ndarray
+    streak: jnp.ndarray
+    pos: jnp.ndarray
+
+
+def km_rule_init(n_required: int = KM_WALKS_REQUIRED, dtype=jnp.float64) -> KmRule:
     """Empty stopping-rule state: ring buffers of the last ``n_required`` km walks."""
-    return dict(speed=jnp.zeros(n_required, dtype), sct=jnp.zeros(n_required, dtype),
-                streak=jnp.zeros((), jnp.int32), pos=jnp.zeros((), jnp.int32))
+    return KmRule(speed=jnp.zeros(n_required, dtype), sct=jnp.zeros(n_required, dtype),
+                  streak=jnp.zeros((), jnp.int32), pos=jnp.zeros((), jnp.int32))
 
 
-def km_rule_update(state: dict, speed, sct, fell_since_last, rel_tol=KM_REL_TOL):
+def km_rule_update(state: KmRule, speed, sct, fell_since_last, rel_tol=KM_REL_TOL):
     """Record one finished 1 km walk; returns (new state, stop).
 
     ``fell_since_last``: a fall happened since the previous km walk (the streak restarts at
@@ -163,18 +176,18 @@ def km_rule_update(state: dict, speed, sct, fell_since_last, rel_tol=KM_REL_TOL)
     walk's speed and SCT lies within ``rel_tol`` of the N-walk mean (the thesis's "ten
     consecutive 1 km walks ... did not deviate by more than 5 %").
     """
-    n = state["speed"].shape[0]
-    streak = jnp.where(fell_since_last, 1, state["streak"] + 1)
-    pos = state["pos"]
-    sp = state["speed"].at[pos].set(speed)
-    sc = state["sct"].at[pos].set(sct)
+    n = state.speed.shape[0]
+    streak = jnp.where(fell_since_last, 1, state.streak + 1)
+    pos = state.pos
+    sp = state.speed.at[pos].set(speed)
+    sc = state.sct.at[pos].set(sct)
 
     def within(v):
         m = jnp.mean(v)
         return jnp.all(jnp.abs(v - m) <= rel_tol * jnp.abs(m))
 
     stop = (streak >= n) & within(sp) & within(sc)
-    return dict(speed=sp, sct=sc, streak=streak, pos=(pos + 1) % n), stop
+    return KmRule(speed=sp, sct=sc, streak=streak, pos=(pos + 1) % n), stop
 
 
 def km_rule_first_stop(speeds, scts, fell_before, n_required: int = KM_WALKS_REQUIRED,
@@ -218,6 +231,33 @@ class LearnResult(eqx.Module):
     converged: jnp.ndarray
 
 
+class LearnCarry(eqx.Module):
+    """Loop state of :func:`learn_on_trajectory` (one walker learning on the chain).
+
+    key: PRNG key; v [S]: values; t: steps taken; falls: falls so far; s: current state index;
+    d [m], e [J], tm [s]: distance, energy, time since the last restart or finished walk;
+    fell_since: a fall happened since the last finished walk; rule: the stopping rule;
+    stop: the rule fired; km_speed [R], km_sct [R], km_fell [R]: finished walks (R = max_km);
+    n_km: finished walks so far.
+    """
+
+    key: jnp.ndarray
+    v: jnp.ndarray
+    t: jnp.ndarray
+    falls: jnp.ndarray
+    s: jnp.ndarray
+    d: jnp.ndarray
+    e: jnp.ndarray
+    tm: jnp.ndarray
+    fell_since: jnp.ndarray
+    rule: KmRule
+    stop: jnp.ndarray
+    km_speed: jnp.ndarray
+    km_sct: jnp.ndarray
+    km_fell: jnp.ndarray
+    n_km: jnp.ndarray
+
+
 @functools.partial(jax.jit, static_argnames=("max_steps", "max_km", "n_required"))
 def _learn_jit(key, next_index, distance, duration, energy, cost_bar, probs, gamma, mg,
                km_m, rel_tol, max_steps, max_km, n_required):
@@ -229,50 +269,50 @@ def _learn_jit(key, next_index, distance, duration, energy, cost_bar, probs, gam
         return restart_state(k, n_states)
 
     def cond(c):
-        return (c["t"] < max_steps) & ~c["stop"]
+        return (c.t < max_steps) & ~c.stop
 
     def body(c):
-        k, k_h, k_r = jax.random.split(c["key"], 3)
-        s = c["s"]
-        v, a, h, s_next, fell = on_trajectory_backup(k_h, c["v"], s, next_index, cost_bar,
+        k, k_h, k_r = jax.random.split(c.key, 3)
+        s = c.s
+        v, a, h, s_next, fell = on_trajectory_backup(k_h, c.v, s, next_index, cost_bar,
                                                      probs, logp, gamma)
-        d = c["d"] + jnp.where(fell, 0.0, distance[s, a, h])
-        e = c["e"] + jnp.where(fell, 0.0, energy[s, a, h])
-        t = c["tm"] + jnp.where(fell, 0.0, duration[s, a, h])
+        d = c.d + jnp.where(fell, 0.0, distance[s, a, h])
+        e = c.e + jnp.where(fell, 0.0, energy[s, a, h])
+        t = c.tm + jnp.where(fell, 0.0, duration[s, a, h])
         km_done = ~fell & (d >= km_m)
         spd = d / jnp.where(t > 0, t, 1.0)
         sct = e / (mg * jnp.where(d > 0, d, 1.0))
-        rule, stop = km_rule_update(c["rule"], spd, sct, c["fell_since"], rel_tol)
+        rule, stop = km_rule_update(c.rule, spd, sct, c.fell_since, rel_tol)
         rule = jax.tree_util.tree_map(lambda a_, b_: jnp.where(km_done, a_, b_), rule,
-                                      c["rule"])
-        slot = jnp.where(km_done & (c["n_km"] < max_km), c["n_km"], max_km)
+                                      c.rule)
+        slot = jnp.where(km_done & (c.n_km < max_km), c.n_km, max_km)
         reset = fell | km_done
-        return dict(
-            key=k, v=v, t=c["t"] + 1, falls=c["falls"] + fell.astype(jnp.int32),
+        return LearnCarry(
+            key=k, v=v, t=c.t + 1, falls=c.falls + fell.astype(jnp.int32),
             s=jnp.where(fell, restart(k_r), s_next).astype(jnp.int32),
             d=jnp.where(reset, 0.0, d), e=jnp.where(reset, 0.0, e),
             tm=jnp.where(reset, 0.0, t),
-            fell_since=jnp.where(fell, True, jnp.where(km_done, False, c["fell_since"])),
+            fell_since=jnp.where(fell, True, jnp.where(km_done, False, c.fell_since)),
             rule=rule, stop=km_done & stop,
-            km_speed=c["km_speed"].at[slot].set(spd, mode="drop"),
-            km_sct=c["km_sct"].at[slot].set(sct, mode="drop"),
-            km_fell=c["km_fell"].at[slot].set(c["fell_since"], mode="drop"),
-            n_km=c["n_km"] + km_done.astype(jnp.int32))
+            km_speed=c.km_speed.at[slot].set(spd, mode="drop"),
+            km_sct=c.km_sct.at[slot].set(sct, mode="drop"),
+            km_fell=c.km_fell.at[slot].set(c.fell_since, mode="drop"),
+            n_km=c.n_km + km_done.astype(jnp.int32))
 
     k0, key = jax.random.split(key)
     zero = jnp.zeros((), dtype)
-    c0 = dict(key=key, v=jnp.zeros(n_states, dtype), t=jnp.zeros((), jnp.int32),
-              falls=jnp.zeros((), jnp.int32), s=restart(k0), d=zero, e=zero, tm=zero,
-              fell_since=jnp.asarray(True), rule=km_rule_init(n_required, dtype),
-              stop=jnp.asarray(False), km_speed=jnp.zeros(max_km, dtype),
-              km_sct=jnp.zeros(max_km, dtype), km_fell=jnp.zeros(max_km, bool),
-              n_km=jnp.zeros((), jnp.int32))
+    c0 = LearnCarry(key=key, v=jnp.zeros(n_states, dtype), t=jnp.zeros((), jnp.int32),
+                    falls=jnp.zeros((), jnp.int32), s=restart(k0), d=zero, e=zero, tm=zero,
+                    fell_since=jnp.asarray(True), rule=km_rule_init(n_required, dtype),
+                    stop=jnp.asarray(False), km_speed=jnp.zeros(max_km, dtype),
+                    km_sct=jnp.zeros(max_km, dtype), km_fell=jnp.zeros(max_km, bool),
+                    n_km=jnp.zeros((), jnp.int32))
     c = jax.lax.while_loop(cond, body, c0)
-    q = bellman_q(next_index, cost_bar, probs, c["v"], gamma)
-    return LearnResult(values=c["v"], policy=jnp.argmin(q, axis=1).astype(jnp.int32),
-                       steps=c["t"], falls=c["falls"], km_speed=c["km_speed"],
-                       km_sct=c["km_sct"], km_fell_before=c["km_fell"], n_km=c["n_km"],
-                       converged=c["stop"])
+    q = bellman_q(next_index, cost_bar, probs, c.v, gamma)
+    return LearnResult(values=c.v, policy=jnp.argmin(q, axis=1).astype(jnp.int32),
+                       steps=c.t, falls=c.falls, km_speed=c.km_speed,
+                       km_sct=c.km_sct, km_fell_before=c.km_fell, n_km=c.n_km,
+                       converged=c.stop)
 
 
 def learn_on_trajectory(key, table: TransitionTable, probs, weights=thesis.TRADEOFF_WEIGHTS,
@@ -306,7 +346,7 @@ def learn_on_trajectory(key, table: TransitionTable, probs, weights=thesis.TRADE
 
 
 __all__ = [
-    "AsyncVIResult", "KM_REL_TOL", "KM_WALKS_REQUIRED", "LearnResult",
+    "AsyncVIResult", "KM_REL_TOL", "KM_WALKS_REQUIRED", "KmRule", "LearnCarry", "LearnResult",
     "async_value_iteration", "km_rule_first_stop", "km_rule_init", "km_rule_update",
     "learn_on_trajectory", "on_trajectory_backup", "restart_state",
 ]
