@@ -173,14 +173,14 @@ CONFIG_RULES: dict[str, dict] = {
         "second_ga.n_test_states": COUNT, "second_ga.n_validation": COUNT,
     },
     "ch5_robustness": {
-        "grid_stride": STRIDE, "max_step_time": POSITIVE, "chunk_size": COUNT,
+        "grid_stride": STRIDE, "max_step_time_s": POSITIVE, "chunk_size": COUNT,
         "sigmas.start": POSITIVE, "sigmas.stop": POSITIVE, "sigmas.num": COUNT,
         "gamma": UNIT_OPEN, "tol": POSITIVE, "async.sigma": POSITIVE, "async.n_steps": COUNT,
         "async.record_every": COUNT, "async.seed": SEED, "walk.n_walkers": COUNT,
         "walk.max_steps": COUNT, "walk.seed": SEED, "__check__": _sigma_range_ok,
     },
     "ch6_walking": {
-        "seed": SEED, "grid_stride": STRIDE, "max_step_time": POSITIVE, "chunk_size": COUNT,
+        "seed": SEED, "grid_stride": STRIDE, "max_step_time_s": POSITIVE, "chunk_size": COUNT,
         "sigma": POSITIVE, "weights": NONNEG, "step_sizes_deg": {**POSITIVE, "hi": 180.0,
                                                                    "hi_open": True},
         "heuristic_weights": UNIT, "tune.max_iterations": COUNT, "sweep.n_random": SEED,

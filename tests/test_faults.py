@@ -367,7 +367,7 @@ def test_set_values_that_are_accepted():
     ("grid_stride=0", "grid_stride"),
     ("grid_stride=2.7", "grid_stride"),
     ("async.n_steps=-1", "async.n_steps"),
-    ("max_step_time=inf", "max_step_time"),
+    ("max_step_time_s=inf", "max_step_time_s"),
     ("chunk_size=0", "chunk_size"),
 ])
 def test_ch5_set_errors_exit_before_work(override, key, tmp_path, capsys, earlier):

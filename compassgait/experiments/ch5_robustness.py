@@ -14,13 +14,17 @@ from __future__ import annotations
 
 import time
 
+from compassgait import thesis
+
 CONFIG = {
     "grid_stride": 1,  # 1 = the full Table 5.1 grid; 2 = every other value per axis
-    "max_step_time": 5.0,
+    "max_step_time_s": 5.0,
     "chunk_size": 2048,
     "table_path": None,  # default <out>/table.npz
-    "sigmas": {"start": 0.00375, "stop": 0.0125, "num": 12},
-    "gamma": 0.9,
+    # the thesis's roughness sweep (Fig. 5.6): 12 sigmas from 0.00375 to 0.0125 m
+    "sigmas": {"start": thesis.ROUGHNESS_SWEEP_M[0], "stop": thesis.ROUGHNESS_SWEEP_M[1],
+               "num": 12},
+    "gamma": thesis.GAMMA,
     "tol": 1e-10,
     "async": {"sigma": 0.01, "n_steps": 2_000_000, "record_every": 50_000, "seed": 0},
     "walk": {"n_walkers": 200, "max_steps": 200_000, "seed": 1},
@@ -30,7 +34,7 @@ QUICK = {
     "async": {"n_steps": 200_000, "record_every": 10_000},
     "walk": {"n_walkers": 200, "max_steps": 50_000},
 }
-TINY = {"grid_stride": 6, "max_step_time": 1.5, "chunk_size": 512, "sigmas": {"num": 3},
+TINY = {"grid_stride": 6, "max_step_time_s": 1.5, "chunk_size": 512, "sigmas": {"num": 3},
         "async": {"n_steps": 2000, "record_every": 1000},
         "walk": {"n_walkers": 4, "max_steps": 100}}
 """Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
@@ -64,7 +68,7 @@ def main(argv=None) -> dict:
     from compassgait.mdp.walk import walk
     from compassgait.model.params import ModelParams
 
-    params = ModelParams(max_step_time=float(cfg["max_step_time"]))
+    params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
     grid = Grid.strided(cfg["grid_stride"])
     actions = robustness_actions()
     path = cfg["table_path"] or str(out / "table.npz")

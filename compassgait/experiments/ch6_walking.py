@@ -24,15 +24,17 @@ from pathlib import Path
 
 import numpy as np
 
+from compassgait import thesis
+
 CONFIG = {
     "seed": 0,
     "grid_stride": [1, 1, 1, 1],  # per axis (X1..X4); 1 = the full Table 5.1 grid
-    "max_step_time": 5.0,
+    "max_step_time_s": 5.0,
     "chunk_size": 2048,
     "sigma": 0.01,
-    "weights": [1.0, 1.25, 0.0325],  # (W_R, W_E, W_S) of the thesis's walk
+    "weights": list(thesis.TRADEOFF_WEIGHTS),  # (W_R, W_E, W_S) of the thesis's walk
     "step_sizes_deg": None,  # None = the 9 of Table 5.1
-    "heuristic_weights": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
+    "heuristic_weights": list(thesis.HEURISTIC_WEIGHTS),
     "fine_weights": 11,  # finer action set: linspace(0, 1, n) (0 = skip)
     "tune": {"max_iterations": 50, "ch4_summary": "results/ch4_heuristic/summary.json"},
     "sweep": {"n_random": 40, "batch_size": 2},
@@ -44,7 +46,7 @@ CONFIG = {
 }
 QUICK = {
     "grid_stride": [3, 3, 3, 2],
-    "max_step_time": 2.0,
+    "max_step_time_s": 2.0,
     "tune": {"max_iterations": 5},
     "sweep": {"n_random": 16, "batch_size": 4},
     "chain_walk": {"n_walkers": 200, "max_steps": 4000},
@@ -53,7 +55,7 @@ QUICK = {
     "animation": {"steps": 8, "fps": 15},
 }
 TINY = {  # for tests of reproduce: seconds, not minutes
-    "grid_stride": [6, 3, 4, 4], "max_step_time": 1.5, "chunk_size": 512,
+    "grid_stride": [6, 3, 4, 4], "max_step_time_s": 1.5, "chunk_size": 512,
     "step_sizes_deg": [25.0, 30.0], "heuristic_weights": [0.0, 1.0], "fine_weights": 3,
     "tune": {"max_iterations": 1, "ch4_summary": None},
     "sweep": {"n_random": 2, "batch_size": 3}, "km_m": 20.0,
@@ -90,7 +92,7 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import terrain, thesis
+    from compassgait import terrain
     from compassgait.analysis.animation import animate_walk, plot_state_trajectory
     from compassgait.analysis.walks import POINT_TOL, kmeans_points, operating_points, walk_summary
     from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
@@ -107,7 +109,7 @@ def main(argv=None) -> dict:
 
     t_start = time.perf_counter()
     label = " [quick: coarse grid]" if cfg["quick"] else ""
-    params = ModelParams(max_step_time=float(cfg["max_step_time"]))
+    params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
     grid = Grid.strided(cfg["grid_stride"])
     steps_rad = (None if cfg["step_sizes_deg"] is None
                  else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
@@ -151,7 +153,7 @@ def main(argv=None) -> dict:
 
     t0 = time.perf_counter()
     ch4_path = Path(str(cfg["tune"].get("ch4_summary") or ""))
-    tune_key = {"p": float(cfg["max_step_time"]), "t": cfg["tune"],
+    tune_key = {"p": float(cfg["max_step_time_s"]), "t": cfg["tune"],
                 # the ch4 descent it reads, by content (a rerun of ch4 invalidates this phase)
                 "ch4": key_hash(json.loads(ch4_path.read_text())) if ch4_path.is_file()
                 else None}

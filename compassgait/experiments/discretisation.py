@@ -31,7 +31,7 @@ import numpy as np
 
 CONFIG = {
     "seed": 0,
-    "max_step_time": 5.0,
+    "max_step_time_s": 5.0,
     "chunk_size": 2048,
     "sigma": 0.01,
     "weights": [1.0, 1.25, 0.0325],  # (W_R, W_E, W_S): the thesis's walking triple
@@ -50,12 +50,12 @@ CONFIG = {
 }
 QUICK = {
     "strides": [3, 2],
-    "max_step_time": 2.0,
+    "max_step_time_s": 2.0,
     "chain_walk": {"n_walkers": 300, "max_steps": 4000},
     "closed_loop": {"n_walkers": 16, "max_steps": 3000},
 }
 TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
-    "strides": [[6, 3, 4, 4]], "max_step_time": 1.5, "chunk_size": 512,
+    "strides": [[6, 3, 4, 4]], "max_step_time_s": 1.5, "chunk_size": 512,
     "step_sizes_deg": [25.0, 30.0], "heuristic_weights": [0.0, 1.0],
     "fitted": {"base_stride": [6, 3, 4, 4], "iterations": 1, "max_added": 1},
     "low_sigmas": [0.005], "km_m": 5.0,
@@ -65,7 +65,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
 
 _STRIDE = {"lo": 1, "integer": True}
 RULES = {
-    "seed": {"lo": 0, "integer": True}, "max_step_time": {"lo": 0.0, "lo_open": True},
+    "seed": {"lo": 0, "integer": True}, "max_step_time_s": {"lo": 0.0, "lo_open": True},
     "chunk_size": {"lo": 1, "integer": True}, "sigma": {"lo": 0.0, "lo_open": True},
     "weights": {"lo": 0.0}, "heuristic_weights": {"lo": 0.0, "hi": 1.0},
     "step_sizes_deg": {"lo": 0.0, "lo_open": True, "hi": 180.0, "hi_open": True},
@@ -115,38 +115,23 @@ def _label(stride) -> str:
 
 def _successors(out: Path, label: str, params, grid, actions, heights, chunk_size):
     """simulate_successors, cached as <out>/successors/<label>.npz keyed by the spec hash."""
-    from compassgait.mdp.grid import Grid
-    from compassgait.mdp.grid_fit import Successors, simulate_successors
+    from compassgait.mdp.grid_fit import load_successors, save_successors, simulate_successors
     from compassgait.mdp.table import spec_hash, table_spec
 
     d = out / "successors"
     d.mkdir(parents=True, exist_ok=True)
     f = d / f"{label}.npz"
-    shash = spec_hash(table_spec(params, grid, actions, heights))
-    if f.exists():
-        try:
-            with np.load(f) as z:
-                if str(z["spec_hash"]) == shash:
-                    import jax.numpy as jnp
-
-                    print(f"[discretisation] successors {label}: cached")
-                    g = Grid(z["x1"], z["x2"], z["x3"], z["x4"])
-                    return Successors(**{n: jnp.asarray(z[n]) for n in
-                                         ("next_state", "fallen", "distance", "duration",
-                                          "energy", "heights")}, grid=g, spec_hash=shash)
-        except (OSError, ValueError, KeyError):
-            pass
+    succ = load_successors(f, spec_hash(table_spec(params, grid, actions, heights))) \
+        if f.exists() else None
+    if succ is not None:
+        print(f"[discretisation] successors {label}: cached")
+        return succ
     t0 = time.perf_counter()
     succ = simulate_successors(params, grid, actions, heights, chunk_size=chunk_size,
                                progress=False)
     print(f"[discretisation] successors {label} {succ.shape}: "
           f"{time.perf_counter() - t0:.1f} s")
-    from compassgait.io import atomic_savez
-
-    atomic_savez(f, spec_hash=np.asarray(shash), x1=grid.x1, x2=grid.x2, x3=grid.x3,
-                 x4=grid.x4, **{n: np.asarray(getattr(succ, n)) for n in
-                                ("next_state", "fallen", "distance", "duration", "energy",
-                                 "heights")})
+    save_successors(f, succ)
     return succ
 
 
@@ -232,7 +217,8 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(vi.iterations),
-                "operator_entries": int(op.n_stored), "operator_build_s": t_op,
+                "operator_entries": int(np.sum(np.asarray(op.entry_row) >= 0)),
+                "operator_build_s": t_op,
                 "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,
                 "mfpt_chain_qsd": float(m["mfpt"]), "mfpt_chain_from_start": m_start,
                 "mfpt_closed_loop_mle": mc,
@@ -307,7 +293,7 @@ def main(argv=None) -> dict:
     from compassgait.model.params import ModelParams
 
     t_start = time.perf_counter()
-    params = ModelParams(max_step_time=cfg["max_step_time"])
+    params = ModelParams(max_step_time=cfg["max_step_time_s"])
     sizes = (None if cfg["step_sizes_deg"] is None
              else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
     actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], sizes)

@@ -97,10 +97,16 @@ class TransitionTable(eqx.Module):
 # --- Specification and hashing ------------------------------------------------------------
 
 def _leaves_dict(module) -> dict:
+    """Every field of an equinox Module as JSON-able values (nested Modules as dicts)."""
     out = {}
     for f in module.__dataclass_fields__:
         v = getattr(module, f)
-        out[f] = np.asarray(v).tolist() if not isinstance(v, (str, int, float)) else v
+        if isinstance(v, eqx.Module):
+            out[f] = _leaves_dict(v)
+        elif isinstance(v, (str, int, float, bool)) or v is None:
+            out[f] = v
+        else:
+            out[f] = np.asarray(v).tolist()
     return out
 
 

@@ -55,11 +55,6 @@ def drift(history, start: int = 0):
     return history[start:] - history[start]
 
 
-def max_excursion(drift_):
-    """Largest |drift| so far at every generation: [T, P]."""
-    return jax.lax.cummax(jnp.abs(drift_), axis=0)
-
-
 class BandReport(eqx.Module):
     """Which parameters leave the random-walk band over a drift segment.
 
