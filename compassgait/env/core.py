@@ -280,16 +280,18 @@ def step(key, state: EnvState, action, params: EnvParams):
 def rollout(key, params: EnvParams, policy, n_steps: int, policy_params=None):
     """One episode of up to ``n_steps`` (a ``lax.scan``; steps after ``done`` are masked).
 
-    ``policy(policy_params, obs [4], index) -> action``. Returns a dict of episode totals:
+    ``policy(policy_params, key, obs [4], index) -> action`` (``index``: the grid bin of the
+    current state, where a tabular policy is looked up; ``key``: this step's policy key).
+    Returns a dict of episode totals:
     return, steps, distance [m], energy [J], time [s], fell (terminated by a fall or
     leaving the grid), truncated.
     """
-    k0, key = jax.random.split(key)
+    k0, key, k_pol = jax.random.split(key, 3)
     obs, state = reset(k0, params)
 
     def body(c, t):
         obs, state, alive, ret, fell, trunc = c
-        act = policy(policy_params, obs, state.index)
+        act = policy(policy_params, jax.random.fold_in(k_pol, t), obs, state.index)
         obs2, st2, r, done, info = step_env(jax.random.fold_in(key, t), state, act, params)
         keep = lambda a, b: jnp.where(alive, a, b)
         st = jax.tree_util.tree_map(keep, st2, state)

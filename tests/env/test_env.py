@@ -119,7 +119,7 @@ def test_jit_vmap_over_keys_and_params():
 
 def test_rollout_counts_steps():
     params = EnvParams.default(max_steps=6, terrain_probs=np.eye(17)[8])
-    tot = jax.jit(lambda k: rollout(k, params, lambda _, obs, idx: jnp.int32(24), 10))(
+    tot = jax.jit(lambda k: rollout(k, params, lambda _, k, obs, idx: jnp.int32(24), 10))(
         jax.random.PRNGKey(0))
     # robustness return = successful steps; the episode stops at max_steps = 6
     assert int(tot["steps"]) == 6 and float(tot["ret"]) == 6.0 and bool(tot["truncated"])
