@@ -3,7 +3,7 @@ and a plot of the walk's state trajectory.
 
 A walk is given as its per-step pre-impact Poincaré states ``xs [N, 4]``, terrain heights
 ``heights [N]`` and actions (a stacked :class:`~compassgait.control.action.Action` [N]), e.g.
-from :func:`compassgait.walking.closed_loop_walks` with ``record=True``. Each step's swing is
+from :func:`compassgait.closed_loop.closed_loop_walks` with ``record=True``. Each step's swing is
 re-simulated with :func:`compassgait.trajectory.step_trajectory` (the same code as ``step``)
 and placed in the world frame: step n's new stance foot is the previous stance foot plus
 (X2, -X1) of its pre-impact state.
