@@ -147,7 +147,10 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
                 f"cached table {path} was built from different inputs (spec_hash "
                 f"{str(meta.get('spec_hash'))[:12]} != {shash[:12]}; differing: {diff}); "
                 "delete it, pass overwrite=True, or choose another path")
-        return load_table(path)
+        table = load_table(path)
+        if progress:
+            print(f"[table] reused {path} (same inputs and step code, data hash verified)")
+        return table
 
     devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)
@@ -192,10 +195,12 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     from tqdm.auto import tqdm
 
     bar = tqdm(range(n_chunks), desc="transition table", unit="chunk", disable=not progress)
+    resumed = 0
     for i in bar:
         lo, hi = i * csize, min((i + 1) * csize, n_pairs)
         cf = None if parts is None else parts / f"chunk_{i:06d}.npz"
         done = _load_chunk(cf, hi - lo, k) if (cf is not None and cf.exists()) else None
+        resumed += done is not None
         if done is None:
             pair = np.arange(lo, lo + csize) % n_pairs
             s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
@@ -209,6 +214,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         for name in ARRAY_FIELDS:
             out[name][lo:hi] = done[name]
 
+    if resumed and progress:
+        print(f"[table] resumed {resumed} of {n_chunks} chunks from {parts}")
     arrays = {}
     for name, arr in out.items():
         full = np.zeros((grid.n_states, n_act, k), dtype=arr.dtype)
