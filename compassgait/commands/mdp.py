@@ -98,6 +98,10 @@ def register(sub) -> None:
                    help="VI stopping tolerance > 0 on the value change (default %(default)s)")
     p.add_argument("--json", default=None,
                    help="write values, policy and MFPT to this file (default: none)")
+    p.add_argument("--interpolation", choices=("nearest", "simplex"), default="nearest",
+                   help="successor rule: the table's nearest bins, or Kuhn-simplex weights of "
+                        "the continuous successors (re-simulated once and cached beside the "
+                        "table as <stem>.successors.npz) (default %(default)s)")
     p.set_defaults(func=run_solve)
 
     p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)")
@@ -150,8 +154,14 @@ def run_solve(args) -> int:
     probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
     cost = (robustness_cost(tab) if args.cost == "robustness"
             else tradeoff_cost(tab, *(args.weights or ())))
-    r = value_iteration(tab, probs, cost, gamma=args.gamma, tol=args.tol)
-    m = mfpt(tab, probs, r.policy)
+    if getattr(args, "interpolation", "nearest") != "nearest":
+        from compassgait.mdp.interpolation import solve_interpolated
+
+        r, m = solve_interpolated(_table_path(args.table), tab, probs, cost, args.interpolation,
+                                  gamma=args.gamma, tol=args.tol)
+    else:
+        r = value_iteration(tab, probs, cost, gamma=args.gamma, tol=args.tol)
+        m = mfpt(tab, probs, r.policy)
     print(f"VI: {int(r.iterations)} iterations, residual {float(r.residual):.3g}; "
           f"MFPT {float(m.mfpt):.6g} steps (1 - lambda2 = {float(m.one_minus_lambda2):.4g})")
     if args.json:
@@ -159,7 +169,8 @@ def run_solve(args) -> int:
                                    gamma=args.gamma, iterations=r.iterations,
                                    residual=r.residual, mfpt=m.mfpt, lambda2=m.lambda2,
                                    one_minus_lambda2=m.one_minus_lambda2, values=r.values,
-                                   policy=r.policy, per_state_steps=m.per_state))
+                                   policy=r.policy, per_state_steps=m.per_state,
+                                   interpolation=getattr(args, "interpolation", "nearest")))
         print(f"wrote {args.json}")
     return 0
 

@@ -31,6 +31,10 @@ def _add_common(p) -> None:
     p.add_argument("--off-grid", choices=("stop", "nearest"), default="stop",
                    help="closed loop: stop a walker whose state leaves the grid, or use the "
                         "nearest edge bin's action (default %(default)s)")
+    p.add_argument("--interpolation", choices=("nearest", "simplex"), default="nearest",
+                   help="successor rule of the chain and policy lookup of the closed loop: "
+                        "nearest bin, or Kuhn-simplex weights / interpolated Q (walk only; "
+                        "default %(default)s)")
 
 
 def register(sub) -> None:
@@ -187,13 +191,28 @@ def run_walk(args) -> int:
     s0 = int(table.grid.bin(x0))
     target = 1000.0 * args.km
     t0 = time.perf_counter()
-    ch = chain_walks(jax.random.PRNGKey(args.seed + 1), table, probs, pol, s0,
-                             args.chain_walkers, target_m=target,
-                             max_steps=max(args.max_steps, 10))
+    interp = getattr(args, "interpolation", "nearest")
+    if interp == "nearest":
+        ch = chain_walks(jax.random.PRNGKey(args.seed + 1), table, probs, pol, s0,
+                         args.chain_walkers, target_m=target, max_steps=max(args.max_steps, 10))
+        lookup = pol
+    else:  # issue 11: simplex successors on the chain, interpolated-Q lookup in the loop
+        from compassgait.mdp import interpolation as itp
+
+        if getattr(args, "learn", False):
+            raise ValueError("--learn: only with --interpolation nearest")
+        pol, lookup, idx, w = itp.solve_tradeoff_interpolated(args.table, table, probs,
+                                                              args.weights, interp)
+        k = jax.random.PRNGKey(args.seed + 1)
+        ch = itp.weighted_chain_walks(
+            k, idx, w, table, probs, pol,
+            itp.sample_starts(jax.random.fold_in(k, 1), table.grid, x0, args.chain_walkers,
+                              interp), target_m=target, max_steps=max(args.max_steps, 10))
     a = walk_summary(ch, params, target)
     st = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
-                           pol, x0, probs, args.walkers, heights=table.heights, target_m=target,
-                                   max_steps=args.max_steps, off_grid=args.off_grid)
+                           lookup, x0, probs, args.walkers, heights=table.heights,
+                           target_m=target, max_steps=args.max_steps, off_grid=args.off_grid,
+                           interpolation=interp)
     b = walk_summary(st, params, target)
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
@@ -204,7 +223,8 @@ def run_walk(args) -> int:
     print(f"walks: {wall:.1f} s")
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
-                               "closed_loop": b, "off_grid": args.off_grid})
+                               "closed_loop": b, "off_grid": args.off_grid,
+                               "interpolation": interp})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
     return 0

@@ -185,21 +185,28 @@ class OperatorVIResult(eqx.Module):
     converged: jnp.ndarray
 
 
-@functools.partial(jax.jit, static_argnames=("max_iters",))
-def _operator_vi(op, mass, cost_bar, gamma, tol, max_iters):
-    # cost_bar [S, A, B]; values [S, B]
+@functools.partial(jax.jit, static_argnames=("n_rows", "max_iters"))
+def _operator_vi(rows, cols, mass, cost_bar, gamma, tol, n_rows, max_iters):
+    # flat entries sorted by row (rows == n_rows: padding); mass [nnz, 1]; cost_bar [S, A, B]
+    n_s, n_a, _ = cost_bar.shape
+
+    def q_of(v):
+        ev = jax.ops.segment_sum(mass * v[cols], rows, num_segments=n_rows + 1,
+                                 indices_are_sorted=True)[:n_rows]
+        return cost_bar + gamma * ev.reshape(n_s, n_a, -1)
+
     def cond(c):
         return (c[1] < max_iters) & (c[2] >= tol)
 
     def body(c):
         v, it, _ = c
-        v_new = jnp.min(op.q_values(v, mass, cost_bar, gamma), axis=1)
+        v_new = jnp.min(q_of(v), axis=1)
         return v_new, it + 1, jnp.max(jnp.abs(v_new - v))
 
-    v0 = jnp.zeros(cost_bar.shape[::2], cost_bar.dtype)
+    v0 = jnp.zeros((n_s, cost_bar.shape[2]), cost_bar.dtype)
     v, it, res = jax.lax.while_loop(cond, body, (v0, jnp.zeros((), jnp.int32),
                                                  jnp.asarray(jnp.inf, cost_bar.dtype)))
-    q = op.q_values(v, mass, cost_bar, gamma)
+    q = q_of(v)
     return OperatorVIResult(values=v.T, policy=jnp.argmin(q, axis=1).T.astype(jnp.int32),
                             q=jnp.moveaxis(q, -1, 0), iterations=it, residual=res,
                             converged=res < tol)
@@ -208,7 +215,13 @@ def _operator_vi(op, mass, cost_bar, gamma, tol, max_iters):
 def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
                              max_iters: int = 10_000) -> OperatorVIResult:
     """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
-    [B, S, A] (all B problems share ``probs`` [K] and each sweep streams the operator once).
+    [B, S, A] (all B problems share ``probs`` [K]).
+
+    The sweep runs over the operator's merged flat entries (``entry_row``, ``entry_col``,
+    masses from ``entry_probs``) sorted by row with one segment sum: it compiles in a second
+    whatever the row widths (the operator's bucketed sweep unrolls every slot of every
+    bucket, which for interpolated operators, rows of up to 5 K entries, took minutes to
+    compile here).
     """
     c = jnp.asarray(cost_bar)
     if c.ndim == 2:
@@ -218,9 +231,15 @@ def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
                          f"{op.n_actions}, got {tuple(np.shape(cost_bar))}")
     if not 0.0 <= float(gamma) < 1.0:
         raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
-    mass = op.entry_probs(jnp.asarray(probs, c.dtype))
-    return _operator_vi(op, mass, jnp.moveaxis(c, 0, -1), jnp.asarray(gamma, c.dtype),
-                        jnp.asarray(tol, c.dtype), int(max_iters))
+    er = np.asarray(op.entry_row).astype(np.int64)
+    n_rows = op.n_states * op.n_actions
+    er = np.where(er >= 0, er, n_rows)
+    order = np.argsort(er, kind="stable")
+    mass = op.entry_probs(jnp.asarray(probs, c.dtype))[jnp.asarray(order)]
+    return _operator_vi(jnp.asarray(er[order], jnp.int32),
+                        jnp.asarray(np.asarray(op.entry_col)[order]), mass,
+                        jnp.moveaxis(c, 0, -1), jnp.asarray(gamma, c.dtype),
+                        jnp.asarray(tol, c.dtype), int(n_rows), int(max_iters))
 
 
 def fall_mass(index, weight, probs):
@@ -345,6 +364,25 @@ def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *,
                          qsd=m["qsd"], iterations=m["iterations"])
 
 
+def solve_tradeoff_interpolated(table_path, table, probs, weights, rule: str = "simplex", *,
+                                gamma=0.9, tol=1e-10, off_grid: str = "fall"):
+    """Eq. 6.1 VI for one weight triple with interpolated successors of a saved table (the
+    CLI's ``walk --interpolation``). Returns (policy [S], q [S, A], index, weight [S, A, K, V])."""
+    from compassgait.mdp.costs import expected_cost_terms, weighted_cost_bar
+    from compassgait.mdp.grid_fit import successors_for_table
+    from compassgait.mdp.operator import TransitionOperator
+
+    succ = successors_for_table(table_path)
+    if succ.spec_hash != table.spec_hash:
+        raise ValueError("table and successors were built from different inputs")
+    idx, w = succ.weights(rule, off_grid)
+    op = TransitionOperator.from_successors(idx, w)
+    probs = jnp.asarray(probs)
+    cost = weighted_cost_bar(expected_cost_terms(table, probs), jnp.asarray(weights))
+    r = operator_value_iteration(op, probs, cost, gamma=gamma, tol=tol)
+    return np.asarray(r.policy[0]), np.asarray(r.q[0]), idx, w
+
+
 def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
     """n grid states drawn from the interpolation weights of the continuous state x0 [4]
     (the chain's start distribution); ValueError if x0 is outside the grid."""
@@ -358,5 +396,6 @@ def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
 __all__ = ["N_VERTICES", "OperatorVIResult", "RULES", "check_rule", "clamp_to_grid",
            "fall_mass", "interpolate", "interpolated_policy_lookup", "interpolation_weights",
            "operator_mfpt", "operator_value_iteration", "policy_chain_matrices",
-           "sample_starts", "solve_interpolated", "state_weights", "weighted_chain_walker",
+           "sample_starts", "solve_interpolated", "solve_tradeoff_interpolated",
+           "state_weights", "weighted_chain_walker",
            "weighted_chain_walks"]
