@@ -1,0 +1,39 @@
+"""The discretisation study's orchestration on its TINY settings (numbers meaningless; the
+physics and the interpolation are tested in tests/mdp). Checks the files, the summary's
+structure, and identities the summary must satisfy whatever the numbers."""
+
+import json
+
+import numpy as np
+
+from compassgait.experiments import discretisation
+
+
+def test_tiny_run_writes_a_consistent_summary(tmp_path):
+    out = tmp_path / "disc"
+    s = discretisation.main(["--tiny", "--out", str(out), "--set", "fitted.enabled=False"])
+    assert (out / "summary.json").is_file() and (out / "config.json").is_file()
+    assert (out / s["figure"]).is_file()
+    assert json.loads((out / "config.json").read_text())["quick"] is True
+    cases = s["cases"]
+    # one grid x {nearest, simplex} x {tradeoff, robustness}
+    assert {(c["rule"], c["cost"]) for c in cases} == {
+        (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
+    n_w = discretisation.TINY["closed_loop"]["n_walkers"]
+    for c in cases:
+        for side in ("chain", "closed_loop"):
+            w = c[side]
+            assert 0.0 <= w["completed_fraction"] <= 1.0
+            assert w["speed_mps"] >= 0.0
+        assert c["closed_loop"]["n_walkers"] == n_w
+        # the chain never leaves the grid by itself (off-grid successors are falls there)
+        assert c["chain"]["left_grid"] == 0
+        assert c["mfpt_chain_qsd"] >= 1.0  # at least the step that falls
+        assert np.isfinite(c["speed_gap_rel"]) or c["chain"]["speed_mps"] == 0.0
+        if c["cost"] == "robustness":
+            assert set(c["low_sigma_mfpt_robustness"]) == {"0.005"}
+    # the simplex operator stores more entries than the nearest one on the same grid
+    ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
+    assert ent["simplex"] > ent["nearest"]
+    # a rerun reuses the cached successors
+    assert list((out / "successors").glob("*.npz"))
