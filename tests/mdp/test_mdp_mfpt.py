@@ -86,9 +86,20 @@ def test_never_falling_class_gives_infinite_mfpt():
     assert np.isinf(float(r.mfpt)) and float(r.lambda2) == 1.0
     per = np.asarray(r.per_state)
     assert np.isinf(per[5]) and np.isinf(per[6])
-    # states that cannot reach the trap keep finite values
-    q, f = chain_matrices(nxt[:, 0, :], probs)
-    assert np.isfinite(per).sum() >= 1 + 0 * f.sum()
+    # Finite exactly on the states that cannot reach the trap (dense reachability), and
+    # there equal to the dense solve of (I - Q) m = 1 (well conditioned: rounding, 1e-10).
+    q = chain_matrices(nxt[:, 0, :], probs)[0].toarray()
+    reach = (q > 0) | np.eye(q.shape[0], dtype=bool)
+    for _ in range(6):
+        reach = reach | ((reach.astype(int) @ reach.astype(int)) > 0)
+    fin = ~reach[:, 4]  # grid index 4 = state 5, the trap
+    # (this chain's random successors let every grid state reach the trap, so all are
+    # infinite; tests/mdp/test_mfpt_edges.py covers a chain with both kinds)
+    np.testing.assert_array_equal(np.isfinite(per[1:]), fin)
+    idx = np.flatnonzero(fin)
+    if idx.size:
+        m = np.linalg.solve(np.eye(idx.size) - q[np.ix_(idx, idx)], np.ones(idx.size))
+        np.testing.assert_allclose(per[1:][idx], m, rtol=1e-10)
 
 
 def test_mfpt_vmaps_over_sigma(tiny_table):
