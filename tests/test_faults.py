@@ -27,7 +27,12 @@ import compassgait as cg
 from compassgait import terrain, thesis
 from compassgait.cli import main
 from compassgait.control.action import Action
-from compassgait.experiment import apply_overrides, resolve_config, validate_config
+from compassgait.experiment import (
+    CONFIG_RULES,
+    apply_overrides,
+    resolve_config,
+    validate_config,
+)
 from compassgait.io import atomic_savez, check_output_path, write_json
 from compassgait.mdp import Grid
 from compassgait.model.params import ModelParams
@@ -411,6 +416,19 @@ def test_other_experiments_validate_their_config(name, override, key, tmp_path):
     with pytest.raises((ValueError, KeyError), match=key.replace("[", r"\[").replace("]", r"\]")):
         resolve_config(name, config, quick, True, [override], str(tmp_path / "out"))
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", sorted(CONFIG_RULES))
+def test_config_rules_name_real_entries(name):
+    """A rule for a key the experiment no longer has would silently check nothing (e.g. after a
+    rename); every rule must name an entry of the experiment's CONFIG."""
+    import importlib
+
+    from compassgait.experiment import _MISSING, _get
+
+    config = importlib.import_module(f"compassgait.experiments.{name}").CONFIG
+    stale = [k for k in CONFIG_RULES[name] if k != "__check__" and _get(config, k) is _MISSING]
+    assert not stale, f"{name}: rules for missing entries {stale}"
 
 
 def test_validate_config_skips_none_and_checks_lists():
