@@ -393,6 +393,24 @@ def test_ch5_set_errors_exit_before_work(override, key, tmp_path, capsys, earlie
     assert not (earlier / "table.npz").exists()
 
 
+def test_experiment_script_set_error_is_one_line_in_a_real_process(tmp_path, earlier):
+    """The top-level script as a user runs it: exit code 2, usage + one error line, no
+    traceback, nothing written (a real process is the point: exit code and stderr)."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    before = _snapshot(earlier)
+    r = subprocess.run([sys.executable, str(root / "experiments" / "ch5_robustness.py"),
+                        "--out", str(earlier), "--set", "grid_stride=2.7"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("ch5_robustness: error: --set "
+                                                         "grid_stride=2.7")
+    assert _snapshot(earlier) == before
+
+
 @pytest.mark.parametrize(("name", "override", "key"), [
     ("ch3_genetic", "n_seeds=0", "n_seeds"),
     ("ch3_genetic", "max_generations=2.5", "max_generations"),
