@@ -16,7 +16,7 @@ the thesis's Eq. 6.1 weight triple and for the robustness cost (Eq. 5.3) at ``si
 - the low-roughness MFPT of the robustness policy (is MFPT = inf an artefact of binning?).
 
 Writes <out>/{summary.json, config.json, fig_discretisation_gap.png}; successors are cached as
-<out>/successors/<grid>.npz (reused while their spec hash matches).
+<out>/successors/<spec hash>.npz (reused while their spec hash matches).
 
     python experiments/discretisation.py [--quick] [--set strides=[3,2]] [--out DIR]
 """
@@ -120,9 +120,9 @@ def _successors(out: Path, label: str, params, grid, actions, heights, chunk_siz
 
     d = out / "successors"
     d.mkdir(parents=True, exist_ok=True)
-    f = d / f"{label}.npz"
-    succ = load_successors(f, spec_hash(table_spec(params, grid, actions, heights))) \
-        if f.exists() else None
+    shash = spec_hash(table_spec(params, grid, actions, heights))
+    f = d / f"{shash[:16]}.npz"  # by content: the same grid under two labels is simulated once
+    succ = load_successors(f, shash) if f.exists() else None
     if succ is not None:
         print(f"[discretisation] successors {label}: cached")
         return succ
