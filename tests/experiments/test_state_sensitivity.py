@@ -1,0 +1,34 @@
+"""experiments/state_sensitivity: greedy bound-set choice against brute force, TINY run."""
+
+import itertools
+
+import numpy as np
+
+from compassgait.experiments import state_sensitivity as ss
+
+
+def test_greedy_sets_k1_is_best_single_and_never_worse_than_brute_force_bound():
+    rng = np.random.default_rng(0)
+    m = rng.uniform(0, 1, (7, 5))
+    sets = ss.greedy_sets(m, 3)
+    # k = 1: greedy is exact (the best single column)
+    assert np.isclose(sets[0]["mean_metric"], m.mean(0).min())
+    for s in sets:
+        k = s["k"]
+        brute = min(m[:, list(c)].min(1).mean() for c in itertools.combinations(range(5), k))
+        # greedy is at least as costly as the optimum and its value is what it claims
+        assert s["mean_metric"] >= brute - 1e-12
+        assert np.isclose(s["mean_metric"], m[:, s["candidates"]].min(1).mean())
+    assert [s["mean_metric"] for s in sets] == sorted([s["mean_metric"] for s in sets],
+                                                      reverse=True)
+
+
+def test_tiny_run(tmp_path):
+    s = ss.main(["--tiny", "--out", str(tmp_path)])
+    # state 0 is the Table 6.1 state: its own bounds lose nothing there
+    assert s["states"][0]["loss_table61"] == 0.0
+    assert s["states"][0]["state_thesis_units"] == [0.0, 0.46, -70.0, 0.0]
+    # every candidate set includes the local optimum when k = n_states: loss <= 0
+    if s["bound_sets"][-1]["k"] == s["n_states"]:
+        assert s["bound_sets"][-1]["mean_loss_vs_local"] <= 1e-12
+    assert (tmp_path / "state_sensitivity.png").exists()
