@@ -230,6 +230,7 @@ def main(argv=None) -> dict:
         "loss_table61_median": float(np.median(loss_61)),
         "loss_table61_max": float(loss_61.max()),
         "fraction_states_table61_no_curve": float(np.mean(cross[:, 0] >= tuner.NO_CURVE_SCT)),
+        "loss_table61_mean_where_curve": float(loss_61[cross[:, 0] < tuner.NO_CURVE_SCT].mean()),
         "bound_sets": sets, "states": state_rows,
     }
     write_json(out_dir / "summary.json", summary)
