@@ -269,7 +269,7 @@ def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, 
             outputs are unspecified (mask them); the valid ones are spread evenly over the
             devices, so a batch with few valid items costs only those.
         n_devices: static; split over ``jax.devices()[:n_devices]`` with ``jax.shard_map``.
-        pool: lanes per device (capped at M).
+        pool: lanes per device (capped at the items per device).
     Returns:
         StepOutcome with a leading [M] axis on every field.
     """
@@ -279,9 +279,9 @@ def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, 
     layout, counts, position = _balanced_layout(valid, n_devices)
     xs_l = xs[layout]
     acts_l = _take(actions, layout)
-    # Lanes per device depend on M, never on n_devices: every float operation then sees the
-    # same shapes however the items are split, so results do not depend on the device count.
-    run = functools.partial(pool_steps, params, pool=min(pool, m),
+    # At most the items per device: idle lanes cost as much as busy ones. (Results agree across
+    # device counts up to the last bits of floats either way: XLA compiles each program apart.)
+    run = functools.partial(pool_steps, params, pool=min(pool, layout.shape[0] // n_devices),
                             refill_every=refill_every, track_convergence=track_convergence)
     # shard_map even on one device: the per-device program is then the same for every
     # device count (XLA fuses across a plain call differently, changing last bits).

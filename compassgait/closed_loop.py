@@ -294,7 +294,8 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
     run = functools.partial(
         _walk_pool, params, grid, actions, policy, logp, heights, max_steps=max_steps,
         continuous_sigma=continuous_sigma, record=record, off_grid=off_grid,
-        interpolation=interpolation, pool=min(pool, n_w), refill_every=refill_every)
+        interpolation=interpolation, pool=min(pool, -(-n_w // n_devices)),
+        refill_every=refill_every)
     mesh = Mesh(np.array(jax.devices()[:n_devices]), ("walkers",))
     spec = PartitionSpec("walkers")
     st, x_end, rec = jax.shard_map(
