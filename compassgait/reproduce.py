@@ -1,21 +1,38 @@
-"""``compassgait reproduce``: run every experiment (chapters 3-6), then write ``summary.md``.
+"""``compassgait reproduce``: run every experiment (chapters 3-6), then write ``summary.md``
+and the machine-readable ``record.json``.
 
 Each experiment :mod:`compassgait.experiments.<name>` is called through its ``main(argv)``
-with ``--out <DIR>/<name>`` (and ``--quick`` or ``--tiny``). Quick, full and tiny runs never
-share a folder: the default ``<DIR>`` is ``results/reproduce/<mode>``, and a folder that holds
-another mode's results is refused. A phase is *complete* when its expected files exist and
-``<DIR>/<name>/.reproduce.json`` records the same key — the arguments and the package's code
-version (:func:`compassgait.cache.code_version`); complete phases are reused (their measured
-time is kept), so an interrupted run is rerun without redoing finished phases (the
-experiments' own content-keyed caches — transition tables, GA chunks, ch6 phases — resume the
-interrupted one). ``summary.md`` puts each of the thesis's reported values beside the
-project's, read from the summary.json files.
+with ``--out <DIR>/<name>`` (and ``--quick`` or ``--tiny``, and any ``--set`` overrides that
+``--budget-minutes`` chose). Quick, full and tiny runs never share a folder: the default
+``<DIR>`` is ``results/reproduce/<mode>``, and a folder that holds another mode's results is
+refused. A phase is *complete* when its expected files exist and ``<DIR>/<name>/.reproduce.json``
+records the same key — the arguments and the package's code version
+(:func:`compassgait.cache.code_version`); complete phases are reused with the wall time and
+peak memory measured when they ran, so an interrupted run is rerun without redoing finished
+phases (the experiments' own content-keyed caches — transition tables, GA chunks, ch6 phases —
+resume the interrupted one).
+
+Outputs: ``summary.md`` puts each of the thesis's reported values beside the project's, with
+the gap and, for a large one, a link to the docs section that explains it; ``record.json``
+holds ``commit``, ``settings``, ``phases`` (name -> ``wall_s``, ``peak_rss_gib``),
+``total_wall_s`` and ``numbers``. Both are built from the same rows (:func:`numbers`), so they
+cannot disagree.
+
+**Peak memory per phase.** All phases run in this one process, so the process-lifetime
+``ru_maxrss`` would only ever grow. On Linux the kernel's high-water mark is reset before each
+phase (``/proc/self/clear_refs`` <- ``5``) and read after it (``VmHWM`` in
+``/proc/self/status``): an exact per-phase peak (it includes what earlier phases left
+allocated, e.g. JAX's compiled code). Where that is not possible the record says so
+(``settings.rss_method``) and gives ``ru_maxrss`` (an upper bound: the peak so far).
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import os
+import subprocess
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,12 +49,19 @@ EXPECTED_FILES = {
 }
 MARKER = ".reproduce.json"
 MODE_MARKER = ".reproduce_mode.json"
+RECORD = "record.json"
 DEFAULT_ROOT = Path("results") / "reproduce"
 """Default parent folder; the run goes to ``DEFAULT_ROOT / mode``."""
 MODES = ("quick", "full", "tiny")
 MAIN_FIGURE = "ch6_walking/fig6_1_energy_speed.png"
 """The figure the README shows."""
-
+PUBLISHED_FIGURES = ("ch3_genetic/fig3_3_tradeoff.png", "ch3_genetic/fig4_12_profile.png",
+                     "ch4_heuristic/fig4_18_tuned_vs_ga.png",
+                     "ch4_heuristic/fig4_20_ramped_vs_flat.png",
+                     "ch5_robustness/fig5_6_mfpt_vs_sigma.png", MAIN_FIGURE)
+"""The figures issue 10 asks to publish in ``docs/img/`` from a full run."""
+REPO_ROOT = Path(__file__).resolve().parent.parent
+"""The checkout the package runs from (``docs/`` lives here in a source checkout)."""
 
 def run_mode(quick: bool, tiny: bool) -> str:
     """'tiny' (tests), 'quick' or 'full'."""
@@ -56,7 +80,9 @@ def load_main(name: str) -> Callable:
     return importlib.import_module(f"compassgait.experiments.{name}").main
 
 
-def experiment_argv(name: str, out: Path, quick: bool, tiny: bool) -> list[str]:
+def experiment_argv(name: str, out: Path, quick: bool, tiny: bool,
+                   overrides: list[str] | None = None) -> list[str]:
+    """``main``'s arguments for experiment ``name`` (``overrides``: extra ``--set`` entries)."""
     argv = ["--out", str(out / name)]
     if tiny:
         argv.append("--tiny")
@@ -66,6 +92,8 @@ def experiment_argv(name: str, out: Path, quick: bool, tiny: bool) -> list[str]:
         argv += ["--set", f"ga_summary={out / 'ch3_genetic' / 'summary.json'}"]
     if name == "ch6_walking":
         argv += ["--set", f"tune.ch4_summary={out / 'ch4_heuristic' / 'summary.json'}"]
+    for o in overrides or []:
+        argv += ["--set", o]
     return argv
 
 
@@ -108,16 +136,131 @@ def _claim_folder(out: Path, mode: str) -> None:
     write_json(marker, {"mode": mode})
 
 
+# --- measurement: peak memory and progress -------------------------------------------------
+
+_CLEAR_REFS = Path("/proc/self/clear_refs")
+_STATUS = Path("/proc/self/status")
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's RSS high-water mark of this process (Linux); True if done."""
+    try:
+        _CLEAR_REFS.write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_gib(exact: bool) -> float:
+    """``VmHWM`` (since the last reset) if ``exact``, else ``ru_maxrss`` (the peak so far)."""
+    if exact:
+        try:
+            for line in _STATUS.read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 2**20  # kB -> GiB
+        except (OSError, ValueError, IndexError):
+            pass
+    import resource
+    import sys
+
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / (2**30 if sys.platform == "darwin" else 2**20)  # bytes on macOS, kB on Linux
+
+
+class _PhaseProgress:
+    """Elapsed vs predicted seconds of one phase, with the ETA from the cost model
+    (:mod:`compassgait.costmodel`), ticked by a daemon thread: a tqdm bar on a terminal, one
+    line a minute otherwise (logs). Past the prediction it says so instead of an ETA."""
+
+    def __init__(self, name: str, predicted_s: float, enabled: bool, every_s: float = 60.0):
+        import sys
+
+        self.enabled, self.name, self.every = enabled, name, every_s
+        if not enabled:
+            return
+        self.total = max(1.0, float(predicted_s))
+        self.tty = sys.stderr.isatty()
+        self.bar = None
+        if self.tty:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=round(self.total), desc=f"[reproduce] {name}", unit="s",
+                            bar_format="{desc}: {percentage:3.0f}% {n}/{total} s predicted "
+                                       "[elapsed {elapsed}, ETA {remaining}]{postfix}")
+        self.t0 = time.perf_counter()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._tick, daemon=True)
+        self.thread.start()
+
+    def _tick(self):
+        last = 0.0
+        while not self.stop.wait(1.0 if self.tty else 5.0):
+            el = time.perf_counter() - self.t0
+            if self.bar is not None:
+                if el > self.total:
+                    self.bar.total = round(el) + 1
+                    self.bar.set_postfix_str(f"past the {self.total:.0f} s prediction",
+                                             refresh=False)
+                self.bar.n = round(el)
+                self.bar.refresh()
+            elif el - last >= self.every:
+                last = el
+                eta = (f"ETA {self.total - el:.0f} s" if el < self.total
+                       else f"past the {self.total:.0f} s prediction")
+                print(f"[reproduce] {self.name}: {el:.0f} s elapsed of ~{self.total:.0f} s "
+                      f"predicted ({eta})", flush=True)
+
+    def close(self):
+        if self.enabled:
+            self.stop.set()
+            self.thread.join()
+            if self.bar is not None:
+                self.bar.n = self.bar.total = max(1, round(time.perf_counter() - self.t0))
+                self.bar.refresh()
+                self.bar.close()
+
+
+def _predicted(name: str, quick: bool, tiny: bool, overrides: list[str] | None) -> float:
+    from compassgait import costmodel
+
+    try:
+        return sum(costmodel.predict(name, costmodel.resolved_config(name, quick, tiny,
+                                                                     overrides)).values())
+    except (KeyError, ValueError, TypeError):  # an injected or unknown config: no prediction
+        return 0.0
+
+
+def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:
+    """(HEAD's hash, working tree dirty?) of the checkout at ``root``; (None, None) outside
+    a git checkout."""
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
+                              capture_output=True, text=True, timeout=30).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], check=True, capture_output=True,
+                               text=True, timeout=30).stdout.strip() != ""
+        return head or None, dirty
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+
+
+# --- the run ---------------------------------------------------------------------------------
+
 def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
               only=None, force: bool = False, mains: dict | None = None,
-              progress: bool = True) -> dict:
-    """Run the experiments in order, reusing complete ones; write ``<out>/summary.md``.
+              progress: bool = True, overrides: dict | None = None,
+              budget: dict | None = None, record: str | os.PathLike | None = None) -> dict:
+    """Run the experiments in order, reusing complete ones; write ``<out>/summary.md`` and
+    ``<out>/record.json``.
 
     out: default ``results/reproduce/<quick|full|tiny>``; only: subset of
     :data:`EXPERIMENTS`; force: rerun complete phases; mains: name -> main callables (default
-    :mod:`compassgait.experiments`; tests inject small ones).
-    Returns {name: {"status": "ran" | "reused", "seconds": s}} (for a reused phase, the
-    seconds measured when it ran).
+    :mod:`compassgait.experiments`; tests inject small ones); overrides: name -> ``--set``
+    entries (what ``--budget-minutes`` chose, :func:`compassgait.costmodel.choose`); budget:
+    that choice, kept in the record; record: also copy ``record.json`` to this path
+    (e.g. ``docs/results/full.json``).
+    Returns {name: {"status": "ran" | "reused", "seconds": s, "peak_rss_gib": g}} (for a
+    reused phase, what was measured when it ran).
     """
     from compassgait.io import write_json
 
@@ -125,38 +268,90 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     bad = [n for n in names if n not in EXPERIMENTS]
     if bad:
         raise ValueError(f"only={bad}: unknown experiments; choose from {EXPERIMENTS}")
+    overrides = dict(overrides or {})
+    bad = [n for n in overrides if n not in EXPERIMENTS]
+    if bad:
+        raise ValueError(f"overrides={bad}: unknown experiments; choose from {EXPERIMENTS}")
+    if record is not None:
+        from compassgait.io import check_output_path
+
+        check_output_path(Path(record), "--record", suffix=".json")
     mode = run_mode(quick, tiny)
     out = default_out(quick, tiny) if out is None else Path(out)
     _claim_folder(out, mode)
     status = {}
-    from tqdm.auto import tqdm
-
-    bar = tqdm(names, desc="reproduce", unit="experiment", disable=not progress)
-    for name in bar:
-        bar.set_postfix_str(name)
-        argv = experiment_argv(name, out, quick, tiny)
+    exact = None
+    for i, name in enumerate(names):
+        argv = experiment_argv(name, out, quick, tiny, overrides.get(name))
         rec = None if force else completed_record(out, name, argv)
         if rec is not None:
-            status[name] = {"status": "reused", "seconds": float(rec.get("seconds", 0.0))}
-            print(f"[reproduce] {name}: complete (same arguments and code), reused "
-                  f"(ran in {status[name]['seconds']:.0f} s)")
+            status[name] = {"status": "reused", "seconds": float(rec.get("seconds", 0.0)),
+                            "peak_rss_gib": rec.get("peak_rss_gib")}
+            print(f"[reproduce] {i + 1}/{len(names)} {name}: complete (same arguments and "
+                  f"code), reused (ran in {status[name]['seconds']:.0f} s)")
             continue
         main = (mains or {}).get(name) or load_main(name)
-        print(f"[reproduce] {name}: running {' '.join(argv)}")
+        pred = _predicted(name, quick, tiny, overrides.get(name))
+        print(f"[reproduce] {i + 1}/{len(names)} {name}: running {' '.join(argv)} "
+              f"(predicted {pred:.0f} s)")
+        exact = _reset_peak_rss()
+        bar = _PhaseProgress(name, pred, progress and pred > 0)
         t0 = time.perf_counter()
-        main(argv)
+        try:
+            main(argv)
+        finally:
+            bar.close()
         dt = time.perf_counter() - t0
+        rss = _peak_rss_gib(exact)
         missing = [f for f in EXPECTED_FILES[name] if not (out / name / f).exists()]
         if missing:
             raise RuntimeError(f"experiment {name} finished without writing {missing}")
-        write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt})
-        status[name] = {"status": "ran", "seconds": dt}
-        print(f"[reproduce] {name}: done in {dt:.0f} s")
-    write_summary_md(out, quick=quick or tiny, status=status)
+        write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt,
+                                         "peak_rss_gib": rss,
+                                         "rss_method": "VmHWM" if exact else "ru_maxrss"})
+        status[name] = {"status": "ran", "seconds": dt, "peak_rss_gib": rss}
+        print(f"[reproduce] {name}: done in {dt:.0f} s, peak RSS {rss:.2f} GiB")
+    write_summary_md(out, quick=quick or tiny, status=status, budget=budget)
+    rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget)
+    if record is not None:
+        import shutil
+
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(rec_path, record)
+        print(f"[reproduce] record copied to {record}")
     return status
 
 
-# --- summary.md ------------------------------------------------------------------------------
+# --- the reported numbers: one list of rows for summary.md and record.json ------------------
+
+DOCS = {
+    "results_ch34": ("docs/results.md", "Chapters 3–4: GA sweep, selection pressure, tuned "
+                                        "heuristic"),
+    "results_ch5": ("docs/results.md", "Chapter 5: robustness value iteration and MFPT vs "
+                                       "roughness"),
+    "results_ch6": ("docs/results.md", "Chapter 6: the hierarchical walking experiment (quick "
+                                       "run)"),
+    "fidelity_ch34": ("docs/fidelity.md", "Chapters 3–4: GA and heuristic tuner vs the appendix "
+                                          "code (`genopt3m1.m`, `GetFitnessTestSchedule.m`, "
+                                          "`GradientDescentHeuristic.m`, `GetHeuristicFitness.m`)"),
+    "fidelity_ch5": ("docs/fidelity.md", "Chapter 5 MDP (terrain, table, VI, MFPT)"),
+    "fidelity_ch6": ("docs/fidelity.md", "Chapter 6 walking: choices where the thesis is silent"),
+    "performance_ch34": ("docs/performance.md", "Chapters 3–4: GA sweep and tuners (CPU, 2 "
+                                                "cores, float64, no GPU)"),
+}
+"""Doc sections that explain the gaps (file, heading); the test checks every heading exists."""
+LARGE_GAP = 0.25
+"""A gap is *large* (summary.md links its explanation) above 25 % of the thesis's value."""
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor for a Markdown heading."""
+    import re
+
+    s = heading.strip().lower()
+    s = re.sub(r"[^\w\- ]", "", s)
+    return s.replace(" ", "-")
+
 
 def _get(d, path, default=None):
     for p in path.split("."):
@@ -180,106 +375,215 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def _rows(name: str, s: dict) -> list[tuple[str, str, str, str]]:
-    """(quantity, thesis, project, note) rows for one experiment's summary."""
+def _num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def gap(thesis, value) -> float | None:
+    """Relative gap max|value - thesis| / max|thesis| over matching numbers (scalars, equal
+    length lists, dicts by key; a scalar thesis against a dict of values: each value), or
+    None where there is nothing numeric to compare."""
+    pairs = []
+    if _num(thesis) and _num(value):
+        pairs = [(thesis, value)]
+    elif isinstance(thesis, (list, tuple)) and isinstance(value, (list, tuple)) \
+            and len(thesis) == len(value):
+        pairs = [(t, v) for t, v in zip(thesis, value) if _num(t) and _num(v)]
+    elif isinstance(thesis, dict) and isinstance(value, dict):
+        pairs = [(thesis[k], value[k]) for k in thesis if k in value
+                 and _num(thesis[k]) and _num(value[k])]
+    elif _num(thesis) and isinstance(value, dict):
+        pairs = [(thesis, v) for v in value.values() if _num(v)]
+    if not pairs:
+        return None
+    scale = max(abs(t) for t, _ in pairs)
+    if scale == 0:
+        return None
+    import math
+
+    g = max(abs(v - t) for t, v in pairs) / scale
+    return g if math.isfinite(g) else None
+
+
+def _row(experiment, quantity, value, *, thesis=None, thesis_text=None, note="",
+         explained_in=()) -> dict:
+    """One reported number. ``thesis``: its counterpart (a number, list, dict, or the thesis's
+    statement as text), None = new (the thesis reports nothing to compare)."""
+    return {"experiment": experiment, "quantity": quantity, "value": value,
+            "thesis": thesis, "thesis_text": thesis_text, "new": thesis is None,
+            "note": note, "gap": gap(thesis, value),
+            "explained_in": [f"{DOCS[k][0]}#{slug(DOCS[k][1])}" for k in explained_in]}
+
+
+def _rows(name: str, s: dict) -> list[dict]:
+    """The reported numbers of one experiment's summary (see :func:`_row`)."""
     th = s.get("thesis", {}) if isinstance(s.get("thesis"), dict) else {}
     rows = []
+
+    def row(*a, **k):
+        rows.append(_row(name, *a, **k))
+
     if name == "ch3_genetic":
         for p in ("min_point", "max_point"):
-            rows.append((f"GA {p.replace('_', ' ')} (speed m/s, SCT 3g)", _fmt(th.get(p)),
-                         _fmt({"speed": _get(s, f"{p}.speed"),
-                               "sct": _get(s, f"{p}.sct_thesis_3g")}), "Fig. 3.3"))
-        rows.append(("Fig. 3.3 quadratic fit (3g)", _fmt(th.get("fig3_3_fit_coefficients")),
-                     _fmt(_get(s, "quadratic_fit_thesis_3g.coefficients")),
-                     f"R² thesis {_fmt(th.get('fig3_3_r2'))}, here "
-                     f"{_fmt(_get(s, 'quadratic_fit_thesis_3g.r2'))}"))
-        rows.append(("GA points", _fmt(th.get("n_points")), _fmt(s.get("n_points")), ""))
-        rows.append(("minutes per GA point", _fmt(th.get("minutes_per_ga_point")),
-                     _fmt((s.get("wall_s") or 0) / 60 / max(1, s.get("n_points") or 1)),
-                     "wall time"))
+            row(f"GA {p.replace('_', ' ')} (speed m/s, SCT 3g)",
+                {"speed": _get(s, f"{p}.speed"), "sct": _get(s, f"{p}.sct_thesis_3g")},
+                thesis=th.get(p), note="Fig. 3.3", explained_in=("results_ch34", "fidelity_ch34"))
+        row("Fig. 3.3 quadratic fit (3g)", _get(s, "quadratic_fit_thesis_3g.coefficients"),
+            thesis=th.get("fig3_3_fit_coefficients"), note="SCT(3g) = c0 S² + c1 S + c2",
+            explained_in=("results_ch34", "fidelity_ch34"))
+        row("Fig. 3.3 quadratic fit R² (3g)", _get(s, "quadratic_fit_thesis_3g.r2"),
+            thesis=th.get("fig3_3_r2"), explained_in=("results_ch34",))
+        row("GA points", s.get("n_points"), thesis=th.get("n_points"),
+            explained_in=("results_ch34",))
+        row("GA points validated", s.get("n_validated"), note="500-state validation",
+            explained_in=("results_ch34",))
+        row("minutes per GA point", (s.get("wall_s") or 0) / 60 / max(1, s.get("n_points") or 1),
+            thesis=th.get("minutes_per_ga_point"), note="wall time (thesis: its own hardware)",
+            explained_in=("performance_ch34",))
     elif name == "ch4_heuristic":
-        rows.append(("ramped/flat speed-range ratio",
-                     _fmt(th.get("ramped_vs_flat_speed_range_ratio")),
-                     _fmt(_get(s, "ramped_vs_flat.speed_range_ratio")), "Fig. 4.20"))
-        rows.append(("flat minus ramped min SCT", _fmt(th.get("flat_extra_min_sct")),
-                     _fmt(_get(s, "ramped_vs_flat.flat_minus_ramped_min_sct")), "3g"))
-        rows.append(("Table 6.2 bounds (descent at Table 6.1)",
-                     _fmt(th.get("table_6_2_bounds")),
-                     _fmt(_get(s, "descent.table_6_1.bounds")), "64-probe descent"))
+        row("ramped/flat speed-range ratio", _get(s, "ramped_vs_flat.speed_range_ratio"),
+            thesis=th.get("ramped_vs_flat_speed_range_ratio"), note="Fig. 4.20",
+            explained_in=("results_ch34", "fidelity_ch34"))
+        row("flat minus ramped min SCT", _get(s, "ramped_vs_flat.flat_minus_ramped_min_sct"),
+            thesis=th.get("flat_extra_min_sct"), note="3g",
+            explained_in=("results_ch34", "fidelity_ch34"))
+        row("Table 6.2 bounds (descent at Table 6.1)", _get(s, "descent.table_6_1.bounds"),
+            thesis=th.get("table_6_2_bounds"), note="64-probe descent",
+            explained_in=("results_ch34", "fidelity_ch34"))
         for k, ours in (("impulse_post_convergence_window",
                          "impulse_post_convergence_max_excursion"),
                         ("all_walks_left_window_after_generations",
                          "all_walks_left_window_at")):
-            rows.append((k.replace("_", " "), _fmt(th.get(k)),
-                         _fmt(_get(s, f"selection_pressure.{ours}")), "selection pressure"))
+            row(k.replace("_", " "), _get(s, f"selection_pressure.{ours}"), thesis=th.get(k),
+                note="selection pressure", explained_in=("results_ch34",))
     elif name == "ch5_robustness":
         sig = s.get("sigmas_m") or []
         mf = s.get("mfpt_steps") or []
         near = None
-        if sig:
+        if sig and mf:
             i = min(range(len(sig)), key=lambda j: abs(sig[j] - 0.01))
             near = (sig[i], mf[i])
-        rows.append(("MFPT near sigma = 0.01 m [steps]", "~1e3 (statement, Fig. 5.6)",
-                     _fmt(near[1]) + f" at sigma {near[0]:.4g}" if near else "n/a",
-                     "QSD MFPT of the robustness policy"))
-        rows.append(("MFPT at the roughest sigma", "n/a (not tabulated)",
-                     _fmt(mf[-1] if mf else None), ""))
-        rows.append(("Monte Carlo MFPT (chain walk)", "n/a",
-                     _fmt(_get(s, "walk.mfpt_monte_carlo_censored_mle")),
-                     f"vs QSD MFPT {_fmt(_get(s, 'walk.mfpt'))}"))
+        row("MFPT near sigma = 0.01 m [steps]", near[1] if near else None, thesis=1e3,
+            thesis_text="~1e3 (statement, Fig. 5.6)",
+            note=(f"at sigma {near[0]:.4g} m; " if near else "")
+            + "QSD MFPT of the robustness policy", explained_in=("results_ch5", "fidelity_ch5"))
+        row("MFPT at the roughest sigma [steps]", mf[-1] if mf else None,
+            note="Fig. 5.6 not tabulated")
+        row("Monte Carlo MFPT (chain walk) [steps]",
+            _get(s, "walk.mfpt_monte_carlo_censored_mle"),
+            note=f"vs QSD MFPT {_fmt(_get(s, 'walk.mfpt'))}")
     elif name == "ch6_walking":
         tt = s.get("thesis_triple", {})
         a, b = tt.get("chain_a", {}), tt.get("closed_loop_b_stop", {})
         bn = tt.get("closed_loop_b_nearest", {})
-        rows.append(("distinct operating points (6 control sets)",
-                     _fmt(th.get("n_operating_points")),
-                     _fmt(_get(s, "n_operating_points.printed")),
-                     "complete linkage, 0.05 m/s / 0.05 SCT(3g)"))
-        rows.append(("distinct operating points, finer action set", "n/a (wished for)",
-                     _fmt(_get(s, "n_operating_points.fine")),
-                     f"A = {_fmt(_get(s, 'variants.fine.n_actions'))}"))
-        rows.append(("1 km walk completed (W = 1, 1.25, 0.0325)", "yes (> 1 km)",
-                     f"chain {_fmt(a.get('completed_fraction'))}, closed loop "
-                     f"{_fmt(b.get('completed_fraction'))} / nearest "
-                     f"{_fmt(bn.get('completed_fraction'))}", "fraction of walkers"))
+        row("distinct operating points (6 control sets)", _get(s, "n_operating_points.printed"),
+            thesis=th.get("n_operating_points"),
+            note="complete linkage, 0.05 m/s / 0.05 SCT(3g)",
+            explained_in=("results_ch6", "fidelity_ch6"))
+        row("distinct operating points, finer action set", _get(s, "n_operating_points.fine"),
+            thesis_text="n/a (wished for)",
+            note=f"A = {_fmt(_get(s, 'variants.fine.n_actions'))}")
+
+        def abn(k):
+            return {"chain": a.get(k), "closed_loop_stop": b.get(k),
+                    "closed_loop_nearest": bn.get(k)}
+
+        row("1 km walk completed (W = 1, 1.25, 0.0325), fraction of walkers",
+            abn("completed_fraction"), thesis="yes (> 1 km)",
+            explained_in=("results_ch6", "fidelity_ch6"))
         for k, lab in (("speed_mps", "mean speed [m/s]"), ("sct_thesis_3g", "SCT (3g)"),
                        ("sct_total_mass", "SCT (6 kg)"), ("falls_per_km", "falls per km"),
                        ("energy_per_step_j", "energy per step [J]")):
-            rows.append((lab + ", chain (a) | closed loop (b)", "Fig. 6.1 (not tabulated)",
-                         f"{_fmt(a.get(k))} | {_fmt(b.get(k))} (nearest {_fmt(bn.get(k))})",
-                         ""))
-        rows.append(("MFPT: chain | closed-loop Monte Carlo", "~1e3 steps (ch. 5)",
-                     f"{_fmt(tt.get('chain_mfpt'))} | "
-                     f"{_fmt(tt.get('closed_loop_mfpt_censored_mle_stop'))}",
-                     "censored MLE for (b)"))
+            row(lab + ", chain (a) / closed loop (b)", abn(k),
+                thesis_text="Fig. 6.1 (not tabulated)")
+        row("MFPT [steps]: chain / closed-loop Monte Carlo",
+            {"chain": tt.get("chain_mfpt"),
+             "closed_loop_stop": tt.get("closed_loop_mfpt_censored_mle_stop")},
+            thesis=1e3, thesis_text="~1e3 steps (ch. 5)", note="censored MLE for (b)",
+            explained_in=("results_ch6", "results_ch5"))
         lr = s.get("learn", {})
-        rows.append(("learning loop stopping rule met", "yes (10 x 1 km within 5 %)",
-                     f"{_fmt(lr.get('converged'))} after {_fmt(lr.get('steps'))} steps, "
-                     f"{_fmt(lr.get('falls'))} falls", ""))
-        rows.append(("tuned bounds at Table 6.1", _fmt(th.get("table_6_2_bounds")),
-                     _fmt(_get(s, "tune.tuned_bounds")), _get(s, "tune.tuned_source", "")))
+        row("learning loop: stopping rule met, steps, falls",
+            {"converged": lr.get("converged"), "steps": lr.get("steps"),
+             "falls": lr.get("falls")}, thesis="yes (10 x 1 km within 5 %)",
+            explained_in=("results_ch6",))
+        row("tuned bounds at Table 6.1", _get(s, "tune.tuned_bounds"),
+            thesis=th.get("table_6_2_bounds"), note=str(_get(s, "tune.tuned_source", "")),
+            explained_in=("results_ch6", "results_ch34"))
     return rows
 
 
-def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
+def _load_summary(out: Path, name: str):
+    p = out / name / "summary.json"
+    if not p.exists():
+        return None, "(not run)"
+    try:
+        return json.loads(p.read_text()), None
+    except (OSError, json.JSONDecodeError) as exc:
+        return None, f"(summary.json unreadable: {exc})"
+
+
+def numbers(out) -> list[dict]:
+    """Every reported number of the run in ``out`` (the rows of ``summary.md``)."""
+    rows = []
+    for name in EXPERIMENTS:
+        s, _ = _load_summary(Path(out), name)
+        if s is not None:
+            rows += _rows(name, s)
+    return rows
+
+
+def _link(target: str, out: Path) -> str:
+    """A Markdown link from ``out/summary.md`` to ``docs/...#anchor`` (relative when the
+    docs of this checkout exist, else the repository path as text)."""
+    file, _, anchor = target.partition("#")
+    heading = next((h for f, h in DOCS.values() if f == file and slug(h) == anchor), anchor)
+    label = f"{Path(file).name} § {heading.split(':')[0].split(' (')[0]}"
+    doc = REPO_ROOT / file
+    if doc.exists():
+        rel = os.path.relpath(doc, Path(out).resolve())
+        return f"[{label}]({rel}#{anchor})"
+    return f"{label} (`{target}`)"
+
+
+def _gap_cell(r: dict, out: Path) -> str:
+    g = r["gap"]
+    large = g is None or g > LARGE_GAP
+    if r["new"]:
+        text = "new"
+    elif g is None:
+        text = "statement"
+    else:
+        t, v = r["thesis"], r["value"]
+        if _num(t) and _num(v) and t and v / t >= 10:
+            text = f"×{v / t:.3g}"
+        else:
+            text = f"{100 * g:.0f} %"
+    if large and not r["new"] and r["explained_in"]:
+        text += "; why: " + ", ".join(_link(e, out) for e in r["explained_in"])
+    return text
+
+
+def write_summary_md(out, *, quick: bool, status: dict | None = None,
+                     budget: dict | None = None) -> Path:
     """``<out>/summary.md``: per experiment, the thesis's values beside the project's."""
     out = Path(out)
     lines = ["# compassgait reproduce: thesis values beside this project's", ""]
     if quick:
         lines += ["**QUICK RUN: coarse grids, few GA runs and walkers — not the thesis's "
                   "resolution.** Rerun without `--quick` for full settings.", ""]
+    if budget and budget.get("level"):
+        lines += [f"**BUDGET-REDUCED RUN** (`--budget-minutes {budget['budget_s'] / 60:g}`): "
+                  f"level {budget['level']}, {budget['label']} — not the thesis's settings "
+                  "everywhere; `record.json` lists the overrides.", ""]
     lines += ["SCT columns say their normalisation: `3g` = E/(3 g D) (the thesis's figures), "
-              "`6 kg` = E/(M g D) with the total mass.", ""]
+              "`6 kg` = E/(M g D) with the total mass. `gap` = max |this − thesis| / "
+              f"max |thesis|; a gap over {100 * LARGE_GAP:.0f} % (or a statement) links the docs "
+              "section that explains it; `new` = the thesis reports no such number.", ""]
     for name in EXPERIMENTS:
-        p = out / name / "summary.json"
+        s, err = _load_summary(out, name)
         lines += [f"## {name}", ""]
-        if not p.exists():
-            lines += ["(not run)", ""]
-            continue
-        try:
-            s = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            lines += [f"(summary.json unreadable: {exc})", ""]
+        if s is None:
+            lines += [err, ""]
             continue
         st = (status or {}).get(name)
         if st:
@@ -287,12 +591,17 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
             cfg_path = out / name / "config.json"
             if quick_flag is None and cfg_path.exists():  # experiments record it in config.json
                 quick_flag = json.loads(cfg_path.read_text()).get("quick")
-            how = "ran" if st["status"] == "ran" else "reused; measured when it ran"
-            lines += [f"{st['status']} ({how}: {st['seconds']:.0f} s); quick = {quick_flag}",
-                      ""]
-        lines += ["| quantity | thesis | this project | note |", "|---|---|---|---|"]
+            how = "in" if st["status"] == "ran" else "measured when it ran:"
+            rss = st.get("peak_rss_gib")
+            lines += [f"{st['status']} ({how} {st['seconds']:.0f} s"
+                      + (f", peak RSS {rss:.2f} GiB" if rss is not None else "")
+                      + f"); quick = {quick_flag}", ""]
+        lines += ["| quantity | thesis | this project | note | gap |", "|---|---|---|---|---|"]
         for r in _rows(name, s):
-            lines.append("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |")
+            thesis = r["thesis_text"] or (_fmt(r["thesis"]) if r["thesis"] is not None
+                                          else "n/a")
+            cells = (r["quantity"], thesis, _fmt(r["value"]), r["note"], _gap_cell(r, out))
+            lines.append("| " + " | ".join(str(c).replace("|", "/") for c in cells) + " |")
         figs = sorted(f.name for f in (out / name).glob("*.png")) + sorted(
             f.name for f in (out / name).glob("*.gif"))
         lines += ["", "Figures: " + ", ".join(f"`{name}/{f}`" for f in figs), ""]
@@ -303,5 +612,56 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None) -> Path:
     return path
 
 
+# --- record.json -----------------------------------------------------------------------------
+
+def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
+                 budget: dict | None = None) -> Path:
+    """``<out>/record.json`` with exactly the keys ``commit``, ``settings``, ``phases``,
+    ``total_wall_s``, ``numbers``.
+
+    ``phases``: the phases of this invocation's status (wall time and peak RSS as measured
+    when each ran); ``total_wall_s``: their sum (a run resumed after an interruption loses the
+    interrupted part's time); ``settings``: the mode, each experiment's resolved config (its
+    ``config.json``), the ``--set`` overrides, the budget choice, the code version, whether the
+    tree was dirty, and how RSS was measured.
+    """
+    from compassgait.cache import code_version
+    from compassgait.io import to_jsonable, write_json
+
+    out = Path(out)
+    commit, dirty = git_commit()
+    configs = {}
+    methods = {}
+    for name in status:
+        try:
+            configs[name] = json.loads((out / name / "config.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            configs[name] = None
+        try:
+            methods[name] = json.loads((out / name / MARKER).read_text()).get("rss_method")
+        except (OSError, json.JSONDecodeError):
+            methods[name] = None
+    phases = {n: {"wall_s": st["seconds"], "peak_rss_gib": st.get("peak_rss_gib")}
+              for n, st in status.items()}
+    if budget is not None:
+        budget = {k: v for k, v in budget.items() if k != "ladder"} | {
+            "ladder": [{"level": s["level"], "label": s["label"],
+                        "predicted_total_s": sum(s["predicted_s"].values())}
+                       for s in budget.get("ladder", [])]}
+    rec = {
+        "commit": commit,
+        "settings": {"mode": mode, "experiments": configs, "overrides": overrides or {},
+                     "budget": budget, "code_version": code_version(), "git_dirty": dirty,
+                     "rss_method": methods},
+        "phases": phases,
+        "total_wall_s": sum(p["wall_s"] for p in phases.values()),
+        "numbers": numbers(out),
+    }
+    path = out / RECORD
+    write_json(path, to_jsonable(rec))
+    return path
+
+
 __all__ = ["DEFAULT_ROOT", "EXPECTED_FILES", "EXPERIMENTS", "MAIN_FIGURE", "MODES",
-           "default_out", "load_main", "reproduce", "run_mode", "write_summary_md"]
+           "PUBLISHED_FIGURES", "RECORD", "default_out", "gap", "git_commit", "load_main",
+           "numbers", "reproduce", "run_mode", "slug", "write_record", "write_summary_md"]

@@ -88,6 +88,11 @@ def register(sub) -> None:
                    help="run only these experiments, from: " + ", ".join(EXPERIMENTS) +
                         " (default: all, in that order)")
     p.add_argument("--force", action="store_true", help="rerun complete experiments")
+    p.add_argument("--budget-minutes", type=float, default=None, metavar="N",
+                   help="pick the largest settings predicted to fit in N minutes (cost model "
+                        "in compassgait/costmodel.py; prints what it chose and why)")
+    p.add_argument("--record", default=None, metavar="PATH",
+                   help="also copy <out>/record.json here, e.g. docs/results/full.json")
     p.set_defaults(func=run_reproduce)
 
 
@@ -274,10 +279,21 @@ def run_reproduce(args) -> int:
     from compassgait.io import check_output_path
     from compassgait.reproduce import MAIN_FIGURE, default_out, reproduce
 
-    out = default_out(args.quick) if args.out is None else args.out
+    quick, overrides, choice = args.quick, None, None
+    if args.budget_minutes is not None:  # a budget picks the settings (compassgait.costmodel)
+        from compassgait.costmodel import choose, explain
+        from compassgait.reproduce import EXPERIMENTS
+
+        if args.quick:
+            raise ValueError("--budget-minutes: picks the settings itself; drop --quick")
+        choice = choose(60.0 * args.budget_minutes, args.only or EXPERIMENTS)
+        print(explain(choice))
+        quick, overrides = choice["quick"], choice["overrides"]
+    out = default_out(quick) if args.out is None else args.out
     check_output_path(out, "--out", directory=True)
     t0 = time.perf_counter()
-    status = reproduce(out, quick=args.quick, only=args.only, force=args.force)
+    status = reproduce(out, quick=quick, only=args.only, force=args.force,
+                       overrides=overrides, budget=choice, record=args.record)
     print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md "
           f"and {out}/{MAIN_FIGURE}")
     return 0

@@ -1,0 +1,215 @@
+"""Predicted wall time of each ``compassgait reproduce`` phase, and ``--budget-minutes``.
+
+**The model.** Each experiment's time is a fixed part (imports, compilation, figures) plus a
+sum over its pieces of *work units × seconds per unit*; the units are read from the experiment's
+resolved config (grid size from ``grid_stride``, GA runs × generations × offspring × test
+states, weight triples × state-action pairs, walkers × steps ...). The per-unit rates are
+**measured on this project's 2-core CPU machine** (:data:`RATES`, each with its source: a
+benchmark at full size in ``docs/performance.md`` where one exists, else the per-piece times
+of a ``compassgait reproduce --quick`` run, ``timings_s`` / ``*_seconds`` in its
+``summary.json`` files). Two pieces are not measured at full size and are guesses, said so in
+:data:`RATES`: the learning loop (its stopping rule decides its length) and the closed-loop
+walks on the full grid. The prediction is an upper-bound-leaning estimate (walks are costed
+at their step caps or one km, GA runs at the measured mean of 42 generations), ±30 % on a
+quiet machine and worse on a shared one; a measured run's ``record.json`` is the real number.
+
+**The budget.** :data:`LEVELS` is a ladder of settings from the thesis's (level 0) down to
+``--quick``; :func:`choose` predicts each level's total and picks the first (largest) that
+fits in the budget, and :func:`explain` says what it chose and why. The knobs, in the order
+they are given up: closed-loop and chain walkers (statistics only), the chapter-6 grid's X4
+resolution, then X1/X3, GA seeds, the chapter-5 grid; the 41 weight triples and the three
+chapter-6 action sets are kept at every full level.
+"""
+
+from __future__ import annotations
+
+import math
+
+RATES = {
+    # GA generation = n_offspring x n_test_states steps; 55-point sweep 389,450 steps in
+    # 247.5 s (docs/performance.md, optimize_throughput, full size)
+    "ga_steps_per_s": 1570.0,
+    "ga_mean_generations": 42.0,  # full ch3 sweep: mean 42, max 68 (docs/performance.md)
+    # one tuner descent 32,010 steps in 5.3 s (docs/performance.md); 640 steps per iteration
+    "descent_steps_per_s": 6000.0,
+    "descent_steps_per_iteration": 640.0,
+    # Adam tuner: 40 iterations in 13 s for one state (docs/results.md, gradient tuner)
+    "gradient_s_per_iteration": 0.33,
+    # full ch6 table 25,650 x 54 = 1.385 M pairs in 83.7 s incl. writing (docs/performance.md)
+    "table_pairs_per_s": 16500.0,
+    "table_fixed_s": 10.0,  # compile + write; quick ch5 table (18 k pairs) took 13.4 s
+    # ch6 VI: full-size 54-action table, full VI 6.0 s / 1.385 M pairs (mdp_throughput,
+    # docs/performance.md); quick printed set: 0.165 s per triple / 37.8 k pairs = 4.4e-6
+    "vi_s_per_pair_triple": 4.3e-6,
+    # ch5 12-sigma VI sweep: 11.3 s on 25,651 x 9 (mdp_throughput, full size)
+    "sigma_vi_s_per_pair": 11.3 / (12 * 25651 * 9),
+    # ch5 async on-trajectory VI: 200 k steps in 2.6 s (quick ch5 summary async.seconds)
+    "async_s_per_step": 1.3e-5,
+    # ch5 chain Monte Carlo: 200 walkers x 50 k step cap in 5.9 s (quick ch5 walk.seconds)
+    "ch5_walker_steps_per_s": 1.7e6,
+    # ch6 chain walks: 17 triples x 200 walkers x 1,477 steps in 7.5 s (quick chain_seconds)
+    "chain_walker_steps_per_s": 6.7e5,
+    "steps_per_km": 1477.0,  # quick ch6: the thesis triple's chain walk, steps per 1 km
+    # ch6 closed loop: ~74 k walker-steps in 14.9 s (quick printed closed_loop_seconds);
+    # GUESS at full size (the pooled walker's rate does not depend on the grid)
+    "closed_loop_walker_steps_per_s": 4.2e3,
+    # GUESS: learning loop 27 s on the 701-state quick grid (14,872 steps to the stopping
+    # rule), scaled with sqrt(states) (its length is set by the stopping rule, not a cap)
+    "learn_quick_s": 27.0,
+    "learn_quick_states": 701.0,
+    # fixed parts per experiment (imports, compile, figures), from the quick run's totals
+    # minus its pieces
+    "fixed_s": {"ch3_genetic": 5.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
+                "ch6_walking": 30.0},
+}
+"""Seconds per work unit on the 2-core CPU machine, with the measurement each comes from."""
+
+LEVELS: tuple[tuple[str, dict], ...] = (
+    ("thesis settings", {}),
+    ("fewer walkers", {"ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
+                                       "closed_loop.sweep_walkers=4"]}),
+    ("ch6 grid X4 every other value (14,251 states)",
+     {"ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
+                      "closed_loop.sweep_walkers=4", "grid_stride=[1, 1, 1, 2]"]}),
+    ("ch6 grid strides (2, 1, 2, 2) (4,001 states), 3 GA seeds",
+     {"ch3_genetic": ["n_seeds=3"], "ch4_heuristic": ["second_ga.n_seeds=2"],
+      "ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
+                      "closed_loop.sweep_walkers=4", "grid_stride=[2, 1, 2, 2]"]}),
+    ("ch6 grid strides (2, 2, 2, 2) (2,001 states), ch5 grid stride 2, 2 GA seeds",
+     {"ch3_genetic": ["n_seeds=2"], "ch4_heuristic": ["second_ga.n_seeds=1"],
+      "ch5_robustness": ["grid_stride=2"],
+      "ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
+                      "closed_loop.sweep_walkers=4", "grid_stride=[2, 2, 2, 2]"]}),
+)
+"""(label, {experiment: --set overrides on its full CONFIG}), largest first; after the last
+comes ``--quick``."""
+
+
+def n_states(stride) -> int:
+    """States of the Table 5.1 grid with these strides (+ the fall state)."""
+    from compassgait.mdp.grid import Grid
+
+    return int(Grid.strided(stride).n_states)
+
+
+def _ga_steps(n_runs, max_generations, n_offspring, n_test_states, n_validation) -> float:
+    gens = min(float(max_generations), RATES["ga_mean_generations"])
+    return n_runs * (gens * n_offspring * n_test_states + n_validation)
+
+
+def predict(name: str, cfg: dict) -> dict[str, float]:
+    """Predicted seconds of each piece of experiment ``name`` with resolved config ``cfg``."""
+    r = RATES
+    p = {"fixed": r["fixed_s"][name]}
+    if name == "ch3_genetic":
+        p["ga"] = _ga_steps(cfg["n_ratios"] * cfg["n_seeds"], cfg["max_generations"],
+                            cfg["n_offspring"], cfg["n_test_states"],
+                            cfg["n_validation"]) / r["ga_steps_per_s"]
+    elif name == "ch4_heuristic":
+        off = 50  # ch4's GA runs use ch3's defaults: 50 offspring
+        p["selection_pressure"] = cfg["sel_generations"] * off * 3 / r["ga_steps_per_s"]
+        n_states_ = len(cfg["states"])
+        p["descent"] = (cfg["descent_iterations"] * r["descent_steps_per_iteration"]
+                        * n_states_ / r["descent_steps_per_s"])
+        p["gradient"] = cfg["gradient_iterations"] * n_states_ * r["gradient_s_per_iteration"]
+        g = cfg["second_ga"]
+        p["second_ga"] = _ga_steps(g["n_ratios"] * g["n_seeds"], g["max_generations"], off,
+                                   g["n_test_states"], g["n_validation"]) / r["ga_steps_per_s"]
+    elif name == "ch5_robustness":
+        pairs = n_states(cfg["grid_stride"]) * 9
+        p["table"] = r["table_fixed_s"] + pairs / r["table_pairs_per_s"]
+        p["sigma_sweep"] = cfg["sigmas"]["num"] * pairs * r["sigma_vi_s_per_pair"]
+        p["async"] = cfg["async"]["n_steps"] * r["async_s_per_step"]
+        p["walk"] = cfg["walk"]["n_walkers"] * cfg["walk"]["max_steps"] / r[
+            "ch5_walker_steps_per_s"]
+    elif name == "ch6_walking":
+        s = n_states(cfg["grid_stride"])
+        n_steps = 9 if cfg.get("step_sizes_deg") is None else len(cfg["step_sizes_deg"])
+        a = len(cfg["heuristic_weights"]) * n_steps
+        sets = [a, a] + ([cfg["fine_weights"] * n_steps] if cfg["fine_weights"] > 0 else [])
+        triples = 1 + cfg["sweep"]["n_random"]
+        walk_steps = min(cfg["chain_walk"]["max_steps"],
+                         r["steps_per_km"] * cfg["km_m"] / 1000.0)
+        cl_steps = min(cfg["closed_loop"]["max_steps"], r["steps_per_km"] * cfg["km_m"] / 1000.0)
+        cw, cl = cfg["chain_walk"]["n_walkers"], cfg["closed_loop"]
+        p["tune"] = 5.0 + 2 * cfg["tune"]["max_iterations"] * r["descent_steps_per_iteration"] \
+            / r["descent_steps_per_s"]
+        p["tables"] = sum(r["table_fixed_s"] + s * ai / r["table_pairs_per_s"] for ai in sets)
+        p["vi"] = sum(triples * s * ai * r["vi_s_per_pair_triple"] for ai in sets)
+        p["chain_walks"] = (len(sets) * triples + 1) * cw * walk_steps / r[
+            "chain_walker_steps_per_s"]
+        cl_ws = (len(sets) * 2 + 1) * cl["n_walkers"] * cl_steps \
+            + triples * cl["sweep_walkers"] * cl_steps
+        p["closed_loop"] = cl_ws / r["closed_loop_walker_steps_per_s"]
+        p["learn"] = r["learn_quick_s"] * math.sqrt(s / r["learn_quick_states"])
+    else:
+        raise ValueError(f"experiment {name!r}: no cost model")
+    return p
+
+
+def resolved_config(name: str, quick: bool, tiny: bool = False,
+                    overrides: list[str] | None = None) -> dict:
+    """The config experiment ``name`` will run with (CONFIG, + QUICK/TINY, + overrides)."""
+    import importlib
+
+    from compassgait.experiment import apply_overrides, deep_update
+
+    m = importlib.import_module(f"compassgait.experiments.{name}")
+    cfg = m.CONFIG
+    if quick or tiny:
+        cfg = deep_update(cfg, m.QUICK)
+    if tiny:
+        cfg = deep_update(cfg, getattr(m, "TINY", {}))
+    return apply_overrides(cfg, overrides or [])
+
+
+def predict_total(names, quick: bool, tiny: bool = False,
+                  overrides: dict | None = None) -> dict[str, float]:
+    """Predicted seconds per experiment (sum of its pieces)."""
+    return {n: sum(predict(n, resolved_config(n, quick, tiny, (overrides or {}).get(n)))
+                   .values()) for n in names}
+
+
+def choose(budget_s: float, names) -> dict:
+    """The largest :data:`LEVELS` entry (or quick) whose predicted total fits ``budget_s``.
+
+    Returns {"level", "label", "quick", "overrides", "predicted_s", "fits", "ladder"}: the
+    ladder lists every level's predicted total, so the choice can be checked.
+    """
+    from compassgait._validate import require_number
+
+    require_number("--budget-minutes", budget_s / 60.0, lo=0.0, lo_open=True)
+    ladder = []
+    for i, (label, ov) in enumerate(LEVELS):
+        per = predict_total(names, False, overrides=ov)
+        ladder.append({"level": i, "label": label, "quick": False, "overrides": ov,
+                       "predicted_s": per})
+    per = predict_total(names, True)
+    ladder.append({"level": len(LEVELS), "label": "--quick settings", "quick": True,
+                   "overrides": {}, "predicted_s": per})
+    for step in ladder:
+        if sum(step["predicted_s"].values()) <= budget_s:
+            return {**step, "fits": True, "budget_s": budget_s, "ladder": ladder}
+    return {**ladder[-1], "fits": False, "budget_s": budget_s, "ladder": ladder}
+
+
+def explain(choice: dict) -> str:
+    """What :func:`choose` picked and why (printed by ``reproduce --budget-minutes``)."""
+    lines = [f"budget {choice['budget_s'] / 60:.1f} min; predicted totals (cost model, "
+             "compassgait/costmodel.py, 2-core CPU rates):"]
+    for step in choice["ladder"]:
+        mark = "->" if step["level"] == choice["level"] else "  "
+        tot = sum(step["predicted_s"].values())
+        lines.append(f" {mark} level {step['level']} {step['label']}: {tot / 60:.1f} min ("
+                     + ", ".join(f"{n} {v / 60:.1f}" for n, v in step["predicted_s"].items())
+                     + ")")
+    if choice["fits"]:
+        lines.append(f"chose level {choice['level']} ({choice['label']}): the largest that "
+                     "fits" + ("" if choice["level"] else " — the thesis's own settings"))
+    else:
+        lines.append("nothing fits; running the smallest (--quick) settings anyway")
+    return "\n".join(lines)
+
+
+__all__ = ["LEVELS", "RATES", "choose", "explain", "n_states", "predict", "predict_total",
+           "resolved_config"]
