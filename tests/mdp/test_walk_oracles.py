@@ -12,6 +12,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import compassgait as cg
 
@@ -117,7 +118,10 @@ def _bin(grid, x):
     return 1 + int(np.ravel_multi_index(tuple(idx), tuple(len(a) for a in grid.axes)))
 
 
-def test_closed_loop_stop_rule_matches_a_python_loop_of_steps():
+@pytest.mark.parametrize("sigma", [None, 0.01])
+def test_closed_loop_stop_rule_matches_a_python_loop_of_steps(sigma):
+    """Discrete terrain from the heights, or continuous N(0, sigma^2) terrain (documented:
+    height at step t = sigma * normal(fold_in(key_w, t)))."""
     params = cg.ModelParams(max_step_time=1.5)
     # A grid tight around the walk start: some walkers' states leave it within a few steps.
     grid = cg.Grid([-0.02, 0.0, 0.02], [0.40, 0.46, 0.52], np.deg2rad([-90.0, -70.0, -50.0]),
@@ -130,7 +134,8 @@ def test_closed_loop_stop_rule_matches_a_python_loop_of_steps():
     key = jax.random.PRNGKey(9)
     n_walk, n_steps = 6, 5
     st = cg.closed_loop_walks(key, params, grid, acts, policy, x0, probs, n_walk,
-                              heights=heights, target_m=np.inf, max_steps=n_steps)
+                              heights=heights, target_m=np.inf, max_steps=n_steps,
+                              continuous_sigma=sigma)
     logp = jnp.log(jnp.asarray(probs))
     left_any = False
     for w, kw in enumerate(jax.random.split(key, n_walk)):
@@ -142,7 +147,11 @@ def test_closed_loop_stop_rule_matches_a_python_loop_of_steps():
             if s == 0:
                 left = True
                 break
-            h = heights[int(jax.random.categorical(jax.random.fold_in(kw, t), logp))]
+            k_t = jax.random.fold_in(kw, t)
+            if sigma is None:
+                h = heights[int(jax.random.categorical(k_t, logp))]
+            else:
+                h = sigma * float(jax.random.normal(k_t, (), jnp.float64))
             act = jax.tree_util.tree_map(lambda v, a=int(policy[s]): v[a], acts)
             out = cg.step(params, x, act, np.array([h]), track_convergence=False)
             if bool(out.fallen[0]):
