@@ -98,21 +98,39 @@ def main(argv=None) -> dict:
     print(f"vmapped VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
 
     # Fig. 5.6
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = plt.subplots(figsize=(7.5, 5.4))
     finite = np.isfinite(mf)
     ax.semilogy(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
-    if np.any(~finite):
-        top = np.nanmax(mf[finite]) * 10 if np.any(finite) else 1e6
-        ax.semilogy(sigmas[~finite], np.full((~finite).sum(), top), "^", color="C3",
-                    label="MFPT = inf (a never-falling class on the chain)")
     ax.axhline(1e3, color="gray", ls="--", lw=1, label="thesis: ~1e3 steps at sigma = 0.01 m")
+    ylo = min(1e2, np.nanmin(mf[finite]) / 3) if np.any(finite) else 1e2
+    yhi = max(1e4, np.nanmax(mf[finite]) * 30) if np.any(finite) else 1e6
+    ax.set_ylim(ylo, yhi)
+    pad = 0.04 * (sigmas.max() - sigmas.min() + 1e-12)
+    ax.set_xlim(sigmas.min() - pad, sigmas.max() + pad)  # arrows do not widen the limits
+    if np.any(~finite):  # off the scale: arrows pointing out of the top, not data at some y
+        from matplotlib.lines import Line2D
+
+        for s_inf in sigmas[~finite]:
+            ax.annotate("", xy=(s_inf, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(s_inf, 0.86), textcoords=("data", "axes fraction"),
+                        arrowprops={"arrowstyle": "-|>", "color": "C3", "lw": 1.5})
+        ax.text(float(np.mean(sigmas[~finite])), 0.84, "MFPT = ∞ (off the scale)",
+                transform=ax.get_xaxis_transform(), ha="center", va="top", fontsize=8,
+                color="C3")
+        handles, _ = ax.get_legend_handles_labels()
+        handles.append(Line2D([], [], color="C3", marker="^", ls="", markersize=7,
+                              label="MFPT = ∞: a never-falling closed class on the chain "
+                                    "(arrow at the top)"))
+        ax.legend(handles=handles, fontsize=8, loc="center left")
+    else:
+        ax.legend(fontsize=8, loc="center left")
     ax.set_xlabel("terrain roughness sigma [m]")
     ax.set_ylabel("MFPT [steps]")
     ax.set_title("Fig. 5.6: MFPT vs roughness (robustness VI, PD controller, 9 step sizes)"
                  + (" [quick]" if cfg["quick"] else ""), fontsize=9)
-    ax.text(0.02, 0.02, THESIS_STATEMENT, transform=ax.transAxes, fontsize=7, va="bottom")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    # the thesis's statement as a caption below the axes (not on top of its own line)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.text(0.01, 0.01, THESIS_STATEMENT, fontsize=7, va="bottom", ha="left")
     fig.savefig(out / "fig5_6_mfpt_vs_sigma.png", dpi=120)
     plt.close(fig)
 
@@ -145,7 +163,17 @@ def main(argv=None) -> dict:
     ax1.set_title(f"Learning curve at sigma = {ac['sigma']} m"
                   + (" [quick]" if cfg["quick"] else ""))
     ax1.legend(fontsize=8)
-    ax2.semilogy(steps, np.asarray(a.curve_residual), ".-")
+    res_ = np.asarray(a.curve_residual, float)
+    pos = res_[np.isfinite(res_) & (res_ > 0)]
+    if pos.size and pos.max() / pos.min() > 10:  # spans decades: log axis
+        ax2.semilogy(steps, res_, ".-")
+    else:  # a narrow band (e.g. 9.90-9.94): a linear axis with plain tick labels
+        from matplotlib.ticker import ScalarFormatter
+
+        ax2.plot(steps, res_, ".-")
+        fmt = ScalarFormatter(useOffset=False)
+        fmt.set_scientific(False)
+        ax2.yaxis.set_major_formatter(fmt)
     ax2.set_xlabel("learning steps")
     ax2.set_ylabel("Bellman residual max|TV - V|")
     fig.tight_layout()
