@@ -121,6 +121,8 @@ def animate_walk(path, params: ModelParams, xs, heights, actions: Action, *,
         text.set_text(f"t = {w['time'][j]:.2f} s, step {int(w['step'][j]) + 1}")
         return legs, hip_trace, text
 
+    draw(0)  # lay out with the first frame's ticks, so the x label is not cut off
+    fig.tight_layout(pad=0.5)
     anim = FuncAnimation(fig, draw, frames=frames.size, blit=False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
