@@ -170,6 +170,7 @@ def main(argv=None) -> int:
                                              "kd": list(thesis.RAMPED_KD_PER_DEG)}
 
         # Fig. 3.3
+        tag = " [quick]" if cfg["quick"] else ""
         fig, ax = plt.subplots(figsize=(6, 4.5))
         ax.plot(s, c3, "b.", label="GA points (validated)")
         xs = np.linspace(s.min(), s.max(), 100)
@@ -182,7 +183,7 @@ def main(argv=None) -> int:
         ax.plot(xt, np.polyval(tc, xt), "k:", label="thesis fit (R²=0.9924)")
         ax.set_xlabel("step speed [m/s]")
         ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
-        ax.set_title("Fig. 3.3: GA solutions in energy-speed space")
+        ax.set_title("Fig. 3.3: GA solutions in energy-speed space" + tag)
         ax.legend(fontsize=8)
         ax.grid(True)
         fig.tight_layout()
@@ -197,7 +198,7 @@ def main(argv=None) -> int:
                 label=f"linear fit, R²={fi['r2']:.4f} (thesis 0.9736)")
         ax.set_xlabel("step speed [m/s]")
         ax.set_ylabel("push-off impulse [N·s]")
-        ax.set_title("Fig. 4.1: impulse vs speed")
+        ax.set_title("Fig. 4.1: impulse vs speed" + tag)
         ax.legend()
         ax.grid(True)
         fig.tight_layout()
@@ -210,7 +211,7 @@ def main(argv=None) -> int:
                 ax.plot(s, arr[:, k], ".", label=f"sector {k}")
             ax.set_xlabel("step speed [m/s]")
             ax.set_ylabel(f"{name} [{unit}]")
-            ax.set_title(f"Fig. 4.{2 if name == 'KP' else 3}: {name} schedule vs speed")
+            ax.set_title(f"Fig. 4.{2 if name == 'KP' else 3}: {name} schedule vs speed{tag}")
             ax.legend(fontsize=6, ncol=2)
             ax.grid(True)
             fig.tight_layout()
@@ -226,7 +227,7 @@ def main(argv=None) -> int:
         ax.plot(lower, thesis.RAMPED_KD_PER_DEG, "r^:", label="KD, thesis Fig. 4.12")
         ax.set_xlabel("sector lower bound of alpha / alpha_des (first sector: below -1)")
         ax.set_ylabel("gain [N·m/deg] or [N·m·s/deg]")
-        ax.set_title(f"Fig. 4.12: mean gain profile of {int(val.sum())} GA runs")
+        ax.set_title(f"Fig. 4.12: mean gain profile of {int(val.sum())} GA runs{tag}")
         ax.legend(fontsize=8)
         ax.grid(True)
         fig.tight_layout()
