@@ -405,10 +405,24 @@ def gap(thesis, value) -> float | None:
     return g if math.isfinite(g) else None
 
 
+def _inf(v):
+    """Infinite numbers (stored in summary.json as +-1e308, :func:`compassgait.io.to_jsonable`)
+    as the strings "inf" / "-inf", so neither the record nor summary.md shows 1e308."""
+    if isinstance(v, dict):
+        return {k: _inf(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_inf(x) for x in v]
+    if _num(v) and abs(v) >= 1e300:
+        return "inf" if v > 0 else "-inf"
+    return v
+
+
 def _row(experiment, quantity, value, *, thesis=None, thesis_text=None, note="",
          explained_in=()) -> dict:
     """One reported number. ``thesis``: its counterpart (a number, list, dict, or the thesis's
-    statement as text), None = new (the thesis reports nothing to compare)."""
+    statement as text), None = new (the thesis reports nothing to compare). An infinite
+    value is the string "inf"."""
+    value = _inf(value)
     return {"experiment": experiment, "quantity": quantity, "value": value,
             "thesis": thesis, "thesis_text": thesis_text, "new": thesis is None,
             "note": note, "gap": gap(thesis, value),
@@ -471,7 +485,7 @@ def _rows(name: str, s: dict) -> list[dict]:
             note="Fig. 5.6 not tabulated")
         row("Monte Carlo MFPT (chain walk) [steps]",
             _get(s, "walk.mfpt_monte_carlo_censored_mle"),
-            note=f"vs QSD MFPT {_fmt(_get(s, 'walk.mfpt'))}")
+            note=f"vs QSD MFPT {_fmt(_inf(_get(s, 'walk.mfpt')))}")
     elif name == "ch6_walking":
         tt = s.get("thesis_triple", {})
         a, b = tt.get("chain_a", {}), tt.get("closed_loop_b_stop", {})
@@ -545,11 +559,21 @@ def _link(target: str, out: Path) -> str:
     return f"{label} (`{target}`)"
 
 
+def _flat(v) -> list:
+    if isinstance(v, dict):
+        return [x for e in v.values() for x in _flat(e)]
+    if isinstance(v, (list, tuple)):
+        return [x for e in v for x in _flat(e)]
+    return [v]
+
+
 def _gap_cell(r: dict, out: Path) -> str:
     g = r["gap"]
     large = g is None or g > LARGE_GAP
     if r["new"]:
         text = "new"
+    elif any(x in ("inf", "-inf") for x in _flat(r["value"])):
+        text = "×∞"
     elif g is None:
         text = "statement"
     else:

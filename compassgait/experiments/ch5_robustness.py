@@ -100,10 +100,12 @@ def main(argv=None) -> dict:
     # Fig. 5.6
     fig, ax = plt.subplots(figsize=(7.5, 5.4))
     finite = np.isfinite(mf)
-    ax.semilogy(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
-    ax.axhline(1e3, color="gray", ls="--", lw=1, label="thesis: ~1e3 steps at sigma = 0.01 m")
     ylo = min(1e2, np.nanmin(mf[finite]) / 3) if np.any(finite) else 1e2
     yhi = max(1e4, np.nanmax(mf[finite]) * 30) if np.any(finite) else 1e6
+    ax.set_yscale("log")
+    ax.set_ylim(ylo, yhi)
+    ax.plot(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
+    ax.axhline(1e3, color="gray", ls="--", lw=1, label="thesis: ~1e3 steps at sigma = 0.01 m")
     ax.set_ylim(ylo, yhi)
     pad = 0.04 * (sigmas.max() - sigmas.min() + 1e-12)
     ax.set_xlim(sigmas.min() - pad, sigmas.max() + pad)  # arrows do not widen the limits
