@@ -7,7 +7,8 @@ the chapter-6 54-action set, Gaussian terrain of roughness ``sigma``, robustness
 spread) of at most ``eval_steps`` steps.
 
 * random: a uniform action index each step;
-* VI: the transition table of the same grid and actions (:func:`compassgait.mdp.build_table`),
+* VI: the transition table of the same grid and actions (:func:`compassgait.mdp.build_table`,
+  or a saved table given by ``table_path``, whose grid and swing time limit are then used),
   value iteration on the robustness cost (the MFPT-optimal policy of chapter 5), looked up in
   the env at the grid bin of the true state (``state.index``); the chain's own MFPT
   prediction from the start state is reported beside it;
@@ -40,6 +41,7 @@ CONFIG = {
     "train_population": 16,
     "train_episodes": 8,
     "train_steps": 100,
+    "table_path": None,
 }
 QUICK = {"grid_stride": [3, 3, 3, 2], "eval_episodes": 64, "eval_steps": 200,
          "train_generations": 15, "train_episodes": 4, "train_steps": 60}
@@ -88,10 +90,26 @@ def main(argv=None) -> dict:
     from compassgait.model.params import ModelParams
 
     t_all = time.perf_counter()
+    table = None
+    if cfg["table_path"]:
+        from compassgait.mdp.table import load_table, read_metadata
+
+        table = load_table(cfg["table_path"])
+        meta = read_metadata(cfg["table_path"])
+        spec = meta.get("spec", meta)
+        cfg["max_step_time_s"] = float(spec["params"]["max_step_time"])
+        grid = table.grid
+        if not np.allclose(np.asarray(table.heights), np.asarray(thesis.TERRAIN_HEIGHTS_M)):
+            raise ValueError(f"table_path={cfg['table_path']}: heights differ from Table 5.1's")
+        if not np.allclose(np.asarray(spec["actions"]["impulse"]),
+                           np.asarray(heuristic_actions().impulse)):
+            raise ValueError(f"table_path={cfg['table_path']}: its actions are not the 54 "
+                             "chapter-6 actions (Table 6.2 bounds)")
+    else:
+        stride = np.broadcast_to(np.asarray(cfg["grid_stride"], int), (4,))
+        grid = Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, stride,
+                                                              strict=True)))
     model = ModelParams(max_step_time=cfg["max_step_time_s"])
-    stride = np.broadcast_to(np.asarray(cfg["grid_stride"], int), (4,))
-    grid = Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, stride,
-                                                          strict=True)))
     env = EnvParams.default(model=model, grid=grid, sigma=cfg["sigma"],
                             x0_spread=cfg["x0_spread"], max_steps=int(cfg["eval_steps"]),
                             max_distance=1e6)
@@ -116,8 +134,9 @@ def main(argv=None) -> dict:
 
     # --- VI policy on the table of the same grid and actions
     t0 = time.perf_counter()
-    table = build_table(model, grid, heuristic_actions(), np.asarray(env.heights),
-                        progress=False)
+    if table is None:
+        table = build_table(model, grid, heuristic_actions(), np.asarray(env.heights),
+                            progress=False)
     vi = value_iteration(table, env.terrain_probs, robustness_cost(table))
     policy = np.asarray(vi.policy)
     t_vi = time.perf_counter() - t0
