@@ -249,7 +249,8 @@ def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:
 def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
               only=None, force: bool = False, mains: dict | None = None,
               progress: bool = True, overrides: dict | None = None,
-              budget: dict | None = None, record: str | os.PathLike | None = None) -> dict:
+              budget: dict | None = None, record: str | os.PathLike | None = None,
+              publish_figures: str | os.PathLike | None = None) -> dict:
     """Run the experiments in order, reusing complete ones; write ``<out>/summary.md`` and
     ``<out>/record.json``.
 
@@ -258,7 +259,8 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     :mod:`compassgait.experiments`; tests inject small ones); overrides: name -> ``--set``
     entries (what ``--budget-minutes`` chose, :func:`compassgait.costmodel.choose`); budget:
     that choice, kept in the record; record: also copy ``record.json`` to this path
-    (e.g. ``docs/results/full.json``).
+    (e.g. ``docs/results/full.json``); publish_figures: copy :data:`PUBLISHED_FIGURES` to this
+    folder as ``<figure>_<mode>.png`` (e.g. ``docs/img/fig6_1_energy_speed_full.png``).
     Returns {name: {"status": "ran" | "reused", "seconds": s, "peak_rss_gib": g}} (for a
     reused phase, what was measured when it ran).
     """
@@ -319,6 +321,17 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
         Path(record).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(rec_path, record)
         print(f"[reproduce] record copied to {record}")
+    if publish_figures is not None:
+        import shutil
+
+        dest = Path(publish_figures)
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in PUBLISHED_FIGURES:
+            src_f = out / f
+            if src_f.exists():
+                target = dest / f"{src_f.stem}_{mode}{src_f.suffix}"
+                shutil.copyfile(src_f, target)
+                print(f"[reproduce] published {src_f} -> {target}")
     return status
 
 

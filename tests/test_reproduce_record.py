@@ -149,10 +149,15 @@ def test_record_on_the_reduced_orchestration(tmp_path):
     mains = {n: _fake_main(n, calls) for n in rp.EXPERIMENTS}
     copy = tmp_path / "docs" / "results" / "full.json"
     out = tmp_path / "run"
-    st = rp.reproduce(out, tiny=True, mains=mains, progress=False, record=copy)
+    st = rp.reproduce(out, tiny=True, mains=mains, progress=False, record=copy,
+                      publish_figures=tmp_path / "img")
     assert calls == list(rp.EXPERIMENTS)
     rec = json.loads((out / rp.RECORD).read_text())
     assert json.loads(copy.read_text()) == rec
+    # the published figures, named by mode (a tiny run can never pass for the full one)
+    assert sorted(p.name for p in (tmp_path / "img").iterdir()) == sorted(
+        f"{Path(f).stem}_tiny.png" for f in rp.PUBLISHED_FIGURES
+        if (out / f).exists())
     _check_record_matches_summary(out, rec)
     # commit: a 40-hex git hash, or None outside a checkout
     assert rec["commit"] is None or re.fullmatch(r"[0-9a-f]{40}", rec["commit"])

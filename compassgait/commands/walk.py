@@ -93,6 +93,9 @@ def register(sub) -> None:
                         "in compassgait/costmodel.py; prints what it chose and why)")
     p.add_argument("--record", default=None, metavar="PATH",
                    help="also copy <out>/record.json here, e.g. docs/results/full.json")
+    p.add_argument("--publish-figures", default=None, metavar="DIR",
+                   help="copy the figures issue 10 publishes (Fig. 3.3, 4.12, 4.18, 4.20, "
+                        "5.6, 6.1) to DIR as <name>_<mode>.png, e.g. docs/img")
     p.set_defaults(func=run_reproduce)
 
 
@@ -293,7 +296,8 @@ def run_reproduce(args) -> int:
     check_output_path(out, "--out", directory=True)
     t0 = time.perf_counter()
     status = reproduce(out, quick=quick, only=args.only, force=args.force,
-                       overrides=overrides, budget=choice, record=args.record)
+                       overrides=overrides, budget=choice, record=args.record,
+                       publish_figures=args.publish_figures)
     print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md "
           f"and {out}/{MAIN_FIGURE}")
     return 0
