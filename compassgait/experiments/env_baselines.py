@@ -79,20 +79,17 @@ def main(argv=None) -> dict:
     import matplotlib.pyplot as plt
     from evosax.algorithms import CMA_ES
 
-    from compassgait import thesis
+    from compassgait import mfpt, robustness_cost, thesis, value_iteration
     from compassgait.control.heuristic import heuristic_actions
     from compassgait.env import EnvParams, episode_summary, rollout
     from compassgait.io import write_json
-    from compassgait.mdp.grid import Grid
-    from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.table import build_table
-    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+    from compassgait.mdp import Grid, build_table
     from compassgait.model.params import ModelParams
 
     t_all = time.perf_counter()
     table = None
     if cfg["table_path"]:
-        from compassgait.mdp.table import load_table, read_metadata
+        from compassgait.mdp import load_table, read_metadata
 
         table = load_table(cfg["table_path"])
         meta = read_metadata(cfg["table_path"])
