@@ -60,6 +60,8 @@ PUBLISHED_FIGURES = ("ch3_genetic/fig3_3_tradeoff.png", "ch3_genetic/fig4_12_pro
                      "ch4_heuristic/fig4_20_ramped_vs_flat.png",
                      "ch5_robustness/fig5_6_mfpt_vs_sigma.png", MAIN_FIGURE)
 """The figures issue 10 asks to publish in ``docs/img/`` from a full run."""
+MEMORY_LIMIT_GIB = 8.0
+"""Issue 10's memory bound for the full run (a phase above it is reported, not stopped)."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """The checkout the package runs from (``docs/`` lives here in a source checkout)."""
 
@@ -283,6 +285,14 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     _claim_folder(out, mode)
     status = {}
     exact = None
+    todo = [n for n in names if force or completed_record(
+        out, n, experiment_argv(n, out, quick, tiny, overrides.get(n))) is None]
+    if todo and (mains is None or not set(todo) & set(mains)):
+        pred = {n: _predicted(n, quick, tiny, overrides.get(n)) for n in todo}
+        print(f"[reproduce] {mode} run in {out}: {len(names) - len(todo)} of {len(names)} "
+              f"phases complete; predicted for the rest {sum(pred.values()) / 60:.1f} min ("
+              + ", ".join(f"{n} {v:.0f} s" for n, v in pred.items())
+              + "; cost model, compassgait/costmodel.py)")
     for i, name in enumerate(names):
         argv = experiment_argv(name, out, quick, tiny, overrides.get(name))
         rec = None if force else completed_record(out, name, argv)
@@ -313,6 +323,9 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
                                          "rss_method": "VmHWM" if exact else "ru_maxrss"})
         status[name] = {"status": "ran", "seconds": dt, "peak_rss_gib": rss}
         print(f"[reproduce] {name}: done in {dt:.0f} s, peak RSS {rss:.2f} GiB")
+        if rss > MEMORY_LIMIT_GIB:
+            print(f"[reproduce] WARNING: {name} peaked at {rss:.2f} GiB, above the "
+                  f"{MEMORY_LIMIT_GIB:g} GiB the full run is meant to stay under")
     write_summary_md(out, quick=quick or tiny, status=status, budget=budget)
     rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget)
     if record is not None:
