@@ -17,6 +17,7 @@ from compassgait.mdp.learning import async_value_iteration, learn_on_trajectory
 from compassgait.mdp.mfpt import mfpt
 from compassgait.mdp.value_iteration import solve_weights, value_iteration
 from compassgait.mdp.walk import chain_walks, walk
+from compassgait.model.appendix import AppendixMechanics
 from compassgait.model.dynamics import dynamics, mechanical_energy
 from compassgait.model.impact import ImpactResult, impact
 from compassgait.model.kinematics import joint_state, section_state
@@ -27,6 +28,7 @@ from compassgait.step import StepOutcome, SwingOutcome, step, step_unchecked, sw
 from compassgait.trajectory import step_trajectory
 
 __all__ = [
+    "AppendixMechanics",
     "Action", "GAConfig", "Grid", "ImpactResult", "ModelParams", "StepOutcome", "SwingOutcome",
     "TransitionTable", "__version__", "async_value_iteration", "build_table", "chain_walks",
     "closed_loop_walks", "control_torque", "descend", "dynamics", "gradient_tune",

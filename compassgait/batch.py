@@ -161,7 +161,8 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     out, (e_imp, e_col, physical) = state[4]
     return StepOutcome(
         next_state=out.next_state, fallen=out.fallen, distance=out.distance,
-        duration=out.duration, energy=step_energy(e_imp[:, None], out.hip_work, out.status),
+        duration=out.duration, energy=step_energy(e_imp[:, None], out.hip_work, out.status,
+                                                  params),
         crossing_updates=out.crossing_updates, max_backward_rate=out.max_backward_rate,
         convergence_height=out.convergence_height, impulse_energy=e_imp,
         collision_loss=e_col, physical=physical, updates=out.updates, status=out.status)

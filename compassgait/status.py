@@ -42,10 +42,14 @@ STANCE_LIFTOFF = 7
 negative (the stance foot would lift off). Only checked with ``ModelParams(check_liftoff=True)``:
 the thesis's model pins the stance foot, and its walking steps would all fail the check."""
 
+RECROSSED = 8
+"""Appendix mechanics only (``recross_falls``): the swing foot crossed this height more than once
+within the window, which the appendix counts as a fall."""
+
 NAMES = ("crossed", "hip_down", "timed_out", "nonphysical_input", "nonpositive_step",
-         "overspeed", "foot_below_terrain", "stance_liftoff")
+         "overspeed", "foot_below_terrain", "stance_liftoff", "recrossed")
 """Label of each code (index = code)."""
-FALL_CODES = (HIP_DOWN, TIMED_OUT)
+FALL_CODES = (HIP_DOWN, TIMED_OUT, RECROSSED)
 """The swing ended without a crossing."""
 NONPHYSICAL_OUTCOME_CODES = (NONPOSITIVE_STEP, OVERSPEED, FOOT_BELOW_TERRAIN, STANCE_LIFTOFF)
 """The swing crossed, but the result is not a physical forward step."""
@@ -72,4 +76,4 @@ def is_nonphysical_outcome(status):
 
 __all__ = ["CROSSED", "FALL_CODES", "FOOT_BELOW_TERRAIN", "HIP_DOWN", "NAMES",
            "NONPHYSICAL_INPUT", "NONPHYSICAL_OUTCOME_CODES", "NONPOSITIVE_STEP", "OVERSPEED",
-           "STANCE_LIFTOFF", "TIMED_OUT", "counts", "is_nonphysical_outcome", "name"]
+           "RECROSSED", "STANCE_LIFTOFF", "TIMED_OUT", "counts", "is_nonphysical_outcome", "name"]

@@ -121,6 +121,10 @@ class SwingCarry(eqx.Module):
         hip work (e_pos - e_neg) and vmax at the event.
     conv_over: the convergence search is over. conv_n: update at which it ended (int32).
     h_c: convergence height [m] (-leg_length until found).
+    ev_q_prev [S, 4]: per slot, the joint state one update before the event (only with the
+        appendix's ``output_sample_early`` switch, else ``None``).
+    n_cross [K]: crossings counted over the whole window (only with ``recross_falls``, int32,
+        else ``None``).
     """
 
     n: jnp.ndarray
@@ -144,6 +148,8 @@ class SwingCarry(eqx.Module):
     conv_over: jnp.ndarray
     conv_n: jnp.ndarray
     h_c: jnp.ndarray
+    ev_q_prev: jnp.ndarray | None = None
+    n_cross: jnp.ndarray | None = None
 
 
 def _advance(params: ModelParams, q, t: Trig, tau):
@@ -211,7 +217,9 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
     k = heights.shape[0]
     t0 = trig(q_post)
     _, foot_y, hip_y, conv = _probes(params, action, q_post, t0)
-    dead0 = (hip_y <= heights) | ~valid
+    mech = params.mechanics
+    hip0 = jnp.zeros(heights.shape, bool) if mech.hip_check_off else hip_y <= heights
+    dead0 = hip0 | ~valid
     return SwingCarry(
         n=jnp.zeros((), jnp.int32), q=q_post, trig=t0, y_prev=foot_y,
         e_pos=jnp.zeros((), dtype), e_neg=jnp.zeros((), dtype), vmax=q_post[2],
@@ -225,12 +233,17 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
         conv_over=conv | (hip_y <= jnp.min(heights)) | ~valid,
         conv_n=jnp.zeros((), jnp.int32),
         h_c=jnp.where(conv & valid, foot_y, -params.leg_length).astype(dtype),
+        ev_q_prev=(jnp.zeros((k + 2, 4), dtype).at[k].set(q_post)
+                   if mech.output_sample_early else None),
+        n_cross=jnp.zeros(k, jnp.int32) if mech.recross_falls else None,
     )
 
 
 def swing_pending(params: ModelParams, c: SwingCarry, track_convergence: bool = True):
     """Whether the example still needs integration updates (some height unresolved, or the
     convergence height not yet found when tracked) and has time left."""
+    if params.mechanics.recross_falls:  # every crossing in the window counts
+        return c.n < params.max_updates
     pending = ~jnp.all(c.resolved)
     if track_convergence:
         pending = pending | ~c.conv_over
@@ -253,10 +266,11 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
     vmax = jnp.maximum(c.vmax, q_new[2])
     n = c.n + active.astype(jnp.int32)
     foot_x, foot_y, hip_y, conv = _probes(params, action, q_new, t_new)
+    mech = params.mechanics
     open_ = ~c.resolved & active
-    dead = open_ & (hip_y <= heights)
-    cross = (open_ & ~dead & (foot_y <= heights) & (heights < c.y_prev)
-             & (foot_x > params.scuff_clearance))
+    dead = jnp.zeros_like(open_) if mech.hip_check_off else open_ & (hip_y <= heights)
+    downward = (foot_y <= heights) & (heights < c.y_prev) & (foot_x > params.scuff_clearance)
+    cross = open_ & ~dead & downward
     event = dead | cross
     below = c.below | (open_ & ~event & (foot_x > params.scuff_clearance)
                        & (foot_y < jnp.minimum(heights, 0.0) - FOOT_PENETRATION_TOL_M))
@@ -283,6 +297,9 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
         conv_over=conv_over,
         conv_n=jnp.where(conv_over & ~c.conv_over, n, c.conv_n),
         h_c=jnp.where(conv_now, foot_y, c.h_c),
+        ev_q_prev=(c.ev_q_prev.at[write].set(q) if mech.output_sample_early else None),
+        n_cross=(c.n_cross + (active & downward).astype(jnp.int32)
+                 if mech.recross_falls else None),
     )
 
 
@@ -305,17 +322,92 @@ def swing_status(crossed, resolved, valid, x_event, work, below, lifted):
     return jnp.where(valid, s, st.NONPHYSICAL_INPUT)
 
 
-def step_energy(impulse_energy, hip_work, status):
+def _finalize_appendix(params: ModelParams, c: SwingCarry, track_convergence: bool):
+    """swing_finalize with the appendix's output switches (see compassgait.model.appendix)."""
+    mech = params.mechanics
+    dtype = c.q.dtype
+    k = c.crossed.shape[0]
+    slot = c.slot
+    n_last = params.max_updates  # updates in the window; the appendix's num_max = n_last + 1
+    crossed = c.crossed
+    if mech.recross_falls:
+        recrossed = crossed & (c.n_cross > 1)
+        crossed = crossed & ~recrossed
+    else:
+        recrossed = jnp.zeros_like(crossed)
+    timed_out = ~c.resolved
+    ev_n = c.ev_n[slot]
+    at_n = jnp.where(timed_out, c.n, ev_n)
+    x_event = jax.vmap(lambda qq: section_state(params, qq))(c.ev_q[slot])
+    duration = at_n.astype(dtype) * params.dt
+    if mech.output_sample_early:
+        # HitList = floor(linear_index / K): one sample early for every height but the last,
+        # whose duration is one sample late (and which falls if that is past the window).
+        last = jnp.arange(k) == k - 1
+        x_early = jax.vmap(lambda qq: section_state(params, qq))(c.ev_q_prev[slot])
+        # the appendix overwrites the rates of its second-to-last sample with the final ones
+        x_early = jnp.where((ev_n == n_last)[:, None], x_early.at[:, 2].set(c.q[2]), x_early)
+        x_event = jnp.where(last[:, None], x_event, x_early)
+        duration = jnp.where(last, (at_n + 1).astype(dtype) * params.dt, duration)
+        crossed = crossed & ~(last & (ev_n == n_last))
+    work = jnp.where(timed_out, c.e_pos - c.e_neg, c.ev_work[slot])
+    vback = jnp.where(timed_out, c.vmax, c.ev_vback[slot])
+    if mech.outcome_checks_off:
+        status = jnp.where(crossed, st.CROSSED,
+                           jnp.where(recrossed, st.RECROSSED,
+                                     jnp.where(c.resolved & ~c.crossed, st.HIP_DOWN,
+                                               st.TIMED_OUT))).astype(jnp.int32)
+        status = jnp.where(c.valid, status, st.NONPHYSICAL_INPUT)
+    else:
+        x_end = jnp.where(timed_out[:, None], section_state(params, c.q)[None, :], x_event)
+        status = swing_status(crossed, c.resolved, c.valid, x_end, work, c.below,
+                              c.lift_n < at_n)
+        # a recrossed height reads as resolved-but-not-crossed (hip down) to swing_status
+        status = jnp.where(recrossed & (status == st.HIP_DOWN), st.RECROSSED, status)
+    ok = status == st.CROSSED
+    any_ok = jnp.any(ok)
+    if mech.fallen_states:
+        # fallen heights: the window's last sample, whose stance rate the appendix leaves at 0
+        x_fall = section_state(params, c.q).at[2].set(0.0)
+        next_state = jnp.where(ok[:, None], x_event, x_fall[None, :])
+        duration = jnp.where(ok, duration, 0.0)
+    else:
+        next_state = jnp.where(ok[:, None], x_event, 0.0)
+    if mech.distance_row:
+        distance = jnp.where(any_ok, jnp.broadcast_to(next_state[min(1, k - 1), 0], (k,)), 0.0)
+    else:
+        distance = jnp.where(ok, x_event[:, 1], 0.0)
+    hip_work = jnp.where(st.is_nonphysical_outcome(status) | ~jnp.isfinite(work), 0.0, work)
+    if mech.energy_window:
+        hip_work = jnp.zeros_like(work)  # impulse work only (see step_energy)
+    return SwingOutcome(
+        next_state=next_state, fallen=~ok, distance=distance, duration=duration,
+        hip_work=hip_work, crossing_updates=jnp.where(ok, ev_n, -1),
+        max_backward_rate=jnp.where(jnp.isfinite(vback), vback, 0.0),
+        convergence_height=c.h_c if track_convergence else None,
+        updates=updates_needed(c, track_convergence), status=status,
+    )
+
+
+def step_energy(impulse_energy, hip_work, status, params: ModelParams | None = None):
     """Energy [K] of a step [J]: impulse_energy (scalar) + hip_work [K] (digest §2), and 0 where
     the status is non-physical (input or outcome, codes 3-7): such steps are not walking steps,
     and their raw energies can be absurd (1e36 J with leg masses of 1e-4 kg, issue 14)."""
     bad = (status == st.NONPHYSICAL_INPUT) | st.is_nonphysical_outcome(status)
+    if params is not None and params.mechanics.energy_window:
+        # the appendix: the push-off's work for every height, 0 if every height fell
+        # (status [..., K]: the heights are the last axis)
+        bad = bad | ~jnp.any(status == st.CROSSED, axis=-1, keepdims=True)
     return jnp.where(bad, 0.0, impulse_energy + hip_work)
 
 
 def swing_finalize(params: ModelParams, c: SwingCarry,
                    track_convergence: bool = True) -> SwingOutcome:
     """Per-height outcome from a finished swing carry."""
+    m = params.mechanics
+    if (m.recross_falls or m.output_sample_early or m.fallen_states or m.distance_row
+            or m.energy_window or m.outcome_checks_off):
+        return _finalize_appendix(params, c, track_convergence)
     dtype = c.q.dtype
     crossed = c.crossed
     timed_out = ~c.resolved
@@ -379,7 +471,8 @@ def step_unchecked(params: ModelParams, x, action: Action, heights, *,
                          track_convergence=track_convergence, early_stop=early_stop)
     return StepOutcome(
         next_state=sw.next_state, fallen=sw.fallen, distance=sw.distance,
-        duration=sw.duration, energy=step_energy(imp.impulse_energy, sw.hip_work, sw.status),
+        duration=sw.duration,
+        energy=step_energy(imp.impulse_energy, sw.hip_work, sw.status, params),
         crossing_updates=sw.crossing_updates, max_backward_rate=sw.max_backward_rate,
         convergence_height=sw.convergence_height, impulse_energy=imp.impulse_energy,
         collision_loss=imp.collision_loss, physical=physical, updates=sw.updates,

@@ -13,7 +13,12 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from compassgait.model.kinematics import TWO_PI, unit
+from compassgait.model.appendix import (
+    IMPACT_INERTIA,
+    octave_swap_angles,
+    rad_deg_rad,
+)
+from compassgait.model.kinematics import TWO_PI, swing_foot_position, unit
 from compassgait.model.params import ModelParams
 
 
@@ -116,22 +121,76 @@ def impact(params: ModelParams, q, impulse):
     Returns:
         :class:`ImpactResult`; ``q_post`` = (theta1 + theta2 + pi, -theta2 (mod 2 pi),
         absolute rate of the old swing leg, omega_old_stance - omega_old_swing).
+
+    ``params.mechanics`` switches (see :mod:`compassgait.model.appendix`): ``push_off_frame``
+    (impulse at (-X2, X1) towards the hip), ``impact_inertia`` (1e-4 kg m^2 per leg body),
+    ``impact_units`` (rates already in rad/s converted from degrees again), ``swap_rate`` (new
+    interleg rate = old stance rate) and ``octave_kinematics`` (the appendix's degree round
+    trips in the swap).
     """
+    mech = params.mechanics
     mass_matrix, j_lead = floating_mass_matrix(params, q)
     v0 = jnp.stack([0.0 * q[2], 0.0 * q[2], q[2], q[3]])
-    ke0 = 0.5 * _quad(v0, mass_matrix)
-    # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
-    force = impulse * unit(q[0])
-    gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
-    v1 = v0 + solve_spd(mass_matrix, gen_impulse)
-    ke1 = 0.5 * _quad(v1, mass_matrix)
+    if mech.impact_inertia:
+        # Rotational inertia J of the stance leg (rate theta1_dot) and the swing leg (rate
+        # theta1_dot + theta2_dot); the hip body's rotation is decoupled (its impulses act at
+        # its centre) and stays 0.
+        inertia = IMPACT_INERTIA
+        e1 = jnp.array([0.0, 0.0, 1.0, 0.0])
+        e12 = jnp.array([0.0, 0.0, 1.0, 1.0])
+        m_imp = (mass_matrix + inertia * e1[:, None] * e1[None, :]
+                 + inertia * e12[:, None] * e12[None, :])
+        scale = jnp.pi / 180 if mech.impact_units else 1.0
+
+        def momentum(v, stance_scale, swing_scale):
+            w_st = v[2] * stance_scale
+            w_sw = (v[2] + v[3]) * swing_scale
+            p = _mm(mass_matrix, v) + inertia * (e1 * w_st + e12 * w_sw)
+            ke = 0.5 * _quad(v, mass_matrix) + 0.5 * inertia * (w_st**2 + w_sw**2)
+            return p, ke
+
+        p0, ke0 = momentum(v0, 1.0, scale)
+    else:
+        m_imp = mass_matrix
+        ke0 = 0.5 * _quad(v0, mass_matrix)
+    if mech.push_off_frame:
+        # The appendix applies the impulse at IC_StLeg_position = (-X2, X1), a point of the
+        # stance-leg body in this (trailing-foot) frame, along the line to the hip.
+        foot = swing_foot_position(params, q)
+        point = -foot
+        hip = params.leg_length * unit(q[0])
+        arm = hip - point
+        direction = arm / jnp.sqrt(jnp.sum(arm**2))
+        force = impulse * direction
+        gen_impulse = jnp.concatenate([force, jnp.stack([jnp.sum(_perp(point) * force),
+                                                         0.0 * force[0]])])
+    else:
+        # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
+        force = impulse * unit(q[0])
+        gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
+    if mech.impact_inertia:
+        v1 = solve_spd(m_imp, p0 + gen_impulse)
+    else:
+        v1 = v0 + solve_spd(mass_matrix, gen_impulse)
+    ke1 = 0.5 * _quad(v1, m_imp)
     # Plastic strike: v2 = v1 - M^-1 J^T (J M^-1 J^T)^-1 J v1, so that J v2 = 0.
-    minv_jt = solve_spd(mass_matrix, j_lead.T)
+    if mech.impact_inertia and mech.impact_units:
+        p1, _ = momentum(v1, scale, scale)
+        v1 = solve_spd(m_imp, p1)
+    minv_jt = solve_spd(m_imp, j_lead.T)
     lam = solve_spd(_mm(j_lead, minv_jt), _mm(j_lead, v1))
     v2 = v1 - _mm(minv_jt, lam)
-    ke2 = 0.5 * _quad(v2, mass_matrix)
-    theta1_new = jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI)
-    theta2_new = jnp.mod(-q[1], TWO_PI)
-    q_post = jnp.stack([theta1_new, theta2_new, v2[2] + v2[3], -v2[3]])
+    ke2 = 0.5 * _quad(v2, m_imp)
+    if mech.octave_kinematics:
+        theta1_new, theta2_new = octave_swap_angles(q)
+        w_stance_new = rad_deg_rad(v2[2] + v2[3])
+        w_old_stance = rad_deg_rad(v2[2])
+    else:
+        theta1_new = jnp.mod(q[0] + q[1] + jnp.pi, TWO_PI)
+        theta2_new = jnp.mod(-q[1], TWO_PI)
+        w_stance_new = v2[2] + v2[3]
+        w_old_stance = v2[2]
+    w_inter_new = w_old_stance if mech.swap_rate else -v2[3]
+    q_post = jnp.stack([theta1_new, theta2_new, w_stance_new, w_inter_new])
     return ImpactResult(q_post=q_post, impulse_energy=ke1 - ke0, collision_loss=ke1 - ke2,
                         q_pre_strike_rates=v1, q_post_strike_rates=v2)

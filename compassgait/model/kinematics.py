@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait._validate import require_finite, require_shape
+from compassgait.model.appendix import octave_initial_angles
 from compassgait.model.params import ModelParams
 
 TWO_PI = 2.0 * jnp.pi
@@ -65,6 +66,11 @@ def joint_state_unchecked(params: ModelParams, x):
     theta1 = jnp.arctan2(hip_y, hip_x)
     phi_swing = jnp.arctan2(dy - hip_y, dx - hip_x)
     theta2 = jnp.mod(phi_swing - theta1, TWO_PI)
+    if params.mechanics.octave_kinematics:
+        safe = jnp.stack([-dy, dx])  # the clamped (X1, X2)
+        th1_o, th2_o = octave_initial_angles(safe, L)
+        theta1 = jnp.where(physical, th1_o, theta1)
+        theta2 = jnp.where(physical, th2_o, theta2)
     rates = jnp.where(physical, x[2:4], 0.0)
     q = jnp.stack([theta1, theta2, rates[0], rates[1]])
     return q, physical

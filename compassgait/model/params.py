@@ -7,6 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait._validate import concrete
+from compassgait.model.appendix import (
+    APPENDIX_TIME_LIMIT_S,
+    AppendixMechanics,
+    to_mechanics,
+)
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
 """Supported swing integrators. ``semi_implicit_euler`` is the thesis's (default)."""
@@ -32,8 +37,14 @@ class ModelParams(eqx.Module):
     start with a large hip torque that makes the normal force negative right after the impact
     (about -141 N at Table 6.1's state and walking action), so the check would fail them all.
 
-    ``dt``, ``max_step_time``, ``integrator`` and ``check_liftoff`` are static: they fix loop
-    lengths and code paths. The other fields are array leaves, so stacked params ``vmap``.
+    ``mechanics`` selects the step's mechanics: ``"text"`` (default, the thesis's text),
+    ``"appendix"`` (the appendix code's step as it ran in Octave) or an
+    :class:`~compassgait.model.appendix.AppendixMechanics` with one switch per appendix defect
+    (stored as an ``AppendixMechanics``; all switches off is ``"text"``).
+
+    ``dt``, ``max_step_time``, ``integrator``, ``check_liftoff`` and ``mechanics`` are static:
+    they fix loop lengths and code paths. The other fields are array leaves, so stacked params
+    ``vmap``.
     """
 
     leg_mass: float | jnp.ndarray = 2.0
@@ -47,6 +58,8 @@ class ModelParams(eqx.Module):
     max_step_time: float = eqx.field(static=True, default=5.0)
     integrator: str = eqx.field(static=True, default="semi_implicit_euler")
     check_liftoff: bool = eqx.field(static=True, default=False)
+    mechanics: AppendixMechanics = eqx.field(static=True, default="text",
+                                             converter=to_mechanics)
 
     def __check_init__(self):
         for name in ("leg_mass", "hip_mass", "leg_length", "gravity"):
@@ -85,7 +98,10 @@ class ModelParams(eqx.Module):
 
     @property
     def max_updates(self) -> int:
-        """Number of integration updates in ``max_step_time`` (static int)."""
+        """Number of integration updates in ``max_step_time`` (static int); with the appendix's
+        ``time_limit`` switch, the 1499 updates of its 1.5 s window (1500 samples at 1 ms)."""
+        if self.mechanics.time_limit:
+            return int(round(APPENDIX_TIME_LIMIT_S / self.dt)) - 1
         return int(round(self.max_step_time / self.dt))
 
     @property
@@ -121,9 +137,10 @@ def stack_params(params_list) -> ModelParams:
     items = list(params_list)
     if not items:
         raise ValueError("stack_params: empty sequence of params")
-    statics = {(p.dt, p.max_step_time, p.integrator, p.check_liftoff) for p in items}
+    statics = {(p.dt, p.max_step_time, p.integrator, p.check_liftoff, p.mechanics)
+               for p in items}
     if len(statics) > 1:
         raise ValueError(f"stack_params: static fields (dt, max_step_time, integrator, "
-                         f"check_liftoff) differ: {sorted(statics)}; only array fields can be "
-                         "batched")
+                         f"check_liftoff, mechanics) differ: {sorted(map(repr, statics))}; only "
+                         "array fields can be batched")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)

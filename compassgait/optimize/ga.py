@@ -55,6 +55,8 @@ WEIGHT_SUM = 10.0
 """w_E + w_S (Eq. 3.11)."""
 FALL_PENALTY = 500.0
 """C_fall (Eq. 3.8, text; the appendix used 150)."""
+APPENDIX_FALL_PENALTY, APPENDIX_WEIGHT_SUM, APPENDIX_INITIAL_IMPULSE = 150.0, 11.0, 1.0
+"""The appendix GA code's C_fall, w_E + w_S and initial impulse [N·s] (GAConfig.appendix)."""
 TRIP_COEFF, TRIP_RATE_PER_M = 5.0, 25.0
 """C_tf = 5 exp(-25 (h_c - delta)) (Eq. 3.6)."""
 BACK_COEFF, BACK_RATE_PER_DEGPS = 10.0, 0.25
@@ -160,6 +162,19 @@ class GAConfig(eqx.Module):
                    lower=jnp.asarray(genome(lower, True)),
                    upper=jnp.asarray(genome(upper, True)),
                    initial=jnp.asarray(genome(thesis.GA_INITIAL, True)), **static)
+
+    @classmethod
+    def appendix(cls, w_energy: float = 5.0, w_speed: float | None = None,
+                 **static) -> GAConfig:
+        """The appendix GA code's settings (digest §6): fall penalty 150, w_E + w_S = 11, one
+        test state per generation and an initial impulse of 1 N·s; the rest as :meth:`thesis`.
+        Pair with ``ModelParams(mechanics="appendix")`` for the appendix's mechanics."""
+        if w_speed is None:
+            w_speed = APPENDIX_WEIGHT_SUM - w_energy
+        static = {"fall_penalty": APPENDIX_FALL_PENALTY, "n_test_states": 1, **static}
+        base = cls.thesis(w_energy, w_speed, **static)
+        return eqx.tree_at(lambda c: c.initial, base,
+                           base.initial.at[IMPULSE_INDEX].set(APPENDIX_INITIAL_IMPULSE))
 
 
 class ValidationStats(eqx.Module):
