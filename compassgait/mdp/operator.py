@@ -6,37 +6,47 @@ Interface (stable; other modules build on it)
 
     op = TransitionOperator.from_table(table)                # nearest-bin successors (V = 1)
     op = TransitionOperator.from_successors(index, weight)   # generic weighted successors
-    mass = op.entry_probs(probs)                  # probs [K] or [B, K] -> [nnz, B] (traceable)
-    ev = op.expected_next(values, mass)          # values [S, B] -> [S * A, B]: sum_j P V(j)
-    q = op.q_values(values, mass, cost_bar, gamma)   # [S, A, B]
+    mass = op.entry_probs(probs)                 # probs [K] or [B, K] -> [nnz, B] (traceable)
+    q = op.q_values(values, mass, cost_bar, gamma)   # values [S, B] -> Q [S, A, B]
+    v_new, q = op.backup_1d(v, cost_bar, gamma, probs=p)   # one problem, V [S], p [K]
+    op.entry_row, op.entry_col                   # [nnz] flat entries (row = s * A + a; -1 pad)
+
+Solvers use :func:`compassgait.mdp.value_iteration.value_iteration` (``operator=op``), which
+runs the faster height-indexed sweep (:meth:`TransitionOperator.backup`) when it applies.
 
 ``from_successors(index, weight)`` takes ``index [S, A, K, V]`` (int, state numbering of the
 table: 0 = fall, 1..N grid states) and ``weight [S, A, K, V]`` (>= 0): successor state
 ``index[s, a, k, v]`` carries weight ``weight[s, a, k, v]`` when terrain height k occurs. The
-nearest-bin table is V = 1, weight 1 (``from_table``); simplex interpolation is V = 5 (the
-issue-11 ``interpolation_weights(grid, states, rule) -> (index [N, V], weight [N, V])``
-reshaped to [S, A, K, V]). Weight on index 0, or weight not assigned to any grid state, is
-the fall: V(fall) = 0, so it contributes nothing to the backup (the cost of a step that
-falls is in ``cost_bar``). Row 0 (the fall state itself) is dropped whatever it holds.
+nearest-bin table is V = 1, weight 1 (``from_table``); simplex interpolation is V = 5
+(:func:`compassgait.mdp.interpolation.interpolation_weights` reshaped to [S, A, K, V]). Weight
+on index 0, or weight not assigned to any grid state, is the fall: V(fall) = 0, so it
+contributes nothing to the backup (the cost of a step that falls is in ``cost_bar``). Row 0
+(the fall state itself) is dropped whatever it holds.
 
-What is built (host side, NumPy, once)
---------------------------------------
+What is built (host side, NumPy, once per table)
+------------------------------------------------
 For every row r = s * A + a the successors of all heights are merged: entry (r, j) collects
-every (k, v) with ``index == j``; its probability for a terrain distribution p [K] is
+every (k, v) with ``index == j``; its mass for a terrain distribution p [K] is
 
     P(r, j) = sum_{(k, v) -> j} weight[s, a, k, v] p_k                       (entry_probs)
 
-computed once per solve from the stored contributions (entry, k, weight), not once per
-sweep. Zero-weight and fall successors are never stored; heights whose probability is 0 for
-every problem of a solve cost nothing in ``entry_probs`` and give P = 0 entries in the
-sweep (``support=`` at build time drops them from the layout instead).
+Fall successors, zero weights and heights outside ``support`` are never stored. On the real
+25,651 x 54 x 17 walking table no two heights of one (s, a) share a successor (8,206,324
+non-fall entries, 8,206,324 distinct (s, a, j)), so each entry there has exactly one height
+(``single_height``): the sweep then forms P = w p_k on the fly from a per-entry height index
+(int8) and a [K, B] probability table, and B terrain distributions share one pass over the
+indices. Operators with merged heights (interpolation) use the per-entry masses
+``entry_probs`` instead, computed once per solve.
 
-The sweep layout is bucketed ELL: rows are grouped by their number of merged successors w,
-and each bucket holds ``cols [R_w, w]`` and the bucket's masses ``[R_w, w, B]``; a bucket's
-backup is a gather of ``V[cols]`` rows (all B problems at once: values are stored [S, B], so
-one index fetches B contiguous values) reduced over the static width axis. The concatenated
-bucket results are put back into (s, a) order by one gather. See docs/performance.md for the
-measured layouts (this one vs CSR + segment_sum and entries sorted by successor).
+Layout (chosen by measurement, docs/performance.md): bucketed ELL, *slot-major*. Rows are
+grouped by their number of entries w; a bucket holds ``cols [w, R_w]`` (and ``heights``,
+``weights`` [w, R_w]); its backup is the unrolled sum over the w slots of
+``P[slot] * V[cols[slot]]`` -- elementwise loop fusions of 1-D gathers, which XLA:CPU runs
+about 20x faster than a gather fused into a reduction over a [R_w, w] axis. One 1-D gather
+(``out_order``) puts the bucket results back into (s, a) order for the min over actions.
+A batch of B problems runs the 1-D sweep per problem inside one jitted loop: every layout
+tried that gathers [B]-rows ([S, B] values) lost more in the final permutation of the
+[S * A, B] results (a random gather from 133 MB at B = 12) than it saved on the indices.
 
 Everything after the build is traceable and runs on any JAX backend (CPU or GPU).
 """
@@ -50,24 +60,17 @@ import numpy as np
 
 from compassgait.mdp.grid import FALL_STATE
 
-BUCKET_WIDTHS_MAX_EXACT = 24
-"""Rows of width <= this get a bucket of exactly their width; wider rows are padded to the
-next power of two (only interpolated operators, V > 1, have such rows)."""
-
-
-def _bucket_width(w: np.ndarray) -> np.ndarray:
-    """Bucket width for row widths ``w`` (exact up to BUCKET_WIDTHS_MAX_EXACT, then 2^n)."""
-    w = np.asarray(w, np.int64)
-    pow2 = np.where(w > 0, 2 ** np.ceil(np.log2(np.maximum(w, 1))).astype(np.int64), 0)
-    return np.where(w <= BUCKET_WIDTHS_MAX_EXACT, w, pow2)
-
 
 class Bucket(eqx.Module):
-    """Rows of one width: ``cols [R_w, w]`` (int32 successor states; padding points to the
-    fall state 0 with mass 0), ``offset``/``n_rows``/``width`` (static) locate its entries
-    in the flat entry list: entries ``offset .. offset + n_rows * width`` row-major."""
+    """Rows with ``width`` entries each (static ``n_rows`` R_w, ``offset`` of its first entry
+    in the flat entry list, which stores the bucket slot-major: entry ``offset + i * R_w + j``
+    is slot i of the bucket's row j). ``cols [w, R_w]`` (int32 successor states),
+    ``heights [w, R_w]`` (int8 height index; None unless the operator is single-height),
+    ``weights [w, R_w]`` (None when every weight is 1, as in a table)."""
 
     cols: jnp.ndarray
+    heights: jnp.ndarray | None
+    weights: jnp.ndarray | None
     offset: int = eqx.field(static=True)
     n_rows: int = eqx.field(static=True)
     width: int = eqx.field(static=True)
@@ -78,18 +81,19 @@ class TransitionOperator(eqx.Module):
 
     Build with :meth:`from_table` or :meth:`from_successors` (see the module docstring).
 
-    Fields: ``buckets`` (tuple of :class:`Bucket`, row-bucketed ELL of the merged entries);
-    ``row_order [S * A]`` (int32): position of row r = s * A + a in the concatenated bucket
-    output (rows without successors point to a zero row at the end); ``contrib_entry [C]``
-    (int32, sorted), ``contrib_height [C]`` (int32), ``contrib_weight [C]`` (float64): the
-    C contributions (entry, k, weight) that make up the entry masses; ``entry_row [nnz]``,
-    ``entry_col [nnz]`` (int32; padding has row -1, col 0) describe the flat entries for
-    host-side use (MFPT chain matrices, SciPy baselines). Sizes ``n_states`` S,
-    ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz (incl. padding) are static.
+    Fields: ``buckets`` (tuple of :class:`Bucket`); ``out_order [S * A]`` (int32): for row
+    r = s * A + a, its position in the concatenated bucket results (rows without entries
+    point to a zero row at the end); ``contrib_entry [C]`` (int32, sorted),
+    ``contrib_height [C]`` (int32), ``contrib_weight [C]``: the C contributions (entry, k,
+    weight) that make up the entry masses; ``entry_row [nnz]``, ``entry_col [nnz]`` (int32)
+    the flat entries (row = s * A + a) for host-side use (MFPT chain matrices, SciPy
+    baselines). Static: ``n_states`` S, ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz,
+    ``single_height`` (every entry has one height), ``support`` (tuple of K bools: the
+    heights kept at build time).
     """
 
     buckets: tuple
-    row_order: jnp.ndarray
+    out_order: jnp.ndarray
     contrib_entry: jnp.ndarray
     contrib_height: jnp.ndarray
     contrib_weight: jnp.ndarray
@@ -99,6 +103,8 @@ class TransitionOperator(eqx.Module):
     n_actions: int = eqx.field(static=True)
     n_heights: int = eqx.field(static=True)
     n_entries: int = eqx.field(static=True)
+    single_height: bool = eqx.field(static=True)
+    support: tuple = eqx.field(static=True)
 
     # --- construction (host) --------------------------------------------------------------
 
@@ -130,100 +136,120 @@ class TransitionOperator(eqx.Module):
         if not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(f"index: expected integer state indices, got dtype {idx.dtype}")
         n_s, n_a, n_k, n_v = idx.shape
+        if n_k > 127:
+            raise ValueError(f"index: at most 127 heights (K), got {n_k}")
         if idx.size and (idx.min() < 0 or idx.max() >= n_s):
             raise ValueError(f"index: state indices must lie in [0, {n_s}) (0 = fall), got "
                              f"{idx.min()}..{idx.max()}")
+        w = None
         if weight is not None:
             w = np.asarray(weight, dtype=np.float64)
             if w.shape != idx.shape:
                 raise ValueError(f"weight: expected shape {idx.shape} (as index), got {w.shape}")
             if not np.all(np.isfinite(w)) or np.any(w < 0):
                 raise ValueError("weight: must be finite and >= 0")
+        sup = np.ones(n_k, bool) if support is None else np.asarray(support, bool)
+        if sup.shape != (n_k,):
+            raise ValueError(f"support: expected bool [K] = [{n_k}], got {sup.shape}")
         keep = idx != FALL_STATE
-        if weight is not None:
+        if w is not None:
             keep &= w != 0
         keep[0] = False
-        if support is not None:
-            sup = np.asarray(support, bool)
-            if sup.shape != (n_k,):
-                raise ValueError(f"support: expected bool [K] = [{n_k}], got {sup.shape}")
-            keep &= sup[None, None, :, None]
+        keep &= sup[None, None, :, None]
         flat = np.flatnonzero(keep.ravel())
+        del keep
         row = flat // (n_k * n_v)
         hk = ((flat // n_v) % n_k).astype(np.int32)
         col = idx.ravel()[flat].astype(np.int64)
-        cw = np.ones(flat.size) if weight is None else w.ravel()[flat]
-        del keep, flat
-        return cls._build(row, col, hk, cw, n_s, n_a, n_k)
+        cw = np.ones(flat.size) if w is None else w.ravel()[flat]
+        unit = w is None or bool(np.all(cw == 1.0))
+        del flat
+        return cls._build(row, col, hk, cw, unit, n_s, n_a, n_k, tuple(bool(x) for x in sup))
 
     @classmethod
-    def _build(cls, row, col, hk, cw, n_s, n_a, n_k) -> TransitionOperator:
+    def _build(cls, row, col, hk, cw, unit, n_s, n_a, n_k, support) -> TransitionOperator:
         n_rows = n_s * n_a
         key = row * n_s + col
         uniq, inverse = np.unique(key, return_inverse=True)
+        inverse = inverse.ravel()
+        single = uniq.size == key.size
+        del key
         e_row = uniq // n_s
         e_col = (uniq % n_s).astype(np.int32)
         width = np.bincount(e_row, minlength=n_rows)
-        bw = _bucket_width(width)
-        # position of each merged entry within its row
         starts = np.concatenate([[0], np.cumsum(width)[:-1]])
-        pos_in_row = np.arange(uniq.size) - starts[e_row]
+        slot = np.arange(uniq.size) - starts[e_row]
+        if single:  # one contribution per entry: its height and weight, in entry order
+            e_h = np.empty(uniq.size, np.int8)
+            e_h[inverse] = hk
+            e_w = np.empty(uniq.size)
+            e_w[inverse] = cw
         buckets, flat_pos = [], np.empty(uniq.size, np.int64)
-        row_order = np.full(n_rows, -1, np.int64)
+        out_pos = np.full(n_rows, -1, np.int64)
         entry_row, entry_col = [], []
-        offset, out_row = 0, 0
-        for wb in np.unique(bw[bw > 0]):
-            rows = np.flatnonzero(bw == wb)
+        offset, done_rows = 0, 0
+        for wb in (int(x) for x in np.unique(width[width > 0])):
+            rows = np.flatnonzero(width == wb)
             nr = rows.size
             local = np.full(n_rows, -1, np.int64)
             local[rows] = np.arange(nr)
-            sel = bw[e_row] == wb
-            lin = local[e_row[sel]] * wb + pos_in_row[sel]
+            sel = np.flatnonzero(width[e_row] == wb)
+            lin = slot[sel] * nr + local[e_row[sel]]  # slot-major position in the bucket
             cols = np.zeros(nr * wb, np.int32)
             cols[lin] = e_col[sel]
-            er = np.repeat(rows, wb).astype(np.int32)
-            pad = np.ones(nr * wb, bool)
-            pad[lin] = False
-            er[pad] = -1
-            flat_pos[np.flatnonzero(sel)] = offset + lin
-            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(nr, int(wb))), offset=offset,
-                                  n_rows=int(nr), width=int(wb)))
-            entry_row.append(er)
+            heights = weights = None
+            if single:
+                h = np.zeros(nr * wb, np.int8)
+                h[lin] = e_h[sel]
+                heights = jnp.asarray(h.reshape(wb, nr))
+                if not unit:
+                    ww = np.zeros(nr * wb)
+                    ww[lin] = e_w[sel]
+                    weights = jnp.asarray(ww.reshape(wb, nr), _float())
+            flat_pos[sel] = offset + lin
+            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr)), heights=heights,
+                                  weights=weights, offset=offset, n_rows=int(nr), width=wb))
+            entry_row.append(np.tile(rows, wb).astype(np.int32))
             entry_col.append(cols)
-            row_order[rows] = out_row + np.arange(nr)
-            offset += nr * int(wb)
-            out_row += nr
-        row_order[row_order < 0] = out_row  # rows without successors: the zero row
+            out_pos[rows] = done_rows + np.arange(nr)
+            offset += nr * wb
+            done_rows += nr
+        out_pos[out_pos < 0] = done_rows  # rows without entries: the zero row
+        out_order = out_pos
         c_entry = flat_pos[inverse]
         order = np.argsort(c_entry, kind="stable")
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        return cls(buckets=tuple(buckets), row_order=jnp.asarray(row_order, jnp.int32),
+
+        def cat(xs):
+            return np.concatenate(xs).astype(np.int32) if xs else np.zeros(0, np.int32)
+
+        return cls(buckets=tuple(buckets), out_order=jnp.asarray(out_order, jnp.int32),
                    contrib_entry=jnp.asarray(c_entry[order], jnp.int32),
                    contrib_height=jnp.asarray(hk[order], jnp.int32),
-                   contrib_weight=jnp.asarray(cw[order], jnp.float64
-                                              if jax.config.jax_enable_x64 else jnp.float32),
-                   entry_row=jnp.asarray(cat(entry_row, np.int32)),
-                   entry_col=jnp.asarray(cat(entry_col, np.int32)),
+                   contrib_weight=jnp.asarray(cw[order], _float()),
+                   entry_row=jnp.asarray(cat(entry_row)), entry_col=jnp.asarray(cat(entry_col)),
                    n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
-                   n_entries=int(offset))
+                   n_entries=int(offset), single_height=bool(single), support=support)
 
-    # --- traced use ----------------------------------------------------------------------
+    # --- sizes ---------------------------------------------------------------------------
 
     @property
     def n_rows(self) -> int:
         """S * A."""
         return self.n_states * self.n_actions
 
-    @property
-    def n_stored(self) -> int:
-        """Stored (merged, non-padding) entries."""
-        return int(np.sum(np.asarray(self.entry_row) >= 0))
+    def check_probs_support(self, probs) -> None:
+        """Concrete probs [K] or [B, K] must put no mass outside ``support`` (ValueError)."""
+        p = np.atleast_2d(np.asarray(probs))
+        out = ~np.asarray(self.support, bool)
+        if np.any(p[:, out] > 0):
+            raise ValueError("probs: positive probability on a height outside the operator's "
+                             "support (build it with a wider support=)")
+
+    # --- traced use ----------------------------------------------------------------------
 
     def entry_probs(self, probs, dtype=None):
-        """Entry masses [nnz, B] for probs [K] (B = 1) or [B, K]: sum of weight * p_k.
-
-        Traceable; runs once per solve. Padding entries get 0.
-        """
+        """Entry masses [nnz, B] for probs [K] (B = 1) or [B, K]: sum of weight * p_k over
+        each entry's contributions (aligned with ``entry_row``/``entry_col``). Traceable."""
         p = jnp.atleast_2d(jnp.asarray(probs))
         dtype = p.dtype if dtype is None else dtype
         vals = self.contrib_weight.astype(dtype)[:, None] * p.T.astype(dtype)[
@@ -231,22 +257,60 @@ class TransitionOperator(eqx.Module):
         return jax.ops.segment_sum(vals, self.contrib_entry, num_segments=self.n_entries,
                                    indices_are_sorted=True)
 
-    def expected_next(self, values, mass):
-        """sum_j P(r, j) V(j, b) for every row r = s * A + a: values [S, B], mass [nnz, B'] (B'
-        = B, or 1 shared by all problems) -> [S * A, B]."""
-        b = values.shape[1]
+    def expected_next_1d(self, values, mass=None, probs=None):
+        """sum_j P(r, j) V(j) for one problem: values [S] -> [S * A] (row r = s * A + a).
+
+        Either ``mass`` [nnz] (one column of :meth:`entry_probs`) or, for a
+        ``single_height`` operator, ``probs`` [K] (P = weight * p_k formed per slot)."""
+        dt = values.dtype
+        if mass is None:
+            if not self.single_height:
+                raise ValueError("probs: this operator merges heights; pass mass= "
+                                 "(entry_probs) instead")
+            pk = jnp.asarray(probs).astype(dt)
+        else:
+            mass = jnp.asarray(mass).astype(dt)
         outs = []
         for bk in self.buckets:
-            m = jax.lax.slice_in_dim(mass, bk.offset, bk.offset + bk.n_rows * bk.width)
-            m = m.reshape(bk.n_rows, bk.width, m.shape[-1])
-            outs.append(jnp.sum(m * values[bk.cols], axis=1))
-        outs.append(jnp.zeros((1, b), values.dtype))
-        return jnp.concatenate(outs, axis=0)[self.row_order]
+            acc = None
+            for i in range(bk.width):
+                if mass is None:
+                    m = pk[bk.heights[i]]
+                    if bk.weights is not None:
+                        m = bk.weights[i].astype(dt) * m
+                else:
+                    start = bk.offset + i * bk.n_rows
+                    m = jax.lax.slice_in_dim(mass, start, start + bk.n_rows)
+                term = m * values[bk.cols[i]]
+                acc = term if acc is None else acc + term
+            outs.append(acc)
+        outs.append(jnp.zeros((1,), dt))
+        return jnp.concatenate(outs)[self.out_order]
+
+    def backup_1d(self, values, cost_bar, gamma, mass=None, probs=None):
+        """One Bellman sweep of one problem: Q [S, A] = cost_bar [S, A] + gamma *
+        expected next value (values [S]); returns (V_new = min_a Q [S], Q)."""
+        ev = self.expected_next_1d(values, mass=mass, probs=probs)
+        q = cost_bar + gamma * ev.reshape(self.n_states, self.n_actions)
+        return jnp.min(q, axis=1), q
+
+    def expected_next(self, values, mass):
+        """sum_j P(r, j) V(j, b) for every row r = s * A + a: values [S, B], mass [nnz, B']
+        (B' = B, or 1 shared by all problems) -> [S * A, B]."""
+        b_n = values.shape[1]
+        cols = [self.expected_next_1d(values[:, b], mass=mass[:, b if mass.shape[1] > 1
+                                                                 else 0])
+                for b in range(b_n)]
+        return jnp.stack(cols, axis=1)
 
     def q_values(self, values, mass, cost_bar, gamma):
         """Q [S, A, B] = cost_bar [S, A, B] + gamma * expected_next (values [S, B])."""
         ev = self.expected_next(values, mass).reshape(self.n_states, self.n_actions, -1)
         return cost_bar + gamma * ev
+
+
+def _float():
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
 __all__ = ["Bucket", "TransitionOperator"]
