@@ -36,7 +36,7 @@ def _section_trajectories(cases):
     def one(q0, action):
         def body(c, _):
             c = swing_update(params, action, never, c)
-            return c, section_state(params, c["q"])
+            return c, section_state(params, c.q)
 
         _, xs = jax.lax.scan(body, swing_init(params, q0, action, never), None, length=n)
         return jnp.concatenate([section_state(params, q0)[None], xs])

@@ -15,9 +15,12 @@ from compassgait import GAConfig, ModelParams, run_ga, step, sweep, thesis
 from compassgait.control.action import Action
 
 PARAMS = ModelParams(max_step_time=1.5)
-# Same float64 step arithmetic through the pool vs direct calls, then means of a few costs
-# of O(10-1000): rounding ~1e-13; 1e-12 x scale catches any wrong child, state or term.
-TOL = 1e-12
+# Same float64 step arithmetic through the pool vs direct calls, but different XLA programs
+# may contract FMAs differently: states agree to ~1e-12 after ~1e3 updates (tests/test_step.py
+# allows 1e-10), and costs of O(10-1000) follow. Measured agreement ~1e-13 relative; rtol
+# 1e-10 still catches any wrong child, state or cost term (those move costs at O(1)).
+TOL = 1e-10
+GENOME_TOL = 1e-12  # clip(parent + std * noise): one rounding on entries <= 1146 (20 N m/deg)
 
 
 def _action(genome, alpha):
@@ -82,9 +85,9 @@ def _check(res, key, cfg, n_expected):
     costs, genomes, winner = _replay(key, cfg, n_expected)
     np.testing.assert_allclose(np.asarray(res.best_cost)[:n_expected], costs,
                                rtol=TOL, atol=TOL)
-    np.testing.assert_allclose(np.asarray(res.best_genome)[:n_expected], genomes, rtol=0,
-                               atol=TOL)
-    np.testing.assert_allclose(np.asarray(res.genome), winner, rtol=0, atol=TOL)
+    np.testing.assert_allclose(np.asarray(res.best_genome)[:n_expected], genomes, rtol=1e-15,
+                               atol=GENOME_TOL)
+    np.testing.assert_allclose(np.asarray(res.genome), winner, rtol=1e-15, atol=GENOME_TOL)
     v = _validation(key, winner, cfg)
     assert int(res.validation.n_failed) == v["n_failed"]
     if v["n_failed"] < cfg.n_validation:

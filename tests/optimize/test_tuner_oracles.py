@@ -115,8 +115,9 @@ def test_descent_reaches_revisit_stop_and_replays_with_direct_steps():
         scored = [_metric(probes[k], speed[k], sct[k], bad[k], W3) for k in range(64)]
         values = np.array([s[0] for s in scored])
         best = int(np.argmin(values))  # first minimum
-        # Same step arithmetic, metric re-done in float64 NumPy: rounding only.
-        assert abs(res.history_metric[i + 1] - values[best]) < 1e-12
+        # Same step arithmetic in another XLA program (FMA contraction may differ: states to
+        # ~1e-12, cf. tests/test_step.py), metric re-done in NumPy; P ~ 0.1-1, so 1e-10.
+        assert abs(res.history_metric[i + 1] - values[best]) < 1e-10
         np.testing.assert_allclose(hb[i + 1], scored[best][1], atol=1e-12, rtol=0)
     assert res.metric == res.history_metric[-1]
     assert res.history_metric.min() < res.history_metric[0] - 0.5  # it really descended
