@@ -196,10 +196,12 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         return _WalkLane(walker, x, t, stats, sw, e_imp, on_grid, a, h), act
 
     lanes0 = jnp.arange(pool, dtype=jnp.int32)
-    bcast = lambda tree: jax.tree_util.tree_map(  # noqa: E731
-        lambda a: jnp.broadcast_to(a, (pool,) + jnp.shape(a)), tree)
-    lane0, act0 = start(jnp.where(lanes0 < n_valid, lanes0, -1), bcast(x0),
-                        jnp.zeros((pool,), jnp.int32), bcast(stats0))
+
+    def bcast(tree, n):
+        return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), tree)
+
+    lane0, act0 = start(jnp.where(lanes0 < n_valid, lanes0, -1), bcast(x0, pool),
+                        jnp.zeros((pool,), jnp.int32), bcast(stats0, pool))
     out_stats = jax.tree_util.tree_map(lambda a: jnp.zeros((n_w,) + a.shape[1:], a.dtype),
                                        lane0.stats)
     out_x = jnp.zeros((n_w, 4), dtype)
@@ -252,7 +254,7 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         fresh = free & (walker >= 0)
         x = jnp.where(fresh[:, None], x0, x)
         t = jnp.where(fresh, 0, t)
-        stats = _tree_where(fresh, bcast(stats0), stats)
+        stats = _tree_where(fresh, bcast(stats0, fresh.shape[0]), stats)
         new_lane, new_act = start(walker, x, t, stats)
         restart = cont | fresh
         lane = _tree_where(restart, new_lane, eqx.tree_at(lambda l: l.walker, lane, walker))

@@ -39,12 +39,13 @@ def _run(fn, setup, keys, off_grid, target_m, max_steps, **kw):
 
 
 def test_pooled_walks_equal_scan_walks(setup):
-    keys = jax.random.split(jax.random.PRNGKey(11), 13)
+    keys = jax.random.split(jax.random.PRNGKey(11), 70)
     args = (setup, keys, "nearest", 1.26, 3)
     st_ref, rec_ref = _run(closed_loop._closed_jit, *args)
-    # 4 lanes for 13 walkers: stopped walkers hand their lane to waiting ones; refill every
-    # 16 updates: steps end mid-block and lanes idle on
-    st, rec = _run(closed_loop._pooled_jit, *args, n_devices=1, pool=4, refill_every=16)
+    # 64 lanes for 70 walkers: stopped walkers hand their lane to waiting ones, then the pool
+    # drains through a second phase of 8 lanes; refill every 16 updates: steps end mid-block
+    # and lanes idle on
+    st, rec = _run(closed_loop._pooled_jit, *args, n_devices=1, pool=64, refill_every=16)
     for name in ("steps", "fell", "left_grid", "done", "final_state"):
         np.testing.assert_array_equal(getattr(st, name), getattr(st_ref, name), err_msg=name)
     for name in ("distance", "energy", "duration"):
