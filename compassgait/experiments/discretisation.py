@@ -39,7 +39,7 @@ CONFIG = {
     "heuristic_weights": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
     "strides": [3, 2, 1],  # Table 5.1 strides (an int, or 4 ints per entry)
     "rules": ["nearest", "simplex"],
-    "fitted": {"enabled": True, "base_stride": 2, "coverage": 0.999, "iterations": 2,
+    "fitted": {"enabled": True, "base_stride": 2, "coverage": 0.999, "iterations": 1,
                "max_gap_mass": 0.15, "max_added": 4},
     "low_sigmas": [0.004, 0.006, 0.008],  # robustness MFPT: finite or inf?
     "gamma": 0.9,
@@ -135,6 +135,19 @@ def _successors(out: Path, label: str, params, grid, actions, heights, chunk_siz
     return succ
 
 
+def _inside(grid, xs, ws) -> float:
+    """Weighted fraction of states xs [M, 4] inside the grid's closed box."""
+    return float(np.sum(ws * _box(grid, xs)) / np.sum(ws))
+
+
+def _box(grid, xs):
+    ok = np.ones(xs.shape[0], bool)
+    for d, a in enumerate(grid.axes):
+        a = np.asarray(a)
+        ok &= (xs[:, d] >= a[0]) & (xs[:, d] <= a[-1])
+    return ok
+
+
 def _rel(a, b):
     return float(abs(b - a) / abs(a)) if a not in (0.0,) and np.isfinite(a) and \
         np.isfinite(b) else float("inf")
@@ -170,7 +183,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     cost_t = weighted_cost_bar(expected_cost_terms(table, probs), jnp.asarray(cfg["weights"]))
     cost_r = expected_cost(robustness_cost(table), probs)
     target = float(cfg["km_m"])
-    rows = []
+    rows, walked = [], {}
     for rule in cfg["rules"]:
         t0 = time.perf_counter()
         idx, w = succ.weights(rule, "fall")
@@ -194,6 +207,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
         for b, cost in enumerate(COSTS):
             pol = np.asarray(vi.policy[b])
             m = operator_mfpt(op, probs, pol, fall)
+            walked[(rule, cost)] = (pol, np.asarray(m["qsd"]))
             m_start = float(interpolate(jnp.asarray(m["per_state"]), xi, xw))
             k_a, k_b, key = jax.random.split(key, 3)
             starts = sample_starts(jax.random.fold_in(k_a, 1), grid, x0,
@@ -236,7 +250,21 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                   f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
                   f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
                   f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}")
-    return rows
+    return rows, walked
+
+
+def _policy_cloud(succ, probs, walked):
+    """Equal-weight mixture of the QSD-weighted successor clouds of every (rule, cost) policy
+    (where the walker goes on that grid)."""
+    xs, ws = [], []
+    for pol, qsd in walked.values():
+        if qsd.sum() <= 0:  # a class that never falls: no QSD; use its start-free uniform
+            qsd = np.ones_like(qsd)
+            qsd[0] = 0.0
+        x, w = succ.policy_cloud(probs, pol, qsd / qsd.sum())
+        xs.append(x)
+        ws.append(w / len(walked))
+    return np.concatenate(xs), np.concatenate(ws)
 
 
 def _figure(path: Path, rows):
@@ -303,45 +331,63 @@ def main(argv=None) -> dict:
     key = jax.random.PRNGKey(cfg["seed"])
 
     grids = [(_label(s), _strided(s)) for s in cfg["strides"]]
-    fit_info = None
-    if cfg["fitted"]["enabled"]:
-        fc = cfg["fitted"]
-        g = _strided(fc["base_stride"])
-        base = g
-        history = []
-        for it in range(int(fc["iterations"])):
-            lab = "fitbase" if it == 0 else f"fitted{it}"
-            succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
-            cov = succ.inside_fraction(probs)
-            history.append({"grid": lab, "n_grid": g.n_grid, "shape": list(g.shape),
-                            "coverage": cov})
-            xs, ws = succ.cloud(probs)
-            g = fit_axes(xs, ws, base=base, coverage=fc["coverage"],
-                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
-        lab = "fitted"
-        succ_fit = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
-        history.append({"grid": lab, "n_grid": g.n_grid, "shape": list(g.shape),
-                        "coverage": succ_fit.inside_fraction(probs)})
-        fit_info = {"history": history, "axes_si": g.to_dict(), "n_grid": g.n_grid,
-                    "table_5_1_n_grid": Grid.thesis().n_grid,
-                    "axes_thesis_units": {
-                        "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
-                        "x3_degps": list(map(float, np.rad2deg(g.x3))),
-                        "x4_degps": list(map(float, np.rad2deg(g.x4)))}}
-        print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
-              f"(Table 5.1: 25,650); coverage history "
-              f"{[round(h['coverage'], 5) for h in history]}")
-
-    rows, coverage = [], {}
+    fc = cfg["fitted"]
+    base_label = _label(fc["base_stride"])
+    if fc["enabled"] and base_label not in [lab for lab, _ in grids]:
+        grids.append((base_label, _strided(fc["base_stride"])))
+    rows, coverage, walked, succs = [], {}, {}, {}
     for lab, g in grids:
         succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
         coverage[lab] = succ.inside_fraction(probs)
         key, k = jax.random.split(key)
-        rows += evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
-    if fit_info is not None:
-        coverage["fitted"] = fit_info["history"][-1]["coverage"]
-        key, k = jax.random.split(key)
-        rows += evaluate_grid(cfg, "fitted", succ_fit, params, actions, x0, probs, k)
+        r, walked[lab] = evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
+        rows += r
+        if lab == base_label:
+            succs[lab] = succ
+
+    fit_info = None
+    if fc["enabled"]:
+        # Fit to where the walker goes: the successors of the base grid's policies, weighted by
+        # their quasi-stationary distributions (both rules, both costs); iterate on the fitted
+        # grid's own policies.
+        base_succ, base_g = succs[base_label], succs[base_label].grid
+        x_all, w_all = base_succ.cloud(probs)
+        g_all = fit_axes(x_all, w_all, base=Grid.thesis(), coverage=fc["coverage"],
+                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
+        succ, lab_prev, history = base_succ, base_label, []
+        for it in range(int(fc["iterations"])):
+            xs, ws = _policy_cloud(succ, probs, walked[lab_prev])
+            history.append({"grid": lab_prev, "n_grid": succ.grid.n_grid,
+                            "shape": list(succ.grid.shape),
+                            "policy_cloud_inside": _inside(succ.grid, xs, ws)})
+            g = fit_axes(xs, ws, base=base_g, coverage=fc["coverage"],
+                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
+            lab_prev = "fitted" if it == int(fc["iterations"]) - 1 else f"fitted{it + 1}"
+            succ = _successors(out, lab_prev, params, g, actions, heights, cfg["chunk_size"])
+            coverage[lab_prev] = succ.inside_fraction(probs)
+            key, k = jax.random.split(key)
+            r, walked[lab_prev] = evaluate_grid(cfg, lab_prev, succ, params, actions, x0,
+                                                probs, k)
+            rows += r
+        xs, ws = _policy_cloud(succ, probs, walked[lab_prev])
+        history.append({"grid": lab_prev, "n_grid": g.n_grid, "shape": list(g.shape),
+                        "policy_cloud_inside": _inside(g, xs, ws)})
+        fit_info = {
+            "rule": "fit_axes to the QSD-weighted successors of the base grid's policies",
+            "history": history, "axes_si": g.to_dict(), "n_grid": g.n_grid,
+            "table_5_1_n_grid": Grid.thesis().n_grid,
+            "axes_thesis_units": {
+                "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
+                "x3_degps": list(map(float, np.rad2deg(g.x3))),
+                "x4_degps": list(map(float, np.rad2deg(g.x4)))},
+            "all_actions_cloud": {
+                "note": "every non-fallen successor of every base-grid state x action "
+                        "(not simulated): the grid covering 99.9 % of it at Table 5.1 spacing",
+                "inside_base_grid": coverage[base_label], "shape": list(g_all.shape),
+                "n_grid": g_all.n_grid,
+                "x4_max_degps": float(np.rad2deg(np.max(g_all.x4)))}}
+        print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
+              f"(Table 5.1: 25,650); history {history}")
 
     fig = out / "fig_discretisation_gap.png"
     _figure(fig, rows)

@@ -142,6 +142,18 @@ class Successors(eqx.Module):
         return coverage(self.grid, self.next_state[1:], ~np.asarray(self.fallen[1:]),
                         probs)
 
+    def policy_cloud(self, probs, policy, state_weights):
+        """(states [M, 4], weights [M]) of the non-fallen successors of (s, policy[s]) for
+        rows 1..N, weighted by state_weights[s] p_k (e.g. a quasi-stationary distribution:
+        where the walker goes under that policy); weights sum to 1."""
+        pol = np.asarray(policy)
+        s = np.arange(1, self.grid.n_states)
+        x = np.asarray(self.next_state)[s, pol[1:]]  # [N, K, 4]
+        fl = np.asarray(self.fallen)[s, pol[1:]]
+        w = np.asarray(state_weights, np.float64)[1:, None] * np.asarray(probs)[None, :]
+        ok = ~fl & (w > 0)
+        return x[ok], w[ok] / w[ok].sum()
+
     def cloud(self, probs):
         """(states [M, 4], weights [M]) of the non-fallen successors of rows 1..N, each with
         its terrain probability (weights sum to 1)."""

@@ -76,3 +76,20 @@ def test_fit_validates():
         fit_axes(np.zeros((3, 4)), coverage=1.0)
     with pytest.raises(ValueError, match="states"):
         fit_axes(np.zeros((0, 4)))
+
+
+def test_policy_cloud_weights_states_by_their_distribution(tiny_successors):
+    s = tiny_successors
+    n = s.grid.n_states
+    pol = np.arange(n) % 2
+    nu = np.zeros(n)
+    nu[[3, 7]] = (0.25, 0.75)  # only two states visited
+    probs = np.array([0.1, 0.2, 0.4, 0.2, 0.1])
+    x, w = s.policy_cloud(probs, pol, nu)
+    fallen = np.asarray(s.fallen)
+    keep = [(st, k) for st in (3, 7) for k in range(5) if not fallen[st, pol[st], k]]
+    assert x.shape == (len(keep), 4)
+    expect = np.array([nu[st] * probs[k] for st, k in keep])
+    np.testing.assert_allclose(np.sort(w), np.sort(expect / expect.sum()), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.sort(x[:, 0]), np.sort([np.asarray(s.next_state)[st, pol[st], k, 0] for st, k in keep]))
