@@ -236,6 +236,10 @@ def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:
     """(HEAD's hash, working tree dirty?) of the checkout at ``root``; (None, None) outside
     a git checkout."""
     try:
+        top = subprocess.run(["git", "-C", str(root), "rev-parse", "--show-toplevel"],
+                             check=True, capture_output=True, text=True, timeout=30).stdout
+        if Path(top.strip()).resolve() != Path(root).resolve():
+            return None, None  # an installed package inside some other repository
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
                               capture_output=True, text=True, timeout=30).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
