@@ -19,17 +19,19 @@ W3 = np.linspace(0.0, 1.0, 3)
 def test_forward_mode_gradient_matches_central_differences():
     params = ModelParams(max_step_time=1.0)
     w = jnp.asarray(W3)
-    f = jax.jit(lambda b: tuner.smoothed_metric(params, b, jnp.asarray(X), ALPHA, 0.0, w)[0])
+    f = lambda b: tuner.smoothed_metric(params, b, jnp.asarray(X), ALPHA, 0.0, w)
     # The controller picks its gain sector once per sample, so the metric is only piecewise
     # smooth in the gains; at the Table 4.2 start itself a sector switch lies 2e-7 away along
     # bP1 (measured), so the check is made at a nearby point with no switch within +-h.
     b = jnp.asarray(np.asarray(thesis.TABLE_4_2_START_BOUNDS)
                     + np.array([0.05, -0.05, 0.03, -0.02, 0.04, 0.01]))
-    grad = np.asarray(jax.jit(jax.jacfwd(f))(b))
     h = 1e-6
     eye = np.eye(6) * h
-    vf = jax.jit(jax.vmap(f))
-    fd = (np.asarray(vf(b + eye)) - np.asarray(vf(b - eye))) / (2 * h)
+    points = jnp.concatenate([b[None], b + eye, b - eye])  # [13, 6]
+    # one compiled program: forward-mode gradient and value (aux) at all 13 points
+    grads, (values, _, _) = jax.jit(jax.vmap(jax.jacfwd(f, has_aux=True)))(points)
+    grad, values = np.asarray(grads[0]), np.asarray(values)
+    fd = (values[1:7] - values[7:13]) / (2 * h)
     # Central differences: truncation O(h^2 f''') ~ 1e-12 and rounding ~ eps |f| / h ~ 1e-10
     # against gradients of 3e-3 to 0.3: measured relative error <= 2e-6; rtol 1e-4 per issue.
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=0)
