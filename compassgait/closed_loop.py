@@ -222,7 +222,8 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         finished = (lane.walker >= 0) & ~pending(lane.swing)
         # the step's outcome, as _closed_walker's body computes it for an active walker
         out = finalize(lane.swing)
-        energy = step_energy(lane.impulse_energy[:, None], out.hip_work, out.status)[:, 0]
+        energy = step_energy(lane.impulse_energy[:, None], out.hip_work, out.status,
+                             params)[:, 0]
         fallen = out.fallen[:, 0]
         ok = lane.on_grid & ~fallen
         x_new = jnp.where(ok[:, None], out.next_state[:, 0], lane.x)
