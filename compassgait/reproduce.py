@@ -633,6 +633,17 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None,
               "`6 kg` = E/(M g D) with the total mass. `gap` = max |this − thesis| / "
               f"max |thesis|; a gap over {100 * LARGE_GAP:.0f} % (or a statement) links the docs "
               "section that explains it; `new` = the thesis reports no such number.", ""]
+    if status:
+        lines += ["| phase | status | wall [s] | peak RSS [GiB] |", "|---|---|---|---|"]
+        for name, st in status.items():
+            rss = st.get("peak_rss_gib")
+            lines.append(f"| {name} | {st['status']} | {st['seconds']:.0f} | "
+                         + (f"{rss:.2f}" if rss is not None else "n/a") + " |")
+        total = sum(st["seconds"] for st in status.values())
+        peak = max((st.get("peak_rss_gib") or 0.0 for st in status.values()), default=0.0)
+        lines += [f"| total | | {total:.0f} | {peak:.2f} (max) |", "",
+                  "Times and peaks as measured when each phase ran (also in `record.json`).",
+                  ""]
     for name in EXPERIMENTS:
         s, err = _load_summary(out, name)
         lines += [f"## {name}", ""]

@@ -108,7 +108,7 @@ def _md_rows(md: str) -> dict:
             cur = line[3:].strip()
             rows[cur] = []
         elif cur and line.startswith("| ") and not line.startswith("| quantity") \
-                and not line.startswith("|---"):
+                and not line.startswith("|---"):  # (the phase table precedes every "## ")
             rows[cur].append([c.strip() for c in line.strip("|").split(" | ")])
     return rows
 
@@ -188,6 +188,7 @@ def test_record_on_the_reduced_orchestration(tmp_path):
     assert rec2["numbers"] == rec["numbers"]
     md = (out / "summary.md").read_text()
     assert f"reused (measured when it ran: {st['ch3_genetic']['seconds']:.0f} s" in md
+    assert f"| ch3_genetic | reused | {st['ch3_genetic']['seconds']:.0f} |" in md
 
 
 def test_large_gaps_link_existing_doc_sections(tmp_path):
