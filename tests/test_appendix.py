@@ -6,6 +6,7 @@ itself except the switch-isolation tests, which compare two mechanics of this co
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +15,7 @@ import pytest
 
 from compassgait import Action, ModelParams, stack_actions, status, step, thesis
 from compassgait.batch import step_batch
-from compassgait.model.appendix import AppendixMechanics, switch_names
+from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs, switch_names
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.step import step_unchecked
@@ -165,27 +166,37 @@ def _outcome(params, xs, acts, heights):
     return f(xs, acts)
 
 
-def test_each_switch_changes_only_what_it_claims():
-    assert set(_MAY_CHANGE) == set(switch_names())
+@functools.cache
+def _text_outcome():
     xs, acts, heights = _switch_setup()
-    text = _outcome(ModelParams(), xs, acts, heights)
+    return _outcome(ModelParams(), xs, acts, heights)
+
+
+def test_switch_table_covers_every_switch():
+    assert set(_MAY_CHANGE) == set(switch_names())
+    text = _text_outcome()
     assert np.all(np.asarray(text.status) == status.CROSSED)
     assert int(np.max(text.updates)) < 1499
-    for name in switch_names():
-        out = _outcome(ModelParams(mechanics=AppendixMechanics.only(name)), xs, acts, heights)
-        changed = {f for f in _OUT_FIELDS
-                   if not np.array_equal(np.asarray(getattr(out, f)),
-                                         np.asarray(getattr(text, f)))}
-        assert changed <= _MAY_CHANGE[name], (name, changed)
-        if _MAY_CHANGE[name]:
-            assert changed, f"{name} changed nothing"
-        if name == "recross_falls":
-            again = np.asarray(out.status) == status.RECROSSED
-            assert again.any()
-            for f in ("next_state", "distance", "duration", "energy", "crossing_updates"):
-                np.testing.assert_array_equal(np.asarray(getattr(out, f))[~again],
-                                              np.asarray(getattr(text, f))[~again])
-            np.testing.assert_array_equal(np.asarray(out.next_state)[again], 0.0)
+
+
+@pytest.mark.parametrize("name", switch_names())
+def test_each_switch_changes_only_what_it_claims(name):
+    xs, acts, heights = _switch_setup()
+    text = _text_outcome()
+    out = _outcome(ModelParams(mechanics=AppendixMechanics.only(name)), xs, acts, heights)
+    changed = {f for f in _OUT_FIELDS
+               if not np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(text, f)))}
+    assert changed <= _MAY_CHANGE[name], (name, changed)
+    if _MAY_CHANGE[name]:
+        assert changed, f"{name} changed nothing"
+    if name == "recross_falls":
+        # the first step's swing foot comes back down through every height within 1.5 s
+        again = np.asarray(out.status) == status.RECROSSED
+        assert again.any()
+        for f in ("next_state", "distance", "duration", "energy", "crossing_updates"):
+            np.testing.assert_array_equal(np.asarray(getattr(out, f))[~again],
+                                          np.asarray(getattr(text, f))[~again])
+        np.testing.assert_array_equal(np.asarray(out.next_state)[again], 0.0)
 
 
 def test_impact_switches_touch_only_their_part():
@@ -218,3 +229,30 @@ def test_full_has_every_switch():
     full = AppendixMechanics.full()
     assert all(getattr(full, f.name) for f in dataclasses.fields(full))
     assert not AppendixMechanics().any and full.any
+
+
+def test_terrain_probabilities_against_the_appendix_monte_carlo():
+    # cases_d: ComputeProbDistribution (1e6 Monte Carlo samples, rounded to 1e-4) in Octave,
+    # with the exact binned Gaussian the file's authors computed beside it.
+    from compassgait.terrain import gaussian_probs
+
+    n = 1_000_000
+    cases = [c for c in load("octave_step_cases.json")["cases_d_ComputeProbDistribution"]
+             if "bin_vector" in c]  # the last entry is a note on the appendix's driver
+    assert len(cases) == 2
+    for i, c in enumerate(cases):
+        h, sigma = np.array(c["bin_vector"]), c["terrain_sigma"]
+        exact = np.array(c["exact_gaussian_unrounded"])
+        # our exact binning (no cutoff) is the same Gaussian: float64 CDF differences
+        np.testing.assert_allclose(gaussian_probs(sigma, h, 0.0, 0.0), exact, rtol=0,
+                                   atol=1e-12)
+        # each Monte Carlo bin: binomial, 5 standard deviations, plus <= 0.5e-4 from rounding
+        # to 1e-4 and ~1e-4 from renormalising the rounded vector
+        bound = 5 * np.sqrt(exact * (1 - exact) / n) + 1.5e-4
+        octave_mc = np.array(c["prob_distribution"])
+        assert np.all(np.abs(octave_mc - exact) <= bound), i
+        ours = np.asarray(monte_carlo_probs(jax.random.PRNGKey(i), sigma, h, n))
+        assert np.all(np.abs(ours - exact) <= bound), i
+        np.testing.assert_allclose(ours.sum(), 1.0, rtol=0, atol=1e-12)
+        # rounding to 1e-4 zeroes the outer bins exactly as in the appendix
+        np.testing.assert_array_equal(ours == 0, octave_mc == 0)

@@ -163,6 +163,27 @@ def rad_deg_rad(w):
     return (w * 180 / jnp.pi) * jnp.pi / 180
 
 
-__all__ = ["APPENDIX_TIME_LIMIT_S", "AppendixMechanics", "IMPACT_INERTIA",
+def monte_carlo_probs(key, sigma, heights, n_samples: int = 1_000_000, decimals: int = 4):
+    """The appendix's terrain distribution (``ComputeProbDistribution.m``), traceable.
+
+    ``n_samples`` draws of N(0, sigma^2) [m] (the appendix ignores its ``mean_value``) binned
+    on ``heights`` [K] by midpoints (outer bins open), then rounded to ``decimals`` decimals
+    and renormalised. Returns probs [K] in the order of ``heights``. PRNG key first.
+    """
+    import jax
+
+    h = jnp.asarray(heights)
+    order = jnp.argsort(h)
+    hs = h[order]
+    mids = 0.5 * (hs[1:] + hs[:-1])
+    samples = sigma * jax.random.normal(key, (n_samples,), dtype=hs.dtype)
+    idx = jnp.searchsorted(mids, samples, side="left")  # bin i holds (mid_{i-1}, mid_i]
+    counts = jnp.zeros(hs.shape[0], hs.dtype).at[idx].add(1.0)
+    p = counts / n_samples
+    rounded = jnp.round(p * 10.0**decimals)
+    return jnp.zeros_like(hs).at[order].set(rounded / jnp.sum(rounded))
+
+
+__all__ = ["APPENDIX_TIME_LIMIT_S", "AppendixMechanics", "IMPACT_INERTIA", "monte_carlo_probs",
            "octave_initial_angles", "octave_swap_angles", "rad_deg_rad", "switch_names",
            "to_mechanics"]
