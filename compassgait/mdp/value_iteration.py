@@ -1,24 +1,23 @@
-"""Value iteration on the sparse transition tensor (Eq. 5.1), its costs, and the thesis's
-on-trajectory asynchronous variant.
+"""Synchronous value iteration (Eq. 5.1) on the sparse transition operator, batched.
 
 Costs are minimised, with gamma = 0.9 and V(fall) = 0 (digest §5). A cost tensor g [S, A, K]
 gives the immediate cost of taking action a in state s when terrain height k occurs; it is 0
 whenever the successor is the fall state (the fall state's own row is 0 too, so V(0) = 0).
+Each sweep is the Bellman backup
 
-Synchronous VI (:func:`value_iteration`) repeats the Bellman backup
+    Q(s, a) = gbar(s, a) + gamma sum_j P(s, a, j) V(j),   V(s) = min_a Q(s, a)
 
-    Q(s, a) = sum_k p_k [g(s, a, k) + gamma V(next(s, a, k))],   V(s) = min_a Q(s, a)
-
-as gathers over the [S, A, K] index tensor in a jitted ``lax.while_loop``. Everything is
-traceable: ``jax.vmap`` it over terrain probabilities (roughness sweeps) or over cost tensors
-(weight sweeps). :func:`async_value_iteration` is the thesis's learning loop (Fig. 5.4):
-update only the visited state with its greedy backup, take the greedy action, sample the
-terrain, restart after a fall; it returns a learning curve.
+with gbar = sum_k p_k g(s, a, k) computed once per solve and P the merged, fall-folded
+:class:`~compassgait.mdp.operator.TransitionOperator` (built once per table, reused for
+every sigma and weight triple). :func:`value_iteration` solves B problems in one jitted
+``lax.while_loop``: probs [K] or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K],
+or Eq. 6.1 weight triples [3] or [B, 3] (a weight sweep, :func:`solve_weights`). A problem
+that has converged is frozen (no further sweeps; ``lax.cond``), so each problem's result is
+the one a single solve gives. The on-trajectory (asynchronous) VI is
+:mod:`compassgait.mdp.learning`; :func:`bellman_q` is the dense [S, A, K] backup it uses.
 """
 
 from __future__ import annotations
-
-import functools
 
 import equinox as eqx
 import jax
@@ -29,12 +28,11 @@ from compassgait import thesis
 from compassgait._validate import concrete
 from compassgait.mdp.costs import (
     check_tradeoff_weights,
-    expected_cost,
     expected_cost_terms,
     robustness_cost,
     tradeoff_cost,
-    weighted_cost_bar,
 )
+from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.table import TransitionTable
 
 GAMMA = thesis.GAMMA
@@ -45,7 +43,7 @@ DEFAULT_MAX_ITERS = 10_000
 
 
 class VIResult(eqx.Module):
-    """Result of :func:`value_iteration`.
+    """Result of :func:`value_iteration` (a leading [B] axis on every field for a batch).
 
     values [S]: V (costs, <= 0); policy [S] (int32): greedy action index (argmin Q, lowest
     index on ties); q [S, A]; iterations: backups run; residual: last max |V_new - V|;
@@ -63,35 +61,6 @@ class VIResult(eqx.Module):
 def bellman_q(next_index, cost_bar, probs, values, gamma=GAMMA):
     """Q [S, A] = cost_bar [S, A] + gamma sum_k p_k V[next_index [S, A, K]]."""
     return cost_bar + gamma * jnp.einsum("sak,k->sa", values[next_index], probs)
-
-
-def vi_loop(next_index, cost_bar, probs, gamma, tol, max_iters, values0) -> VIResult:
-    """The one synchronous VI core: Bellman backups of the expected cost [S, A] from
-    ``values0`` [S] until max|dV| < tol or ``max_iters``; traceable (vmap/lax.map it over
-    probabilities, costs or weight triples)."""
-
-    def cond(c):
-        _, it, res = c
-        return (it < max_iters) & (res >= tol)
-
-    def body(c):
-        v, it, _ = c
-        v_new = jnp.min(bellman_q(next_index, cost_bar, probs, v, gamma), axis=1)
-        return v_new, it + 1, jnp.max(jnp.abs(v_new - v))
-
-    inf = jnp.asarray(jnp.inf, values0.dtype)
-    v, it, res = jax.lax.while_loop(cond, body, (values0, jnp.zeros((), jnp.int32), inf))
-    q = bellman_q(next_index, cost_bar, probs, v, gamma)
-    return VIResult(values=v, policy=jnp.argmin(q, axis=1).astype(jnp.int32), q=q,
-                    iterations=it, residual=res, converged=res < tol)
-
-
-def _vi_core(next_index, cost, probs, gamma, tol, max_iters, values0):
-    return vi_loop(next_index, expected_cost(cost, probs), probs, gamma, tol, max_iters,
-                   values0)
-
-
-_vi_jit = jax.jit(_vi_core)
 
 
 def check_vi_inputs(table, probs, cost, gamma) -> None:
@@ -113,64 +82,209 @@ def check_vi_inputs(table, probs, cost, gamma) -> None:
         raise ValueError(f"gamma={float(g)}: discount factor must lie in [0, 1)")
 
 
-def value_iteration(table: TransitionTable, probs, cost, gamma=GAMMA, tol=DEFAULT_TOL,
-                    max_iters: int = DEFAULT_MAX_ITERS, values0=None) -> VIResult:
-    """Synchronous value iteration from V = 0 (or ``values0`` [S]) until max|dV| < tol.
+def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iters, values0):
+    """The one synchronous VI core for B problems (traceable).
 
-    probs [K]: terrain probabilities; cost [S, A, K]: e.g. :func:`robustness_cost`. Jitted;
-    ``jax.vmap`` over ``probs`` (roughness sweep) or ``cost`` (weight sweep) works.
+    cost_bar [B, S, A]; probs [B', K] (B' = B or 1; used when ``mass`` is None, i.e. a
+    single-height operator); mass [nnz, B'] or None; values0 [B, S]. Each problem is swept
+    (1-D gathers over the operator) until max|dV| < tol or ``max_iters``; converged problems
+    are frozen.
     """
-    check_vi_inputs(table, probs, cost, gamma)
+    n_b = cost_bar.shape[0]
+
+    def sweep(b, v_b):
+        if mass is None:
+            pb = probs[jnp.minimum(b, probs.shape[0] - 1)]
+            return op.backup_1d(v_b, cost_bar[b], gamma, probs=pb)
+        mb = jax.lax.dynamic_index_in_dim(mass, jnp.minimum(b, mass.shape[1] - 1), axis=1,
+                                          keepdims=False)
+        return op.backup_1d(v_b, cost_bar[b], gamma, mass=mb)
+
+    def cond(c):
+        _, it, res = c
+        return jnp.any((it < max_iters) & (res >= tol))
+
+    def body(c):
+        v, it, res = c
+        active = (it < max_iters) & (res >= tol)
+
+        def one(b, vr):
+            v, r = vr
+
+            def run(vb):
+                vn = sweep(b, vb)[0]
+                return vn, jnp.max(jnp.abs(vn - vb))
+
+            vn, rn = jax.lax.cond(active[b], run, lambda vb: (vb, r[b]), v[b])
+            return v.at[b].set(vn), r.at[b].set(rn)
+
+        v, res = jax.lax.fori_loop(0, n_b, one, (v, res))
+        return v, it + active.astype(jnp.int32), res
+
+    inf = jnp.full((n_b,), jnp.inf, values0.dtype)
+    v, it, res = jax.lax.while_loop(cond, body, (values0, jnp.zeros(n_b, jnp.int32), inf))
+    q = jax.lax.map(lambda b: sweep(b, v[b])[1], jnp.arange(n_b))
+    return VIResult(values=v, policy=jnp.argmin(q, axis=2).astype(jnp.int32), q=q,
+                    iterations=it, residual=res, converged=res < tol)
+
+
+_vi_jit = jax.jit(_vi_core)
+
+
+def _batch_of(name, x, core_ndim):
+    """Leading batch size of ``x`` (None if unbatched); ValueError if the rank is wrong."""
+    nd = np.ndim(x)
+    if nd == core_ndim:
+        return None
+    if nd == core_ndim + 1:
+        return int(np.shape(x)[0])
+    raise ValueError(f"{name}: expected {core_ndim} or {core_ndim + 1} dimensions, got shape "
+                     f"{np.shape(x)}")
+
+
+def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=DEFAULT_TOL,
+                    max_iters: int = DEFAULT_MAX_ITERS, values0=None, *,
+                    tradeoff_weights=None, operator: TransitionOperator | None = None,
+                    dtype=None, batch_size: int | None = None) -> VIResult:
+    """Synchronous value iteration from V = 0 (or ``values0``) until max|dV| < tol, for one
+    problem or a batch of B problems in one call.
+
+    probs [K] or [B, K]: terrain probabilities. Exactly one of ``cost`` ([S, A, K] or
+    [B, S, A, K], e.g. :func:`robustness_cost`) and ``tradeoff_weights`` ((W_R, W_E, W_S)
+    [3] or [B, 3], the Eq. 6.1 cost). Batched inputs must share B (or be unbatched, i.e.
+    shared by all problems). ``operator``: the table's
+    :class:`~compassgait.mdp.operator.TransitionOperator` (build it once with
+    ``TransitionOperator.from_table(table)`` and pass it to every solve of a sweep; without
+    it, each call builds one, restricted to the heights with positive probability).
+    ``dtype``: float dtype of values and costs (default float64 when x64 is enabled; float32
+    halves the memory traffic, see docs/mdp.md for its policy error; tol must then be
+    >= ~1e-6 |V|). ``batch_size``: solve at most this many problems per jitted call (bounds
+    the [B, S, A] cost and Q arrays).
+
+    Returns :class:`VIResult`: values [S], policy [S], q [S, A], iterations, residual,
+    converged for one problem; the same with a leading [B] axis when any input is batched.
+    Traceable in probs/cost/weights (``jax.vmap`` works); the table must be concrete.
+    """
+    if not isinstance(table, TransitionTable):
+        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
+    if (cost is None) == (tradeoff_weights is None):
+        raise ValueError("cost, tradeoff_weights: give exactly one (a cost tensor [S, A, K] "
+                         "or Eq. 6.1 weight triples [3] / [B, 3])")
+    shp = (table.n_states, table.n_actions, table.n_heights)
+    bp = _batch_of("probs", probs, 1)
+    if np.shape(probs)[-1] != table.n_heights:
+        raise ValueError(f"probs: expected [K] or [B, K] with K = {table.n_heights}, got shape "
+                         f"{np.shape(probs)}")
+    p = concrete(probs)
+    if p is not None:
+        from compassgait.terrain import discrete
+
+        p = np.stack([discrete(row, np.asarray(table.heights)) for row in np.atleast_2d(p)])
+    if cost is not None:
+        bc = _batch_of("cost", cost, 3)
+        if tuple(np.shape(cost)[-3:]) != shp:
+            raise ValueError(f"cost: expected shape [S, A, K] = {list(shp)} (or [B, S, A, K]), "
+                             f"got {np.shape(cost)}")
+    else:
+        bc = _batch_of("tradeoff_weights", tradeoff_weights, 1)
+        w = concrete(tradeoff_weights)
+        if w is not None:
+            check_tradeoff_weights(w)
+        elif np.shape(tradeoff_weights)[-1] != 3:
+            raise ValueError(f"tradeoff_weights: expected [3] or [B, 3], got shape "
+                             f"{np.shape(tradeoff_weights)}")
+    g = concrete(gamma)
+    if g is not None and not (0.0 <= float(g) < 1.0):
+        raise ValueError(f"gamma={float(g)}: discount factor must lie in [0, 1)")
     t = concrete(tol)
     if t is not None and not float(t) > 0:
         raise ValueError(f"tol={float(t)}: must be > 0")
     if concrete(max_iters) is not None and int(max_iters) < 1:
         raise ValueError(f"max_iters={max_iters}: must be >= 1")
-    dtype = jnp.result_type(jnp.asarray(cost).dtype, jnp.float32)
-    v0 = (jnp.zeros(table.n_states, dtype) if values0 is None
-          else jnp.asarray(values0, dtype))
-    return _vi_jit(table.next_index, jnp.asarray(cost, dtype), jnp.asarray(probs, dtype),
-                   jnp.asarray(gamma, dtype), jnp.asarray(tol, dtype),
-                   jnp.asarray(max_iters, jnp.int32), v0)
+    sizes = {x for x in (bp, bc) if x is not None}
+    if len(sizes) > 1:
+        raise ValueError(f"probs, cost/tradeoff_weights: batch sizes differ ({sorted(sizes)})")
+    batched = bool(sizes)
+    n_b = sizes.pop() if sizes else 1
+    if batch_size is not None and int(batch_size) < 1:
+        raise ValueError(f"batch_size={batch_size}: must be >= 1")
+    v0 = None
+    if values0 is not None:
+        v0 = jnp.asarray(values0)
+        if v0.shape not in ((table.n_states,), (n_b, table.n_states)):
+            raise ValueError(f"values0: expected [S] or [B, S] with S = {table.n_states}, got "
+                             f"{v0.shape}")
+    if operator is None:
+        if isinstance(table.next_index, jax.core.Tracer):
+            raise ValueError("table: must be concrete (build the TransitionOperator outside "
+                             "jit/vmap and pass operator=)")
+        support = None if p is None else np.any(p > 0, axis=0)
+        operator = TransitionOperator.from_table(table, support=support)
+    else:
+        if not isinstance(operator, TransitionOperator):
+            raise ValueError("operator: expected a compassgait.mdp.operator.TransitionOperator")
+        if (operator.n_states, operator.n_actions, operator.n_heights) != shp:
+            got = [operator.n_states, operator.n_actions, operator.n_heights]
+            raise ValueError(f"operator: built for [S, A, K] = {got}, table is {list(shp)}")
+        if p is not None:
+            operator.check_probs_support(p)
+    if dtype is None:
+        dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    step = n_b if batch_size is None else min(int(batch_size), n_b)
+    parts = []
+    for lo in range(0, n_b, step):
+        sl = slice(lo, min(lo + step, n_b))
+        parts.append(_solve_chunk(table, operator, probs, bp, cost, tradeoff_weights, bc, sl,
+                                  gamma, tol, max_iters, v0, dtype))
+    res = parts[0] if len(parts) == 1 else jax.tree_util.tree_map(
+        lambda *xs: jnp.concatenate(xs), *parts)
+    return res if batched else jax.tree_util.tree_map(lambda x: x[0], res)
 
 
-DEFAULT_BATCH = 4
-"""Weight triples solved per vmapped batch (bounds memory at B x [S, A, K] gathers)."""
-
-
-@functools.partial(jax.jit, static_argnames=("batch_size", "max_iters"))
-def _solve_weights_jit(next_index, terms_bar, probs, weights, gamma, tol, max_iters,
-                       batch_size):
-    def one(w):
-        cost_bar = weighted_cost_bar(terms_bar, w)
-        return vi_loop(next_index, cost_bar, probs, gamma, tol, max_iters,
-                       jnp.zeros(next_index.shape[0], cost_bar.dtype))
-
-    return jax.lax.map(one, weights, batch_size=batch_size)
+def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_iters, v0,
+                 dtype) -> VIResult:
+    n = sl.stop - sl.start
+    pr = jnp.asarray(probs, dtype)
+    pr = pr[sl] if bp is not None else pr[None]  # [B', K]
+    if cost is not None:
+        c = jnp.asarray(cost, dtype)
+        c = c[sl] if bc is not None else c[None]
+        cbar = jnp.einsum("bsak,bk->bsa", c, pr) if c.shape[0] == pr.shape[0] else (
+            jnp.einsum("sak,bk->bsa", c[0], pr) if c.shape[0] == 1
+            else jnp.einsum("bsak,k->bsa", c, pr[0]))
+    else:
+        w = jnp.asarray(weights, dtype)
+        w = w[sl] if bc is not None else w[None]
+        terms = jnp.stack([expected_cost_terms(table, pr[i]).astype(dtype)
+                           for i in range(pr.shape[0])])  # [B', 3, S, A]
+        cbar = -(jnp.einsum("bi,bisa->bsa", w, terms) if terms.shape[0] == w.shape[0]
+                 else jnp.einsum("bi,isa->bsa", w, terms[0]))
+    cbar = jnp.broadcast_to(cbar, (n,) + cbar.shape[1:])
+    if v0 is None:
+        vals0 = jnp.zeros((n, table.n_states), dtype)
+    else:
+        vals0 = jnp.broadcast_to(jnp.asarray(v0, dtype).reshape(-1, table.n_states)[
+            sl if v0.ndim == 2 else slice(0, 1)], (n, table.n_states))
+    mass = None if op.single_height else op.entry_probs(pr, dtype)
+    return _vi_jit(op, cbar, pr, mass, jnp.asarray(gamma, dtype), jnp.asarray(tol, dtype),
+                   jnp.asarray(max_iters, jnp.int32), vals0)
 
 
 def solve_weights(table: TransitionTable, probs, weights, *, gamma=GAMMA, tol=DEFAULT_TOL,
-                  max_iters: int = 10_000, batch_size: int = DEFAULT_BATCH) -> VIResult:
-    """Synchronous VI (Eq. 5.1 with the Eq. 6.1 cost) for B weight triples [B, 3] at once.
-
-    One jitted call: ``lax.map`` over the triples with ``batch_size`` triples vmapped per
-    batch. Returns a :class:`VIResult` with a leading [B] axis (values [B, S], policy [B, S],
-    q [B, S, A], ...).
+                  max_iters: int = DEFAULT_MAX_ITERS, batch_size: int | None = None,
+                  operator: TransitionOperator | None = None, dtype=None) -> VIResult:
+    """Synchronous VI (Eq. 5.1 with the Eq. 6.1 cost) for B weight triples [B, 3] at once:
+    :func:`value_iteration` with ``tradeoff_weights``. Returns a :class:`VIResult` with a
+    leading [B] axis (values [B, S], policy [B, S], q [B, S, A], ...), also for one triple.
     """
     w = check_tradeoff_weights(weights)
-    if not 0.0 <= float(gamma) < 1.0:
-        raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
-    probs = jnp.asarray(probs)
-    if probs.shape != (table.n_heights,):
-        raise ValueError(f"probs: expected [K] = [{table.n_heights}], got {probs.shape}")
-    terms = expected_cost_terms(table, probs)
-    bs = max(1, min(int(batch_size), w.shape[0]))
-    return _solve_weights_jit(table.next_index, terms, probs, jnp.asarray(w), float(gamma),
-                              float(tol), int(max_iters), bs)
+    return value_iteration(table, probs, None, gamma, tol, max_iters,
+                           tradeoff_weights=w, operator=operator, dtype=dtype,
+                           batch_size=batch_size)
 
 
 __all__ = [
-    "DEFAULT_BATCH", "DEFAULT_MAX_ITERS", "DEFAULT_TOL", "GAMMA", "VIResult", "bellman_q",
-    "check_vi_inputs", "robustness_cost", "solve_weights", "tradeoff_cost", "value_iteration",
-    "vi_loop",
+    "DEFAULT_MAX_ITERS", "DEFAULT_TOL", "GAMMA", "TransitionOperator", "VIResult",
+    "bellman_q", "check_vi_inputs", "robustness_cost", "solve_weights", "tradeoff_cost",
+    "value_iteration",
 ]
