@@ -38,8 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         ap.print_help()
         return 0
-    print(f"compassgait {args.command}: {device_header()}")
     try:
+        if not getattr(args, "coordinator", None):  # multi-process runs print it after joining
+            print(f"compassgait {args.command}: {device_header()}")
         return int(args.func(args) or 0)
     except (ValueError, KeyError, OSError) as exc:
         # User errors (bad option values, bad or unwritable files): one line, exit code 2,

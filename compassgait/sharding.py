@@ -57,4 +57,27 @@ def fetch(x) -> np.ndarray:
     return np.asarray(x)
 
 
-__all__ = ["AXIS", "fetch", "leading_sharding", "mesh_1d", "put_leading", "shard_leading"]
+def init_distributed(coordinator: str, num_processes: int, process_id: int) -> None:
+    """Join a multi-process JAX run (``jax.distributed``) before any JAX computation.
+
+    coordinator: ``HOST:PORT`` of process 0; every process passes the same address and
+    ``num_processes`` and its own ``process_id`` in [0, num_processes). On CPU the processes'
+    collectives go through gloo. Afterwards ``jax.devices()`` lists every process's devices,
+    so the sharded evaluators split their work over all of them (each process computes its
+    addressable shards); process 0 writes the results.
+    """
+    host, sep, port = str(coordinator).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--coordinator={coordinator!r}: expected HOST:PORT (port 1-65535)")
+    if int(num_processes) < 1:
+        raise ValueError(f"--num-processes={num_processes}: must be an integer >= 1")
+    if not 0 <= int(process_id) < int(num_processes):
+        raise ValueError(f"--process-id={process_id}: must lie in [0, {int(num_processes) - 1}]")
+    # CPU processes exchange shards through gloo (GPU processes use NCCL regardless)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=str(coordinator),
+                               num_processes=int(num_processes), process_id=int(process_id))
+
+
+__all__ = ["AXIS", "fetch", "init_distributed", "leading_sharding", "mesh_1d", "put_leading",
+           "shard_leading"]

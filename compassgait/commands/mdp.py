@@ -77,6 +77,15 @@ def register(sub) -> None:
     p.add_argument("--chunk-size", type=int, default=2048,
                    help="(state, action) pairs simulated per saved chunk, integer >= 1; an "
                         "interrupted build resumes per chunk (default %(default)s)")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="multi-process build (jax.distributed): address of process 0; every "
+                        "process runs the same command with its own --process-id, the chunks "
+                        "are split over all processes' devices and process 0 writes the table "
+                        "(default: one process)")
+    p.add_argument("--num-processes", type=int, default=1,
+                   help="number of processes with --coordinator (default %(default)s)")
+    p.add_argument("--process-id", type=int, default=0,
+                   help="this process's rank in [0, num-processes) (default %(default)s)")
     p.add_argument("--overwrite", action="store_true",
                    help="rebuild even if --out exists with other inputs, discarding its "
                         "partial-build folder")
@@ -130,6 +139,15 @@ def run_table(args) -> int:
     require_number("--chunk-size", args.chunk_size, lo=1, integer=True)
     require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
     check_output_path(args.out, "--out", suffix=".npz")
+    if args.coordinator:  # join the other processes before any JAX computation
+        from compassgait.devices import device_header
+        from compassgait.sharding import init_distributed
+
+        init_distributed(args.coordinator, args.num_processes, args.process_id)
+        print(f"compassgait table: process {args.process_id} of {args.num_processes}; "
+              f"{device_header()}")
+    elif args.num_processes != 1 or args.process_id != 0:
+        raise ValueError("--num-processes/--process-id: need --coordinator HOST:PORT")
     grid = _grid(args.grid, args.stride)
     actions = robustness_actions() if args.actions == "robustness" else heuristic_actions()
     t0 = time.perf_counter()
