@@ -234,6 +234,20 @@ def main(argv=None) -> int:
         fig.savefig(out_dir / "fig4_12_profile.png", dpi=120)
         plt.close(fig)
 
+    else:  # too few validated points for the fits: still draw what there is (labelled)
+        tag = " [quick]" if cfg["quick"] else ""
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        ax.plot(speed[val], sct3[val], "b.", label="GA points (validated)")
+        ax.set_title(f"Fig. 3.3: {int(val.sum())} validated GA points, too few for the "
+                     f"quadratic fit{tag}", fontsize=9)
+        ax.set_xlabel("step speed [m/s]")
+        ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
+        ax.legend(fontsize=8)
+        ax.grid(True)
+        fig.tight_layout()
+        fig.savefig(out_dir / "fig3_3_tradeoff.png", dpi=120)
+        plt.close(fig)
+
     # a representative run's history for the selection-pressure analysis of ch4
     atomic_savez(out_dir / "ga_history.npz", best_genome=h["best_genome"],
                  best_cost=h["best_cost"], n_generations=h["n_generations"],
