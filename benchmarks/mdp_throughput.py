@@ -1,13 +1,15 @@
-"""MDP throughput: table build, Bellman sweep, full VI, vmapped roughness sweep, MFPT, and the
-same Bellman sweep with scipy.sparse CSR matrices as a baseline (same run, same machine).
+"""MDP solver throughput: one Bellman sweep, a full VI and a batched 12-sigma VI on the
+TransitionOperator, each beside SciPy in the same run.
 
-    python benchmarks/mdp_throughput.py [--table results/ch5_robustness/table.npz]
-        [--build-states 200] [--full-build] [--json PATH]
+    python benchmarks/mdp_throughput.py --table /work/tables/walking54.npz [--json PATH]
+        [--tol 1e-10] [--repeat 5] [--float32]
 
-Without ``--table`` the sweep/VI/MFPT timings use a synthetic table of the full thesis shape
-(25,651 states x A x 17, random successors, 30 % falls). Table build time is measured on the
-first ``--build-states`` grid states x all actions and extrapolated linearly to the full grid
-(``--full-build`` builds the real 9-action table instead, minutes on CPU).
+SciPy baseline (the strong one): one CSR matrix [S * A, S] per terrain distribution with
+duplicate successors summed and zero-probability heights and fall successors dropped;
+a sweep is ``Q = gbar + gamma * (M @ V)`` then the min over actions; the batch is B such VIs
+run one after another. Robustness cost (Eq. 5.3), gamma = 0.9, sigma = 0.01 m for the single
+solve, sigma in linspace(0.00375, 0.0125, 12) for the batch. Without ``--table`` a small
+strided table is built (a smoke run, not a measurement).
 """
 
 from __future__ import annotations
@@ -16,141 +18,54 @@ import argparse
 import time
 
 
-def _best(fn, repeat=3):
-    import jax
-
+def _best(fn, repeat):
     out = fn()
-    jax.block_until_ready(out)
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn())
+        out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best
+    return best, out
 
 
-def _synthetic(n_actions, seed=0):
-    import jax.numpy as jnp
-    import numpy as np
-
-    from compassgait.mdp import Grid, TransitionTable
-
-    grid = Grid.thesis()
-    s, k = grid.n_states, 17
-    rng = np.random.default_rng(seed)
-    nxt = rng.integers(1, s, (s, n_actions, k)).astype(np.int32)
-    nxt[rng.random(nxt.shape) < 0.3] = 0
-    nxt[0] = 0
-    z = rng.uniform(0.2, 0.6, nxt.shape)
-    z[0] = 0
-    return TransitionTable(next_index=jnp.asarray(nxt), distance=jnp.asarray(z),
-                           duration=jnp.asarray(z), energy=jnp.asarray(z * 10),
-                           fallen=jnp.asarray(nxt == 0), heights=jnp.asarray(
-                               np.array([0.05, 0.04, 0.03, 0.025, 0.02, 0.015, 0.01, 0.005, 0.0,
-                                         -0.005, -0.01, -0.015, -0.02, -0.025, -0.03, -0.04,
-                                         -0.05])), grid=grid)
-
-
-def bench_solvers(table, label, sigmas, with_mfpt=True):
-    import jax
-    import jax.numpy as jnp
+def scipy_matrix(nxt, probs):
+    """Merged CSR [S * A, S]: zero-probability heights and fall successors dropped."""
     import numpy as np
     import scipy.sparse as sp
 
-    from compassgait import terrain
-    from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import (
-        bellman_q,
-        expected_cost,
-        robustness_cost,
-        value_iteration,
-    )
-
-    probs = terrain.gaussian(0.01, np.asarray(table.heights))
-    cost = robustness_cost(table)
-    cbar = expected_cost(cost, probs)
-    v = jnp.zeros(table.n_states)
-    sweep = jax.jit(lambda vv: jnp.min(bellman_q(table.next_index, cbar, probs, vv, 0.9),
-                                       axis=1))
-    t_sweep = _best(lambda: sweep(v), repeat=10)
-
-    # scipy CSR baseline: one [S, S] matrix per action, Q[:, a] = cbar[:, a] + gamma T_a V
-    nxt = np.asarray(table.next_index)
     s_n, a_n, k_n = nxt.shape
-    rows = np.repeat(np.arange(s_n), k_n)
-    mats = [sp.csr_matrix((np.tile(probs, s_n), (rows, nxt[:, a, :].ravel())),
-                          shape=(s_n, s_n)) for a in range(a_n)]
-    cb = np.asarray(cbar)
-    vn = np.zeros(s_n)
-
-    def scipy_sweep():
-        q = np.stack([cb[:, a] + 0.9 * (mats[a] @ vn) for a in range(a_n)], axis=1)
-        return q.min(axis=1)
-
-    t_scipy = _best(scipy_sweep, repeat=10)
-    t0 = time.perf_counter()
-    r = value_iteration(table, probs, cost)
-    jax.block_until_ready(r.values)
-    t_vi_first = time.perf_counter() - t0
-    t_vi = _best(lambda: value_iteration(table, probs, cost).values, repeat=2)
-    sig = jnp.asarray(sigmas)
-
-    def one(sg):
-        return value_iteration(table, terrain.gaussian_probs(sg, table.heights), cost).policy
-
-    vm = jax.jit(jax.vmap(one))
-    t_sweep12 = _best(lambda: vm(sig), repeat=1)
-    pol = r.policy
-    # random synthetic successors make the sparse LU fill in densely: MFPT on real tables only
-    t_mfpt = _best(lambda: mfpt(table, probs, pol).mfpt, repeat=2) if with_mfpt else None
-    return {"label": label, "shape": list(nxt.shape), "bellman_sweep_s": t_sweep,
-            "scipy_csr_sweep_s": t_scipy, "speedup_vs_scipy": t_scipy / t_sweep,
-            "vi_s": t_vi, "vi_first_call_s": t_vi_first, "vi_iterations": int(r.iterations),
-            "vmapped_sigma_sweep_s": t_sweep12, "n_sigmas": int(sig.size), "mfpt_s": t_mfpt}
+    keep = (nxt != 0) & (probs[None, None, :] > 0)
+    keep[0] = False
+    flat = np.flatnonzero(keep.ravel())
+    m = sp.csr_matrix((probs[flat % k_n], (flat // k_n, nxt.ravel()[flat])),
+                      shape=(s_n * a_n, s_n))
+    m.sum_duplicates()
+    return m
 
 
-def bench_build(n_states, full):
+def scipy_vi(m, cbar, gamma, tol, max_iters=10_000):
     import numpy as np
 
-    from compassgait.mdp import Grid, build_table, robustness_actions, walking_actions
-    from compassgait.model.params import ModelParams
-
-    out = []
-    grid = Grid.thesis()
-    for name, acts in (("ch5 (9 actions)", robustness_actions()),
-                       ("ch6 (54 actions)", walking_actions())):
-        n_act = int(np.shape(acts.alpha_des)[0])
-        if full and n_act == 9:
-            t0 = time.perf_counter()
-            build_table(ModelParams(), grid, acts, progress=False)
-            dt = time.perf_counter() - t0
-            out.append({"table": name, "pairs": grid.n_grid * n_act, "seconds": dt,
-                        "measured": "full"})
-            continue
-        # a sub-grid with the same axes except X1 restricted so that it has ~n_states states
-        sub = Grid(grid.x1[:max(2, n_states // 1350)], grid.x2, grid.x3, grid.x4)
-        build_table(ModelParams(), sub, acts, progress=False, chunk_size=2048)  # compile
-        t0 = time.perf_counter()
-        build_table(ModelParams(), sub, acts, progress=False, chunk_size=2048)
-        dt = time.perf_counter() - t0
-        pairs = sub.n_grid * n_act
-        out.append({"table": name, "pairs_measured": pairs, "seconds_measured": dt,
-                    "pairs_per_s": pairs / dt,
-                    "extrapolated_full_s": grid.n_grid * n_act / (pairs / dt),
-                    "measured": f"sub-grid X1[:{sub.shape[0]}] (X1 rows differ in fall "
-                                "rates: extrapolation is approximate)"})
-    return out
+    s_n, a_n = cbar.shape
+    v = np.zeros(s_n)
+    flat = cbar.ravel()
+    for it in range(1, max_iters + 1):  # noqa: B007 (it is returned)
+        v_new = (flat + gamma * (m @ v)).reshape(s_n, a_n).min(axis=1)
+        res = np.max(np.abs(v_new - v))
+        v = v_new
+        if res < tol:
+            break
+    q = (flat + gamma * (m @ v)).reshape(s_n, a_n)
+    return v, q.argmin(axis=1), it
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--table", default=None, help="a saved 9-action table for the solver runs")
-    ap.add_argument("--build-states", type=int, default=2700)
-    ap.add_argument("--full-build", action="store_true")
-    ap.add_argument("--skip-build", action="store_true")
-    ap.add_argument("--synthetic-actions", default="9,54",
-                    help="comma-separated action counts of synthetic full-size tables to time "
-                         "('' for none)")
+    ap.add_argument("--table", default=None, help="a saved table (.npz), e.g. the 54-action one")
+    ap.add_argument("--tol", type=float, default=1e-10)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--float32", action="store_true", help="also time float32 values "
+                    "(tol 1e-5) and report its policy disagreement with float64")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -158,30 +73,125 @@ def main(argv=None) -> int:
 
     enable_x64()
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
+    from compassgait import terrain
     from compassgait.io import write_json
     from compassgait.mdp import load_table
+    from compassgait.mdp.costs import expected_cost, robustness_cost
+    from compassgait.mdp.operator import TransitionOperator
+    from compassgait.mdp.value_iteration import GAMMA, value_iteration
 
-    sigmas = np.linspace(0.00375, 0.0125, 12)
-    res = {"device": str(jax.devices()[0]), "n_devices": len(jax.devices()), "solvers": []}
     if args.table:
-        res["solvers"].append(bench_solvers(load_table(args.table), "thesis table (9 actions)",
-                                            sigmas))
-    for a in [int(v) for v in args.synthetic_actions.split(",") if v.strip()]:
-        res["solvers"].append(bench_solvers(_synthetic(a), f"synthetic ({a} actions)", sigmas,
-                                            with_mfpt=False))
-    print(f"{'table':<28} {'sweep ms':>9} {'scipy ms':>9} {'x':>6} {'VI s':>7} {'iters':>6} "
-          f"{'12-sigma s':>10} {'MFPT s':>7}")
-    for r in res["solvers"]:
-        print(f"{r['label']:<28} {1e3 * r['bellman_sweep_s']:>9.2f} "
-              f"{1e3 * r['scipy_csr_sweep_s']:>9.2f} {r['speedup_vs_scipy']:>6.1f} "
-              f"{r['vi_s']:>7.2f} {r['vi_iterations']:>6d} {r['vmapped_sigma_sweep_s']:>10.2f} "
-              f"{r['mfpt_s'] if r['mfpt_s'] is not None else float('nan'):>7.2f}")
-    if not args.skip_build:
-        res["build"] = bench_build(args.build_states, args.full_build)
-        for b in res["build"]:
-            print(b)
+        table = load_table(args.table)
+    else:
+        from compassgait.control.heuristic import robustness_actions
+        from compassgait.mdp import Grid, build_table
+        from compassgait.model.params import ModelParams
+
+        table = build_table(ModelParams(), Grid.strided(4), robustness_actions(),
+                            progress=False)
+    heights = np.asarray(table.heights)
+    nxt = np.asarray(table.next_index)
+    sigmas = np.linspace(0.00375, 0.0125, 12)
+    p1 = np.asarray(terrain.gaussian(0.01, heights))
+    pb = np.stack([np.asarray(terrain.gaussian(s, heights)) for s in sigmas])
+    cost = robustness_cost(table)
+    gamma = float(GAMMA)
+
+    t0 = time.perf_counter()
+    op = TransitionOperator.from_table(table)
+    jax.block_until_ready(op.out_order)
+    build_s = time.perf_counter() - t0
+
+    # --- one sweep
+    cbar1 = expected_cost(cost, jnp.asarray(p1))
+    sweep = jax.jit(lambda v, c, p: op.backup_1d(v, c, gamma, probs=p)[0])
+    v = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, table.n_states)).at[0].set(0.0)
+    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, cbar1, jnp.asarray(p1))),
+                         10 * args.repeat)
+    m1 = scipy_matrix(nxt, p1)
+    cb1 = np.asarray(cbar1)
+    vn = np.asarray(v)
+    scipy_sweep_s, ref = _best(
+        lambda: (cb1.ravel() + gamma * (m1 @ vn)).reshape(cb1.shape).min(axis=1),
+        10 * args.repeat)
+    sweep_err = float(np.max(np.abs(np.asarray(out) - ref)))
+
+    # --- full VI
+    def jvi():
+        r = value_iteration(table, p1, cost, tol=args.tol, operator=op)
+        return jax.block_until_ready(r)
+
+    t0 = time.perf_counter()
+    r1 = jvi()
+    vi_first_s = time.perf_counter() - t0
+    vi_s, r1 = _best(jvi, args.repeat)
+    scipy_vi_s, (sv, spol, sit) = _best(lambda: scipy_vi(m1, cb1, gamma, args.tol), 1)
+    vi_value_err = float(np.max(np.abs(np.asarray(r1.values) - sv)))
+    vi_policy_diff = int(np.sum(np.asarray(r1.policy) != spol))
+
+    # --- batched 12-sigma VI
+    def jbatch():
+        r = value_iteration(table, pb, cost, tol=args.tol, operator=op)
+        return jax.block_until_ready(r)
+
+    t0 = time.perf_counter()
+    rb = jbatch()
+    batched_first_s = time.perf_counter() - t0
+    batched_s, rb = _best(jbatch, max(1, args.repeat - 1))
+    t0 = time.perf_counter()
+    sref = []
+    for i in range(len(sigmas)):
+        m = scipy_matrix(nxt, pb[i])
+        cb = np.asarray(expected_cost(cost, jnp.asarray(pb[i])))
+        sref.append(scipy_vi(m, cb, gamma, args.tol))
+    scipy_batched_s = time.perf_counter() - t0
+    batch_value_err = max(float(np.max(np.abs(np.asarray(rb.values[i]) - sref[i][0])))
+                          for i in range(len(sigmas)))
+
+    res = {
+        "device": str(jax.devices()[0]), "n_devices": len(jax.devices()),
+        "table": args.table, "shape": list(nxt.shape), "tol": args.tol,
+        "operator_build_s": build_s, "operator_entries": int(op.n_entries),
+        "dense_entries": int(nxt.size), "scipy_nnz_sigma_0.01": int(m1.nnz),
+        "sweep_ms": 1e3 * sweep_s, "scipy_sweep_ms": 1e3 * scipy_sweep_s,
+        "sweep_max_abs_diff": sweep_err,
+        "vi_s": vi_s, "vi_first_call_s": vi_first_s, "vi_iterations": int(r1.iterations),
+        "scipy_vi_s": scipy_vi_s, "scipy_vi_iterations": int(sit),
+        "vi_value_max_abs_diff": vi_value_err, "vi_policy_states_differing": vi_policy_diff,
+        "batched_vi_s": batched_s, "batched_vi_first_call_s": batched_first_s,
+        "scipy_batched_vi_s": scipy_batched_s, "batch": len(sigmas),
+        "batched_value_max_abs_diff": batch_value_err,
+        "batched_iterations": np.asarray(rb.iterations).tolist(),
+    }
+    if args.float32:
+        def jvi32():
+            r = value_iteration(table, p1, cost, tol=1e-5, operator=op, dtype=jnp.float32)
+            return jax.block_until_ready(r)
+
+        jvi32()
+        vi32_s, r32 = _best(jvi32, args.repeat)
+        res.update({"vi_float32_s": vi32_s, "vi_float32_iterations": int(r32.iterations),
+                    "float32_policy_states_differing": int(np.sum(
+                        np.asarray(r32.policy) != np.asarray(r1.policy))),
+                    "float32_value_max_abs_diff": float(np.max(np.abs(
+                        np.asarray(r32.values, np.float64) - np.asarray(r1.values))))})
+    print(f"{'piece':<28} {'JAX':>10} {'SciPy':>10} {'ratio':>7}")
+    for name, a, b, unit in (("one sweep [ms]", res["sweep_ms"], res["scipy_sweep_ms"], ""),
+                             ("full VI [s]", vi_s, scipy_vi_s, ""),
+                             (f"batched {len(sigmas)}-sigma VI [s]", batched_s,
+                              scipy_batched_s, "")):
+        print(f"{name:<28} {a:>10.3f} {b:>10.3f} {b / a:>6.2f}x{unit}")
+    for k in ("operator_build_s", "vi_iterations", "scipy_vi_iterations",
+              "vi_value_max_abs_diff", "vi_policy_states_differing",
+              "batched_value_max_abs_diff", "n_devices"):
+        print(f"  {k}: {res[k]}")
+    if args.float32:
+        for k in ("vi_float32_s", "vi_float32_iterations", "float32_policy_states_differing",
+                  "float32_value_max_abs_diff"):
+            print(f"  {k}: {res[k]}")
     if args.json:
         write_json(args.json, res)
         print(f"wrote {args.json}")

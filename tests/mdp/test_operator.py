@@ -1,0 +1,115 @@
+"""TransitionOperator: the sparse backup against a dense [S, A, K] gather written here in
+NumPy (an independent oracle), for tables and for generic weighted successors."""
+
+import numpy as np
+import pytest
+from conftest import synthetic_table
+
+from compassgait import terrain
+from compassgait.mdp.operator import TransitionOperator
+
+# float64 sums of <= K * V products of O(10) values: differences are summation order only
+TIGHT = 1e-12
+
+
+def dense_expected_next(index, weight, probs, values):
+    """sum_k p_k sum_v w V(index) by explicit loops over (s, a); row 0 and index 0 give 0."""
+    s_n, a_n, k_n, v_n = index.shape
+    out = np.zeros((s_n, a_n))
+    for s in range(1, s_n):
+        for a in range(a_n):
+            for k in range(k_n):
+                for v in range(v_n):
+                    j = index[s, a, k, v]
+                    if j != 0:
+                        out[s, a] += probs[k] * weight[s, a, k, v] * values[j]
+    return out
+
+
+def _values(rng, s_n):
+    v = rng.uniform(-10.0, 0.0, s_n)
+    v[0] = 0.0
+    return v
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_table_backup_matches_dense_gather(seed):
+    t = synthetic_table(seed, n_heights=5, fall_prob=0.3)
+    nxt = np.asarray(t.next_index)
+    rng = np.random.default_rng(seed)
+    probs = np.array([0.0, 0.2, 0.5, 0.3, 0.0])  # two zero-probability heights
+    values = _values(rng, t.n_states)
+    ref = dense_expected_next(nxt[..., None], np.ones(nxt.shape + (1,)), probs, values)
+    cbar = rng.normal(size=(t.n_states, t.n_actions))
+    for support in (None, probs > 0):
+        op = TransitionOperator.from_table(t, support=support)
+        mass = op.entry_probs(probs)
+        ev = np.asarray(op.expected_next(values[:, None], mass))[:, 0]
+        np.testing.assert_allclose(ev.reshape(ref.shape), ref, rtol=0, atol=TIGHT)
+        if op.single_height:
+            v_new, q = op.backup_1d(values, cbar, 0.9, probs=probs)
+        else:
+            v_new, q = op.backup_1d(values, cbar, 0.9, mass=mass[:, 0])
+        np.testing.assert_allclose(np.asarray(q), cbar + 0.9 * ref, rtol=0, atol=TIGHT)
+        np.testing.assert_allclose(np.asarray(v_new), (cbar + 0.9 * ref).min(axis=1), atol=TIGHT)
+    # the support drops the zero-probability heights' entries from the layout
+    full = TransitionOperator.from_table(t)
+    cut = TransitionOperator.from_table(t, support=probs > 0)
+    assert cut.n_entries < full.n_entries
+
+
+def test_simulated_table_is_single_height_and_matches_dense(tiny_table):
+    nxt = np.asarray(tiny_table.next_index)
+    op = TransitionOperator.from_table(tiny_table)
+    probs = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    rng = np.random.default_rng(3)
+    values = _values(rng, tiny_table.n_states)
+    ref = dense_expected_next(nxt[..., None], np.ones(nxt.shape + (1,)), probs, values)
+    ev = np.asarray(op.expected_next(values[:, None], op.entry_probs(probs)))[:, 0]
+    np.testing.assert_allclose(ev.reshape(ref.shape), ref, atol=TIGHT)
+    if op.single_height:
+        ev1 = np.asarray(op.expected_next_1d(values, probs=probs))
+        np.testing.assert_allclose(ev1.reshape(ref.shape), ref, atol=TIGHT)
+    # merged entries = distinct (s, a, j) among non-fall successors of grid states
+    keep = nxt != 0
+    keep[0] = False
+    s, a, _ = np.nonzero(keep)
+    distinct = len({(int(x), int(y), int(z)) for x, y, z in zip(s, a, nxt[keep], strict=True)})
+    assert int(np.sum(np.asarray(op.entry_row) >= 0)) == distinct
+
+
+def test_weighted_successors_match_dense_and_merge():
+    rng = np.random.default_rng(11)
+    s_n, a_n, k_n, v_n = 12, 3, 4, 3
+    index = rng.integers(0, s_n, (s_n, a_n, k_n, v_n))
+    weight = rng.random((s_n, a_n, k_n, v_n))
+    weight /= weight.sum(-1, keepdims=True)
+    op = TransitionOperator.from_successors(index, weight)
+    assert not op.single_height  # 12 states, 12 successors per row: heights share some
+    for probs in (np.array([0.1, 0.2, 0.3, 0.4]), np.array([[0.25] * 4, [0.0, 0.5, 0.5, 0.0]])):
+        p2 = np.atleast_2d(probs)
+        vals = np.stack([_values(rng, s_n) for _ in range(p2.shape[0])], axis=1)
+        ev = np.asarray(op.expected_next(vals, op.entry_probs(probs)))
+        for b in range(p2.shape[0]):
+            ref = dense_expected_next(index, weight, p2[b], vals[:, b])
+            np.testing.assert_allclose(ev[:, b].reshape(s_n, a_n), ref, atol=TIGHT)
+    # V = 1 with unit weights is the table form
+    idx1 = index[..., :1]
+    a = TransitionOperator.from_successors(idx1)
+    b = TransitionOperator.from_successors(idx1, np.ones(idx1.shape))
+    vals = _values(rng, s_n)[:, None]
+    p = np.array([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(np.asarray(a.expected_next(vals, a.entry_probs(p))),
+                                  np.asarray(b.expected_next(vals, b.entry_probs(p))))
+
+
+def test_bad_successors():
+    idx = np.zeros((3, 2, 2, 1), np.int32)
+    with pytest.raises(ValueError, match="index"):
+        TransitionOperator.from_successors(idx[..., 0])
+    with pytest.raises(ValueError, match="index"):
+        TransitionOperator.from_successors(idx + 3)
+    with pytest.raises(ValueError, match="weight"):
+        TransitionOperator.from_successors(idx, -np.ones(idx.shape))
+    with pytest.raises(ValueError, match="support"):
+        TransitionOperator.from_successors(idx, support=[True])
