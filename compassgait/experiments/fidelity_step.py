@@ -63,7 +63,7 @@ def swing_with_trajectory(params, q_post, action, heights):
 
     def body(c, _):
         c = swing_update(params, action, heights, c)
-        return c, c["q"]
+        return c, c.q
 
     c0 = swing_init(params, q_post, action, heights)
     c, traj = jax.lax.scan(body, c0, None, length=n)
@@ -168,7 +168,7 @@ def main(argv=None) -> dict:
     # 6. the appendix's shorter window (1.5 s) vs the text's 5 s
     long = ModelParams()
     sw5 = jax.jit(lambda q: swing_finalize(long, jax.lax.while_loop(
-        lambda c: c["n"] < long.max_updates,
+        lambda c: c.n < long.max_updates,
         lambda c: swing_update(long, action, heights, c),
         swing_init(long, q, action, heights))))(ref_imp.q_post)
     results["time_limit"] = {"falls_1p5s": int(np.sum(ref.fallen)),
