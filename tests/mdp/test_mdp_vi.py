@@ -134,3 +134,89 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="start_state"):
         async_value_iteration(jax.random.PRNGKey(0), t, np.full(4, 0.25), cost, 10,
                               record_every=5, start_state=0)
+
+
+# --- batched solves, the policy's Bellman equation, weight triples, float32 -----------------
+
+def test_batched_equals_loop_of_single_solves(tiny_table):
+    h = np.asarray(tiny_table.heights)
+    probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.005, 0.01, 0.02)])
+    cost = robustness_cost(tiny_table)
+    batch = value_iteration(tiny_table, probs, cost, tol=1e-12)
+    assert np.shape(batch.values) == (3, tiny_table.n_states)
+    assert np.shape(batch.q) == (3, tiny_table.n_states, tiny_table.n_actions)
+    for i in range(3):
+        one = value_iteration(tiny_table, probs[i], cost, tol=1e-12)
+        # converged problems are frozen, so each batch member runs exactly its own sweeps
+        assert int(batch.iterations[i]) == int(one.iterations)
+        np.testing.assert_allclose(np.asarray(batch.values[i]), np.asarray(one.values),
+                                   atol=1e-14)
+        np.testing.assert_array_equal(np.asarray(batch.policy[i]), np.asarray(one.policy))
+    # a batch of cost tensors with shared probs, and a batch_size smaller than B
+    costs = np.stack([np.asarray(tradeoff_cost(tiny_table, *w))
+                      for w in ((1.0, 1.25, 0.0325), (1.0, 0.0, 0.0))])
+    bc = value_iteration(tiny_table, probs[1], costs, tol=1e-12, batch_size=1)
+    for i in range(2):
+        one = value_iteration(tiny_table, probs[1], costs[i], tol=1e-12)
+        np.testing.assert_allclose(np.asarray(bc.values[i]), np.asarray(one.values),
+                                   atol=1e-14)
+
+
+def test_fixed_point_solves_the_policys_bellman_equation(tiny_table):
+    """V* = (I - gamma P_pi)^-1 gbar_pi with a dense linear solve, and pi greedy w.r.t. it."""
+    nxt = np.asarray(tiny_table.next_index)
+    s_n, a_n, k_n = nxt.shape
+    probs = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    for cost in (robustness_cost(tiny_table), tradeoff_cost(tiny_table, 1.0, 1.25, 0.0325)):
+        g = np.asarray(cost)
+        r = value_iteration(tiny_table, probs, cost, tol=1e-13)
+        pol = np.asarray(r.policy)
+        p_pi = np.zeros((s_n, s_n))
+        gbar = np.zeros(s_n)
+        for s in range(1, s_n):
+            for k in range(k_n):
+                gbar[s] += probs[k] * g[s, pol[s], k]
+                if nxt[s, pol[s], k] != 0:  # V(fall) = 0: the fall column is dropped
+                    p_pi[s, nxt[s, pol[s], k]] += probs[k]
+        v_pi = np.linalg.solve(np.eye(s_n) - 0.9 * p_pi, gbar)
+        # VI stops at max|dV| < 1e-13: |V - V*| <= 1e-13 * 0.9 / 0.1 ~ 1e-12
+        np.testing.assert_allclose(np.asarray(r.values), v_pi, atol=1e-10)
+        q = np.einsum("sak,sak->sa", probs[None, None, :] * np.ones_like(g), g)
+        q = q + 0.9 * np.einsum("sak,k->sa", v_pi[nxt] * (nxt != 0), probs)
+        np.testing.assert_allclose(q[np.arange(s_n), pol], q.min(axis=1), atol=1e-10)
+
+
+def test_weight_triples_match_per_triple_cost_tensors(tiny_table):
+    from compassgait.mdp.value_iteration import solve_weights
+
+    probs = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    ws = np.array([[1.0, 1.25, 0.0325], [1.0, 0.0, 0.0], [0.0, 2.0, 0.5]])
+    r = solve_weights(tiny_table, probs, ws, tol=1e-12)
+    rw = value_iteration(tiny_table, probs, tradeoff_weights=ws, tol=1e-12)
+    for i, w in enumerate(ws):
+        ref = value_iteration(tiny_table, probs, tradeoff_cost(tiny_table, *w), tol=1e-12)
+        # Eq. 6.1 is linear in W: sum_i W_i E[term_i] vs E[sum_i W_i term_i], 1e-14 apart
+        np.testing.assert_allclose(np.asarray(r.values[i]), np.asarray(ref.values), atol=1e-11)
+        np.testing.assert_allclose(np.asarray(rw.values[i]), np.asarray(ref.values),
+                                   atol=1e-11)
+
+
+def test_float32_values_option(tiny_table):
+    probs = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    cost = robustness_cost(tiny_table)
+    r64 = value_iteration(tiny_table, probs, cost, tol=1e-12)
+    r32 = value_iteration(tiny_table, probs, cost, tol=1e-5, dtype=jnp.float32)
+    assert r32.values.dtype == jnp.float32 and bool(r32.converged)
+    # float32 eps ~ 6e-8 relative on |V| <= 10, stopped at 1e-5: |dV| <= 1e-4
+    np.testing.assert_allclose(np.asarray(r32.values), np.asarray(r64.values), atol=2e-4)
+
+
+def test_batch_input_errors(tiny_table):
+    cost = robustness_cost(tiny_table)
+    p = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    with pytest.raises(ValueError, match="batch sizes"):
+        value_iteration(tiny_table, np.stack([p, p]), np.stack([cost] * 3))
+    with pytest.raises(ValueError, match="exactly one"):
+        value_iteration(tiny_table, p)
+    with pytest.raises(ValueError, match="W_R"):
+        value_iteration(tiny_table, p, tradeoff_weights=[1.0, -1.0, 0.0])
