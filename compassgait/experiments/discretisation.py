@@ -392,9 +392,10 @@ def main(argv=None) -> dict:
     fig = out / "fig_discretisation_gap.png"
     _figure(fig, rows)
 
-    def best(rule):
+    def best(rule):  # most closed-loop 1 km walks completed, then the smallest speed gap
         sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"]
-        return min(sel, key=lambda r: r["speed_gap_rel"]) if sel else None
+        return min(sel, key=lambda r: (-r["closed_loop"]["completed_fraction"],
+                                       r["speed_gap_rel"])) if sel else None
 
     targets = {}
     for rule in cfg["rules"]:
