@@ -189,5 +189,47 @@ def mfpt(table: TransitionTable, probs, policy) -> MFPTResult:
     return mfpt_from_chain(next_pi, jnp.asarray(probs))
 
 
-__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_from_chain", "mfpt_matrices",
-           "mfpt_numpy", "policy_chain"]
+def mfpt_batch(table: TransitionTable, probs, policies) -> MFPTResult:
+    """MFPT of B policies at once: probs [K] or [B, K], policies [S] or [B, S] (batched
+    inputs share B). Returns :class:`MFPTResult` with a leading [B] axis (mfpt [B],
+    per_state [B, S], ...). Host side (NumPy/SciPy, one sparse LU per policy); the policy
+    chains are cut from the table once, so this is what a roughness or weight sweep calls
+    after :func:`compassgait.mdp.value_iteration.value_iteration` on the same batch.
+    """
+    if not isinstance(table, TransitionTable):
+        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
+    from compassgait.terrain import discrete
+
+    p = np.atleast_2d(np.asarray(probs, np.float64))
+    pol = np.atleast_2d(np.asarray(policies))
+    if p.ndim != 2 or p.shape[1] != table.n_heights:
+        raise ValueError(f"probs: expected [K] or [B, K] with K = {table.n_heights}, got "
+                         f"{np.shape(probs)}")
+    p = np.stack([discrete(row, np.asarray(table.heights)) for row in p])
+    if pol.ndim != 2 or pol.shape[1] != table.n_states:
+        raise ValueError(f"policies: expected [S] or [B, S] with S = {table.n_states}, got "
+                         f"{np.shape(policies)}")
+    if np.any(pol < 0) or np.any(pol >= table.n_actions):
+        raise ValueError(f"policies: action indices must lie in [0, {table.n_actions})")
+    n_b = max(p.shape[0], pol.shape[0])
+    if {p.shape[0], pol.shape[0]} - {1, n_b}:
+        raise ValueError(f"probs, policies: batch sizes differ ({p.shape[0]} vs "
+                         f"{pol.shape[0]})")
+    nxt = np.asarray(table.next_index)
+    rows = np.arange(table.n_states)
+    out = []
+    for b in range(n_b):
+        pb = p[b if p.shape[0] > 1 else 0]
+        pi = pol[b if pol.shape[0] > 1 else 0]
+        out.append(mfpt_numpy(nxt[rows, pi], pb))
+    f64 = np.float64
+    return MFPTResult(mfpt=jnp.asarray([r["mfpt"] for r in out], f64),
+                      lambda2=jnp.asarray([r["lambda2"] for r in out], f64),
+                      one_minus_lambda2=jnp.asarray([r["one_minus_lambda2"] for r in out], f64),
+                      per_state=jnp.asarray(np.stack([r["per_state"] for r in out])),
+                      qsd=jnp.asarray(np.stack([r["qsd"] for r in out])),
+                      iterations=jnp.asarray([r["iterations"] for r in out], jnp.int32))
+
+
+__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_batch", "mfpt_from_chain",
+           "mfpt_matrices", "mfpt_numpy", "policy_chain"]

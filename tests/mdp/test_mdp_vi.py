@@ -220,3 +220,28 @@ def test_batch_input_errors(tiny_table):
         value_iteration(tiny_table, p)
     with pytest.raises(ValueError, match="W_R"):
         value_iteration(tiny_table, p, tradeoff_weights=[1.0, -1.0, 0.0])
+
+
+def test_mfpt_batch_matches_dense_expected_steps(tiny_table):
+    from compassgait.mdp.mfpt import mfpt_batch
+
+    h = np.asarray(tiny_table.heights)
+    probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.01, 0.02)])
+    pols = np.asarray(value_iteration(tiny_table, probs, robustness_cost(tiny_table)).policy)
+    r = mfpt_batch(tiny_table, probs, pols)
+    nxt = np.asarray(tiny_table.next_index)
+    n = tiny_table.n_states
+    for b in range(2):
+        q = np.zeros((n, n))
+        for s in range(1, n):
+            for k in range(len(h)):
+                q[s, nxt[s, pols[b, s], k]] += probs[b, k]
+        q = q[1:, 1:]  # without the fall state
+        per = np.asarray(r.per_state[b])[1:]
+        fin = np.isfinite(per)
+        if fin.any():  # dense oracle: (I - Q) m = 1 on the states that surely fall
+            idx = np.flatnonzero(fin)
+            m = np.linalg.solve(np.eye(idx.size) - q[np.ix_(idx, idx)], np.ones(idx.size))
+            np.testing.assert_allclose(per[idx], m, rtol=1e-9)
+        lam = np.max(np.abs(np.linalg.eigvals(q)))
+        np.testing.assert_allclose(float(r.lambda2[b]), lam, atol=1e-9)
