@@ -295,7 +295,12 @@ def successors_for_table(table_path, *, chunk_size: int = 2048,
         return succ
     spec = meta.get("spec") or {}
     try:
-        params = ModelParams(**spec["params"])
+        pspec = dict(spec["params"])
+        if isinstance(pspec.get("mechanics"), dict):  # a recorded AppendixMechanics
+            from compassgait.model.appendix import AppendixMechanics
+
+            pspec["mechanics"] = AppendixMechanics(**pspec["mechanics"])
+        params = ModelParams(**pspec)
         actions = Action(**{k: np.asarray(v) for k, v in spec["actions"].items()})
         grid = Grid.from_dict(spec["grid"])
         heights = np.asarray(spec["heights"])
