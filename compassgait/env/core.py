@@ -131,7 +131,8 @@ class EnvParams(eqx.Module):
         if a is not None and not np.all((a > 0) & (a < np.pi)):
             raise ValueError(f"EnvParams.action_alpha: must lie in (0, pi) rad, got {a}")
         aw = concrete(self.action_w)
-        if aw is not None and (aw.shape != a.shape or np.any((aw < 0) | (aw > 1))):
+        if aw is not None and a is not None and (aw.shape != a.shape
+                                                 or np.any((aw < 0) | (aw > 1))):
             raise ValueError("EnvParams.action_w: expected [A] (like action_alpha) in [0, 1]")
         d = concrete(self.max_distance)
         if d is not None and not np.all(d > 0):
