@@ -431,10 +431,17 @@ def swing_finalize(params: ModelParams, c: SwingCarry,
     )
 
 
+def params_recross(c: SwingCarry) -> bool:
+    """Whether the carry counts every crossing (the appendix's ``recross_falls``; static)."""
+    return c.n_cross is not None
+
+
 def updates_needed(c: SwingCarry, track_convergence: bool = True):
     """Integration updates the example needed: the last event (or the limit, if some height
     timed out), and the end of the convergence search when tracked. Equals the update count
     of an early-stopped loop, and stays exact when a lane idles past its finish."""
+    if params_recross(c):
+        return c.n  # the appendix's recross_falls integrates the whole window
     resolved_n = jnp.max(jnp.where(c.resolved, c.ev_n[c.slot], 0))
     needed = jnp.where(jnp.all(c.resolved), resolved_n, c.n)
     if track_convergence:
