@@ -196,16 +196,28 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
 
     bar = tqdm(range(n_chunks), desc="transition table", unit="chunk", disable=not progress)
     resumed = 0
-    for i in bar:
+
+    def dispatch(i):
+        """Start chunk i on the devices (asynchronous) unless it is on disk already."""
         lo, hi = i * csize, min((i + 1) * csize, n_pairs)
         cf = None if parts is None else parts / f"chunk_{i:06d}.npz"
         done = _load_chunk(cf, hi - lo, k) if (cf is not None and cf.exists()) else None
+        if done is not None:
+            return lo, hi, cf, done, None
+        pair = np.arange(lo, lo + csize) % n_pairs
+        s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
+        res = simulate_chunk(params, h_dev, actions, put_leading(states_all[s_idx], sharding),
+                             put_leading(a_idx, sharding), grid, devices=devices)
+        return lo, hi, cf, None, res
+
+    # the next chunk is dispatched before this one is fetched and saved, so the devices
+    # compute while the host copies, writes and refills (JAX dispatch is asynchronous)
+    pending = dispatch(0) if n_chunks else None
+    for i in bar:
+        lo, hi, cf, done, res = pending
+        pending = dispatch(i + 1) if i + 1 < n_chunks else None
         resumed += done is not None
         if done is None:
-            pair = np.arange(lo, lo + csize) % n_pairs
-            s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
-            res = simulate_chunk(params, h_dev, actions, put_leading(states_all[s_idx], sharding),
-                                 put_leading(a_idx, sharding), grid, devices=devices)
             done = {name: fetch(res[name])[: hi - lo] for name in ARRAY_FIELDS}
             if cf is not None and writer:
                 atomic_savez(cf, **done)
