@@ -50,6 +50,9 @@ def main(argv=None):
     ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    from compassgait.devices import n_devices, use_all_cores
+
+    use_all_cores()  # before jax initialises (children inherit XLA_FLAGS)
     if args._child:
         run(args._child, args.states, args._out)
         return None
@@ -72,7 +75,7 @@ def main(argv=None):
         median_abs_dx=np.median(dx, 0).tolist(), p99_abs_dx=np.percentile(dx, 99, 0).tolist(),
         max_abs_dx=dx.max(0).tolist(), p99_abs_energy_j=float(np.percentile(de, 99)),
         wall_float64_s=float(a["wall"]), wall_float32_s=float(b["wall"]),
-        speedup_float32=float(a["wall"] / b["wall"]))
+        speedup_float32=float(a["wall"] / b["wall"]), n_devices=n_devices())
     for k, v in summary.items():
         print(f"{k:<28} {v}")
     if args.json:
