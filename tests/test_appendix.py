@@ -50,20 +50,40 @@ def _octave_post(ic):
                      ic["IC_StLeg_angvel"] * np.pi / 180, ic["IC_SwLeg_angvel"] * np.pi / 180])
 
 
-def _run_group(group, params):
+@functools.cache
+def _run_group(group, pooled=True):
+    """All cases of a group in one call: the pool (step_batch) or a jitted vmap of the core."""
+    params = ModelParams(mechanics="appendix")
     cases = _cases(group)
     xs = np.stack([thesis.state_si(c["inputs"]["state_in"]) for c in cases])
     acts = stack_actions([_action(c["inputs"]) for c in cases])
     heights = np.array(cases[0]["inputs"]["delta_terrain_vec"])
     for c in cases:
         np.testing.assert_array_equal(c["inputs"]["delta_terrain_vec"], heights)
-    return cases, xs, acts, step_batch(params, xs, acts, heights, pool=16, refill_every=64)
+    if pooled:
+        out = step_batch(params, xs, acts, heights, pool=16, refill_every=64)
+    else:
+        out = jax.jit(jax.vmap(lambda x, a: step_unchecked(params, x, a, heights,
+                                                           track_convergence=False)))(xs, acts)
+    return cases, xs, acts, out
 
 
-@pytest.mark.parametrize("group", ["cases_a_walking", "cases_b_robustness"])
-def test_appendix_step_reproduces_octave(group):
-    params = ModelParams(mechanics="appendix")
-    cases, xs, acts, out = _run_group(group, params)
+@jax.jit
+def _impacts(xs, impulses):
+    """(appendix impact, text post-impact state) of every case (one compiled program)."""
+    def one(x, p):
+        app = ModelParams(mechanics="appendix")
+        q_pre, _ = joint_state_unchecked(app, x)
+        q_text, _ = joint_state_unchecked(ModelParams(), x)
+        return impact(app, q_pre, p), impact(ModelParams(), q_text, p).q_post
+    return jax.vmap(one)(xs, impulses)
+
+
+@pytest.mark.parametrize("group,pooled", [("cases_a_walking", False),
+                                          ("cases_b_robustness", True)])
+def test_appendix_step_reproduces_octave(group, pooled):
+    cases, xs, acts, out = _run_group(group, pooled)
+    imps, text_posts = _impacts(jnp.asarray(xs), acts.impulse)
     text_miss = 0.0
     for i, c in enumerate(cases):
         ref = c["StepToStepTFarchive"]
@@ -84,16 +104,13 @@ def test_appendix_step_reproduces_octave(group):
         np.testing.assert_array_equal(np.where(cu < 0, ref["num_max"], cu + last),
                                       ref["HitList"])
         # the impact alone, from the same joint state: KE differences and the swing's start
-        q_pre, _ = joint_state_unchecked(params, jnp.asarray(xs[i]))
-        imp = impact(params, q_pre, acts.impulse[i])
+        imp = jax.tree_util.tree_map(lambda a, i=i: a[i], imps)
         np.testing.assert_allclose(imp.q_post, _octave_post(ref["IC_post_switch"]), rtol=0,
                                    atol=TOL_POST)
         ke = ref["KE_vec"]
         np.testing.assert_allclose(imp.impulse_energy, ke[1] - ke[0], rtol=0, atol=TOL_ENERGY)
         np.testing.assert_allclose(imp.collision_loss, ke[1] - ke[2], rtol=0, atol=TOL_ENERGY)
-        q_text, _ = joint_state_unchecked(ModelParams(), jnp.asarray(xs[i]))
-        text_post = impact(ModelParams(), q_text, acts.impulse[i]).q_post
-        text_miss = max(text_miss, float(np.max(np.abs(text_post - imp.q_post))))
+        text_miss = max(text_miss, float(np.max(np.abs(text_posts[i] - imp.q_post))))
     # the tolerance discriminates: the text mechanics miss the appendix's post-impact state
     # by far more than TOL_POST
     assert text_miss > 1e5 * TOL_POST
@@ -101,7 +118,7 @@ def test_appendix_step_reproduces_octave(group):
 
 def test_checked_step_equals_pool_in_appendix_mode():
     params = ModelParams(mechanics="appendix")
-    cases, xs, acts, out = _run_group("cases_b_robustness", params)
+    cases, xs, acts, out = _run_group("cases_b_robustness", True)
     heights = np.array(cases[0]["inputs"]["delta_terrain_vec"])
     for i in (0, 5):
         one = step(params, xs[i], jax.tree_util.tree_map(lambda a, i=i: a[i], acts), heights)
