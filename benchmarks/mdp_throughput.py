@@ -69,6 +69,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
+    from compassgait.devices import use_all_cores
+
+    use_all_cores()  # every core as an XLA host device unless XLA_FLAGS is set (the solver
+    # itself runs on device 0; n_devices is recorded)
     from compassgait.experiment import enable_x64
 
     enable_x64()
