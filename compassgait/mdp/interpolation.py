@@ -120,10 +120,14 @@ def interpolation_weights(grid: Grid, states, rule: str = "simplex"):
     if x.ndim < 1 or x.shape[-1] != 4:
         raise ValueError(f"states: expected shape [N, 4] (SI Poincaré states), got {x.shape}")
     lead = x.shape[:-1]
-    flat = jnp.reshape(x, (-1, 4))
-    idx, w = jax.vmap(lambda s: state_weights(grid, s, rule))(flat)
+    idx, w = _weights_batch(grid, jnp.reshape(x, (-1, 4)), rule)
     v = N_VERTICES[rule]
     return jnp.reshape(idx, (*lead, v)), jnp.reshape(w, (*lead, v))
+
+
+@functools.partial(jax.jit, static_argnames=("rule",))
+def _weights_batch(grid, flat, rule):
+    return jax.vmap(lambda s: state_weights(grid, s, rule))(flat)
 
 
 def interpolate(values, index, weight):

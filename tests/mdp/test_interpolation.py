@@ -125,15 +125,15 @@ def test_policy_lookup_nearest_matches_binned_policy_and_simplex_interpolates_q(
     q = -rng.random((GRID.n_states, 3))
     q[0] = 0.0
     x = _random_inside(5, 100)
-    lookup = jax.vmap(lambda s, r: interpolated_policy_lookup(GRID, q, s, r)[:2],
-                      in_axes=(0, None))
-    a_n, on_n = lookup(x, "nearest")
+    a_n, on_n = jax.jit(jax.vmap(lambda s: interpolated_policy_lookup(GRID, q, s,
+                                                                       "nearest")[:2]))(x)
     pol = np.argmin(q, axis=1)
     np.testing.assert_array_equal(np.asarray(a_n), pol[np.asarray(GRID.bin(x))])
     # simplex: argmin of the weighted Q rows (dense oracle)
     idx, w = interpolation_weights(GRID, x, "simplex")
     qx = np.einsum("nv,nva->na", np.asarray(w), q[np.asarray(idx)])
-    a_s, on_s = jax.vmap(lambda s: interpolated_policy_lookup(GRID, q, s, "simplex")[:2])(x)
+    a_s, on_s = jax.jit(jax.vmap(
+        lambda s: interpolated_policy_lookup(GRID, q, s, "simplex")[:2]))(x)
     np.testing.assert_array_equal(np.asarray(a_s), np.argmin(qx, axis=1))
     assert np.all(np.asarray(on_s))
     # off the grid: no policy unless clamped
