@@ -68,3 +68,14 @@ def test_reproduce_tiny_ch6_real(tmp_path):
     assert "QUICK RUN" in md and "distinct operating points" in md
     st = rp.reproduce(tmp_path, tiny=True, only=["ch6_walking"], progress=False)
     assert st["ch6_walking"]["status"] == "reused"
+
+
+def test_reproduce_force_reruns_complete_phases(tmp_path):
+    calls = []
+    mains = {n: _fake_main(n, calls) for n in rp.EXPERIMENTS}
+    rp.reproduce(tmp_path, quick=True, mains=mains, progress=False)
+    calls.clear()
+    st = rp.reproduce(tmp_path, quick=True, mains=mains, progress=False,
+                      only=["ch3_genetic", "ch5_robustness"], force=True)
+    assert calls == ["ch3_genetic", "ch5_robustness"]  # in run order, nothing else
+    assert all(v["status"] == "ran" for v in st.values())
