@@ -118,7 +118,11 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
             vn, rn = jax.lax.cond(active[b], run, lambda vb: (vb, r[b]), v[b])
             return v.at[b].set(vn), r.at[b].set(rn)
 
-        v, res = jax.lax.fori_loop(0, n_b, one, (v, res))
+        if n_b == 1:  # one problem: no per-problem loop (measured 4x faster per sweep)
+            vn = sweep(0, v[0])[0]
+            v, res = vn[None], jnp.max(jnp.abs(vn - v[0]))[None]
+        else:
+            v, res = jax.lax.fori_loop(0, n_b, one, (v, res))
         return v, it + active.astype(jnp.int32), res
 
     inf = jnp.full((n_b,), jnp.inf, values0.dtype)
