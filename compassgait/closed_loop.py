@@ -334,7 +334,8 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
                       probs, n_walkers: int, *, heights, target_m: float = KM_M,
                       max_steps: int = 4000, continuous_sigma: float | None = None,
                       record: bool = False, off_grid: str = "stop",
-                      interpolation: str = "nearest", devices: int | None = None):
+                      interpolation: str = "nearest", devices: int | None = None,
+                      pooled: bool = True):
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -349,8 +350,13 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
 
     Walkers run in a pool of lanes split over ``devices`` local devices (default all): each
     walker takes its next step as soon as its previous one ends, and a stopped walker's lane
-    takes the next waiting walker, so no walker waits for the slowest swing of a step. Same
-    results as the per-walker ``lax.scan`` core (``_closed_walker``; tested).
+    takes the next waiting walker, so no walker waits for the slowest swing of a step. The
+    pool and the per-walker ``lax.scan`` core (``pooled=False``; the framework's walks before
+    the pool) take the same steps for the same keys, but XLA rounds the two programs' swings
+    differently in the last bit, and a long walk amplifies that: on the quick ch6 printed
+    policy (8 walkers, ~147 steps) both give identical step, fall and grid-exit counts while
+    the walked distances differ by up to 3.2 cm (speed 1.1010 vs 1.1003 m/s). Pass
+    ``pooled=False`` to reproduce results of the scan exactly.
     """
     if isinstance(grid, TransitionTable):
         raise ValueError("grid: expected a compassgait.mdp.Grid (pass table.grid and "
@@ -388,6 +394,15 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     if not 1 <= n_dev <= n_all:
         raise ValueError(f"devices={devices}: must lie in [1, {n_all}]")
     keys = jax.random.split(key, int(n_walkers))
+    if not pooled:  # the per-walker lax.scan reference (one step for all walkers at a time)
+        st, rec = _closed_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
+                              jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
+                              int(max_steps),
+                              None if continuous_sigma is None else float(continuous_sigma),
+                              bool(record), off_grid, interpolation)
+        if record:
+            return st, WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
+        return st
     st, rec = _pooled_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
                           int(max_steps),
