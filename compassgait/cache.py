@@ -33,7 +33,7 @@ CACHE_FORMAT = 1
 """Bumped when the stored layout of a cache entry changes."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def code_version(*parts: str) -> str:
     """SHA-256 (16 hex digits) of the package's Python sources under ``parts`` (paths relative
     to the package: ``"model"``, ``"step.py"``; none = the whole package), in sorted order.
