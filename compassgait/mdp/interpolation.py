@@ -285,32 +285,13 @@ def weighted_chain_walker(key, idx_pi, w_pi, dist_pi, dur_pi, en_pi, logp, start
                           max_steps: int):
     """One walker on a weighted chain: idx_pi, w_pi [S, K, V]; dist/dur/en_pi [S, K].
 
-    Each step samples the height k with ``fold_in(key, t)`` (as
-    :func:`compassgait.mdp.walk.chain_walker`, so V = 1 gives its walks exactly) and then the
-    vertex v ~ w_pi[s, k] with ``fold_in(fold_in(key, t), 1)``. Returns WalkStats.
+    :func:`compassgait.mdp.walk.chain_walker` with vertex weights (V = 1 gives the plain
+    chain's walks exactly). Returns WalkStats.
     """
-    from compassgait.mdp.walk import accumulate, init_stats
+    from compassgait.mdp.walk import chain_walker
 
-    def body(c, t):
-        s, st = c
-        kt = jax.random.fold_in(key, t)
-        k = jax.random.categorical(kt, logp)
-        w = w_pi[s, k]
-        v = jax.random.categorical(jax.random.fold_in(kt, 1),
-                                   jnp.log(jnp.where(w > 0, w, 0.0)))
-        active = ~st.fell & ~st.done
-        s_next = idx_pi[s, k, v]
-        ok = active & (s_next != FALL_STATE)
-        fell = active & ~ok
-        s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
-        st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], fell,
-                        jnp.asarray(False), target_m, s_new)
-        return (jnp.where(ok, s_next, s), st), None
-
-    start = jnp.asarray(start, jnp.int32)
-    (_, st), _ = jax.lax.scan(body, (start, init_stats(dist_pi.dtype, start)),
-                              jnp.arange(max_steps))
-    return st
+    return chain_walker(key, idx_pi, dist_pi, dur_pi, en_pi, logp, start, target_m, max_steps,
+                        w_pi=w_pi)
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps",))

@@ -85,18 +85,28 @@ def accumulate(st: WalkStats, ok, d, e, t, fell, left, target_m, state) -> WalkS
 
 
 def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
-                 max_steps: int) -> WalkStats:
+                 max_steps: int, w_pi=None) -> WalkStats:
     """One walker on the policy chain (next_pi, dist_pi, dur_pi, en_pi: [S, K]; logp [K]).
 
     A ``lax.scan`` of ``max_steps`` steps; the walker stops accumulating after a fall or at
-    ``target_m`` (pass ``inf`` for no target).
+    ``target_m`` (pass ``inf`` for no target). Each step samples the height k with
+    ``fold_in(key, t)``. On an interpolated chain (``next_pi`` [S, K, V] with vertex weights
+    ``w_pi`` [S, K, V], :mod:`compassgait.mdp.interpolation`) it then samples the vertex
+    v ~ w_pi[s, k] with ``fold_in(fold_in(key, t), 1)``, so V = 1 walks equal the plain chain's.
     """
 
     def body(c, t):
         s, st = c
-        k = jax.random.categorical(jax.random.fold_in(key, t), logp)
+        kt = jax.random.fold_in(key, t)
+        k = jax.random.categorical(kt, logp)
         active = ~st.fell & ~st.done
-        s_next = next_pi[s, k]
+        if w_pi is None:
+            s_next = next_pi[s, k]
+        else:
+            w = w_pi[s, k]
+            v = jax.random.categorical(jax.random.fold_in(kt, 1),
+                                       jnp.log(jnp.where(w > 0, w, 0.0)))
+            s_next = next_pi[s, k, v]
         ok = active & (s_next != FALL_STATE)
         fell = active & ~ok
         s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
