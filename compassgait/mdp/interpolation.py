@@ -34,12 +34,12 @@ from __future__ import annotations
 import functools
 import itertools
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.value_iteration import VIResult
 
 RULES = ("nearest", "simplex", "multilinear")
 """Interpolation rules, see the module docstring."""
@@ -176,17 +176,10 @@ def interpolated_policy_lookup(grid: Grid, q, x, rule: str = "simplex", clamp: b
 # nearest-bin chain of the table).
 
 
-class OperatorVIResult(eqx.Module):
-    """Value iteration on an operator for B costs: values [B, S], policy [B, S] (int32,
-    argmin Q, lowest index on ties), q [B, S, A], iterations, residual (max over B),
-    converged."""
-
-    values: jnp.ndarray
-    policy: jnp.ndarray
-    q: jnp.ndarray
-    iterations: jnp.ndarray
-    residual: jnp.ndarray
-    converged: jnp.ndarray
+OperatorVIResult = VIResult
+"""VI on an operator for B costs returns the synchronous VI's result type, with a leading [B]
+axis: values [B, S], policy [B, S] (int32, argmin Q, lowest index on ties), q [B, S, A],
+iterations, residual (max over B), converged."""
 
 
 @functools.partial(jax.jit, static_argnames=("n_rows", "max_iters"))
