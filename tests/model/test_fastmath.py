@@ -31,12 +31,12 @@ def test_sincos_float64_within_a_few_ulp_of_libm():
 
 @pytest.mark.parametrize("jit", [True, False])
 def test_sincos_float32_to_float32_rounding(jit):
-    with jax.enable_x64(False):
-        x = _grid(np.float32)
-        x = x[np.abs(x) < 1e4]  # float32 reduction keeps ~ulp(x) of the argument itself
-        f = jax.jit(sincos) if jit else sincos
-        s, c = (np.asarray(v) for v in f(x))
-        assert s.dtype == np.float32 and c.dtype == np.float32
+    # float32 inputs stay float32 (the constants are weakly typed), so no x64 toggle is needed
+    x = _grid(np.float32)
+    x = x[np.abs(x) < 1e4]  # float32 reduction keeps ~ulp(x) of the argument itself
+    f = jax.jit(sincos) if jit else sincos
+    s, c = (np.asarray(v) for v in f(jax.numpy.asarray(x, jax.numpy.float32)))
+    assert s.dtype == np.float32 and c.dtype == np.float32
     ref_s, ref_c = np.sin(x.astype(np.float64)), np.cos(x.astype(np.float64))
     # float32 argument rounding already limits |x| ulp(x); allow that plus a few ulp of 1
     tol = 4 * ULP32 + np.abs(x.astype(np.float64)) * ULP32
