@@ -366,6 +366,7 @@ DOCS = {
                                           "`GradientDescentHeuristic.m`, `GetHeuristicFitness.m`)"),
     "fidelity_ch5": ("docs/fidelity.md", "Chapter 5 MDP (terrain, table, VI, MFPT)"),
     "fidelity_ch6": ("docs/fidelity.md", "Chapter 6 walking: choices where the thesis is silent"),
+    "results_grid": ("docs/results.md", "Chapter 6: where the grid decides the answer"),
     "performance_ch34": ("docs/performance.md", "Chapters 3–4: GA sweep and tuners (CPU, 2 "
                                                 "cores, float64, no GPU)"),
 }
@@ -545,6 +546,7 @@ def _rows(name: str, s: dict) -> list[dict]:
              "closed_loop_stop": tt.get("closed_loop_mfpt_censored_mle_stop")},
             thesis=1e3, thesis_text="~1e3 steps (ch. 5)", note="censored MLE for (b)",
             explained_in=("results_ch6", "results_ch5"))
+        _grid_rows(row, s.get("grid_decides") or {})
         lr = s.get("learn", {})
         row("learning loop: stopping rule met, steps, falls",
             {"converged": lr.get("converged"), "steps": lr.get("steps"),
@@ -554,6 +556,59 @@ def _rows(name: str, s: dict) -> list[dict]:
             thesis=th.get("table_6_2_bounds"), note=str(_get(s, "tune.tuned_source", "")),
             explained_in=("results_ch6", "results_ch34"))
     return rows
+
+
+def _grid_rows(row, gd: dict) -> None:
+    """Issue 10 item 3 ("where the grid decides the answer"), new numbers (no thesis
+    counterpart): per action set, the thesis triple and every operating point."""
+    if not gd:
+        return
+    ex = ("results_grid",)
+
+    def sides(ob):
+        return {f"{ax}_{sd}": ob[ax][sd] for ax in ("x1", "x2", "x3", "x4")
+                for sd in ("low", "high")}
+
+    tt = {k: v["thesis_triple"] for k, v in gd.items()}
+    row("chain successors on a grid edge, thesis triple (per action set)",
+        {k: v["chain_successor_edges"]["any"] for k, v in tt.items()},
+        note="fraction of 1 km chain-walk successors on any axis's first/last value",
+        explained_in=ex)
+    row("chain successors on a grid edge per axis side, thesis triple (printed)",
+        sides(tt["printed"]["chain_successor_edges"]) if "printed" in tt else None,
+        explained_in=ex)
+    row("closed-loop steps off Table 5.1's box, thesis triple (stop / nearest)",
+        {k: {m: o["any"] for m, o in v["closed_loop_off_box"].items()} for k, v in tt.items()},
+        note="fraction of policy lookups at a true state outside [first, last) of an axis",
+        explained_in=ex)
+    row("closed-loop steps off the box per axis side, thesis triple (printed, nearest)",
+        sides(tt["printed"]["closed_loop_off_box"]["nearest"])
+        if "printed" in tt and "nearest" in tt["printed"]["closed_loop_off_box"] else None,
+        explained_in=ex)
+    for k in ("speed_mps", "sct_thesis_3g", "mfpt_steps"):
+        row(f"closed loop minus chain, {k}, thesis triple (stop / nearest)",
+            {n: {m: g[k] for m, g in v["gap"].items()} for n, v in tt.items()},
+            note="MFPT: closed-loop censored MLE minus the chain's QSD MFPT", explained_in=ex)
+    for n, v in gd.items():
+        pts = v.get("operating_points") or []
+        if not pts:
+            continue
+        row(f"operating points ({n}): chain successors on a grid edge",
+            [p["chain_successor_edges"]["any"] for p in pts],
+            note="one per operating point (its member nearest the centre)", explained_in=ex)
+        row(f"operating points ({n}): closed-loop steps off the box (stop / nearest)",
+            [{m: o["any"] for m, o in p["closed_loop_off_box"].items()} for p in pts],
+            explained_in=ex)
+        for k in ("speed_mps", "sct_thesis_3g", "mfpt_steps"):
+            row(f"operating points ({n}): closed loop minus chain, {k} (stop / nearest)",
+                [{m: g[k] for m, g in p["gap"].items()} for p in pts], explained_in=ex)
+        f = v.get("fastest_point")
+        if f:
+            row(f"fastest operating point ({n}) at X3's first value (-140 deg/s)",
+                {"speed_mps": f["speed_mps"], "chain": f["chain_successors_at_x3_first"],
+                 "closed_loop_lookup": f["closed_loop_at_x3_first"],
+                 "closed_loop_below_box": f["closed_loop_below_x3_box"]},
+                note="fractions of chain successors / closed-loop lookups", explained_in=ex)
 
 
 def _load_summary(out: Path, name: str):

@@ -124,5 +124,93 @@ def kmeans_points(speed, sct, k: int, seed: int = 0) -> tuple[np.ndarray, np.nda
     return labels, cent
 
 
+# ---------------------------------------------------------------------------------------------
+# Where the grid decides the answer: edges of the grid and Table 5.1's box
 
-__all__ = ["POINT_TOL", "kmeans_points", "mfpt_from_walks", "operating_points", "walk_summary"]
+
+def _axis_names():
+    from compassgait.mdp.grid import AXIS_NAMES
+
+    return AXIS_NAMES
+
+
+def edge_fractions(grid, counts) -> dict:
+    """Fractions of grid-state visits (``counts`` [S]: visits per state index; the fall state
+    0 is ignored) at the first ("low") or last ("high") value of each axis.
+
+    Returns {"n": visits counted, "any": fraction on any axis's first or last value,
+    "x1".."x4": {"low": .., "high": ..}} (fractions of ``n``; NaN when n = 0).
+    """
+    c = np.asarray(counts, np.float64).ravel()
+    if c.size != grid.n_states:
+        raise ValueError(f"counts: expected [S] = [{grid.n_states}], got {c.size}")
+    idx = np.unravel_index(np.arange(grid.n_grid), grid.shape)
+    w = c[1:]
+    n = float(w.sum())
+    frac = (lambda m: float(w[m].sum() / n)) if n > 0 else (lambda m: float("nan"))
+    out = {"n": int(n)}
+    any_edge = np.zeros(grid.n_grid, bool)
+    for ax, (name, i) in enumerate(zip(_axis_names(), idx, strict=True)):
+        lo, hi = i == 0, i == grid.shape[ax] - 1
+        any_edge |= lo | hi
+        out[name] = {"low": frac(lo), "high": frac(hi)}
+    out["any"] = frac(any_edge)
+    return out
+
+
+def successor_counts(successors, n_states: int) -> np.ndarray:
+    """Visits per state [S] of recorded chain successors (any shape; -1 = no step, 0 = fell)."""
+    s = np.asarray(successors).ravel()
+    return np.bincount(s[s >= 0], minlength=int(n_states)).astype(np.int64)
+
+
+def off_box_fractions(grid, x, active) -> dict:
+    """Where closed-loop true states x [..., 4] (SI) with ``active`` [...] (the step was taken)
+    lie relative to Table 5.1's box, the region that bins to a grid state: per axis,
+    "low" = below the axis's first value, "high" = at or above its last value (the binning's
+    half-open ``[first, last)``). Also "edge": the fraction whose nearest-edge lookup (each
+    coordinate clamped into the box, then binned; the 'nearest' off-grid rule) sits on the
+    axis's first / last value.
+
+    Returns {"n": active steps, "any": fraction outside the box, "x1".."x4": {"low", "high",
+    "edge_low", "edge_high"}} (fractions of n; NaN when n = 0).
+    """
+    xs = np.asarray(x, np.float64).reshape(-1, 4)
+    act = np.asarray(active, bool).ravel()
+    if act.size != xs.shape[0]:
+        raise ValueError(f"active: expected {xs.shape[0]} entries (one per state), got "
+                         f"{act.size}")
+    xs = xs[act]
+    n = xs.shape[0]
+    frac = (lambda m: float(np.mean(m))) if n > 0 else (lambda m: float("nan"))
+    out = {"n": int(n)}
+    outside = np.zeros(n, bool)
+    for ax, (name, a) in enumerate(zip(_axis_names(), grid.axes, strict=True)):
+        a = np.asarray(a, np.float64)
+        v = xs[:, ax]
+        lo, hi = v < a[0], v >= a[-1]
+        outside |= lo | hi
+        # nearest grid value of the clamped coordinate (midpoint boundaries, upper bin on ties)
+        mids = 0.5 * (a[1:] + a[:-1])
+        i = np.searchsorted(mids, np.clip(v, a[0], a[-1]), side="right")
+        out[name] = {"low": frac(lo), "high": frac(hi), "edge_low": frac(i == 0),
+                     "edge_high": frac(i == a.size - 1)}
+    out["any"] = frac(outside)
+    return out
+
+
+def representative(labels, speed, sct, centres, tol=POINT_TOL) -> list[int]:
+    """For each operating point c (``centres`` [C, 2]), the member (label c) nearest its centre
+    in tolerance-scaled Chebyshev distance: one triple index per point."""
+    lab = np.asarray(labels)
+    pts = np.stack([np.asarray(speed, float), np.asarray(sct, float)], axis=1)
+    reps = []
+    for c, cen in enumerate(np.asarray(centres, float).reshape(-1, 2)):
+        members = np.flatnonzero(lab == c)
+        d = np.max(np.abs(pts[members] - cen) / np.asarray(tol, float), axis=1)
+        reps.append(int(members[np.argmin(d)]))
+    return reps
+
+
+__all__ = ["POINT_TOL", "edge_fractions", "kmeans_points", "mfpt_from_walks", "off_box_fractions",
+           "operating_points", "representative", "successor_counts", "walk_summary"]

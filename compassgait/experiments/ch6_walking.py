@@ -40,7 +40,9 @@ CONFIG = {
     "sweep": {"n_random": 40, "batch_size": 2},
     "km_m": 1000.0,
     "chain_walk": {"n_walkers": 500, "max_steps": 6000},
-    "closed_loop": {"n_walkers": 64, "max_steps": 4000, "sweep_walkers": 8},
+    # op_walkers: closed-loop walkers per operating point and off-grid rule ("where the grid
+    # decides the answer"; 0 = skip)
+    "closed_loop": {"n_walkers": 64, "max_steps": 4000, "sweep_walkers": 8, "op_walkers": 16},
     "learn": {"max_steps": 4_000_000, "max_km": 2000},
     "animation": {"steps": 12, "fps": 20},
 }
@@ -50,7 +52,7 @@ QUICK = {
     "tune": {"max_iterations": 5},
     "sweep": {"n_random": 16, "batch_size": 4},
     "chain_walk": {"n_walkers": 200, "max_steps": 4000},
-    "closed_loop": {"n_walkers": 8, "max_steps": 3000, "sweep_walkers": 2},
+    "closed_loop": {"n_walkers": 8, "max_steps": 3000, "sweep_walkers": 2, "op_walkers": 4},
     "learn": {"max_steps": 1_000_000},
     "animation": {"steps": 8, "fps": 15},
 }
@@ -60,7 +62,7 @@ TINY = {  # for tests of reproduce: seconds, not minutes
     "tune": {"max_iterations": 1, "ch4_summary": None},
     "sweep": {"n_random": 2, "batch_size": 3}, "km_m": 20.0,
     "chain_walk": {"n_walkers": 8, "max_steps": 100},
-    "closed_loop": {"n_walkers": 2, "max_steps": 60, "sweep_walkers": 1},
+    "closed_loop": {"n_walkers": 2, "max_steps": 60, "sweep_walkers": 1, "op_walkers": 1},
     "learn": {"max_steps": 20_000, "max_km": 100}, "animation": {"steps": 2, "fps": 5},
 }
 
@@ -94,7 +96,16 @@ def main(argv=None) -> dict:
 
     from compassgait import terrain
     from compassgait.analysis.animation import animate_walk, plot_state_trajectory
-    from compassgait.analysis.walks import POINT_TOL, kmeans_points, operating_points, walk_summary
+    from compassgait.analysis.walks import (
+        POINT_TOL,
+        edge_fractions,
+        kmeans_points,
+        off_box_fractions,
+        operating_points,
+        representative,
+        successor_counts,
+        walk_summary,
+    )
     from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
     from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
     from compassgait.io import write_json
@@ -102,6 +113,7 @@ def main(argv=None) -> dict:
     from compassgait.mdp.grid import Grid
     from compassgait.mdp.learning import learn_on_trajectory
     from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.operator import TransitionOperator
     from compassgait.mdp.value_iteration import solve_weights
     from compassgait.mdp.walk import chain_walks
     from compassgait.model.params import ModelParams
@@ -170,47 +182,121 @@ def main(argv=None) -> dict:
         variants["fine"] = (printed, np.linspace(0, 1, int(cfg["fine_weights"])))
     km = float(cfg["km_m"])
     cw, cl = cfg["chain_walk"], cfg["closed_loop"]
-    results, tables, action_sets = {}, {}, {}
+    results, action_sets = {}, {}
+
+    def ab_gap(a, b, mfpt_a, mode):
+        """Closed loop (b) minus chain (a): speed, SCT (3g) and MFPT [steps]."""
+        return {"off_grid": mode, "speed_mps": b["speed_mps"] - a["speed_mps"],
+                "sct_thesis_3g": b["sct_thesis_3g"] - a["sct_thesis_3g"],
+                "mfpt_steps": b["mfpt_censored_mle"] - mfpt_a,
+                "chain": {"speed_mps": a["speed_mps"], "sct_thesis_3g": a["sct_thesis_3g"],
+                          "mfpt_steps": mfpt_a},
+                "closed_loop": {"speed_mps": b["speed_mps"],
+                                "sct_thesis_3g": b["sct_thesis_3g"],
+                                "mfpt_censored_mle": b["mfpt_censored_mle"]}}
+
+    def grid_decides(table, acts, pols, chain, chain_edges, off_box, res, lab, sp, sc, cen):
+        """Issue 10 item 3 for one action set: grid-edge fraction of the chain's successors,
+        the closed loop's off-box fraction per axis, and the closed-loop-minus-chain gap under
+        both off-grid rules, for the thesis triple and every operating point."""
+        nop = int(cl.get("op_walkers", 0))
+        out = {"thesis_triple": {
+            "chain_successor_edges": chain_edges[0], "closed_loop_off_box": off_box,
+            "gap": {m: ab_gap(chain[0], res[f"closed_loop_{m}"],
+                           res["chain_mfpt_thesis_triple"], m) for m in OFF_GRID_MODES}},
+            "chain_edge_any_per_triple": [e["any"] for e in chain_edges],
+            "chain_x3_low_per_triple": [e["x3"]["low"] for e in chain_edges],
+            "operating_points": []}
+        ok = np.isfinite(sp) & np.isfinite(sc) & np.array(
+            [c["completed_fraction"] > 0 for c in chain])
+        reps = representative(lab, np.where(ok, sp, np.nan), np.where(ok, sc, np.nan), cen)
+        for c, b in enumerate(reps):
+            m_b = float(mfpt(table, probs, pols[b]).mfpt)
+            pt = {"point": c, "triple_index": b, "weights": triples[b],
+                  "centre": np.asarray(cen)[c], "members": int(np.sum(lab == c)),
+                  "chain_successor_edges": chain_edges[b], "chain_mfpt": m_b,
+                  "closed_loop_off_box": {}, "gap": {}}
+            for mode in OFF_GRID_MODES if nop > 0 else ():
+                st, rec = closed_loop_walks(jax.random.PRNGKey(400 + b), params, table.grid,
+                                            acts, pols[b], x0, probs, nop,
+                                            heights=table.heights, target_m=km,
+                                            max_steps=int(cl["max_steps"]), off_grid=mode,
+                                            record=True)
+                pt["closed_loop_off_box"][mode] = off_box_fractions(table.grid, rec.x,
+                                                                    rec.active)
+                pt["gap"][mode] = ab_gap(chain[b], walk_summary(st, params, km), m_b, mode)
+                del rec
+            out["operating_points"].append(pt)
+        if reps:
+            f = int(np.argmax(np.asarray(cen)[:, 0]))
+            p = out["operating_points"][f]
+            out["fastest_point"] = {
+                "point": f, "speed_mps": float(np.asarray(cen)[f, 0]),
+                "x3_first_value_rad_s": float(np.asarray(table.grid.x3)[0]),
+                "chain_successors_at_x3_first": p["chain_successor_edges"]["x3"]["low"],
+                "closed_loop_at_x3_first": {
+                    m: v["x3"]["edge_low"] for m, v in p["closed_loop_off_box"].items()},
+                "closed_loop_below_x3_box": {
+                    m: v["x3"]["low"] for m, v in p["closed_loop_off_box"].items()}}
+        return out
+
     for vi, (name, (bounds, ws)) in enumerate(variants.items()):
         acts = heuristic_actions(bounds, ws, steps_rad)
         action_sets[name] = acts
         t0 = time.perf_counter()
         table = build_table(params, grid, acts, path=out / f"table_{name}.npz",
                             chunk_size=int(cfg["chunk_size"]))
-        tables[name] = table
         timings[f"table_{name}_s"] = time.perf_counter() - t0
 
         def run_variant(table=table, acts=acts, name=name, vi=vi, bounds=bounds, ws=ws):
             res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
                    "bounds": np.asarray(bounds), "heuristic_weights": ws}
             t1 = time.perf_counter()
-            sol = solve_weights(table, probs, triples,
-                                        batch_size=int(cfg["sweep"]["batch_size"]))
-            jax.block_until_ready(sol.values)
+            # Memory: the same solves as solve_weights(table, probs, triples, batch_size=bs)
+            # (one operator, built as it builds it; the same batches), one batch per call, so
+            # only the batch's [bs, S, A] Q is resident and only policy and iterations are kept
+            # (the full [B, S, A] Q and its concatenation were ~1.7 GB on the 99-action table).
+            bs = int(cfg["sweep"]["batch_size"])
+            support = terrain.discrete(np.asarray(probs), np.asarray(table.heights)) > 0
+            op = TransitionOperator.from_table(table, support=support)
+            pol_parts, it_parts = [], []
+            for lo in range(0, triples.shape[0], bs):
+                sol = solve_weights(table, probs, triples[lo:lo + bs], batch_size=bs,
+                                    operator=op)
+                pol_parts.append(np.asarray(sol.policy))
+                it_parts.append(np.asarray(sol.iterations))
+                del sol
+            del op
             res["vi_seconds"] = time.perf_counter() - t1
             res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
-            res["vi_iterations"] = np.asarray(sol.iterations)
-            pols = np.asarray(sol.policy)
+            res["vi_iterations"] = np.concatenate(it_parts)
+            pols = np.concatenate(pol_parts)
             t1 = time.perf_counter()
-            chain = []
+            chain, chain_edges = [], []
             for b in range(triples.shape[0]):
-                st = chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
-                                         s0, int(cw["n_walkers"]), target_m=km,
-                                         max_steps=int(cw["max_steps"]))
+                st, succ = chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
+                                       s0, int(cw["n_walkers"]), target_m=km,
+                                       max_steps=int(cw["max_steps"]), record=True)
                 chain.append(walk_summary(st, params, km))
+                chain_edges.append(edge_fractions(table.grid,
+                                                  successor_counts(succ, table.n_states)))
+                del succ
             res["chain_seconds"] = time.perf_counter() - t1
             res["chain"] = chain
             m = mfpt(table, probs, pols[0])
             res["chain_mfpt_thesis_triple"] = float(m.mfpt)
             res["chain_mfpt_from_start"] = float(np.asarray(m.per_state)[s0])
             t1 = time.perf_counter()
+            off_box = {}
             for mode in OFF_GRID_MODES:
-                st = closed_loop_walks(jax.random.PRNGKey(7), params, table.grid, acts,
-                                               pols[0], x0, probs, int(cl["n_walkers"]),
-                                               heights=table.heights,
-                                               target_m=km, max_steps=int(cl["max_steps"]),
-                                               off_grid=mode)
+                st, rec = closed_loop_walks(jax.random.PRNGKey(7), params, table.grid, acts,
+                                            pols[0], x0, probs, int(cl["n_walkers"]),
+                                            heights=table.heights,
+                                            target_m=km, max_steps=int(cl["max_steps"]),
+                                            off_grid=mode, record=True)
                 res[f"closed_loop_{mode}"] = walk_summary(st, params, km)
+                off_box[mode] = off_box_fractions(table.grid, rec.x, rec.active)
+                del rec
             res["closed_loop_seconds"] = time.perf_counter() - t1
             res["closed_loop_walker_steps"] = sum(
                 res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"])
@@ -237,6 +323,8 @@ def main(argv=None) -> dict:
             klab, kcen = kmeans_points(np.where(ok, sp, np.nan),
                                                np.where(ok, sc, np.nan), 3, int(cfg["seed"]))
             res["kmeans3"] = {"centres": kcen, "labels": klab}
+            res["grid_decides"] = grid_decides(
+                table, acts, pols, chain, chain_edges, off_box, res, lab, sp, sc, cen)
             res["policy_thesis_triple_actions_used"] = int(np.unique(pols[0][1:]).size)
             np.save(out / f"policy_{name}.npy", pols[0])
             return res
@@ -246,12 +334,17 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         results[name] = cached_phase(out / "phases", f"walks_{name}", key, run_variant)
         timings[f"walks_{name}_s"] = time.perf_counter() - t0
+        # Memory: one table resident at a time (the 99-action one is ~1.3 GB at full size);
+        # the printed table is loaded again from its file for the learning loop below.
+        del table, run_variant
 
     # --- 4. the thesis's learning loop ----------------------------------------------------
     lc = cfg["learn"]
+    printed_table = build_table(params, grid, action_sets["printed"],
+                                path=out / "table_printed.npz", chunk_size=int(cfg["chunk_size"]))
 
     def learn():
-        table = tables["printed"]
+        table = printed_table
         t1 = time.perf_counter()
         r = learn_on_trajectory(jax.random.PRNGKey(int(cfg["seed"]) + 11), table,
                                         probs, cfg["weights"], max_steps=int(lc["max_steps"]),
@@ -275,7 +368,7 @@ def main(argv=None) -> dict:
 
     t0 = time.perf_counter()
     learned = cached_phase(out / "phases", "learn",
-                           {"table": tables["printed"].spec_hash, "lc": lc, "w": cfg["weights"],
+                           {"table": printed_table.spec_hash, "lc": lc, "w": cfg["weights"],
                             "km": km, "sigma": cfg["sigma"], "seed": cfg["seed"],
                             "cw": cw, "cl": cl}, learn)
     timings["learn_s"] = time.perf_counter() - t0
@@ -331,9 +424,9 @@ def main(argv=None) -> dict:
     ac = cfg["animation"]
     pol = np.load(out / "policy_printed.npy")
     acts = action_sets["printed"]
-    _, rec = closed_loop_walks(jax.random.PRNGKey(5), params, tables["printed"].grid,
+    _, rec = closed_loop_walks(jax.random.PRNGKey(5), params, printed_table.grid,
                                        acts, pol, x0, probs, 1,
-                                       heights=tables["printed"].heights, target_m=km,
+                                       heights=printed_table.heights, target_m=km,
                                        max_steps=int(ac["steps"]), record=True,
                                        off_grid="nearest")
     active = np.asarray(rec.active[0])
@@ -369,15 +462,55 @@ def main(argv=None) -> dict:
                           "closed_loop_mfpt_censored_mle_nearest":
                               pr["closed_loop_nearest"]["mfpt_censored_mle"]},
         "n_operating_points": {k: v["operating_points"]["n"] for k, v in results.items()},
+        "grid_decides": {k: v["grid_decides"] for k, v in results.items()},
         "timings_s": {**timings, "total": time.perf_counter() - t_start},
     }
     write_json(out / "summary.json", summary)
+    (out / "grid_decides.md").write_text(grid_decides_table(summary["grid_decides"]))
     print(f"[ch6] thesis triple: chain (a) speed {a_['speed_mps']:.3f} m/s, SCT(6 kg) "
           f"{a_['sct_total_mass']:.3f}; closed loop (b) speed {b_['speed_mps']:.3f}, SCT "
           f"{b_['sct_total_mass']:.3f}, falls/km {b_['falls_per_km']:.3g}")
     print(f"[ch6] distinct operating points: {summary['n_operating_points']}")
     print(f"[ch6] wrote {out} in {summary['timings_s']['total']:.0f} s")
     return summary
+
+
+def _pct(v) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{100 * v:.1f} %"
+
+
+def grid_decides_table(gd: dict) -> str:
+    """A small Markdown table of "where the grid decides the answer" (summary.json's
+    ``grid_decides``): per action set, the thesis triple and each operating point."""
+    lines = ["| set | policy | chain succ. on edge | chain X3 first | closed loop off box "
+             "(stop / nearest) | worst axis side (nearest) | speed gap stop / nearest [m/s] "
+             "| SCT gap stop / nearest | MFPT chain / stop / nearest |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, g in gd.items():
+        rows = [("thesis triple", g["thesis_triple"])] + [
+            (f"point {p['point']} (#{p['triple_index']})", p) for p in g["operating_points"]]
+        for lab, r in rows:
+            e, ob, gp = r["chain_successor_edges"], r["closed_loop_off_box"], r["gap"]
+            worst = "-"
+            if "nearest" in ob:
+                sides = [(ob["nearest"][ax][sd], f"{ax} {sd}") for ax in ("x1", "x2", "x3", "x4")
+                         for sd in ("low", "high")]
+                v, worst = max(sides)
+                worst = f"{worst} {_pct(v)}" if v > 0 else "none"
+
+            def two(k, gp=gp):
+                return " / ".join(f"{gp[m][k]:+.3g}" if m in gp else "-"
+                                  for m in ("stop", "nearest"))
+
+            mf = [next((gp[m]["chain"]["mfpt_steps"] for m in gp), None)] + [
+                gp[m]["closed_loop"]["mfpt_censored_mle"] if m in gp else None
+                for m in ("stop", "nearest")]
+            lines.append(
+                f"| {name} | {lab} | {_pct(e['any'])} | {_pct(e['x3']['low'])} | "
+                f"{' / '.join(_pct(ob[m]['any']) if m in ob else '-' for m in ('stop', 'nearest'))}"
+                f" | {worst} | {two('speed_mps')} | {two('sct_thesis_3g')} | "
+                f"{' / '.join('-' if v is None else f'{v:.4g}' for v in mf)} |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ def accumulate(st: WalkStats, ok, d, e, t, fell, left, target_m, state) -> WalkS
 
 
 def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
-                 max_steps: int, w_pi=None) -> WalkStats:
+                 max_steps: int, w_pi=None, record: bool = False):
     """One walker on the policy chain (next_pi, dist_pi, dur_pi, en_pi: [S, K]; logp [K]).
 
     A ``lax.scan`` of ``max_steps`` steps; the walker stops accumulating after a fall or at
@@ -93,6 +93,8 @@ def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
     ``fold_in(key, t)``. On an interpolated chain (``next_pi`` [S, K, V] with vertex weights
     ``w_pi`` [S, K, V], :mod:`compassgait.mdp.interpolation`) it then samples the vertex
     v ~ w_pi[s, k] with ``fold_in(fold_in(key, t), 1)``, so V = 1 walks equal the plain chain's.
+    ``record``: also return each step's successor [max_steps] (int32; -1 where the walker had
+    already stopped, FALL_STATE for the falling step): (WalkStats, successors).
     """
 
     def body(c, t):
@@ -112,22 +114,23 @@ def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
         s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
         st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], fell,
                         jnp.asarray(False), target_m, s_new)
-        return (jnp.where(ok, s_next, s), st), None
+        rec = jnp.where(active, s_next, -1).astype(jnp.int32) if record else None
+        return (jnp.where(ok, s_next, s), st), rec
 
     start = jnp.asarray(start, jnp.int32)
-    (_, st), _ = jax.lax.scan(body, (start, init_stats(dist_pi.dtype, start)),
-                              jnp.arange(max_steps))
-    return st
+    (_, st), rec = jax.lax.scan(body, (start, init_stats(dist_pi.dtype, start)),
+                                jnp.arange(max_steps))
+    return (st, rec) if record else st
 
 
-@functools.partial(jax.jit, static_argnames=("max_steps",))
+@functools.partial(jax.jit, static_argnames=("max_steps", "record"))
 def _chain_jit(key, next_index, distance, duration, energy, probs, policy, starts, target_m,
-               max_steps):
+               max_steps, record=False):
     s = jnp.arange(next_index.shape[0])
     pi = (next_index[s, policy], distance[s, policy], duration[s, policy], energy[s, policy])
     keys = jax.random.split(key, starts.shape[0])
     return jax.vmap(lambda k, st: chain_walker(k, *pi, jnp.log(probs), st, target_m,
-                                               max_steps))(keys, starts)
+                                               max_steps, record=record))(keys, starts)
 
 
 def check_walk_args(n_walkers, max_steps, target_m) -> None:
@@ -158,19 +161,20 @@ def _check_table_inputs(table, probs, policy, start, n_walkers, start_name) -> j
 
 
 def chain_walks(key, table: TransitionTable, probs, policy, start_index, n_walkers: int, *,
-                target_m: float = KM_M, max_steps: int = 10_000) -> WalkStats:
+                target_m: float = KM_M, max_steps: int = 10_000, record: bool = False):
     """``n_walkers`` walks on the discretised chain from grid state(s) ``start_index`` (an
     index 1..N, or an int array [W]), until ``target_m`` metres, a fall (successor 0, incl.
     leaving the grid) or ``max_steps``.
 
-    policy [S]. Returns :class:`WalkStats` [W]. ``jax.vmap`` over policies works
-    (``_chain_jit`` is pure).
+    policy [S]. Returns :class:`WalkStats` [W] (with ``record``: also each step's successor
+    state [W, max_steps], -1 after the walker stopped; the stats are the same walks').
+    ``jax.vmap`` over policies works (``_chain_jit`` is pure).
     """
     check_walk_args(n_walkers, max_steps, target_m)
     starts = _check_table_inputs(table, probs, policy, start_index, n_walkers, "start_index")
     return _chain_jit(key, table.next_index, table.distance, table.duration, table.energy,
                       jnp.asarray(probs), jnp.asarray(policy, jnp.int32), starts,
-                      float(target_m), int(max_steps))
+                      float(target_m), int(max_steps), bool(record))
 
 
 def walk(key, table: TransitionTable, probs, policy, start, n_walkers: int,
