@@ -256,15 +256,53 @@ class DescentResult(eqx.Module):
     wall_s: float
 
 
+APPENDIX_START_BOUNDS = (2.93, 5.6, 0.65, 2.3, 0.66, 1.4)
+"""The appendix tuner's start (``GradientDescentHeuristic.m``; docs/fidelity.md)."""
+APPENDIX_DELTAS = (0.1, 0.1, 0.1, 0.1, 0.05, 0.05)
+"""The appendix tuner's step sizes (instead of Table 4.2's 0.125 x 4, 0.05 x 2)."""
+APPENDIX_ITERATIONS = 50
+"""The appendix tuner runs a fixed 50 iterations (no revisit stop)."""
+
+
+class DescentSettings(eqx.Module):
+    """Keyword settings of :func:`descend`: ``descend(params, x, alpha, h, **s.kwargs())``.
+
+    :meth:`thesis` is Table 4.2 with the text's revisit stop (capped at 50 iterations, the
+    defaults of :func:`descend`); :meth:`appendix` the appendix code's deltas, start and fixed
+    50 iterations. The SCT normalisation (3 g) is the same in both.
+    """
+
+    start: tuple = eqx.field(static=True, default=thesis.TABLE_4_2_START_BOUNDS)
+    deltas: tuple = eqx.field(static=True, default=thesis.TABLE_4_2_DELTAS)
+    max_iterations: int = eqx.field(static=True, default=50)
+    stop_on_revisit: bool = eqx.field(static=True, default=True)
+
+    @classmethod
+    def thesis(cls, **overrides) -> DescentSettings:
+        return cls(**overrides)
+
+    @classmethod
+    def appendix(cls, **overrides) -> DescentSettings:
+        return cls(**{"start": APPENDIX_START_BOUNDS, "deltas": APPENDIX_DELTAS,
+                      "max_iterations": APPENDIX_ITERATIONS, "stop_on_revisit": False,
+                      **overrides})
+
+    def kwargs(self) -> dict:
+        return {"start": self.start, "deltas": self.deltas,
+                "max_iterations": self.max_iterations, "stop_on_revisit": self.stop_on_revisit}
+
+
 def descend(params: ModelParams, x, alpha_des, terrain,
             start=thesis.TABLE_4_2_START_BOUNDS, deltas=thesis.TABLE_4_2_DELTAS,
             kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI, weights=None,
             max_iterations: int = 50, normalization: str = "thesis_3g",
-            speed_coeff: float = SPEED_RANGE_COEFF, progress=None) -> DescentResult:
+            speed_coeff: float = SPEED_RANGE_COEFF, progress=None,
+            stop_on_revisit: bool = True) -> DescentResult:
     """The 64-probe diagonal descent from ``start`` (Table 4.2), stopping on a revisit.
 
     Probes are clamped at 0 (negative impulse or gain scaling is not an action). ``progress``
-    is an optional callable(iteration, metric) for progress display.
+    is an optional callable(iteration, metric) for progress display. ``stop_on_revisit=False``
+    runs exactly ``max_iterations`` moves (the appendix; see :class:`DescentSettings`).
     """
     check_bounds(start)
     d = np.asarray(deltas, np.float64)
@@ -293,7 +331,8 @@ def descend(params: ModelParams, x, alpha_des, terrain,
         hist_m.append(float(values[best]))
         if progress is not None:
             progress(it, float(values[best]))
-        if any(np.all(np.abs(new - v) <= REVISIT_ATOL) for v in hist_b[:-1]):
+        if stop_on_revisit and any(np.all(np.abs(new - v) <= REVISIT_ATOL)
+                                   for v in hist_b[:-1]):
             converged = True
             current = new
             break
@@ -414,7 +453,8 @@ def gradient_tune(params: ModelParams, x, alpha_des, terrain,
 
 
 __all__ = [
-    "Curve", "DescentResult", "GradientResult", "Metric", "crop_bounds", "curve_weights",
+    "APPENDIX_DELTAS", "APPENDIX_ITERATIONS", "APPENDIX_START_BOUNDS", "Curve", "DescentResult",
+    "DescentSettings", "GradientResult", "Metric", "crop_bounds", "curve_weights",
     "descend", "evaluate_bounds", "gradient_tune", "longest_run", "probe_signs",
     "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
 ]

@@ -1,0 +1,369 @@
+"""Claims audit (issue 12): each headline thesis number we do not reproduce, measured under
+text vs appendix mechanics and text vs appendix settings.
+
+Rows (claims) and what measures them:
+
+- ``ramped_vs_flat_speed_range`` (Fig. 4.20, thesis ~4x) and ``flat_minus_ramped_min_sct``
+  (+0.4): the 64-probe descent from Table 4.1 with the ramped and the flat gain profile
+  (ch4_heuristic's measurement).
+- ``tuned_minus_ga_lowest_sct`` (Fig. 4.18, "closely matches": ~0): the tuned ramped curve's
+  lowest SCT minus the lowest validated SCT of a GA sweep on the Table 3.2 box.
+- ``fig3_3_quadratic`` (0.9247 S^2 - 0.1634 S + 0.2335): quadratic fit of that sweep's
+  validated (speed, SCT) points (ch3_genetic's measurement).
+- ``table_6_2_bounds`` ((1.75, 6.27, 0.75, 2.29, 0.90, 1.35)): the descent at Table 6.1.
+- ``mfpt_sigma_0_01`` (~1e3 steps): robustness VI + MFPT on a strided Table 5.1 table at
+  sigma = 0.01 m (ch5_robustness's measurement).
+
+Columns: ``text`` (text mechanics, text settings: today), ``mechanics`` (appendix mechanics,
+text settings), ``settings`` (text mechanics, appendix settings), ``both``; plus each appendix
+switch alone where ``one_at_a_time`` says so. SCT is E / (3 g D) throughout (the thesis's and
+today's normalisation), so the 3 g normalisation is not a factor in any row.
+
+"Appendix mechanics" differs by claim. The table (MFPT) uses ``AppendixMechanics.full()``, the
+appendix's ``StepToStepTFarchive``. The tuner and the GA ran ``StepToStepGOA``, whose outputs
+(distance, energy, window) differ from the table step's and are not reproduced; for them the
+column is :data:`DYNAMICS`, the impact/swing switches the three copies share, and the
+table-output switches (distance row, energy window, fallen states, early sample) stay off.
+Appendix settings: tuner ``DescentSettings.appendix()`` (deltas 0.1/0.05, start
+(2.93, 5.6, 0.65, 2.3, 0.66, 1.4), fixed iterations), GA ``GAConfig.appendix()`` (penalty 150,
+sum w = 11, one test state, initial impulse 1 N·s), terrain ``monte_carlo_probs`` (10^6
+samples, rounded to 1e-4).
+
+Verdict per row: the column whose gap to the thesis (:func:`gap`) is smallest, if it closes at
+least half of the text column's gap; otherwise ``unexplained``.
+
+    python experiments/claims.py [--quick] [--tiny] [--set tuner.iterations=10] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+CONFIG = {
+    "seed": 0,
+    "tuner": {"iterations": 50},
+    "ga": {"n_ratios": 11, "n_seeds": 5, "max_generations": 100, "n_offspring": 50,
+           "n_test_states": 3, "n_validation": 500},
+    "mfpt": {"grid_stride": 1, "sigma": 0.01, "mc_samples": 1_000_000, "chunk_size": 2048,
+             "dynamics_only": True},
+    "one_at_a_time": {"tuner": True, "ga": True, "mfpt": True},
+}
+QUICK = {"tuner": {"iterations": 15},
+         "ga": {"n_ratios": 5, "n_seeds": 1, "max_generations": 30, "n_test_states": 2,
+                "n_validation": 100},
+         "mfpt": {"grid_stride": 3},
+         "one_at_a_time": {"tuner": True, "ga": False, "mfpt": False}}
+TINY = {"tuner": {"iterations": 1},
+        "ga": {"n_ratios": 5, "n_seeds": 1, "max_generations": 3, "n_offspring": 8,
+               "n_test_states": 1, "n_validation": 4},
+        "mfpt": {"grid_stride": 6, "mc_samples": 10_000, "chunk_size": 512,
+                 "dynamics_only": False},
+        "one_at_a_time": {"tuner": False, "ga": False, "mfpt": False}}
+"""Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
+
+RULES = {"seed": {"lo": 0, "integer": True}, "tuner.iterations": {"lo": 1, "integer": True},
+         "ga.n_ratios": {"lo": 1, "integer": True}, "ga.n_seeds": {"lo": 1, "integer": True},
+         "ga.max_generations": {"lo": 1, "integer": True},
+         "ga.n_offspring": {"lo": 1, "integer": True},
+         "ga.n_test_states": {"lo": 1, "integer": True},
+         "ga.n_validation": {"lo": 1, "integer": True},
+         "mfpt.grid_stride": {"lo": 1, "integer": True},
+         "mfpt.sigma": {"lo": 0.0, "lo_open": True},
+         "mfpt.mc_samples": {"lo": 1, "integer": True},
+         "mfpt.chunk_size": {"lo": 1, "integer": True}}
+
+THESIS = {
+    "ramped_vs_flat_speed_range": 4.0,
+    "flat_minus_ramped_min_sct": 0.4,
+    "tuned_minus_ga_lowest_sct": 0.0,
+    "fig3_3_quadratic": [0.9247, -0.1634, 0.2335],
+    "table_6_2_bounds": [1.75, 6.27, 0.75, 2.29, 0.90, 1.35],
+    "mfpt_sigma_0_01": 1e3,
+}
+DYNAMICS = ("push_off_frame", "swap_rate", "impact_inertia", "impact_units",
+            "octave_kinematics", "time_limit", "hip_check_off", "recross_falls",
+            "outcome_checks_off")
+"""The appendix switches that act in the impact and the swing (shared by the appendix's table,
+walking and GA steps); used as "appendix mechanics" for the tuner and GA claims."""
+COLUMNS = ("text", "mechanics", "settings", "both")
+EXPLAINED_FRACTION = 0.5
+"""A column explains a row if it closes at least this fraction of the text column's gap."""
+
+
+def dynamics_mechanics():
+    from compassgait.model.appendix import AppendixMechanics
+
+    return AppendixMechanics(**{n: True for n in DYNAMICS})
+
+
+def gap(claim: str, value) -> float:
+    """Distance of a measured value from the thesis's: |log(v / thesis)| for the ratio and the
+    MFPT (orders of magnitude matter), max |v - thesis| over entries for the vectors (the fit
+    as its values at S = 0.33, 0.8, 1.25 m/s, the thesis's speed range), |v - thesis| else."""
+    t = THESIS[claim]
+    v = np.asarray(value, np.float64)
+    if not np.all(np.isfinite(v)) and claim != "mfpt_sigma_0_01":
+        return float("inf")  # not measurable (e.g. too few GA points for a fit)
+    if claim in ("ramped_vs_flat_speed_range", "mfpt_sigma_0_01"):
+        if not np.isfinite(v) or v <= 0:  # an infinite MFPT is a measurement, but no match
+            return float("inf")
+        return float(abs(np.log10(v / t)))
+    if claim == "fig3_3_quadratic":
+        s = np.array([0.33, 0.8, 1.25])
+        return float(np.max(np.abs(np.polyval(v, s) - np.polyval(t, s))))
+    return float(np.max(np.abs(v - np.asarray(t))))
+
+
+def verdict(claim: str, values: dict) -> dict:
+    """Which column (mechanics / settings / both) brings the row closest to the thesis, and how
+    much of the text column's gap it closes; ``unexplained`` if none closes half."""
+    g = {k: gap(claim, values[k]) for k in COLUMNS if k in values}
+    g0 = g["text"]
+    best = min((k for k in g if k != "text"), key=lambda k: g[k])
+    closed = (g0 - g[best]) / g0 if np.isfinite(g0) and g0 > 0 else (
+        1.0 if np.isfinite(g[best]) and not np.isfinite(g0) else 0.0)
+    label = {"mechanics": "mechanics", "settings": "settings",
+             "both": "mechanics+settings"}[best] if closed >= EXPLAINED_FRACTION else \
+        "unexplained"
+    return {"verdict": label, "closest_column": best, "gap": g,
+            "fraction_of_gap_closed": float(closed)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Measurements (each reuses the library functions the chapter experiments call)
+
+
+def _span(curve):
+    ok = ~np.asarray(curve.fallen[0], bool)
+    s, c = np.asarray(curve.speed[0])[ok], np.asarray(curve.sct[0])[ok]
+    if not ok.any():
+        return 0.0, float("nan")
+    return float(s.max() - s.min()), float(c.min())
+
+
+def tuner_claims(params, settings) -> dict:
+    """Ramped/flat descent at Table 4.1 and the ramped descent at Table 6.1 (ch4_heuristic)."""
+    from compassgait import thesis
+    from compassgait.control.heuristic import base_profile
+    from compassgait.optimize import tuner
+
+    out = {}
+    kw = settings.kwargs()
+    for state, name in (("TABLE_4_1", "t41"), ("TABLE_6_1", "t61")):
+        tab = getattr(thesis, state)
+        x = thesis.state_si(tab["state"])
+        alpha = tab["alpha_des_deg"] * thesis.DEG
+        profiles = {"ramped": base_profile("ramped")}
+        if name == "t41":
+            profiles["flat"] = base_profile("flat")
+        for prof, (kp, kd) in profiles.items():
+            res = tuner.descend(params, x, alpha, tab["terrain_m"], kp_base=kp, kd_base=kd,
+                                **kw)
+            c, m = tuner.evaluate_bounds(params, res.bounds[None], x, alpha, tab["terrain_m"],
+                                         kp_base=kp, kd_base=kd)
+            out[f"{name}_{prof}"] = {"bounds": res.bounds.tolist(),
+                                     "metric": float(m.value[0]),
+                                     "iterations": res.iterations, "span": _span(c)}
+    r_rng, r_min = out["t41_ramped"]["span"]
+    f_rng, f_min = out["t41_flat"]["span"]
+    out["ramped_vs_flat_speed_range"] = r_rng / f_rng if f_rng > 0 else float("inf")
+    out["flat_minus_ramped_min_sct"] = f_min - r_min
+    out["tuned_lowest_sct"] = r_min
+    out["table_6_2_bounds"] = out["t61_ramped"]["bounds"]
+    return out
+
+
+def ga_claims(key, params, gcfg_fn, cfg) -> dict:
+    """A GA sweep on the Table 3.2 box (ch3_genetic's ``run_many``): lowest validated SCT and
+    the Fig. 3.3 quadratic fit of the validated points (falls back to the points with at least
+    one non-failing validation step if fewer than 3 validated, flagged)."""
+    import jax
+
+    from compassgait.analysis.fits import quadratic_fit
+    from compassgait.optimize import ga
+
+    g = cfg["ga"]
+    gcfg = gcfg_fn(n_offspring=g["n_offspring"], max_generations=g["max_generations"],
+                   n_test_states=g["n_test_states"], n_validation=g["n_validation"])
+    weight_sum = float(gcfg.w_energy + gcfg.w_speed)
+    we, ws = ga.sweep_weights(10.0, 1.0 / 43.0, g["n_ratios"], weight_sum=weight_sum)
+    we, ws = np.tile(we, g["n_seeds"]), np.tile(ws, g["n_seeds"])
+    keys = jax.random.split(key, we.size)
+    res = ga.run_many(keys, params, we, ws, gcfg)
+    v = res.validation
+    val = np.asarray(v.validated, bool)
+    speed, sct3 = np.asarray(v.speed_mean), np.asarray(v.sct_thesis_3g_mean)
+    use, relaxed = val, False
+    if use.sum() < 3:
+        use, relaxed = np.asarray(v.n_failed) < g["n_validation"], True
+    fit = quadratic_fit(speed[use], sct3[use]) if use.sum() >= 3 else {
+        "coefficients": [float("nan")] * 3, "r2": float("nan")}
+    return {"n_runs": int(val.size), "n_validated": int(val.sum()), "fit_relaxed": relaxed,
+            "speed": speed[use].tolist(), "sct_thesis_3g": sct3[use].tolist(),
+            "ga_lowest_sct": float(sct3[use].min()) if use.any() else float("nan"),
+            "fig3_3_quadratic": [float(c) for c in fit["coefficients"]],
+            "fig3_3_r2": float(fit["r2"])}
+
+
+def build(params, cfg):
+    from compassgait.control.heuristic import robustness_actions
+    from compassgait.mdp import Grid, build_table
+
+    m = cfg["mfpt"]
+    return build_table(params, Grid.strided(m["grid_stride"]), robustness_actions(),
+                       progress=False, chunk_size=m["chunk_size"])
+
+
+def mfpt_claim(table, probs) -> float:
+    """Robustness VI (gamma 0.9) then the MFPT of its policy (ch5_robustness)."""
+    from compassgait import thesis
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+
+    r = value_iteration(table, probs, robustness_cost(table), gamma=thesis.GAMMA, tol=1e-10)
+    return float(mfpt(table, probs, r.policy).mfpt)
+
+
+def main(argv=None) -> dict:
+    from compassgait.experiment import parse_config
+
+    cfg, out_dir = parse_config("claims", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY, rules=RULES)
+    import jax
+
+    from compassgait import terrain
+    from compassgait.io import write_json
+    from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs
+    from compassgait.model.params import ModelParams
+    from compassgait.optimize import ga, tuner
+
+    t_all = time.perf_counter()
+    key = jax.random.PRNGKey(cfg["seed"])
+    dyn = dynamics_mechanics()
+    it = cfg["tuner"]["iterations"]
+    tun = {"text": tuner.DescentSettings.thesis(max_iterations=it),
+           "appendix": tuner.DescentSettings.appendix(max_iterations=it)}
+    gas = {"text": ga.GAConfig.thesis, "appendix": ga.GAConfig.appendix}
+    combos = {"text": ("text", "text"), "mechanics": ("app", "text"),
+              "settings": ("text", "appendix"), "both": ("app", "appendix")}
+    timing = {}
+
+    # --- tuner claims -----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    tuner_runs = {}
+    for col, (mech, sett) in combos.items():
+        tuner_runs[col] = tuner_claims(ModelParams(mechanics=dyn if mech == "app" else "text"),
+                                       tun[sett])
+    alone_tuner = {}
+    if cfg["one_at_a_time"]["tuner"]:
+        for name in DYNAMICS:
+            alone_tuner[name] = tuner_claims(
+                ModelParams(mechanics=AppendixMechanics.only(name)), tun["text"])
+    timing["tuner_s"] = time.perf_counter() - t0
+    print(f"[claims] tuner claims: {timing['tuner_s']:.1f} s")
+
+    # --- GA claims --------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    ga_key = jax.random.fold_in(key, 3)
+    ga_runs = {col: ga_claims(ga_key, ModelParams(mechanics=dyn if mech == "app" else "text"),
+                              gas[sett], cfg) for col, (mech, sett) in combos.items()}
+    alone_ga = {}
+    if cfg["one_at_a_time"]["ga"]:
+        for name in DYNAMICS:
+            alone_ga[name] = ga_claims(ga_key, ModelParams(
+                mechanics=AppendixMechanics.only(name)), gas["text"], cfg)
+    timing["ga_s"] = time.perf_counter() - t0
+    print(f"[claims] GA claims: {timing['ga_s']:.1f} s")
+
+    # --- MFPT -------------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    m = cfg["mfpt"]
+    tables = {"text": build(ModelParams(), cfg), "app": build(ModelParams(mechanics="appendix"),
+                                                              cfg)}
+    h = tables["text"].heights
+    probs = {"text": terrain.gaussian(m["sigma"], h),
+             "appendix": monte_carlo_probs(jax.random.fold_in(key, 5), m["sigma"], h,
+                                           n_samples=m["mc_samples"])}
+    mfpt_cols = {col: mfpt_claim(tables[mech], probs[sett]) for col, (mech, sett) in
+                 combos.items()}
+    alone_mfpt = {}
+    if cfg["one_at_a_time"]["mfpt"]:
+        for name in dataclasses.asdict(AppendixMechanics()):
+            alone_mfpt[name] = mfpt_claim(build(ModelParams(
+                mechanics=AppendixMechanics.only(name)), cfg), probs["text"])
+    if m["dynamics_only"]:
+        mfpt_cols["dynamics_only"] = mfpt_claim(build(ModelParams(mechanics=dyn), cfg),
+                                                probs["text"])
+    timing["mfpt_s"] = time.perf_counter() - t0
+    print(f"[claims] MFPT: {timing['mfpt_s']:.1f} s")
+
+    # --- rows ---------------------------------------------------------------------------------
+    def tuned_minus_ga(col):
+        return tuner_runs[col]["tuned_lowest_sct"] - ga_runs[col]["ga_lowest_sct"]
+
+    rows = []
+
+    def row(claim, measure, values, alone, how, mech_label):
+        r = {"claim": claim, "thesis": THESIS[claim], **values, "measured_by": how,
+             "appendix_mechanics": mech_label,
+             "one_at_a_time": alone}
+        r.update(verdict(claim, values))
+        if alone:
+            g_alone = {k: gap(claim, v) for k, v in alone.items()}
+            best = min(g_alone, key=g_alone.get)
+            r["best_single_switch"] = {"switch": best, "value": alone[best],
+                                       "gap": g_alone[best]}
+        rows.append(r)
+
+    for claim in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct",
+                  "table_6_2_bounds"):
+        row(claim, None, {c: tuner_runs[c][claim] for c in COLUMNS},
+            {n: v[claim] for n, v in alone_tuner.items()},
+            "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1", "DYNAMICS")
+    row("tuned_minus_ga_lowest_sct", None, {c: tuned_minus_ga(c) for c in COLUMNS},
+        {n: alone_tuner[n]["tuned_lowest_sct"] - alone_ga[n]["ga_lowest_sct"]
+         for n in alone_ga if n in alone_tuner},
+        "tuned ramped curve (Table 4.1) lowest SCT minus GA sweep lowest validated SCT",
+        "DYNAMICS")
+    row("fig3_3_quadratic", None, {c: ga_runs[c]["fig3_3_quadratic"] for c in COLUMNS},
+        {n: v["fig3_3_quadratic"] for n, v in alone_ga.items()},
+        "ga.run_many sweep on the Table 3.2 box, quadratic fit of validated (speed, SCT 3g)",
+        "DYNAMICS")
+    row("mfpt_sigma_0_01", None, {c: mfpt_cols[c] for c in COLUMNS}, alone_mfpt,
+        f"build_table (Grid.strided({m['grid_stride']}), 9 PD actions) + robustness VI + MFPT",
+        "AppendixMechanics.full()")
+    rows[-1]["dynamics_only_text_settings"] = mfpt_cols.get("dynamics_only")
+
+    summary = {"quick": cfg["quick"], "rows": rows, "dynamics_switches": list(DYNAMICS),
+               "tuner": tuner_runs, "tuner_one_at_a_time": alone_tuner, "ga": ga_runs,
+               "ga_one_at_a_time": {k: {kk: vv for kk, vv in v.items()
+                                        if kk not in ("speed", "sct_thesis_3g")}
+                                    for k, v in alone_ga.items()},
+               "mfpt": mfpt_cols, "timing": timing,
+               "wall_s": time.perf_counter() - t_all,
+               "normalization": "SCT = E / (3 g D) in every column (thesis and today)"}
+    write_json(out_dir / "summary.json", summary)
+    tag = " (quick)" if cfg["quick"] else ""
+    print(f"claims audit{tag}:")
+    for r in rows:
+        vals = "; ".join(f"{c} {_fmt(r[c])}" for c in COLUMNS)
+        print(f"- {r['claim']}: thesis {_fmt(r['thesis'])}; {vals} -> {r['verdict']} "
+              f"({r['fraction_of_gap_closed']:.0%} of the gap, {r['closest_column']})"
+              + (f"; best switch alone {r['best_single_switch']['switch']} "
+                 f"{_fmt(r['best_single_switch']['value'])}" if "best_single_switch" in r
+                 else ""))
+    print(f"wrote {out_dir / 'summary.json'} ({summary['wall_s']:.1f} s)")
+    return summary
+
+
+def _fmt(v):
+    if isinstance(v, (list, tuple)):
+        return "(" + ", ".join(f"{x:.3g}" for x in v) + ")"
+    return f"{v:.3g}"
+
+
+if __name__ == "__main__":
+    main()
