@@ -111,9 +111,12 @@ def main(argv=None) -> int:
 
     # --- one sweep
     cbar1 = expected_cost(cost, jnp.asarray(p1))
-    sweep = jax.jit(lambda v, c, p: op.backup_1d(v, c, gamma, probs=p)[0])
+    # the sweep value iteration runs in its loop (Q for rows with entries, then the min stage;
+    # the per-solve constants are formed once per solve, outside the loop)
+    consts1 = jax.jit(lambda c: op.sweep_constants(c))(cbar1)
+    sweep = jax.jit(lambda v, c, p: op.sweep_min(v, c, gamma, probs=p))
     v = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, table.n_states)).at[0].set(0.0)
-    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, cbar1, jnp.asarray(p1))),
+    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, consts1, jnp.asarray(p1))),
                          10 * args.repeat)
     m1 = scipy_matrix(nxt, p1)
     cb1 = np.asarray(cbar1)
@@ -155,8 +158,11 @@ def main(argv=None) -> int:
     batch_value_err = max(float(np.max(np.abs(np.asarray(rb.values[i]) - sref[i][0])))
                           for i in range(len(sigmas)))
 
+    import os
+
     res = {
         "device": str(jax.devices()[0]), "n_devices": len(jax.devices()),
+        "load_average_at_end": list(os.getloadavg()),
         "table": args.table, "shape": list(nxt.shape), "tol": args.tol,
         "operator_build_s": build_s, "operator_entries": int(op.n_entries),
         "dense_entries": int(nxt.size), "scipy_nnz_sigma_0.01": int(m1.nnz),

@@ -10,10 +10,10 @@ Each sweep is the Bellman backup
 with gbar = sum_k p_k g(s, a, k) computed once per solve and P the merged, fall-folded
 :class:`~compassgait.mdp.operator.TransitionOperator` (built once per table, reused for
 every sigma and weight triple). :func:`value_iteration` solves B problems in one jitted
-``lax.while_loop``: probs [K] or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K],
-or Eq. 6.1 weight triples [3] or [B, 3] (a weight sweep, :func:`solve_weights`). A problem
-that has converged is frozen (no further sweeps; ``lax.cond``), so each problem's result is
-the one a single solve gives. The on-trajectory (asynchronous) VI is
+call (each problem in its own ``lax.while_loop``, one after another): probs [K] or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K],
+or Eq. 6.1 weight triples [3] or [B, 3] (a weight sweep, :func:`solve_weights`). Each
+problem stops at its own convergence, so each problem's result is the one a single solve
+gives. The on-trajectory (asynchronous) VI is
 :mod:`compassgait.mdp.learning`; :func:`bellman_q` is the dense [S, A, K] backup it uses.
 """
 
@@ -87,46 +87,51 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
 
     cost_bar [B, S, A]; probs [B', K] (B' = B or 1; used when ``mass`` is None, i.e. a
     single-height operator); mass [nnz, B'] or None; values0 [B, S]. Each problem is swept
-    (1-D gathers over the operator) until max|dV| < tol or ``max_iters``; converged problems
-    are frozen.
+    (1-D gathers over the operator, :meth:`TransitionOperator.sweep_min`) until
+    max|dV| < tol or ``max_iters``, in its own ``while_loop``; the B loops run one after
+    another inside one jitted call.
     """
     n_b = cost_bar.shape[0]
 
-    def sweep(b, v_b):
+    def p_args(b):
         if mass is None:
-            pb = probs[jnp.minimum(b, probs.shape[0] - 1)]
-            return op.backup_1d(v_b, cost_bar[b], gamma, probs=pb)
-        mb = jax.lax.dynamic_index_in_dim(mass, jnp.minimum(b, mass.shape[1] - 1), axis=1,
-                                          keepdims=False)
-        return op.backup_1d(v_b, cost_bar[b], gamma, mass=mb)
+            return {"probs": probs[jnp.minimum(b, probs.shape[0] - 1)]}
+        return {"mass": jax.lax.dynamic_index_in_dim(mass, jnp.minimum(b, mass.shape[1] - 1),
+                                                     axis=1, keepdims=False)}
 
-    def cond(c):
-        _, it, res = c
-        return jnp.any((it < max_iters) & (res >= tol))
+    def sweep(b, v_b):  # the full backup, Q [S, A] included (final policy)
+        return op.backup_1d(v_b, cost_bar[b], gamma, **p_args(b))
 
-    def body(c):
-        v, it, res = c
-        active = (it < max_iters) & (res >= tol)
+    # per-solve constants of the loop's sweep (costs of rows with entries, in bucket order;
+    # the min over rows without entries): V_new without forming Q in (s, a) order
+    consts = jax.vmap(op.sweep_constants)(cost_bar)  # ([B, R], [B, S])
 
-        def one(b, vr):
-            v, r = vr
+    def sweep_v(b, v_b):
+        cb = jax.tree_util.tree_map(lambda x: x[b], consts)
+        return op.sweep_min(v_b, cb, gamma, **p_args(b))
 
-            def run(vb):
-                vn = sweep(b, vb)[0]
-                return vn, jnp.max(jnp.abs(vn - vb))
+    def solve_one(b):
+        """Problem b's own while_loop: sweeps until max|dV| < tol or max_iters."""
 
-            vn, rn = jax.lax.cond(active[b], run, lambda vb: (vb, r[b]), v[b])
-            return v.at[b].set(vn), r.at[b].set(rn)
+        def cond(c):
+            _, it, res = c
+            return (it < max_iters) & (res >= tol)
 
-        if n_b == 1:  # one problem: no per-problem loop (measured 4x faster per sweep)
-            vn = sweep(0, v[0])[0]
-            v, res = vn[None], jnp.max(jnp.abs(vn - v[0]))[None]
-        else:
-            v, res = jax.lax.fori_loop(0, n_b, one, (v, res))
-        return v, it + active.astype(jnp.int32), res
+        def body(c):
+            v, it, _ = c
+            vn = sweep_v(b, v)
+            return vn, it + 1, jnp.max(jnp.abs(vn - v))
 
-    inf = jnp.full((n_b,), jnp.inf, values0.dtype)
-    v, it, res = jax.lax.while_loop(cond, body, (values0, jnp.zeros(n_b, jnp.int32), inf))
+        init = (values0[b], jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, values0.dtype))
+        return jax.lax.while_loop(cond, body, init)
+
+    # B problems one after another, each in its own loop (a problem stops at its own
+    # convergence; measured faster than sweeping all B per iteration with a per-problem
+    # lax.cond, which also cost a dynamic slice of every per-problem array per sweep)
+    if n_b == 1:
+        v, it, res = jax.tree_util.tree_map(lambda x: x[None], solve_one(0))
+    else:
+        v, it, res = jax.lax.map(solve_one, jnp.arange(n_b))
     q = jax.lax.map(lambda b: sweep(b, v[b])[1], jnp.arange(n_b))
     return VIResult(values=v, policy=jnp.argmin(q, axis=2).astype(jnp.int32), q=q,
                     iterations=it, residual=res, converged=res < tol)

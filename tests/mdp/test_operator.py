@@ -113,3 +113,30 @@ def test_bad_successors():
         TransitionOperator.from_successors(idx, -np.ones(idx.shape))
     with pytest.raises(ValueError, match="support"):
         TransitionOperator.from_successors(idx, support=[True])
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_sweep_min_equals_min_of_dense_q(weighted):
+    """The VI loop's sweep (Q formed only for rows with entries, min stage over states ordered
+    by row count) against the dense NumPy Q's row minimum, with rows of every kind: all-fall
+    rows (cost only), states whose rows are all empty, and states with no empty row."""
+    rng = np.random.default_rng(7)
+    s_n, a_n, k_n, v_n = 23, 4, 3, (2 if weighted else 1)
+    index = rng.integers(1, s_n, size=(s_n, a_n, k_n, v_n))
+    index[rng.random(index.shape) < 0.4] = 0  # falls
+    index[5] = 0  # a state whose every row falls
+    index[6, :, 0, 0] = 3  # a state with no empty row
+    weight = rng.uniform(0.1, 1.0, index.shape) if weighted else np.ones(index.shape)
+    probs = np.array([0.2, 0.5, 0.3])
+    values = _values(rng, s_n)
+    cbar = rng.normal(size=(s_n, a_n))
+    cbar[0] = 0.0
+    ref = (cbar + 0.9 * dense_expected_next(index, weight, probs, values)).min(axis=1)
+    op = TransitionOperator.from_successors(index, weight if weighted else None)
+    consts = op.sweep_constants(cbar)
+    if op.single_height:
+        got = op.sweep_min(values, consts, 0.9, probs=probs)
+    else:
+        got = op.sweep_min(values, consts, 0.9, mass=op.entry_probs(probs)[:, 0])
+    np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=TIGHT)
+    assert list(op.min_lengths) == sorted(op.min_lengths, reverse=True)
