@@ -51,7 +51,6 @@ def main(argv=None) -> dict:
                                 tiny=TINY)
 
     import jax
-    import jax.numpy as jnp
     import matplotlib
 
     matplotlib.use("Agg")
@@ -63,7 +62,8 @@ def main(argv=None) -> dict:
     from compassgait.io import write_json
     from compassgait.mdp import Grid, build_table
     from compassgait.mdp.learning import async_value_iteration
-    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.mfpt import mfpt, mfpt_batch
+    from compassgait.mdp.operator import TransitionOperator
     from compassgait.mdp.value_iteration import robustness_cost, value_iteration
     from compassgait.mdp.walk import walk
     from compassgait.model.params import ModelParams
@@ -82,20 +82,21 @@ def main(argv=None) -> dict:
     cost = robustness_cost(table)
     gamma, tol = float(cfg["gamma"]), float(cfg["tol"])
 
-    def solve(sig):
-        p = terrain.gaussian_probs(sig, table.heights)
-        r = value_iteration(table, p, cost, gamma=gamma, tol=tol)
-        m = mfpt(table, p, r.policy)
-        return r.policy, r.iterations, r.residual, m.mfpt, m.one_minus_lambda2
-
+    # one operator for the table, one batched VI over every sigma (each problem runs its own
+    # loop to its own convergence), then the MFPTs of the B policies
+    probs_all = np.stack([np.asarray(terrain.gaussian_probs(s, table.heights))
+                          for s in sigmas])
     t0 = time.perf_counter()
-    pol, iters, resid, mf, oml = jax.jit(jax.vmap(solve))(jnp.asarray(sigmas))
-    jax.block_until_ready(mf)
+    op = TransitionOperator.from_table(table)
+    vi = value_iteration(table, probs_all, cost, gamma=gamma, tol=tol, operator=op)
+    pol, iters, resid = vi.policy, vi.iterations, vi.residual
+    mres = mfpt_batch(table, probs_all, pol)
+    mf, oml = mres.mfpt, mres.one_minus_lambda2
     sweep_s = time.perf_counter() - t0
     mf, oml = np.asarray(mf), np.asarray(oml)
     for s, m in zip(sigmas, mf, strict=True):
         print(f"sigma {s:.5f} m: MFPT {m:.4g} steps")
-    print(f"vmapped VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
+    print(f"batched VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
 
     # Fig. 5.6
     fig, ax = plt.subplots(figsize=(7.5, 5.4))
