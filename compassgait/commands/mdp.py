@@ -74,7 +74,7 @@ def register(sub) -> None:
                         "default %(default)s = the full grid)")
     p.add_argument("--max-step-time", type=float, default=5.0,
                    help="swing time limit > 0 [s] (default %(default)s)")
-    p.add_argument("--chunk-size", type=int, default=2048,
+    p.add_argument("--chunk-size", type=int, default=8192,
                    help="(state, action) pairs simulated per saved chunk, integer >= 1; an "
                         "interrupted build resumes per chunk (default %(default)s)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT",

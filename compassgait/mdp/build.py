@@ -40,8 +40,12 @@ from compassgait.model.params import ModelParams
 from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
 from compassgait.terrain import check_heights, thesis_heights
 
-DEFAULT_CHUNK_SIZE = 2048
-"""(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array."""
+DEFAULT_CHUNK_SIZE = 8192
+"""(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array. Each
+chunk is its own lane-pool run, which idles lanes while its last swings finish; at 2,048 pairs
+(1,024 per device, two pools of 512 lanes) that tail cost 45 % of the build, at 8,192 pairs
+the build ran 1.8x faster (7.5 s vs 13.6 s for the stride-2 walking table, identical arrays;
+docs/performance.md)."""
 
 
 def _check_actions(actions: Action) -> int:

@@ -193,7 +193,7 @@ def coverage(grid: Grid, states, mask, probs) -> float:
 # --- Simulation -------------------------------------------------------------------------------
 
 def simulate_successors(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
-                        chunk_size: int = 2048, progress: bool = False,
+                        chunk_size: int = 8192, progress: bool = False,
                         devices=None) -> Successors:
     """Simulate every grid state x action x height; keep the continuous successors.
 
@@ -279,7 +279,7 @@ def successors_path(table_path):
     return p.with_name(p.stem + ".successors.npz")
 
 
-def successors_for_table(table_path, *, chunk_size: int = 2048,
+def successors_for_table(table_path, *, chunk_size: int = 8192,
                          progress: bool = True) -> Successors:
     """The continuous successors of a saved table: loaded from ``<stem>.successors.npz`` when
     its spec hash matches the table's, else re-simulated from the inputs recorded in the
@@ -397,7 +397,7 @@ def fit_axes(states, weights=None, *, base: Grid | None = None, coverage: float 
 
 def fit_grid(params: ModelParams, actions: Action, probs, heights=None, *,
              base: Grid | None = None, coverage: float = 0.999, iterations: int = 3,
-             chunk_size: int = 2048, progress: bool = False, **fit_kw):
+             chunk_size: int = 8192, progress: bool = False, **fit_kw):
     """Iterated fit: simulate the current grid's successors, :func:`fit_axes` to them, repeat
     until the fitted grid's own successors have ``coverage`` of their mass inside.
 
