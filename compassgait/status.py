@@ -46,8 +46,13 @@ RECROSSED = 8
 """Appendix mechanics only (``recross_falls``): the swing foot crossed this height more than once
 within the window, which the appendix counts as a fall."""
 
+NOT_CONVERGED = 9
+"""Appendix ``"goa"`` variant only: the swing crossed, but the controller never converged
+(|alpha - alpha_des| < 1 deg and |alpha_dot| < 5 deg/s) before it, which ``StepToStepGOA.m``
+counts as a fall."""
+
 NAMES = ("crossed", "hip_down", "timed_out", "nonphysical_input", "nonpositive_step",
-         "overspeed", "foot_below_terrain", "stance_liftoff", "recrossed")
+         "overspeed", "foot_below_terrain", "stance_liftoff", "recrossed", "not_converged")
 """Label of each code (index = code)."""
 FALL_CODES = (HIP_DOWN, TIMED_OUT, RECROSSED)
 """The swing ended without a crossing."""
@@ -75,5 +80,6 @@ def is_nonphysical_outcome(status):
 
 
 __all__ = ["CROSSED", "FALL_CODES", "FOOT_BELOW_TERRAIN", "HIP_DOWN", "NAMES",
-           "NONPHYSICAL_INPUT", "NONPHYSICAL_OUTCOME_CODES", "NONPOSITIVE_STEP", "OVERSPEED",
+           "NONPHYSICAL_INPUT", "NONPHYSICAL_OUTCOME_CODES", "NONPOSITIVE_STEP", "NOT_CONVERGED",
+           "OVERSPEED",
            "RECROSSED", "STANCE_LIFTOFF", "TIMED_OUT", "counts", "is_nonphysical_outcome", "name"]

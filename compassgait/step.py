@@ -18,6 +18,7 @@ import numpy as np
 from compassgait import status as st
 from compassgait._validate import concrete, require_finite
 from compassgait.control.action import Action, control_torque
+from compassgait.model.appendix import energy_window_samples, octave_ke, octave_pe
 from compassgait.model.dynamics import Trig, dynamics_from_trig, trig
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import check_states, joint_state_unchecked, section_state
@@ -122,9 +123,11 @@ class SwingCarry(eqx.Module):
     conv_over: the convergence search is over. conv_n: update at which it ended (int32).
     h_c: convergence height [m] (-leg_length until found).
     ev_q_prev [S, 4]: per slot, the joint state one update before the event (only with the
-        appendix's ``output_sample_early`` switch, else ``None``).
+        appendix's ``output_sample_early`` switch or ``"goa"`` variant, else ``None``).
     n_cross [K]: crossings counted over the whole window (only with ``recross_falls``, int32,
         else ``None``).
+    var: the appendix ``"get_energy"``/``"goa"`` variants' records (:class:`VariantCarry`), else
+        ``None``.
     """
 
     n: jnp.ndarray
@@ -150,6 +153,102 @@ class SwingCarry(eqx.Module):
     h_c: jnp.ndarray
     ev_q_prev: jnp.ndarray | None = None
     n_cross: jnp.ndarray | None = None
+    var: VariantCarry | None = None
+
+
+class VariantCarry(eqx.Module):
+    """Records of the appendix variants ``"get_energy"`` and ``"goa"`` (one example; K heights).
+
+    Sample j = updates + 1 (sample 1 = post-impact). W = the energy window's samples
+    (:func:`compassgait.model.appendix.energy_window_samples`). Energies [J] as
+    ``EnergyComputationOneStep.m`` (``octave_pe``/``octave_ke``), E_j = PE_j - PE_1 + KE_j.
+
+    pe1: PE_1. e_cur: E at the current sample. e_cum: sum |E_j - E_{j-1}| up to the current
+    sample (plain samples; samples W-1 and W get the appendix's rate quirk in finalize).
+    snap_cum, snap_e, snap_vmax: e_cum, E and the largest theta1_dot at sample W-2.
+    q_a, q_b: joint states at samples W-1 and W. e_lim (int32): ``"get_energy"``'s
+    min(W, smallest (c - 1) K + r over first crossings so far); e_cum_lim: e_cum at sample
+    min(e_lim, W-2) so far. e_hit [K]: e_cum at each height's first crossing (``"goa"``).
+    conv_j (int32): first sample <= W-1 whose controller error meets GOA's thresholds (W + 1 if
+    none yet); y_conv: the swing-foot height there. y_min: lowest swing-foot height so far;
+    y_min_hit [K]: the lowest over samples before each height's first crossing.
+    """
+
+    pe1: jnp.ndarray
+    e_cur: jnp.ndarray
+    e_cum: jnp.ndarray
+    snap_cum: jnp.ndarray
+    snap_e: jnp.ndarray
+    snap_vmax: jnp.ndarray
+    q_a: jnp.ndarray
+    q_b: jnp.ndarray
+    e_lim: jnp.ndarray
+    e_cum_lim: jnp.ndarray
+    e_hit: jnp.ndarray
+    conv_j: jnp.ndarray
+    y_conv: jnp.ndarray
+    y_min: jnp.ndarray
+    y_min_hit: jnp.ndarray
+
+
+def _goa_converged(action: Action, q):
+    """``StepToStepGOA.m``'s meet_threshold_vec at joint state q, in its degrees:
+    |angle_des + interleg_angle| < 1 and |interleg_velocity| < 5."""
+    deg = 180 / jnp.pi
+    return ((jnp.abs(action.alpha_des * deg + (jnp.pi - q[1]) * deg) < 1.0)
+            & (jnp.abs(q[3] * deg) < 5.0))
+
+
+def _variant_init(params: ModelParams, q_post, t0: Trig, action: Action, foot_y, k: int):
+    w = energy_window_samples(params)
+    dtype = q_post.dtype
+    pe1 = octave_pe(params, t0)
+    e1 = (pe1 - pe1) + octave_ke(params, t0, q_post[2:])
+    zero = jnp.zeros((), dtype)
+    conv = _goa_converged(action, q_post) & (1 <= w - 1)
+    return VariantCarry(
+        pe1=pe1, e_cur=e1, e_cum=zero, snap_cum=zero, snap_e=e1, snap_vmax=q_post[2],
+        q_a=q_post, q_b=q_post, e_lim=jnp.asarray(w, jnp.int32), e_cum_lim=zero,
+        e_hit=jnp.zeros(k, dtype), conv_j=jnp.where(conv, 1, w + 1).astype(jnp.int32),
+        y_conv=jnp.where(conv, foot_y, 0.0).astype(dtype), y_min=foot_y.astype(dtype),
+        y_min_hit=jnp.zeros(k, dtype))
+
+
+def _variant_update(params: ModelParams, action: Action, v: VariantCarry, active, j, q_new,
+                    t_new: Trig, foot_y, cross, vmax_prev):
+    """Advance the variant records to sample j (= updates + 1) at joint state q_new."""
+    w = energy_window_samples(params)
+    k = cross.shape[0]
+    e = (octave_pe(params, t_new) - v.pe1) + octave_ke(params, t_new, q_new[2:])
+    e_cum = v.e_cum + jnp.where(active, jnp.abs(e - v.e_cur), 0.0)
+    # get_energy: final_index(1) = smallest (c - 1) K + r of a first crossing (rows 1-based)
+    lin = jnp.where(cross, (j - 1) * k + jnp.arange(1, k + 1), w).astype(jnp.int32)
+    e_lim = jnp.where(active, jnp.minimum(v.e_lim, jnp.min(lin)), v.e_lim)
+    e_cum_lim = jnp.where(active & (j <= jnp.minimum(e_lim, w - 2)), e_cum, v.e_cum_lim)
+    at_snap = active & (j == w - 2)
+    conv = active & _goa_converged(action, q_new) & (j <= w - 1) & (v.conv_j > w)
+    return VariantCarry(
+        pe1=v.pe1, e_cur=jnp.where(active, e, v.e_cur), e_cum=e_cum,
+        snap_cum=jnp.where(at_snap, e_cum, v.snap_cum), snap_e=jnp.where(at_snap, e, v.snap_e),
+        snap_vmax=jnp.where(at_snap, jnp.maximum(vmax_prev, q_new[2]), v.snap_vmax),
+        q_a=jnp.where(active & (j == w - 1), q_new, v.q_a),
+        q_b=jnp.where(active & (j == w), q_new, v.q_b),
+        e_lim=e_lim, e_cum_lim=e_cum_lim,
+        e_hit=jnp.where(cross, e_cum, v.e_hit),
+        conv_j=jnp.where(conv, j, v.conv_j).astype(jnp.int32),
+        y_conv=jnp.where(conv, foot_y, v.y_conv),
+        y_min=jnp.where(active, jnp.minimum(v.y_min, foot_y), v.y_min),
+        y_min_hit=jnp.where(cross, v.y_min, v.y_min_hit))
+
+
+def _variant_window_sums(params: ModelParams, v: VariantCarry):
+    """(A(W-1), A(W)): sum |dE| over samples 1..W-1 and 1..W with ``BipedOneStepEOM.m``'s last
+    two samples (sample W-1 holds sample W's rates, sample W zero rates)."""
+    ta, tb = trig(v.q_a), trig(v.q_b)
+    e_a = (octave_pe(params, ta) - v.pe1) + octave_ke(params, ta, v.q_b[2:])
+    e_b = (octave_pe(params, tb) - v.pe1) + octave_ke(params, tb, jnp.zeros(2, v.q_b.dtype))
+    a1 = v.snap_cum + jnp.abs(e_a - v.snap_e)
+    return a1, a1 + jnp.abs(e_b - e_a)
 
 
 def _advance(params: ModelParams, q, t: Trig, tau):
@@ -234,16 +333,18 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
         conv_n=jnp.zeros((), jnp.int32),
         h_c=jnp.where(conv & valid, foot_y, -params.leg_length).astype(dtype),
         ev_q_prev=(jnp.zeros((k + 2, 4), dtype).at[k].set(q_post)
-                   if mech.output_sample_early else None),
+                   if mech.output_sample_early or mech.variant == "goa" else None),
         n_cross=jnp.zeros(k, jnp.int32) if mech.recross_falls else None,
+        var=(_variant_init(params, q_post, t0, action, foot_y, k)
+             if mech.variant != "table" else None),
     )
 
 
 def swing_pending(params: ModelParams, c: SwingCarry, track_convergence: bool = True):
     """Whether the example still needs integration updates (some height unresolved, or the
     convergence height not yet found when tracked) and has time left."""
-    if params.mechanics.recross_falls:  # every crossing in the window counts
-        return c.n < params.max_updates
+    if params.mechanics.recross_falls or params.mechanics.variant != "table":
+        return c.n < params.max_updates  # every crossing / the whole window counts
     pending = ~jnp.all(c.resolved)
     if track_convergence:
         pending = pending | ~c.conv_over
@@ -297,9 +398,12 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
         conv_over=conv_over,
         conv_n=jnp.where(conv_over & ~c.conv_over, n, c.conv_n),
         h_c=jnp.where(conv_now, foot_y, c.h_c),
-        ev_q_prev=(c.ev_q_prev.at[write].set(q) if mech.output_sample_early else None),
+        ev_q_prev=(c.ev_q_prev.at[write].set(q)
+                   if mech.output_sample_early or mech.variant == "goa" else None),
         n_cross=(c.n_cross + (active & downward).astype(jnp.int32)
                  if mech.recross_falls else None),
+        var=(_variant_update(params, action, c.var, active, n + 1, q_new, t_new, foot_y, cross,
+                             c.vmax) if mech.variant != "table" else None),
     )
 
 
@@ -394,6 +498,9 @@ def step_energy(impulse_energy, hip_work, status, params: ModelParams | None = N
     the status is non-physical (input or outcome, codes 3-7): such steps are not walking steps,
     and their raw energies can be absurd (1e36 J with leg masses of 1e-4 kg, issue 14)."""
     bad = (status == st.NONPHYSICAL_INPUT) | st.is_nonphysical_outcome(status)
+    if params is not None and params.mechanics.variant != "table":
+        # StepToStepGetEnergy / StepToStepGOA: every height's energy, fallen or not
+        return jnp.where(status == st.NONPHYSICAL_INPUT, 0.0, impulse_energy + hip_work)
     if params is not None and params.mechanics.energy_window:
         # the appendix: the push-off's work for every height, 0 if every height fell
         # (status [..., K]: the heights are the last axis)
@@ -405,9 +512,65 @@ def swing_finalize(params: ModelParams, c: SwingCarry,
                    track_convergence: bool = True) -> SwingOutcome:
     """Per-height outcome from a finished swing carry."""
     m = params.mechanics
+    if m.variant == "goa":
+        return _finalize_goa(params, c, track_convergence)
+    if m.variant == "get_energy":
+        out = (_finalize_appendix(params, c, track_convergence)
+               if (m.recross_falls or m.output_sample_early or m.fallen_states or m.distance_row
+                   or m.energy_window or m.outcome_checks_off)
+               else _finalize_text(params, c, track_convergence))
+        return eqx.tree_at(lambda o: o.hip_work, out, _get_energy_hip(params, c, out.hip_work))
     if (m.recross_falls or m.output_sample_early or m.fallen_states or m.distance_row
             or m.energy_window or m.outcome_checks_off):
         return _finalize_appendix(params, c, track_convergence)
+    return _finalize_text(params, c, track_convergence)
+
+
+def _get_energy_hip(params: ModelParams, c: SwingCarry, like):
+    """``StepToStepGetEnergy``'s sum |dE| over samples 1..min(final_index(1), W), every height."""
+    v = c.var
+    w = energy_window_samples(params)
+    a1, a2 = _variant_window_sums(params, v)
+    s = jnp.where(v.e_lim <= w - 2, v.e_cum_lim, jnp.where(v.e_lim == w - 1, a1, a2))
+    return jnp.broadcast_to(s, like.shape).astype(like.dtype)
+
+
+def _finalize_goa(params: ModelParams, c: SwingCarry, track_convergence: bool):
+    """Per-height outcome of ``StepToStepGOA.m`` (walking copy), each height alone."""
+    v = c.var
+    w = energy_window_samples(params)  # = max_updates + 1: the whole window
+    dtype = c.q.dtype
+    crossed = c.crossed
+    ev_n = c.ev_n[c.slot]
+    cs = jnp.where(crossed, ev_n + 1, w + 1)  # sample of the first crossing (w + 1: none)
+    # the state at sample c - 1: ev_q_prev, with the final rates at sample w - 1 and zero
+    # rates at sample w (no crossing)
+    q_prev = c.ev_q_prev[c.slot]
+    q_prev = jnp.where((cs - 1 == w - 1)[:, None], q_prev.at[:, 2:].set(c.q[2:]), q_prev)
+    q_end = c.q.at[2:].set(0.0)
+    q_out = jnp.where(crossed[:, None], q_prev, q_end[None, :])
+    x = jax.vmap(lambda qq: section_state(params, qq))(q_out)
+    converged = v.conv_j <= cs - 1
+    y_conv = jnp.where(converged, v.y_conv, jnp.where(crossed, v.y_min_hit, v.y_min))
+    a1, a2 = _variant_window_sums(params, v)
+    e = jnp.where(cs <= w - 2, v.e_hit, jnp.where(cs == w - 1, a1, a2))
+    status = jnp.where(~crossed, st.TIMED_OUT,
+                       jnp.where(converged, st.CROSSED, st.NOT_CONVERGED)).astype(jnp.int32)
+    status = jnp.where(c.valid, status, st.NONPHYSICAL_INPUT)
+    ok = status == st.CROSSED
+    k = crossed.shape[0]
+    vback = jnp.maximum(v.snap_vmax, c.q[2])
+    return SwingOutcome(
+        next_state=x, fallen=~ok, distance=x[:, 1], duration=(cs - 1).astype(dtype) * params.dt,
+        hip_work=e, crossing_updates=jnp.where(crossed, ev_n, -1),
+        max_backward_rate=jnp.broadcast_to(jnp.where(jnp.isfinite(vback), vback, 0.0), (k,)),
+        convergence_height=y_conv if track_convergence else None,
+        updates=c.n, status=status,
+    )
+
+
+def _finalize_text(params: ModelParams, c: SwingCarry, track_convergence: bool) -> SwingOutcome:
+    """swing_finalize of the text mechanics (and of switches that do not touch the outputs)."""
     dtype = c.q.dtype
     crossed = c.crossed
     timed_out = ~c.resolved
@@ -440,8 +603,8 @@ def updates_needed(c: SwingCarry, track_convergence: bool = True):
     """Integration updates the example needed: the last event (or the limit, if some height
     timed out), and the end of the convergence search when tracked. Equals the update count
     of an early-stopped loop, and stays exact when a lane idles past its finish."""
-    if params_recross(c):
-        return c.n  # the appendix's recross_falls integrates the whole window
+    if params_recross(c) or c.var is not None:
+        return c.n  # the appendix's recross_falls / variants integrate the whole window
     resolved_n = jnp.max(jnp.where(c.resolved, c.ev_n[c.slot], 0))
     needed = jnp.where(jnp.all(c.resolved), resolved_n, c.n)
     if track_convergence:

@@ -43,9 +43,41 @@ Switches (effect when ``True``):
 - ``outcome_checks_off``: no non-physical-outcome statuses (codes 4-7): the appendix reports
   what it integrates.
 
-The walking-evaluation step (``StepToStepGetEnergy``: a 0.75 s window, energy from total-energy
-differences) and the GA step (``StepToStepGOA``: 2.0 s window in the GA copy) are not
-reproduced (see docs/fidelity.md).
+Variants (the static ``variant`` field, not a switch; ``"table"`` by default). The appendix has
+three step functions; ``variant`` picks whose outputs ``step`` returns (docs/fidelity.md):
+
+- ``"table"``: ``StepToStepTFarchive.m``, the table step (today's behaviour, bit for bit).
+- ``"get_energy"``: the walking table as ``GenerateMasterDynamicsTable.m`` (walking copy) built
+  it: every output from ``StepToStepTFarchive`` except the energy, which it overwrote with that of
+  ``StepToStepGetEnergy.m`` (seed lines ~2034-2042). That energy is the push-off's work plus
+  sum |E_j - E_{j-1}| of the total energy (``EnergyComputationOneStep.m``: PE - PE(1) + KE,
+  with the 1e-4 kg m^2 inertias and their deg/rad slip) over samples 1..n of a separate 0.75 s
+  run (``t_max = 0.75``), n = min(final_index(1), 750): final_index(1) is the smallest
+  column-major linear index (c - 1) K + r of a first crossing (row r, sample c), so n < 750 only
+  for a crossing in the first ~750/K samples. The run's last two samples carry
+  ``BipedOneStepEOM.m``'s quirk: sample 749 has sample 750's rates and sample 750 zero rates.
+  Broadcast to every height, also when every height fell (GetEnergy has no such test).
+- ``"goa"``: ``StepToStepGOA.m`` (walking copy, seed ~3416-3627; the GA and the tuner's
+  ``GetHeuristicFitness.m`` call it with one height), computed for each height as if called with
+  that height alone: a 0.75 s window with ``time_limit`` (749 updates, else max_step_time);
+  c = the sample of the first crossing (window + 1 if none); it pushes ``final_index - 1``, so
+  the state is the one at sample c - 1 (rates X3, X4 of the window's last sample are 0, those of
+  the second-to-last are the final ones), the distance is that state's X2 (the swing foot's
+  ``SwLeg_position(.,1) - IC_StLeg_position(1)``, not the table's row-2 X1), the duration is
+  (c - 1) dt, and the energy is the push-off's work plus sum |dE| over samples 1..min(c, window)
+  (as for ``"get_energy"``). It falls (``status.TIMED_OUT``) with no crossing, and
+  (``status.NOT_CONVERGED``) when no sample 1..c-1 has |alpha - alpha_des| < 1 deg and
+  |alpha_dot| < 5 deg/s (``meet_threshold_vec``, thresholds [1, 5] as every caller passes).
+  ``convergence_height`` [K] is its ``y_converged`` (the swing-foot height at the first such
+  sample, else the lowest over 1..c-1); ``max_backward_rate`` [K] is -``min_stance_angvel``
+  (largest theta1_dot over samples 1..window-1 of the whole window, the last of them with the
+  final rates). Fallen heights keep these states, distances, times and energies. The output
+  switches (``recross_falls``, ``output_sample_early``, ``fallen_states``, ``distance_row``,
+  ``energy_window``, ``outcome_checks_off``) do not apply: GOA has its own. Assumes
+  ``hip_check_off`` (the appendix has no hip test).
+
+Not reproduced: the GA-section copy of ``StepToStepGOA`` (``variants/ga_section``: t_max = 2.0, no
+``final_index - 1``, and a ``BipedOneStepEOM`` whose ``SwLCG_velocity`` lacks parentheses).
 """
 
 from __future__ import annotations
@@ -59,13 +91,19 @@ IMPACT_INERTIA = 1e-4
 """Rotational inertia of each body in the appendix's impact [kg m^2]."""
 APPENDIX_TIME_LIMIT_S = 1.5
 """The appendix's swing window ``t_max`` [s] (``StepToStepTFarchive.m``)."""
+APPENDIX_SHORT_WINDOW_S = 0.75
+"""``t_max`` [s] of ``StepToStepGetEnergy.m`` and the walking copy of ``StepToStepGOA.m``."""
+VARIANTS = ("table", "get_energy", "goa")
+"""Values of :attr:`AppendixMechanics.variant` (see the module docstring)."""
 
 
 class AppendixMechanics(eqx.Module):
     """Which appendix-code behaviours the step reproduces (see the module docstring).
 
-    All fields are static bools; ``AppendixMechanics()`` (all ``False``) is the text-faithful
-    step, :meth:`full` the appendix's ``StepToStepTFarchive``.
+    All switches are static bools; ``AppendixMechanics()`` (all ``False``, variant ``"table"``) is
+    the text-faithful step, :meth:`full` the appendix's ``StepToStepTFarchive``. ``variant``
+    (static str, one of :data:`VARIANTS`) picks which appendix step function's outputs are
+    returned; it is not a switch (see the module docstring).
     """
 
     push_off_frame: bool = eqx.field(static=True, default=False)
@@ -81,17 +119,22 @@ class AppendixMechanics(eqx.Module):
     distance_row: bool = eqx.field(static=True, default=False)
     energy_window: bool = eqx.field(static=True, default=False)
     outcome_checks_off: bool = eqx.field(static=True, default=False)
+    variant: str = eqx.field(static=True, default="table")
 
     def __check_init__(self):
-        for f in dataclasses.fields(self):
-            if not isinstance(getattr(self, f.name), bool):
-                raise ValueError(f"AppendixMechanics.{f.name}={getattr(self, f.name)!r}: must be "
+        for name in switch_names():
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"AppendixMechanics.{name}={getattr(self, name)!r}: must be "
                                  "a bool")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"AppendixMechanics.variant={self.variant!r}: must be one of "
+                             f"{VARIANTS}")
 
     @classmethod
-    def full(cls) -> AppendixMechanics:
-        """Every switch on: the appendix's table step as it ran in Octave."""
-        return cls(**{f.name: True for f in dataclasses.fields(cls)})
+    def full(cls, variant: str = "table") -> AppendixMechanics:
+        """Every switch on: the appendix's step as it ran in Octave (``variant``: which step
+        function, default the table's ``StepToStepTFarchive``)."""
+        return cls(**{name: True for name in switch_names()}, variant=variant)
 
     @classmethod
     def only(cls, name: str) -> AppendixMechanics:
@@ -103,12 +146,47 @@ class AppendixMechanics(eqx.Module):
 
     @property
     def any(self) -> bool:
-        return any(getattr(self, f.name) for f in dataclasses.fields(self))
+        return self.variant != "table" or any(getattr(self, n) for n in switch_names())
 
 
 def switch_names() -> tuple[str, ...]:
-    """Names of the :class:`AppendixMechanics` switches, in declaration order."""
-    return tuple(f.name for f in dataclasses.fields(AppendixMechanics))
+    """Names of the :class:`AppendixMechanics` switches (its bool fields; not ``variant``), in
+    declaration order."""
+    return tuple(f.name for f in dataclasses.fields(AppendixMechanics) if f.name != "variant")
+
+
+def energy_window_samples(params) -> int:
+    """Samples W of the variant's energy window: ``"goa"`` its whole window (max_updates + 1),
+    ``"get_energy"`` min(0.75 s / dt, max_updates + 1); 0 for ``"table"``."""
+    v = params.mechanics.variant
+    if v == "goa":
+        return params.max_updates + 1
+    if v == "get_energy":
+        return min(int(round(APPENDIX_SHORT_WINDOW_S / params.dt)), params.max_updates + 1)
+    return 0
+
+
+def octave_pe(params, t):
+    """Potential energy [J] of the three masses (``EnergyComputationOneStep.m``'s PE), from the
+    trig terms ``t`` of a joint state (stance foot at height 0)."""
+    L, b, m, mh = params.leg_length, params.leg_com, params.leg_mass, params.hip_mass
+    y_hip = L * t.s1
+    return params.gravity * (mh * y_hip + m * ((L - b) * t.s1) + m * (y_hip + b * t.s12))
+
+
+def octave_ke(params, t, w):
+    """Kinetic energy [J] as ``EnergyComputationOneStep.m`` computes it: the three point masses
+    plus 0.5 I (omega * pi/180)^2 for the stance and swing legs (rates already in rad/s, the
+    appendix's units slip; the hip body's rate is 0). ``w`` [2] joint rates [rad/s]."""
+    L, b, m, mh = params.leg_length, params.leg_com, params.leg_mass, params.hip_mass
+    w1, w12 = w[0], w[0] + w[1]
+    vhx, vhy = -L * w1 * t.s1, L * w1 * t.c1
+    r = (L - b) / L
+    vsx, vsy = vhx + (-b * t.s12 * w12), vhy + b * t.c12 * w12
+    k = 0.5 * mh * (vhx**2 + vhy**2) + 0.5 * m * ((r * vhx)**2 + (r * vhy)**2)
+    k = k + 0.5 * m * (vsx**2 + vsy**2)
+    d = jnp.pi / 180
+    return k + 0.5 * IMPACT_INERTIA * (w1 * d)**2 + 0.5 * IMPACT_INERTIA * (w12 * d)**2
 
 
 def to_mechanics(value) -> AppendixMechanics:
@@ -184,6 +262,7 @@ def monte_carlo_probs(key, sigma, heights, n_samples: int = 1_000_000, decimals:
     return jnp.zeros_like(hs).at[order].set(rounded / jnp.sum(rounded))
 
 
-__all__ = ["APPENDIX_TIME_LIMIT_S", "AppendixMechanics", "IMPACT_INERTIA", "monte_carlo_probs",
+__all__ = ["APPENDIX_SHORT_WINDOW_S", "APPENDIX_TIME_LIMIT_S", "AppendixMechanics", "VARIANTS",
+           "energy_window_samples", "octave_ke", "octave_pe", "IMPACT_INERTIA", "monte_carlo_probs",
            "octave_initial_angles", "octave_swap_angles", "rad_deg_rad", "switch_names",
            "to_mechanics"]

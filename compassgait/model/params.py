@@ -8,6 +8,7 @@ import numpy as np
 
 from compassgait._validate import concrete
 from compassgait.model.appendix import (
+    APPENDIX_SHORT_WINDOW_S,
     APPENDIX_TIME_LIMIT_S,
     AppendixMechanics,
     to_mechanics,
@@ -101,7 +102,9 @@ class ModelParams(eqx.Module):
         """Number of integration updates in ``max_step_time`` (static int); with the appendix's
         ``time_limit`` switch, the 1499 updates of its 1.5 s window (1500 samples at 1 ms)."""
         if self.mechanics.time_limit:
-            return int(round(APPENDIX_TIME_LIMIT_S / self.dt)) - 1
+            t_max = (APPENDIX_SHORT_WINDOW_S if self.mechanics.variant == "goa"
+                     else APPENDIX_TIME_LIMIT_S)
+            return int(round(t_max / self.dt)) - 1
         return int(round(self.max_step_time / self.dt))
 
     @property
