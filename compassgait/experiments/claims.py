@@ -37,7 +37,6 @@ least half of the text column's gap; otherwise ``unexplained``.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -236,7 +235,7 @@ def main(argv=None) -> dict:
 
     from compassgait import terrain
     from compassgait.io import write_json
-    from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs
+    from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs, switch_names
     from compassgait.model.params import ModelParams
     from compassgait.optimize import ga, tuner
 
@@ -291,7 +290,7 @@ def main(argv=None) -> dict:
                  combos.items()}
     alone_mfpt = {}
     if cfg["one_at_a_time"]["mfpt"]:
-        for name in dataclasses.asdict(AppendixMechanics()):
+        for name in switch_names():
             alone_mfpt[name] = mfpt_claim(build(ModelParams(
                 mechanics=AppendixMechanics.only(name)), cfg), probs["text"])
     if m["dynamics_only"]:
