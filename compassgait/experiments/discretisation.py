@@ -230,7 +230,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             mc = bb["mfpt_censored_mle"]
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
-                "cost": cost, "vi_iterations": int(vi.iterations),
+                "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
                 "operator_entries": int(np.sum(np.asarray(op.entry_row) >= 0)),
                 "operator_build_s": t_op,
                 "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,

@@ -179,34 +179,7 @@ def interpolated_policy_lookup(grid: Grid, q, x, rule: str = "simplex", clamp: b
 OperatorVIResult = VIResult
 """VI on an operator for B costs returns the synchronous VI's result type, with a leading [B]
 axis: values [B, S], policy [B, S] (int32, argmin Q, lowest index on ties), q [B, S, A],
-iterations, residual (max over B), converged."""
-
-
-@functools.partial(jax.jit, static_argnames=("n_rows", "max_iters"))
-def _operator_vi(rows, cols, mass, cost_bar, gamma, tol, n_rows, max_iters):
-    # flat entries sorted by row (rows == n_rows: padding); mass [nnz, 1]; cost_bar [S, A, B]
-    n_s, n_a, _ = cost_bar.shape
-
-    def q_of(v):
-        ev = jax.ops.segment_sum(mass * v[cols], rows, num_segments=n_rows + 1,
-                                 indices_are_sorted=True)[:n_rows]
-        return cost_bar + gamma * ev.reshape(n_s, n_a, -1)
-
-    def cond(c):
-        return (c[1] < max_iters) & (c[2] >= tol)
-
-    def body(c):
-        v, it, _ = c
-        v_new = jnp.min(q_of(v), axis=1)
-        return v_new, it + 1, jnp.max(jnp.abs(v_new - v))
-
-    v0 = jnp.zeros((n_s, cost_bar.shape[2]), cost_bar.dtype)
-    v, it, res = jax.lax.while_loop(cond, body, (v0, jnp.zeros((), jnp.int32),
-                                                 jnp.asarray(jnp.inf, cost_bar.dtype)))
-    q = q_of(v)
-    return OperatorVIResult(values=v.T, policy=jnp.argmin(q, axis=1).T.astype(jnp.int32),
-                            q=jnp.moveaxis(q, -1, 0), iterations=it, residual=res,
-                            converged=res < tol)
+iterations [B], residual [B], converged [B]."""
 
 
 def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
@@ -214,29 +187,30 @@ def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
     """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
     [B, S, A] (all B problems share ``probs`` [K]).
 
-    The sweep runs over the operator's merged flat entries (``entry_row``, ``entry_col``,
-    masses from ``entry_probs``) sorted by row with one segment sum: it compiles in a second
-    whatever the row widths (the operator's bucketed sweep unrolls every slot of every
-    bucket, which for interpolated operators, rows of up to 5 K entries, took minutes to
-    compile here).
+    The same core as :func:`compassgait.mdp.value_iteration.value_iteration` (each problem in
+    its own loop, :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs
+    already averaged over the heights. An interpolated operator (rows of up to 5 K entries)
+    gets the segment-sum layout from ``TransitionOperator.from_successors`` (``layout="auto"``),
+    which compiles in seconds whatever the row widths.
     """
+    from compassgait.mdp.value_iteration import _vi_jit
+
     c = jnp.asarray(cost_bar)
     if c.ndim == 2:
         c = c[None]
-    if c.shape[1:] != (op.n_states, op.n_actions):
+    if c.ndim != 3 or c.shape[1:] != (op.n_states, op.n_actions):
         raise ValueError(f"cost_bar: expected [B, S, A] with S, A = {op.n_states}, "
                          f"{op.n_actions}, got {tuple(np.shape(cost_bar))}")
     if not 0.0 <= float(gamma) < 1.0:
         raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
-    er = np.asarray(op.entry_row).astype(np.int64)
-    n_rows = op.n_states * op.n_actions
-    er = np.where(er >= 0, er, n_rows)
-    order = np.argsort(er, kind="stable")
-    mass = op.entry_probs(jnp.asarray(probs, c.dtype))[jnp.asarray(order)]
-    return _operator_vi(jnp.asarray(er[order], jnp.int32),
-                        jnp.asarray(np.asarray(op.entry_col)[order]), mass,
-                        jnp.moveaxis(c, 0, -1), jnp.asarray(gamma, c.dtype),
-                        jnp.asarray(tol, c.dtype), int(n_rows), int(max_iters))
+    p = jnp.asarray(probs, c.dtype)
+    if p.shape != (op.n_heights,):
+        raise ValueError(f"probs: expected [K] = [{op.n_heights}], got {tuple(p.shape)}")
+    op.check_probs_support(np.asarray(p))
+    mass = None if op.single_height else op.entry_probs(p, c.dtype)
+    return _vi_jit(op, c, p[None], mass, jnp.asarray(gamma, c.dtype), jnp.asarray(tol, c.dtype),
+                   jnp.asarray(max_iters, jnp.int32),
+                   jnp.zeros((c.shape[0], op.n_states), c.dtype))
 
 
 def fall_mass(index, weight, probs):

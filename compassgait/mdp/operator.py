@@ -105,6 +105,11 @@ class TransitionOperator(eqx.Module):
     contrib_weight: jnp.ndarray
     entry_row: jnp.ndarray
     entry_col: jnp.ndarray
+    seg_perm: jnp.ndarray | None
+    seg_cols: jnp.ndarray | None
+    seg_ids: jnp.ndarray | None
+    seg_heights: jnp.ndarray | None
+    seg_weights: jnp.ndarray | None
     result_row: jnp.ndarray
     row_empty: jnp.ndarray
     min_index: jnp.ndarray
@@ -116,11 +121,13 @@ class TransitionOperator(eqx.Module):
     single_height: bool = eqx.field(static=True)
     support: tuple = eqx.field(static=True)
     min_lengths: tuple = eqx.field(static=True)
+    n_results: int = eqx.field(static=True)
+    layout: str = eqx.field(static=True)
 
     # --- construction (host) --------------------------------------------------------------
 
     @classmethod
-    def from_table(cls, table, support=None) -> TransitionOperator:
+    def from_table(cls, table, support=None, layout: str = "auto") -> TransitionOperator:
         """Operator of a :class:`~compassgait.mdp.TransitionTable` (nearest-bin successors).
 
         ``support [K]`` (bool, optional): heights to keep; heights outside it must then have
@@ -130,17 +137,24 @@ class TransitionOperator(eqx.Module):
         idx = np.asarray(table.next_index)
         if idx.ndim != 3:
             raise ValueError(f"table.next_index: expected [S, A, K], got shape {idx.shape}")
-        return cls.from_successors(idx[..., None], None, support=support)
+        return cls.from_successors(idx[..., None], None, support=support, layout=layout)
 
     @classmethod
-    def from_successors(cls, index, weight=None, *, support=None) -> TransitionOperator:
+    def from_successors(cls, index, weight=None, *, support=None,
+                        layout: str = "auto") -> TransitionOperator:
         """Operator of generic weighted successors.
 
         index [S, A, K, V] (int; 0 = fall, 1..S-1 grid states), weight [S, A, K, V] (>= 0,
         finite; None = all 1, i.e. V = 1 nearest-bin successors). ``support [K]`` (bool):
         heights to keep (default all). Entries with index 0 or weight 0, and row s = 0,
-        are dropped; equal successors of one (s, a) are merged.
+        are dropped; equal successors of one (s, a) are merged. ``layout``: ``"buckets"``
+        (bucketed ELL, unrolled per slot: the fast sweep), ``"segments"`` (entries sorted by
+        row, one segment sum: compiles in seconds whatever the row widths) or ``"auto"``
+        (buckets unless they would unroll more than ``MAX_UNROLLED_TERMS`` slot terms, as
+        interpolated operators with rows of up to 5 K entries do).
         """
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout={layout!r}: expected one of {LAYOUTS}")
         idx = np.asarray(index)
         if idx.ndim != 4 or idx.shape[0] < 1:
             raise ValueError(f"index: expected shape [S, A, K, V], got {idx.shape}")
@@ -175,10 +189,12 @@ class TransitionOperator(eqx.Module):
         cw = np.ones(flat.size) if w is None else w.ravel()[flat]
         unit = w is None or bool(np.all(cw == 1.0))
         del flat
-        return cls._build(row, col, hk, cw, unit, n_s, n_a, n_k, tuple(bool(x) for x in sup))
+        return cls._build(row, col, hk, cw, unit, n_s, n_a, n_k, tuple(bool(x) for x in sup),
+                          layout)
 
     @classmethod
-    def _build(cls, row, col, hk, cw, unit, n_s, n_a, n_k, support) -> TransitionOperator:
+    def _build(cls, row, col, hk, cw, unit, n_s, n_a, n_k, support,
+               layout="auto") -> TransitionOperator:
         n_rows = n_s * n_a
         key = row * n_s + col
         uniq, inverse = np.unique(key, return_inverse=True)
@@ -240,6 +256,31 @@ class TransitionOperator(eqx.Module):
         min_offsets = np.concatenate([[0], np.cumsum(min_lengths)]).astype(np.int64)
         min_index = np.empty(ne_s.size, np.int64)
         min_index[min_offsets[j_of] + state_rank[ne_s]] = out_pos[ne_s * n_a + ne_a]
+        n_terms = int(sum(b.width for b in buckets))
+        if layout == "auto":
+            layout = "buckets" if n_terms <= MAX_UNROLLED_TERMS else "segments"
+        seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
+        if layout == "segments":  # flat entries sorted by their row's result position
+            f_row = np.concatenate([np.tile(np.flatnonzero(width == b.width), b.width)
+                                    for b in buckets]) if buckets else np.zeros(0, np.int64)
+            f_col = np.zeros(offset, np.int32)
+            f_col[flat_pos] = e_col
+            pos = out_pos[f_row]
+            order_e = np.argsort(pos, kind="stable")
+            seg["seg_perm"] = jnp.asarray(order_e, jnp.int32)
+            seg["seg_cols"] = jnp.asarray(f_col[order_e], jnp.int32)
+            seg["seg_ids"] = jnp.asarray(pos[order_e], jnp.int32)
+            if single:
+                f_h = np.zeros(offset, np.int8)
+                f_h[flat_pos] = e_h
+                seg["seg_heights"] = jnp.asarray(f_h[order_e])
+                if not unit:
+                    f_w = np.zeros(offset)
+                    f_w[flat_pos] = e_w
+                    seg["seg_weights"] = jnp.asarray(f_w[order_e], _float())
+            buckets = [Bucket(cols=jnp.zeros((0, 0), jnp.int32), heights=None, weights=None,
+                              offset=b.offset, n_rows=b.n_rows, width=b.width)
+                       for b in buckets]  # sizes only (no unrolled sweep)
         out_pos[row_empty] = done_rows  # rows without entries: the zero row
         out_order = out_pos
         c_entry = flat_pos[inverse]
@@ -253,12 +294,12 @@ class TransitionOperator(eqx.Module):
                    contrib_height=jnp.asarray(hk[order], jnp.int32),
                    contrib_weight=jnp.asarray(cw[order], _float()),
                    entry_row=jnp.asarray(cat(entry_row)), entry_col=jnp.asarray(cat(entry_col)),
-                   result_row=jnp.asarray(result_row, jnp.int32),
+                   **seg, result_row=jnp.asarray(result_row, jnp.int32),
                    row_empty=jnp.asarray(row_empty), min_index=jnp.asarray(min_index, jnp.int32),
                    state_rank=jnp.asarray(state_rank, jnp.int32),
                    n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
                    n_entries=int(offset), single_height=bool(single), support=support,
-                   min_lengths=min_lengths)
+                   min_lengths=min_lengths, n_results=int(done_rows), layout=layout)
 
     # --- sizes ---------------------------------------------------------------------------
 
@@ -303,6 +344,16 @@ class TransitionOperator(eqx.Module):
             pk = jnp.asarray(probs).astype(dt)
         else:
             mass = jnp.asarray(mass).astype(dt)
+        if self.layout == "segments":
+            if mass is None:
+                m = pk.at[self.seg_heights].get(mode=_IN_BOUNDS)
+                if self.seg_weights is not None:
+                    m = self.seg_weights.astype(dt) * m
+            else:
+                m = mass.at[self.seg_perm].get(mode=_IN_BOUNDS)
+            return jax.ops.segment_sum(m * values.at[self.seg_cols].get(mode=_IN_BOUNDS),
+                                       self.seg_ids, num_segments=self.n_results,
+                                       indices_are_sorted=True)
         outs = []
         for bk in self.buckets:
             acc = None
@@ -381,6 +432,12 @@ class TransitionOperator(eqx.Module):
         return cost_bar + gamma * ev
 
 
+LAYOUTS = ("auto", "buckets", "segments")
+"""Sweep layouts of :class:`TransitionOperator` (see ``from_successors``)."""
+MAX_UNROLLED_TERMS = 1024
+"""``layout="auto"`` unrolls at most this many slot terms (sum of bucket widths; 153 for a
+17-height table); wider operators use the segment-sum layout, whose compile time does not grow
+with the row widths."""
 _IN_BOUNDS = "promise_in_bounds"
 """Gather mode of the sweep: every index is in bounds by construction."""
 

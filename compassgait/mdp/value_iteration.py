@@ -10,10 +10,10 @@ Each sweep is the Bellman backup
 with gbar = sum_k p_k g(s, a, k) computed once per solve and P the merged, fall-folded
 :class:`~compassgait.mdp.operator.TransitionOperator` (built once per table, reused for
 every sigma and weight triple). :func:`value_iteration` solves B problems in one jitted
-call (each problem in its own ``lax.while_loop``, one after another): probs [K] or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K],
-or Eq. 6.1 weight triples [3] or [B, 3] (a weight sweep, :func:`solve_weights`). Each
-problem stops at its own convergence, so each problem's result is the one a single solve
-gives. The on-trajectory (asynchronous) VI is
+call, one after another, each in its own ``lax.while_loop`` to its own convergence: probs [K]
+or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K], or Eq. 6.1 weight triples [3]
+or [B, 3] (a weight sweep, :func:`solve_weights`), so each problem's result is the one a
+single solve gives. The on-trajectory (asynchronous) VI is
 :mod:`compassgait.mdp.learning`; :func:`bellman_q` is the dense [S, A, K] backup it uses.
 """
 

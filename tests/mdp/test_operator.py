@@ -140,3 +140,30 @@ def test_sweep_min_equals_min_of_dense_q(weighted):
         got = op.sweep_min(values, consts, 0.9, mass=op.entry_probs(probs)[:, 0])
     np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=TIGHT)
     assert list(op.min_lengths) == sorted(op.min_lengths, reverse=True)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_segment_layout_matches_dense(weighted):
+    """The segment-sum layout (chosen automatically for wide interpolated operators) gives the
+    dense NumPy backup, like the bucketed one."""
+    rng = np.random.default_rng(11)
+    s_n, a_n, k_n, v_n = 19, 3, 4, (5 if weighted else 1)
+    index = rng.integers(0, s_n, size=(s_n, a_n, k_n, v_n))
+    weight = rng.uniform(0.1, 1.0, index.shape) if weighted else np.ones(index.shape)
+    probs = np.array([0.1, 0.4, 0.3, 0.2])
+    values = _values(rng, s_n)
+    cbar = rng.normal(size=(s_n, a_n))
+    cbar[0] = 0.0
+    q_ref = cbar + 0.9 * dense_expected_next(index, weight, probs, values)
+    for layout in ("buckets", "segments"):
+        op = TransitionOperator.from_successors(index, weight if weighted else None,
+                                                layout=layout)
+        assert op.layout == layout
+        kw = ({"probs": probs} if op.single_height
+              else {"mass": op.entry_probs(probs)[:, 0]})
+        v_new, q = op.backup_1d(values, cbar, 0.9, **kw)
+        np.testing.assert_allclose(np.asarray(q), q_ref, rtol=0, atol=TIGHT)
+        got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, **kw)
+        np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
+    with pytest.raises(ValueError, match="layout"):
+        TransitionOperator.from_successors(index, layout="csr")
