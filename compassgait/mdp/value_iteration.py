@@ -19,6 +19,8 @@ single solve gives. The on-trajectory (asynchronous) VI is
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -140,6 +142,29 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
 _vi_jit = jax.jit(_vi_core)
 
 
+@functools.partial(jax.jit, static_argnames=("devices", "shard_probs"))
+def _vi_sharded(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iters, values0,
+                *, devices: tuple, shard_probs: bool) -> VIResult:
+    """:func:`_vi_core` with the B problems split over a 1-D mesh of ``devices`` (B a multiple
+    of the device count; no communication: each device solves its problems one after another
+    with the operator replicated). ``shard_probs``: probs [B, K] / mass [nnz, B] are split
+    too (else shared, B' = 1)."""
+    from jax.sharding import PartitionSpec as P
+
+    from compassgait.sharding import AXIS, mesh_1d
+
+    mesh = mesh_1d(devices)
+    p_spec = P(AXIS) if shard_probs else P()
+    m_spec = None if mass is None else (P(None, AXIS) if shard_probs else P())
+
+    def local(cb, pr, ms, v0):
+        return _vi_core(op, cb, pr, ms, gamma, tol, max_iters, v0)
+
+    fn = jax.shard_map(local, mesh=mesh, in_specs=(P(AXIS), p_spec, m_spec, P(AXIS)),
+                       out_specs=P(AXIS), check_vma=False)
+    return fn(cost_bar, probs, mass, values0)
+
+
 def _batch_of(name, x, core_ndim):
     """Leading batch size of ``x`` (None if unbatched); ValueError if the rank is wrong."""
     nd = np.ndim(x)
@@ -154,7 +179,8 @@ def _batch_of(name, x, core_ndim):
 def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=DEFAULT_TOL,
                     max_iters: int = DEFAULT_MAX_ITERS, values0=None, *,
                     tradeoff_weights=None, operator: TransitionOperator | None = None,
-                    dtype=None, batch_size: int | None = None) -> VIResult:
+                    dtype=None, batch_size: int | None = None,
+                    devices=None) -> VIResult:
     """Synchronous value iteration from V = 0 (or ``values0``) until max|dV| < tol, for one
     problem or a batch of B problems in one call.
 
@@ -168,7 +194,10 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     ``dtype``: float dtype of values and costs (default float64 when x64 is enabled; float32
     halves the memory traffic, see docs/mdp.md for its policy error; tol must then be
     >= ~1e-6 |V|). ``batch_size``: solve at most this many problems per jitted call (bounds
-    the [B, S, A] cost and Q arrays).
+    the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices (default
+    ``jax.devices()``; every core when the host is split into one XLA device per core, see
+    :mod:`compassgait.devices`), each solving its share one problem after another; pass one
+    device to keep a batch on it.
 
     Returns :class:`VIResult`: values [S], policy [S], q [S, A], iterations, residual,
     converged for one problem; the same with a leading [B] axis when any input is batched.
@@ -244,14 +273,14 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     for lo in range(0, n_b, step):
         sl = slice(lo, min(lo + step, n_b))
         parts.append(_solve_chunk(table, operator, probs, bp, cost, tradeoff_weights, bc, sl,
-                                  gamma, tol, max_iters, v0, dtype))
+                                  gamma, tol, max_iters, v0, dtype, devices))
     res = parts[0] if len(parts) == 1 else jax.tree_util.tree_map(
         lambda *xs: jnp.concatenate(xs), *parts)
     return res if batched else jax.tree_util.tree_map(lambda x: x[0], res)
 
 
 def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_iters, v0,
-                 dtype) -> VIResult:
+                 dtype, devices=None) -> VIResult:
     n = sl.stop - sl.start
     pr = jnp.asarray(probs, dtype)
     pr = pr[sl] if bp is not None else pr[None]  # [B', K]
@@ -275,8 +304,29 @@ def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_it
         vals0 = jnp.broadcast_to(jnp.asarray(v0, dtype).reshape(-1, table.n_states)[
             sl if v0.ndim == 2 else slice(0, 1)], (n, table.n_states))
     mass = None if op.single_height else op.entry_probs(pr, dtype)
-    return _vi_jit(op, cbar, pr, mass, jnp.asarray(gamma, dtype), jnp.asarray(tol, dtype),
-                   jnp.asarray(max_iters, jnp.int32), vals0)
+    scalars = (jnp.asarray(gamma, dtype), jnp.asarray(tol, dtype),
+               jnp.asarray(max_iters, jnp.int32))
+    devs = tuple(jax.devices()) if devices is None else tuple(devices)
+    if len(devs) > 1 and n > 1 and jax.process_count() == 1:
+        # split the problems over the devices (XLA:CPU runs a while_loop body's fusions on one
+        # thread, so on a multi-core host one problem per device per core is the parallelism);
+        # pad B to a multiple of the device count with copies of the last problem
+        d = min(len(devs), n)
+        devs = devs[:d]
+        pad = (-n) % d
+        shard_probs = pr.shape[0] == n
+
+        def padded(x, axis=0):
+            if pad == 0:
+                return x
+            last = jax.lax.slice_in_dim(x, x.shape[axis] - 1, x.shape[axis], axis=axis)
+            return jnp.concatenate([x] + [last] * pad, axis=axis)
+
+        res = _vi_sharded(op, padded(cbar), padded(pr) if shard_probs else pr,
+                          None if mass is None else (padded(mass, 1) if shard_probs else mass),
+                          *scalars, padded(vals0), devices=devs, shard_probs=shard_probs)
+        return jax.tree_util.tree_map(lambda x: x[:n], res)
+    return _vi_jit(op, cbar, pr, mass, *scalars, vals0)
 
 
 def solve_weights(table: TransitionTable, probs, weights, *, gamma=GAMMA, tol=DEFAULT_TOL,

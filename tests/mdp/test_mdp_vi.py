@@ -245,3 +245,45 @@ def test_mfpt_batch_matches_dense_expected_steps(tiny_table):
             np.testing.assert_allclose(per[idx], m, rtol=1e-9)
         lam = np.max(np.abs(np.linalg.eigvals(q)))
         np.testing.assert_allclose(float(r.lambda2[b]), lam, atol=1e-9)
+
+
+def test_batch_split_over_two_devices_equals_single_solves():
+    """A batch split over two forced host devices (B = 3: one padded copy) gives each
+    problem's single-device solve: the same sweeps, iterations and policy, values to float64
+    rounding (the per-device program is compiled separately). In a subprocess: the device
+    flag must precede the jax import."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        import jax
+        jax.config.update("jax_enable_x64", True)
+        assert len(jax.devices()) == 2, jax.devices()
+        import numpy as np
+        from conftest import synthetic_table
+        from compassgait import terrain
+        from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+        t = synthetic_table(3, n_heights=5, fall_prob=0.2)
+        h = np.asarray(t.heights)
+        probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.004, 0.01, 0.03)])
+        cost = robustness_cost(t)
+        b = value_iteration(t, probs, cost, tol=1e-12)
+        assert b.values.shape == (3, t.n_states)
+        for i in range(3):
+            one = value_iteration(t, probs[i], cost, tol=1e-12, devices=jax.devices()[:1])
+            assert int(b.iterations[i]) == int(one.iterations), (i, b.iterations, one.iterations)
+            assert np.array_equal(np.asarray(b.policy[i]), np.asarray(one.policy)), i
+            # the same float64 sweeps compiled per device: rounding only
+            assert np.max(np.abs(np.asarray(b.values[i]) - np.asarray(one.values))) < 1e-13
+        print("ok")
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.strip().endswith("ok")
