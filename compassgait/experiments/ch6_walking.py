@@ -479,12 +479,26 @@ def _pct(v) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{100 * v:.1f} %"
 
 
+JSON_INF = 1e308
+"""How :func:`compassgait.io.to_jsonable` writes +-inf (JSON has no infinity)."""
+
+
+def _num(v, fmt: str) -> str:
+    """A number for the table: "-" for missing/NaN, "∞" for an infinite MFPT (no walker fell;
+    written to JSON as 1e308), else ``fmt``."""
+    if v is None or np.isnan(v):
+        return "-"
+    if abs(v) >= JSON_INF or np.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    return format(v, fmt)
+
+
 def grid_decides_table(gd: dict) -> str:
     """A small Markdown table of "where the grid decides the answer" (summary.json's
     ``grid_decides``): per action set, the thesis triple and each operating point."""
     lines = ["| set | policy | chain succ. on edge | chain X3 first | closed loop off box "
              "(stop / nearest) | worst axis side (nearest) | speed gap stop / nearest [m/s] "
-             "| SCT gap stop / nearest | MFPT chain / stop / nearest |",
+             "| SCT gap stop / nearest | MFPT chain / stop / nearest (∞: no walker fell) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, g in gd.items():
         rows = [("thesis triple", g["thesis_triple"])] + [
@@ -499,7 +513,7 @@ def grid_decides_table(gd: dict) -> str:
                 worst = f"{worst} {_pct(v)}" if v > 0 else "none"
 
             def two(k, gp=gp):
-                return " / ".join(f"{gp[m][k]:+.3g}" if m in gp else "-"
+                return " / ".join(_num(gp[m][k], "+.3g") if m in gp else "-"
                                   for m in ("stop", "nearest"))
 
             mf = [next((gp[m]["chain"]["mfpt_steps"] for m in gp), None)] + [
@@ -509,7 +523,7 @@ def grid_decides_table(gd: dict) -> str:
                 f"| {name} | {lab} | {_pct(e['any'])} | {_pct(e['x3']['low'])} | "
                 f"{' / '.join(_pct(ob[m]['any']) if m in ob else '-' for m in ('stop', 'nearest'))}"
                 f" | {worst} | {two('speed_mps')} | {two('sct_thesis_3g')} | "
-                f"{' / '.join('-' if v is None else f'{v:.4g}' for v in mf)} |")
+                f"{' / '.join(_num(v, '.4g') for v in mf)} |")
     return "\n".join(lines) + "\n"
 
 

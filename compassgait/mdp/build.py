@@ -192,9 +192,12 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     sharding = leading_sharding(mesh_1d(devices))
     h_dev = jnp.asarray(h)
     states_all = grid.states()
-    out = {name: np.zeros((n_pairs, k), dtype=dt) for name, dt in
-           (("next_index", np.int32), ("distance", np.float64), ("duration", np.float64),
-            ("energy", np.float64), ("fallen", bool), ("status", np.int8))}
+    # the table's arrays [S, A, K], row 0 = the fall state; chunks are written straight into
+    # their grid-state rows (a view [N * A, K]), so the build holds one host copy, not two
+    arrays = {name: np.zeros((grid.n_states, n_act, k), dtype=dt) for name, dt in
+              (("next_index", np.int32), ("distance", np.float64), ("duration", np.float64),
+               ("energy", np.float64), ("fallen", bool), ("status", np.int8))}
+    out = {name: arr[1:].reshape(n_pairs, k) for name, arr in arrays.items()}
 
     from tqdm.auto import tqdm
 
@@ -232,11 +235,6 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
 
     if resumed and progress:
         print(f"[table] resumed {resumed} of {n_chunks} chunks from {parts}")
-    arrays = {}
-    for name, arr in out.items():
-        full = np.zeros((grid.n_states, n_act, k), dtype=arr.dtype)
-        full[1:] = arr.reshape(n_grid, n_act, k)
-        arrays[name] = full
     arrays["fallen"][FALL_STATE] = True
     arrays["status"][FALL_STATE] = step_status.HIP_DOWN  # the absorbing fall state
     table = TransitionTable(heights=jnp.asarray(h), grid=grid, spec_hash=shash,
