@@ -7,11 +7,12 @@ states, weight triples × state-action pairs, walkers × steps ...). The per-uni
 **measured on this project's 2-core CPU machine** (:data:`RATES`, each with its source: a
 benchmark at full size in ``docs/performance.md`` where one exists, else the per-piece times
 of a ``compassgait reproduce --quick`` run, ``timings_s`` / ``*_seconds`` in its
-``summary.json`` files). Two pieces are not measured at full size and are guesses, said so in
-:data:`RATES`: the learning loop (its stopping rule decides its length) and the closed-loop
-walks on the full grid. The prediction is an upper-bound-leaning estimate (walks are costed
-at their step caps or one km, GA runs at the measured mean of 42 generations), ±30 % on a
-quiet machine and worse on a shared one; a measured run's ``record.json`` is the real number.
+``summary.json`` files). Since 2026-12-17 the rates come from the full-resolution run #3
+(``docs/results.md``) and that day's benchmarks; the model then predicts 27.2 min for the
+thesis's settings against 25.5 min measured. The prediction is an upper-bound-leaning
+estimate (walks are costed at their step caps or one km, GA runs at the measured mean of 42
+generations), ±30 % on a quiet machine and worse on a shared one; a measured run's
+``record.json`` is the real number.
 
 **The budget.** :data:`LEVELS` is a ladder of settings from the thesis's (level 0) down to
 ``--quick``; :func:`choose` predicts each level's total and picks the first (largest) that
@@ -26,40 +27,45 @@ from __future__ import annotations
 import math
 
 RATES = {
-    # GA generation = n_offspring x n_test_states steps; 55-point sweep 389,450 steps in
-    # 247.5 s (docs/performance.md, optimize_throughput, full size)
-    "ga_steps_per_s": 1570.0,
+    # GA generation = n_offspring x n_test_states steps; pooled 55-point sweep 389,450 steps
+    # in 14.1 s after compilation (optimize_throughput, 2026-12-17, docs/performance.md)
+    "ga_steps_per_s": 27000.0,
     "ga_mean_generations": 42.0,  # full ch3 sweep: mean 42, max 68 (docs/performance.md)
-    # one tuner descent 32,010 steps in 5.3 s (docs/performance.md); 640 steps per iteration
-    "descent_steps_per_s": 6000.0,
+    # one tuner descent 32,010 steps in 11.9 s (optimize_throughput, 2026-12-17); 640 steps
+    # per iteration
+    "descent_steps_per_s": 2700.0,
     "descent_steps_per_iteration": 640.0,
     # Adam tuner: 40 iterations in 13 s for one state (docs/results.md, gradient tuner)
     "gradient_s_per_iteration": 0.33,
-    # full ch6 table 25,650 x 54 = 1.385 M pairs in 83.7 s incl. writing (docs/performance.md)
-    "table_pairs_per_s": 16500.0,
+    # full ch6 tables in full run #3 (2026-12-17): 54 / 54 / 99 actions in 133 / 105 / 230 s,
+    # 1.385 M + 1.385 M + 2.539 M pairs -> 11.4k pairs/s incl. writing
+    "table_pairs_per_s": 12000.0,
     "table_fixed_s": 10.0,  # compile + write; quick ch5 table (18 k pairs) took 13.4 s
-    # ch6 VI: full-size 54-action table, full VI 6.0 s / 1.385 M pairs (mdp_throughput,
-    # docs/performance.md); quick printed set: 0.165 s per triple / 37.8 k pairs = 4.4e-6
-    "vi_s_per_pair_triple": 4.3e-6,
-    # ch5 12-sigma VI sweep: 11.3 s on 25,651 x 9 (mdp_throughput, full size)
-    "sigma_vi_s_per_pair": 11.3 / (12 * 25651 * 9),
+    # ch6 VI in full run #3: 41 triples in 158 s (54 actions) and 192 s (99 actions), i.e.
+    # 3.9 s / 1.385 M pairs and 4.7 s / 2.539 M pairs per triple
+    "vi_s_per_pair_triple": 2.2e-6,
+    # ch5 12-sigma batched VI + MFPT: 17.0 s on 25,651 x 9 (full run #3, sweep_seconds)
+    "sigma_vi_s_per_pair": 17.0 / (12 * 25651 * 9),
     # ch5 async on-trajectory VI: 200 k steps in 2.6 s (quick ch5 summary async.seconds)
     "async_s_per_step": 1.3e-5,
     # ch5 chain Monte Carlo: 200 walkers x 50 k step cap in 5.9 s (quick ch5 walk.seconds)
     "ch5_walker_steps_per_s": 1.7e6,
-    # ch6 chain walks: 17 triples x 200 walkers x 1,477 steps in 7.5 s (quick chain_seconds)
-    "chain_walker_steps_per_s": 6.7e5,
+    # ch6 chain walks with recorded successors: 41 triples x 500 walkers per action set in
+    # 65-66 s (full run #3 chain_seconds)
+    "chain_walker_steps_per_s": 4.7e5,
     "steps_per_km": 1477.0,  # quick ch6: the thesis triple's chain walk, steps per 1 km
-    # ch6 closed loop: ~74 k walker-steps in 14.9 s (quick printed closed_loop_seconds);
-    # GUESS at full size (the pooled walker's rate does not depend on the grid)
-    "closed_loop_walker_steps_per_s": 4.2e3,
-    # GUESS: learning loop 27 s on the 701-state quick grid (14,872 steps to the stopping
-    # rule), scaled with sqrt(states) (its length is set by the stopping rule, not a cap)
-    "learn_quick_s": 27.0,
+    # ch6 closed loop, incl. the per-operating-point walkers and MFPTs of "where the grid
+    # decides" (full run #3: walks_* minus VI and chain walks, ~160 s in all)
+    "closed_loop_walker_steps_per_s": 7.3e3,
+    # learning loop: 15.2 s on the full grid in run #3 (15,808 steps to the stopping rule),
+    # written as its 701-state equivalent under sqrt(states) scaling (its length is set by
+    # the stopping rule, not a cap)
+    "learn_quick_s": 15.2 / math.sqrt(25651 / 701),
     "learn_quick_states": 701.0,
     # fixed parts per experiment (imports, compile, figures), from the quick run's totals
     # minus its pieces
-    "fixed_s": {"ch3_genetic": 5.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
+    # (ch3: the GA's compilation, ~25 s in full run #3's 40 s)
+    "fixed_s": {"ch3_genetic": 25.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
                 "ch6_walking": 30.0},
 }
 """Seconds per work unit on the 2-core CPU machine, with the measurement each comes from."""
