@@ -154,5 +154,6 @@ def test_one_heights_validator_rejects_duplicates(h):
 def test_counts_and_names():
     assert status.counts(np.array([0, 0, 3, 5])) == {
         "crossed": 2, "nonphysical_input": 1, "overspeed": 1}
-    assert len(status.NAMES) == 9
+    # one name per code 0..9 (9 = NOT_CONVERGED, the appendix GOA variant's convergence fall)
+    assert len(status.NAMES) == 10 and status.NAMES[status.NOT_CONVERGED] == "not_converged"
     assert bool(status.is_nonphysical_outcome(np.array(6)))
