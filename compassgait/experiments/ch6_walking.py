@@ -252,25 +252,19 @@ def main(argv=None) -> dict:
             res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
                    "bounds": np.asarray(bounds), "heuristic_weights": ws}
             t1 = time.perf_counter()
-            # Memory: the same solves as solve_weights(table, probs, triples, batch_size=bs)
-            # (one operator, built as it builds it; the same batches), one batch per call, so
-            # only the batch's [bs, S, A] Q is resident and only policy and iterations are kept
-            # (the full [B, S, A] Q and its concatenation were ~1.7 GB on the 99-action table).
+            # every weight triple in one batched call (one operator, batches of bs per jitted
+            # solve); return_q=False drops each batch's [bs, S, A] Q at once, so only policies,
+            # values and iterations are kept (the full [B, S, A] Q was ~0.8 GB at 99 actions)
             bs = int(cfg["sweep"]["batch_size"])
             support = terrain.discrete(np.asarray(probs), np.asarray(table.heights)) > 0
             op = TransitionOperator.from_table(table, support=support)
-            pol_parts, it_parts = [], []
-            for lo in range(0, triples.shape[0], bs):
-                sol = solve_weights(table, probs, triples[lo:lo + bs], batch_size=bs,
-                                    operator=op)
-                pol_parts.append(np.asarray(sol.policy))
-                it_parts.append(np.asarray(sol.iterations))
-                del sol
-            del op
+            sol = solve_weights(table, probs, triples, batch_size=bs, operator=op,
+                                return_q=False)
+            pols = np.asarray(sol.policy)
+            res["vi_iterations"] = np.asarray(sol.iterations)
+            del sol, op
             res["vi_seconds"] = time.perf_counter() - t1
             res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
-            res["vi_iterations"] = np.concatenate(it_parts)
-            pols = np.concatenate(pol_parts)
             t1 = time.perf_counter()
             chain, chain_edges = [], []
             for b in range(triples.shape[0]):

@@ -180,7 +180,7 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
                     max_iters: int = DEFAULT_MAX_ITERS, values0=None, *,
                     tradeoff_weights=None, operator: TransitionOperator | None = None,
                     dtype=None, batch_size: int | None = None,
-                    devices=None) -> VIResult:
+                    devices=None, return_q: bool = True) -> VIResult:
     """Synchronous value iteration from V = 0 (or ``values0``) until max|dV| < tol, for one
     problem or a batch of B problems in one call.
 
@@ -197,7 +197,9 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices (default
     ``jax.devices()``; every core when the host is split into one XLA device per core, see
     :mod:`compassgait.devices`), each solving its share one problem after another; pass one
-    device to keep a batch on it.
+    device to keep a batch on it. ``return_q=False``: drop each chunk's Q as soon as it is
+    solved (``q`` is then None), so a sweep over many problems holds only its values and
+    policies (41 weight triples on a 99-action table: 0.8 GB less).
 
     Returns :class:`VIResult`: values [S], policy [S], q [S, A], iterations, residual,
     converged for one problem; the same with a leading [B] axis when any input is batched.
@@ -272,8 +274,10 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     parts = []
     for lo in range(0, n_b, step):
         sl = slice(lo, min(lo + step, n_b))
-        parts.append(_solve_chunk(table, operator, probs, bp, cost, tradeoff_weights, bc, sl,
-                                  gamma, tol, max_iters, v0, dtype, devices))
+        part = _solve_chunk(table, operator, probs, bp, cost, tradeoff_weights, bc, sl,
+                            gamma, tol, max_iters, v0, dtype, devices)
+        parts.append(part if return_q else eqx.tree_at(lambda r: r.q, part, None,
+                                                         is_leaf=lambda x: x is None))
     res = parts[0] if len(parts) == 1 else jax.tree_util.tree_map(
         lambda *xs: jnp.concatenate(xs), *parts)
     return res if batched else jax.tree_util.tree_map(lambda x: x[0], res)
@@ -331,7 +335,8 @@ def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_it
 
 def solve_weights(table: TransitionTable, probs, weights, *, gamma=GAMMA, tol=DEFAULT_TOL,
                   max_iters: int = DEFAULT_MAX_ITERS, batch_size: int | None = None,
-                  operator: TransitionOperator | None = None, dtype=None) -> VIResult:
+                  operator: TransitionOperator | None = None, dtype=None,
+                  return_q: bool = True) -> VIResult:
     """Synchronous VI (Eq. 5.1 with the Eq. 6.1 cost) for B weight triples [B, 3] at once:
     :func:`value_iteration` with ``tradeoff_weights``. Returns a :class:`VIResult` with a
     leading [B] axis (values [B, S], policy [B, S], q [B, S, A], ...), also for one triple.
@@ -339,7 +344,7 @@ def solve_weights(table: TransitionTable, probs, weights, *, gamma=GAMMA, tol=DE
     w = check_tradeoff_weights(weights)
     return value_iteration(table, probs, None, gamma, tol, max_iters,
                            tradeoff_weights=w, operator=operator, dtype=dtype,
-                           batch_size=batch_size)
+                           batch_size=batch_size, return_q=return_q)
 
 
 __all__ = [

@@ -287,3 +287,17 @@ def test_batch_split_over_two_devices_equals_single_solves():
                          text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.strip().endswith("ok")
+
+
+def test_return_q_false_drops_q_and_keeps_the_solution(tiny_table):
+    """A weight sweep solved in chunks with return_q=False holds no Q; its values, policies
+    and iterations are those of the full result."""
+    from compassgait.mdp.value_iteration import solve_weights
+
+    p = np.asarray(terrain.gaussian(0.01, np.asarray(tiny_table.heights)))
+    w = np.array([[1.0, 1.25, 0.0325], [1.0, 0.0, 0.0], [0.5, 2.0, 0.1]])
+    full = solve_weights(tiny_table, p, w, batch_size=2)
+    lean = solve_weights(tiny_table, p, w, batch_size=2, return_q=False)
+    assert lean.q is None and np.shape(full.q) == (3, tiny_table.n_states, tiny_table.n_actions)
+    for f in ("values", "policy", "iterations"):
+        np.testing.assert_array_equal(np.asarray(getattr(lean, f)), np.asarray(getattr(full, f)))
