@@ -108,12 +108,11 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
     # the min over rows without entries): V_new without forming Q in (s, a) order
     consts = jax.vmap(op.sweep_constants)(cost_bar)  # ([B, R], [B, S])
 
-    def sweep_v(b, v_b):
-        cb = jax.tree_util.tree_map(lambda x: x[b], consts)
-        return op.sweep_min(v_b, cb, gamma, **p_args(b))
-
     def solve_one(b):
         """Problem b's own while_loop: sweeps until max|dV| < tol or max_iters."""
+        # problem b's constants and probabilities, sliced once, outside the loop
+        cb = jax.tree_util.tree_map(lambda x: x[b], consts)
+        pb = p_args(b)
 
         def cond(c):
             _, it, res = c
@@ -121,7 +120,7 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
 
         def body(c):
             v, it, _ = c
-            vn = sweep_v(b, v)
+            vn = op.sweep_min(v, cb, gamma, **pb)
             return vn, it + 1, jnp.max(jnp.abs(vn - v))
 
         init = (values0[b], jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, values0.dtype))
@@ -312,9 +311,10 @@ def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_it
                jnp.asarray(max_iters, jnp.int32))
     devs = tuple(jax.devices()) if devices is None else tuple(devices)
     if len(devs) > 1 and n > 1 and jax.process_count() == 1:
-        # split the problems over the devices (XLA:CPU runs a while_loop body's fusions on one
-        # thread, so on a multi-core host one problem per device per core is the parallelism);
-        # pad B to a multiple of the device count with copies of the last problem
+        # split the problems over the devices (measured: a sweep inside a while_loop ran 1.5x
+        # slower than on its own, so two problems at once use the second core better than one
+        # problem's threads do; docs/performance.md); pad B to a multiple of the device count
+        # with copies of the last problem
         d = min(len(devs), n)
         devs = devs[:d]
         pad = (-n) % d
