@@ -5,8 +5,9 @@ aspect of the representative 'ramped' gain profile". For leg-to-hip mass ratios
 r = m / m_h log-spaced over [ratio_min, ratio_max], in two families -- constant total mass
 (2 m + m_h = 6 kg) and constant hip mass (m_h = 2 kg) -- the chapter-3 GA sweep (weight ratios
 10:1 .. 1:43, Table 3.1/3.2 settings, same test box and bounds for every model) runs for every
-model in ONE jitted call: ``vmap`` over the stacked ``ModelParams`` of a ``vmap`` over runs of
-:func:`compassgait.optimize.ga.run_ga_unchecked`.
+model in ONE jitted call, :func:`compassgait.optimize.ga.run_models`: ``lax.map`` over the
+stacked ``ModelParams``, each model's runs through the pooled evaluator together (identical
+runs to :func:`compassgait.optimize.ga.run_many` per model).
 
 Per model it reports:
 
@@ -90,7 +91,7 @@ def ramp_slopes(kp, kd) -> tuple[float, float]:
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiments._beyond import parse, run_ga_core
+    from compassgait.experiments._beyond import parse
 
     cfg, out_dir = parse("mass_ratio", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
@@ -114,16 +115,10 @@ def main(argv=None) -> dict:
     we1, ws1 = ga.sweep_weights(n_ratios=int(cfg["n_weights"]))
     S = int(cfg["n_seeds"])
     we, ws = np.repeat(we1, S), np.repeat(ws1, S)
-    configs = ga.stack_configs(gcfg, we, ws)
     keys = jax.random.split(jax.random.PRNGKey(cfg["seed"]), we.size)
 
-    @jax.jit
-    def all_models(params_batch):
-        per_model = lambda p: jax.vmap(run_ga_core, in_axes=(0, None, 0))(keys, p, configs)
-        return jax.vmap(per_model)(params_batch)
-
     t0 = time.perf_counter()
-    res = all_models(stacked)
+    res = ga.run_models(keys, stacked, we, ws, gcfg)
     jax.block_until_ready(res)
     wall = time.perf_counter() - t0
 

@@ -4,10 +4,11 @@ The thesis: "it has not been determined how sensitive the heuristic parameters a
 in the initial state variables". Here the thesis's 64-probe descent
 (:func:`compassgait.optimize.tuner.descend`: all 2^6 sign combinations of the Table 4.2 deltas,
 move to the best probe's cropped bounds, stop on a revisit) runs at ``n_states`` Table 5.1 grid
-states at once: every iteration is ONE jitted call of states x 64 probes x 10 weights, built
-from the tuner's public pieces (:func:`~compassgait.optimize.tuner.tradeoff_curve_unchecked`,
-:func:`~compassgait.optimize.tuner.tradeoff_metric`) vmapped over states; each state stops on
-its own revisit. The Table 6.1 state (alpha_des = 27.5 deg, terrain 1 cm; used for every
+states at once: every iteration is ONE jitted call of states x 64 probes x 10 weights through
+the pooled evaluator (:func:`compassgait.batch.pooled_steps`, every local device), built from
+the tuner's public pieces (:func:`~compassgait.optimize.tuner.curve_points`,
+:func:`~compassgait.optimize.tuner.tradeoff_metric`); each state stops on its own revisit, and
+stopped states are no longer stepped. The Table 6.1 state (alpha_des = 27.5 deg, terrain 1 cm; used for every
 state) is state 0, so its bounds are the "Table-6.1-tuned" bounds.
 
 States: drawn (seeded) from the Table 5.1 grid, keeping those where the Table 4.2 start bounds
@@ -54,22 +55,46 @@ BOUND_NAMES = ("bI1", "bI2", "bP1", "bP2", "bD1", "bD2")
 
 
 def _metric_fn(params, alpha_des, terrain, weights):
-    """Jitted metric(bounds [N, B, 6], states [N, 4]) -> (P [N, B], cropped [N, B, 6],
-    run length [N, B]), every state x bound set in one call."""
+    """Jitted metric(bounds [N, B, 6], states [N, 4], active [N] or None) -> (P [N, B],
+    cropped [N, B, 6], run length [N, B]), every state x bound set x weight step in one
+    pooled evaluation (:func:`compassgait.batch.pooled_steps` over every local device): each
+    lane takes its next step as soon as its previous one ends, and the states with
+    ``active`` False are not stepped (their rows are garbage; mask them)."""
     import jax
     import jax.numpy as jnp
 
+    from compassgait.batch import pooled_steps
+    from compassgait.control.heuristic import heuristic_action
     from compassgait.optimize import tuner
 
     w = jnp.asarray(weights)
+    n_w = w.shape[0]
+    heights = jnp.reshape(jnp.asarray(terrain, jnp.float64), (1,))
+    n_devices = len(jax.devices())
 
-    def one(b, x):
-        c = tuner.tradeoff_curve_unchecked(params, b, x, alpha_des, terrain, w)
-        m = tuner.tradeoff_metric(b, c.speed, c.sct, c.fallen, w)
+    @jax.jit
+    def run(bounds, states, active):
+        n, b = bounds.shape[:2]
+        acts = jax.vmap(jax.vmap(lambda bb: heuristic_action(bb, w, alpha_des)))(bounds)
+        acts = jax.tree_util.tree_map(lambda a: a.reshape((n * b * n_w,) + a.shape[3:]), acts)
+        xs = jnp.broadcast_to(states[:, None, None, :], (n, b, n_w, 4)).reshape(-1, 4)
+        valid = jnp.broadcast_to(active[:, None, None], (n, b, n_w)).reshape(-1)
+        out = pooled_steps(params, xs, acts, heights, valid, n_devices=n_devices)
+        c = jax.tree_util.tree_map(lambda a: a.reshape((n, b, n_w) + a.shape[1:]),
+                                   tuner.curve_points(params, out))
+        m = jax.vmap(jax.vmap(lambda bb, cs, cf: tuner.tradeoff_metric(bb, cs.speed, cs.sct,
+                                                                        cs.fallen, w)))(
+            bounds, c, c)
         return m.value, m.cropped, m.length
 
-    per_state = jax.vmap(one, in_axes=(0, None))
-    return jax.jit(jax.vmap(per_state))
+    def metric(bounds, states, active=None):
+        bounds = jnp.asarray(bounds, jnp.float64)
+        states = jnp.asarray(states, jnp.float64)
+        active = (jnp.ones(states.shape[0], bool) if active is None
+                  else jnp.asarray(active, bool))
+        return run(bounds, states, active)
+
+    return metric
 
 
 def batched_descent(metric, states, start, deltas, max_iterations: int):
@@ -91,7 +116,7 @@ def batched_descent(metric, states, start, deltas, max_iterations: int):
         if done.all():
             break
         probes = np.maximum(cur[:, None, :] + signs[None] * np.asarray(deltas)[None, None], 0.0)
-        v, cropped, _ = metric(probes, states)
+        v, cropped, _ = metric(probes, states, ~done)
         v, cropped = np.asarray(v), np.asarray(cropped)
         best = np.argmin(v, axis=1)
         for s in np.flatnonzero(~done):

@@ -578,6 +578,41 @@ def run_many(keys, params: ModelParams, w_energy, w_speed, config: GAConfig, *,
                          DEFAULT_REFILL_EVERY)
 
 
+@functools.partial(jax.jit, static_argnames=("n_devices", "pool", "refill_every"))
+def _run_models_jit(keys, params, configs, n_devices, pool, refill_every):
+    def one_model(p):
+        return run_many_unchecked(keys, p, configs, n_devices=n_devices, pool=pool,
+                                  refill_every=refill_every)
+
+    return jax.lax.map(one_model, params)
+
+
+def run_models(keys, params: ModelParams, w_energy, w_speed, config: GAConfig, *,
+               devices: int | None = None) -> GAResult:
+    """The same R runs for each of P models, in one jitted call through the pool.
+
+    ``params`` is a stacked ModelParams [P] (:func:`~compassgait.model.params.stack_params`);
+    ``keys`` [R], ``w_energy`` [R], ``w_speed`` [R] as in :func:`run_many`. The models go one
+    after another (``lax.map``), and each model's R runs fill the pool together, so the call
+    costs about the sum of P :func:`run_many` calls without P compiles or P host round trips
+    (a ``vmap`` over models would make every generation wait for the slowest model).
+    Every field of the result gains leading axes [P, R]; model p's runs equal
+    :func:`run_many` with ``params[p]``.
+    """
+    keys = jnp.asarray(keys)
+    configs = stack_configs(config, w_energy, w_speed)
+    if keys.ndim < 1 or keys.shape[0] != configs.w_energy.shape[0]:
+        raise ValueError(f"keys: expected {configs.w_energy.shape[0]} keys (one per run), "
+                         f"got shape {keys.shape}")
+    leaves = jax.tree_util.tree_leaves(params)
+    if not leaves or any(jnp.ndim(x) < 1 for x in leaves) or len(
+            {jnp.shape(x)[0] for x in leaves}) != 1:
+        raise ValueError("params: expected a stacked ModelParams [P] (stack_params), with one "
+                         "leading model axis on every array field")
+    return _run_models_jit(keys, params, configs, _n_devices(devices), DEFAULT_POOL,
+                           DEFAULT_REFILL_EVERY)
+
+
 def sweep_weights(ratio_max: float = 10.0, ratio_min: float = 1.0 / 43.0, n_ratios: int = 11,
                   weight_sum: float = WEIGHT_SUM) -> tuple[np.ndarray, np.ndarray]:
     """Energy:speed weight ratios log-spaced from ``ratio_max`` to ``ratio_min`` (§3: 10:1 to

@@ -168,22 +168,36 @@ def _smooth_crossing(params, out, terrain):
     return dist, dur
 
 
+def _curve_point(params, mass, out, dist, dur):
+    """One curve point from one step on one height (``out`` fields [1])."""
+    g = params.gravity
+    ok = ~out.fallen[0] & (dist > 0) & (dur > 0)
+    safe_d = jnp.where(ok, dist, 1.0)
+    spd = jnp.where(ok, safe_d / jnp.where(ok, dur, 1.0), 0.0)
+    e = out.energy[0]
+    return Curve(speed=spd, sct=jnp.where(ok, e / (mass * g * safe_d), 0.0),
+                 sct_total_mass=jnp.where(ok, e / (params.total_mass * g * safe_d), 0.0),
+                 energy=e, fallen=~ok)
+
+
+def curve_points(params: ModelParams, out, normalization: str = "thesis_3g") -> Curve:
+    """Curve points [M] from step outcomes on one height (``out`` fields [M, 1], e.g. from
+    :func:`compassgait.batch.step_batch`): the same arithmetic as
+    :func:`tradeoff_curve_unchecked`'s exact curve, for callers that run the steps through
+    the pool themselves."""
+    mass = sct_mass_kg(params, normalization)
+    return jax.vmap(lambda o: _curve_point(params, mass, o, o.distance[0], o.duration[0]))(out)
+
+
 def _curves(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base, normalization,
             smooth: bool):
     """Run the W steps once; return (exact Curve, smoothed Curve or None)."""
     mass = sct_mass_kg(params, normalization)
     actions = heuristic_action(bounds, weights, alpha_des, kp_base, kd_base)
     heights = jnp.reshape(jnp.asarray(terrain, jnp.asarray(bounds).dtype), (1,))
-    g = params.gravity
 
     def make(out, dist, dur):
-        ok = ~out.fallen[0] & (dist > 0) & (dur > 0)
-        safe_d = jnp.where(ok, dist, 1.0)
-        spd = jnp.where(ok, safe_d / jnp.where(ok, dur, 1.0), 0.0)
-        e = out.energy[0]
-        return Curve(speed=spd, sct=jnp.where(ok, e / (mass * g * safe_d), 0.0),
-                     sct_total_mass=jnp.where(ok, e / (params.total_mass * g * safe_d), 0.0),
-                     energy=e, fallen=~ok)
+        return _curve_point(params, mass, out, dist, dur)
 
     def one(action):
         out = step_unchecked(params, x, action, heights, track_convergence=False)
@@ -456,5 +470,5 @@ __all__ = [
     "APPENDIX_DELTAS", "APPENDIX_ITERATIONS", "APPENDIX_START_BOUNDS", "Curve", "DescentResult",
     "DescentSettings", "GradientResult", "Metric", "crop_bounds", "curve_weights",
     "descend", "evaluate_bounds", "gradient_tune", "longest_run", "probe_signs",
-    "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
+    "curve_points", "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
 ]

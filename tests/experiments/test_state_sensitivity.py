@@ -32,3 +32,31 @@ def test_tiny_run(tmp_path):
     if s["bound_sets"][-1]["k"] == s["n_states"]:
         assert s["bound_sets"][-1]["mean_loss_vs_local"] <= 1e-12
     assert (tmp_path / "state_sensitivity.png").exists()
+
+
+def test_pooled_metric_equals_the_tuners_vmapped_evaluation():
+    """The experiment's pooled metric == tuner.evaluate_bounds (a vmap of step_unchecked) per
+    state, and an inactive state is not stepped. Same float64 arithmetic, fused differently
+    by XLA: run lengths and crops must agree exactly, P to 1e-12 relative (>> ulp)."""
+    from compassgait import thesis
+    from compassgait.model.params import ModelParams
+    from compassgait.optimize import tuner
+
+    params = ModelParams(max_step_time=1.5)
+    t61 = thesis.TABLE_6_1
+    alpha = t61["alpha_des_deg"] * thesis.DEG
+    w = tuner.curve_weights()
+    metric = ss._metric_fn(params, alpha, t61["terrain_m"], w)
+    x61 = thesis.state_si(t61["state"])
+    states = np.stack([x61, x61 + np.array([0.0, -0.04, -0.1, 0.05])])
+    start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
+    bounds = np.stack([start, start * 0.9, start * 1.1])
+    v, cropped, length = (np.asarray(a) for a in metric(np.broadcast_to(bounds, (2, 3, 6)),
+                                                        states))
+    for i in range(2):
+        _, ref = tuner.evaluate_bounds(params, bounds, states[i], alpha, t61["terrain_m"], w)
+        np.testing.assert_array_equal(length[i], np.asarray(ref.length))
+        np.testing.assert_allclose(v[i], np.asarray(ref.value), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(cropped[i], np.asarray(ref.cropped), rtol=1e-12)
+    v2, _, _ = metric(np.broadcast_to(bounds, (2, 3, 6)), states, np.array([True, False]))
+    np.testing.assert_array_equal(np.asarray(v2)[0], v[0])

@@ -152,6 +152,23 @@ def test_run_ga_checks_devices(batch):
         ga.run_many(keys[:1], params, WEIGHTS_E, WEIGHTS_S, cfg)
 
 
+def test_run_models_equals_run_many_per_model(batch):
+    """run_models (lax.map over stacked models, pooled runs) == run_many per model; the models
+    differ (leg mass 2 vs 1 kg), so a model axis mixed up with the run axis would show."""
+    from compassgait.model.params import stack_params
+
+    params, keys, cfg, res = batch
+    other = ModelParams(max_step_time=1.0, leg_mass=1.0)
+    out = ga.run_models(keys, stack_params([params, other]), WEIGHTS_E, WEIGHTS_S, cfg)
+    assert out.genome.shape == (2, 2, 21)
+    _assert_same_runs(jax.tree_util.tree_map(lambda a: a[0], out), res)
+    ref_other = ga.run_many(keys, other, WEIGHTS_E, WEIGHTS_S, cfg)
+    _assert_same_runs(jax.tree_util.tree_map(lambda a: a[1], out), ref_other)
+    assert not np.array_equal(np.asarray(out.best_cost[0]), np.asarray(out.best_cost[1]))
+    with pytest.raises(ValueError, match="stacked ModelParams"):
+        ga.run_models(keys, params, WEIGHTS_E, WEIGHTS_S, cfg)
+
+
 def test_sweep_weights():
     we, ws = ga.sweep_weights(10.0, 1 / 43, 5)
     np.testing.assert_allclose(we + ws, 10.0)
