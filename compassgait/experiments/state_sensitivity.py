@@ -8,8 +8,8 @@ states at once: every iteration is ONE jitted call of states x 64 probes x 10 we
 the pooled evaluator (:func:`compassgait.batch.pooled_steps`, every local device), built from
 the tuner's public pieces (:func:`~compassgait.optimize.tuner.curve_points`,
 :func:`~compassgait.optimize.tuner.tradeoff_metric`); each state stops on its own revisit, and
-stopped states are no longer stepped. The Table 6.1 state (alpha_des = 27.5 deg, terrain 1 cm; used for every
-state) is state 0, so its bounds are the "Table-6.1-tuned" bounds.
+stopped states are no longer stepped. The Table 6.1 state (alpha_des = 27.5 deg, terrain
+1 cm; used for every state) is state 0, so its bounds are the "Table-6.1-tuned" bounds.
 
 States: drawn (seeded) from the Table 5.1 grid, keeping those where the Table 4.2 start bounds
 give a tradeoff curve with at least ``min_run`` non-failing points (the tuner needs a curve
