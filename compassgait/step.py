@@ -18,7 +18,7 @@ import numpy as np
 from compassgait import status as st
 from compassgait._validate import concrete, require_finite
 from compassgait.control.action import Action, control_torque
-from compassgait.model.appendix import energy_window_samples, octave_ke, octave_pe
+from compassgait.model.appendix import GOA_VARIANTS, energy_window_samples, octave_ke, octave_pe
 from compassgait.model.dynamics import Trig, dynamics_from_trig, trig
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import check_states, joint_state_unchecked, section_state
@@ -512,7 +512,7 @@ def swing_finalize(params: ModelParams, c: SwingCarry,
                    track_convergence: bool = True) -> SwingOutcome:
     """Per-height outcome from a finished swing carry."""
     m = params.mechanics
-    if m.variant == "goa":
+    if m.variant in GOA_VARIANTS:
         return _finalize_goa(params, c, track_convergence)
     if m.variant == "get_energy":
         out = (_finalize_appendix(params, c, track_convergence)
@@ -536,32 +536,51 @@ def _get_energy_hip(params: ModelParams, c: SwingCarry, like):
 
 
 def _finalize_goa(params: ModelParams, c: SwingCarry, track_convergence: bool):
-    """Per-height outcome of ``StepToStepGOA.m`` (walking copy), each height alone."""
+    """Per-height outcome of ``StepToStepGOA.m``, each height alone: the walking copy
+    (``"goa"``) or the GA section's (``"goa_ga"``, ``"goa_ga_parens"``)."""
     v = c.var
     w = energy_window_samples(params)  # = max_updates + 1: the whole window
     dtype = c.q.dtype
     crossed = c.crossed
     ev_n = c.ev_n[c.slot]
-    cs = jnp.where(crossed, ev_n + 1, w + 1)  # sample of the first crossing (w + 1: none)
-    # the state at sample c - 1: ev_q_prev, with the final rates at sample w - 1 and zero
-    # rates at sample w (no crossing)
-    q_prev = c.ev_q_prev[c.slot]
-    q_prev = jnp.where((cs - 1 == w - 1)[:, None], q_prev.at[:, 2:].set(c.q[2:]), q_prev)
     q_end = c.q.at[2:].set(0.0)
-    q_out = jnp.where(crossed[:, None], q_prev, q_end[None, :])
+    if params.mechanics.variant == "goa":
+        cs = jnp.where(crossed, ev_n + 1, w + 1)  # sample of the first crossing (w + 1: none)
+        # the state at sample c - 1: ev_q_prev, with the final rates at sample w - 1 and zero
+        # rates at sample w (no crossing)
+        q_prev = c.ev_q_prev[c.slot]
+        q_prev = jnp.where((cs - 1 == w - 1)[:, None], q_prev.at[:, 2:].set(c.q[2:]), q_prev)
+        q_out = jnp.where(crossed[:, None], q_prev, q_end[None, :])
+        n_out = cs - 1  # final_index as pushed: the state's sample, the duration, the search
+        timed_out = ~crossed
+        y_min_c = v.y_min_hit  # lowest over samples 1..c-1
+    else:
+        # GA copy: no final_index - 1, and final_index = w (= length(HitCheck_raw) - 1) with no
+        # crossing; the state at sample c itself, with the window's rate quirk (sample w - 1
+        # has the final rates, sample w zero rates)
+        cs = jnp.where(crossed, ev_n + 1, w)
+        q_hit = c.ev_q[c.slot]
+        q_hit = jnp.where((cs == w - 1)[:, None], q_hit.at[:, 2:].set(c.q[2:]), q_hit)
+        q_hit = jnp.where((cs == w)[:, None], q_hit.at[:, 2:].set(0.0), q_hit)
+        q_out = jnp.where(crossed[:, None], q_hit, q_end[None, :])
+        n_out = cs
+        timed_out = cs == w  # is_fallen = (final_index == length(HitCheck_raw) - 1)
+        t_hit = jax.vmap(trig)(c.ev_q[c.slot])
+        y_hit = params.leg_length * (t_hit.s1 + t_hit.s12)  # swing-foot height at sample c
+        y_min_c = jnp.minimum(v.y_min_hit, y_hit)  # lowest over samples 1..c
     x = jax.vmap(lambda qq: section_state(params, qq))(q_out)
-    converged = v.conv_j <= cs - 1
-    y_conv = jnp.where(converged, v.y_conv, jnp.where(crossed, v.y_min_hit, v.y_min))
+    converged = v.conv_j <= n_out
+    y_conv = jnp.where(converged, v.y_conv, jnp.where(crossed, y_min_c, v.y_min))
     a1, a2 = _variant_window_sums(params, v)
     e = jnp.where(cs <= w - 2, v.e_hit, jnp.where(cs == w - 1, a1, a2))
-    status = jnp.where(~crossed, st.TIMED_OUT,
+    status = jnp.where(timed_out, st.TIMED_OUT,
                        jnp.where(converged, st.CROSSED, st.NOT_CONVERGED)).astype(jnp.int32)
     status = jnp.where(c.valid, status, st.NONPHYSICAL_INPUT)
     ok = status == st.CROSSED
     k = crossed.shape[0]
     vback = jnp.maximum(v.snap_vmax, c.q[2])
     return SwingOutcome(
-        next_state=x, fallen=~ok, distance=x[:, 1], duration=(cs - 1).astype(dtype) * params.dt,
+        next_state=x, fallen=~ok, distance=x[:, 1], duration=n_out.astype(dtype) * params.dt,
         hip_work=e, crossing_updates=jnp.where(crossed, ev_n, -1),
         max_backward_rate=jnp.broadcast_to(jnp.where(jnp.isfinite(vback), vback, 0.0), (k,)),
         convergence_height=y_conv if track_convergence else None,

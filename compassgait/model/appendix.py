@@ -44,7 +44,8 @@ Switches (effect when ``True``):
   what it integrates.
 
 Variants (the static ``variant`` field, not a switch; ``"table"`` by default). The appendix has
-three step functions; ``variant`` picks whose outputs ``step`` returns (docs/fidelity.md):
+three step functions (``StepToStepGOA`` printed twice); ``variant`` picks whose outputs ``step``
+returns (docs/fidelity.md):
 
 - ``"table"``: ``StepToStepTFarchive.m``, the table step (today's behaviour, bit for bit).
 - ``"get_energy"``: the walking table as ``GenerateMasterDynamicsTable.m`` (walking copy) built
@@ -75,9 +76,35 @@ three step functions; ``variant`` picks whose outputs ``step`` returns (docs/fid
   switches (``recross_falls``, ``output_sample_early``, ``fallen_states``, ``distance_row``,
   ``energy_window``, ``outcome_checks_off``) do not apply: GOA has its own. Assumes
   ``hip_check_off`` (the appendix has no hip test).
-
-Not reproduced: the GA-section copy of ``StepToStepGOA`` (``variants/ga_section``: t_max = 2.0, no
-``final_index - 1``, and a ``BipedOneStepEOM`` whose ``SwLCG_velocity`` lacks parentheses).
+- ``"goa_ga"``: ``StepToStepGOA.m`` as the GA section prints it (seed ~6187-6403, with that
+  section's ``BipedOneStepEOM.m``, seed ~5387-5726; ``shared/refdata/appendix_octave/variants/
+  ga_section``): the copy printed with (and so presumably run by) the thesis's GA
+  (``genopt3m1.m``). As ``"goa"`` except: a 2.0 s window with ``time_limit`` (1999 updates, 2000
+  samples W); no ``final_index - 1``, so the state, the distance (its X2) and the convergence
+  search are those of sample c itself (with the window's rate quirk: sample W-1 has the final
+  rates, sample W zero rates) and the duration is c dt (one sample *later* than the crossing time
+  (c - 1) dt that ``"goa"`` reports); with no crossing final_index = ``length(HitCheck_raw) - 1`` =
+  W (that copy has no "1 - sum(row)" no-hit column), the state at sample W (X3 = X4 = 0) and the
+  duration W dt = 2.0 s; it falls (``status.TIMED_OUT``) when c = W, i.e. with no crossing *or a
+  crossing at the last sample* (``is_fallen = (final_index == length(HitCheck_raw) - 1)``), and
+  (``status.NOT_CONVERGED``) when no sample 1..c meets the thresholds; y_converged's fallback is
+  the lowest swing-foot height over samples 1..c. Its ``BipedOneStepEOM`` prints ``SwLCG_velocity``
+  without the inner parentheses, ``-b sin(theta1+theta2).*theta_dot1_vec+theta_dot2_vec`` (and
+  ``+b cos(...)``), i.e. the swing leg's centre of mass moves at (v_x + theta2_dot,
+  v_y + theta2_dot) with v = the hip's velocity plus b theta1_dot (-sin, cos)(theta1+theta2)
+  instead of b (theta1_dot + theta2_dot) (-sin, cos)(theta1+theta2). That velocity is used
+  twice: (1) by ``EnergyComputationOneStep``'s swing-leg kinetic energy, so every sample's E_j and
+  hence the sum |dE| (which grows several-fold: the SCT of the tuner points is 6-8 times that with
+  the parentheses restored); (2) by ``ImpulseComputationEOM``'s pre-push-off swing-leg velocity
+  (the ``t_max = 0`` run's sample 1, the pre-impact rates), i.e. the push-off's momentum balance
+  and its KE1, so the post-impact state and the push-off work change with the pre-impact X4 (the
+  slip is theta2_dot times a configuration term; nothing changes at X4 = 0, as in every
+  ``cases_c`` point). Positions, the swing's dynamics, the crossing test, y_converged and
+  min_stance_angvel use angles and rates only and are untouched. The x > 0.05 mask of that copy is
+  a row vector instead of ``position_mat``: the same mask for the single height GOA is called with
+  (and, broadcast, for several). Not a switch: ``"goa_ga_parens"`` (accepted, not in
+  :data:`VARIANTS`) is ``"goa_ga"`` with the parentheses restored (``variants/ga_section_parens``,
+  not as printed), a sensitivity check only.
 """
 
 from __future__ import annotations
@@ -93,8 +120,15 @@ APPENDIX_TIME_LIMIT_S = 1.5
 """The appendix's swing window ``t_max`` [s] (``StepToStepTFarchive.m``)."""
 APPENDIX_SHORT_WINDOW_S = 0.75
 """``t_max`` [s] of ``StepToStepGetEnergy.m`` and the walking copy of ``StepToStepGOA.m``."""
-VARIANTS = ("table", "get_energy", "goa")
+APPENDIX_GA_WINDOW_S = 2.0
+"""``t_max`` [s] of the GA section's copy of ``StepToStepGOA.m`` (variant ``"goa_ga"``)."""
+VARIANTS = ("table", "get_energy", "goa", "goa_ga")
 """Values of :attr:`AppendixMechanics.variant` (see the module docstring)."""
+_SENSITIVITY_VARIANTS = ("goa_ga_parens",)
+"""Also accepted, not as printed: ``"goa_ga"`` with ``SwLCG_velocity``'s parentheses restored."""
+GOA_VARIANTS = ("goa", "goa_ga", "goa_ga_parens")
+"""The variants that return ``StepToStepGOA``'s outputs (walking copy, GA copy, its sensitivity
+twin)."""
 
 
 class AppendixMechanics(eqx.Module):
@@ -126,7 +160,7 @@ class AppendixMechanics(eqx.Module):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"AppendixMechanics.{name}={getattr(self, name)!r}: must be "
                                  "a bool")
-        if self.variant not in VARIANTS:
+        if self.variant not in VARIANTS + _SENSITIVITY_VARIANTS:
             raise ValueError(f"AppendixMechanics.variant={self.variant!r}: must be one of "
                              f"{VARIANTS}")
 
@@ -155,11 +189,37 @@ def switch_names() -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(AppendixMechanics) if f.name != "variant")
 
 
+def variant_window_s(variant: str) -> float:
+    """``t_max`` [s] of the window that ``time_limit`` imposes for a variant: 0.75 s for the
+    walking GOA, 2.0 s for the GA section's GOA, 1.5 s (``StepToStepTFarchive``) otherwise."""
+    if variant == "goa":
+        return APPENDIX_SHORT_WINDOW_S
+    if variant in GOA_VARIANTS:
+        return APPENDIX_GA_WINDOW_S
+    return APPENDIX_TIME_LIMIT_S
+
+
+def swing_com_unparenthesised(mechanics) -> bool:
+    """Whether ``SwLCG_velocity`` is the GA-section copy's, printed without its inner
+    parentheses (variant ``"goa_ga"``; static)."""
+    return mechanics.variant == "goa_ga"
+
+
+def swing_com_velocity_slip(params, q):
+    """The GA-section ``SwLCG_velocity`` minus the true swing-leg CoM velocity [2] at joint state
+    q [4]: theta2_dot (1 + b sin(theta1+theta2), 1 - b cos(theta1+theta2)) (variant
+    ``"goa_ga"``; the true one has b (theta1_dot + theta2_dot) where the printed code has
+    b theta1_dot + theta2_dot)."""
+    b = params.leg_com
+    a = q[0] + q[1]
+    return q[3] * jnp.stack([1.0 + b * jnp.sin(a), 1.0 - b * jnp.cos(a)])
+
+
 def energy_window_samples(params) -> int:
-    """Samples W of the variant's energy window: ``"goa"`` its whole window (max_updates + 1),
-    ``"get_energy"`` min(0.75 s / dt, max_updates + 1); 0 for ``"table"``."""
+    """Samples W of the variant's energy window: the GOA variants their whole window
+    (max_updates + 1), ``"get_energy"`` min(0.75 s / dt, max_updates + 1); 0 for ``"table"``."""
     v = params.mechanics.variant
-    if v == "goa":
+    if v in GOA_VARIANTS:
         return params.max_updates + 1
     if v == "get_energy":
         return min(int(round(APPENDIX_SHORT_WINDOW_S / params.dt)), params.max_updates + 1)
@@ -177,12 +237,17 @@ def octave_pe(params, t):
 def octave_ke(params, t, w):
     """Kinetic energy [J] as ``EnergyComputationOneStep.m`` computes it: the three point masses
     plus 0.5 I (omega * pi/180)^2 for the stance and swing legs (rates already in rad/s, the
-    appendix's units slip; the hip body's rate is 0). ``w`` [2] joint rates [rad/s]."""
+    appendix's units slip; the hip body's rate is 0). ``w`` [2] joint rates [rad/s]. Variant
+    ``"goa_ga"``: the swing leg's CoM velocity as its ``BipedOneStepEOM`` prints it, without
+    the inner parentheses (b theta1_dot + theta2_dot for b (theta1_dot + theta2_dot))."""
     L, b, m, mh = params.leg_length, params.leg_com, params.leg_mass, params.hip_mass
     w1, w12 = w[0], w[0] + w[1]
     vhx, vhy = -L * w1 * t.s1, L * w1 * t.c1
     r = (L - b) / L
-    vsx, vsy = vhx + (-b * t.s12 * w12), vhy + b * t.c12 * w12
+    if swing_com_unparenthesised(params.mechanics):
+        vsx, vsy = vhx + (-b * t.s12 * w1 + w[1]), vhy + (b * t.c12 * w1 + w[1])
+    else:
+        vsx, vsy = vhx + (-b * t.s12 * w12), vhy + b * t.c12 * w12
     k = 0.5 * mh * (vhx**2 + vhy**2) + 0.5 * m * ((r * vhx)**2 + (r * vhy)**2)
     k = k + 0.5 * m * (vsx**2 + vsy**2)
     d = jnp.pi / 180
@@ -262,7 +327,8 @@ def monte_carlo_probs(key, sigma, heights, n_samples: int = 1_000_000, decimals:
     return jnp.zeros_like(hs).at[order].set(rounded / jnp.sum(rounded))
 
 
-__all__ = ["APPENDIX_SHORT_WINDOW_S", "APPENDIX_TIME_LIMIT_S", "AppendixMechanics", "VARIANTS",
-           "energy_window_samples", "octave_ke", "octave_pe", "IMPACT_INERTIA", "monte_carlo_probs",
-           "octave_initial_angles", "octave_swap_angles", "rad_deg_rad", "switch_names",
-           "to_mechanics"]
+__all__ = ["APPENDIX_GA_WINDOW_S", "APPENDIX_SHORT_WINDOW_S", "APPENDIX_TIME_LIMIT_S",
+           "AppendixMechanics", "GOA_VARIANTS", "VARIANTS", "energy_window_samples", "octave_ke",
+           "octave_pe", "IMPACT_INERTIA", "monte_carlo_probs", "octave_initial_angles",
+           "octave_swap_angles", "rad_deg_rad", "swing_com_unparenthesised",
+           "swing_com_velocity_slip", "switch_names", "to_mechanics", "variant_window_s"]

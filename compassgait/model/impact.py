@@ -17,6 +17,8 @@ from compassgait.model.appendix import (
     IMPACT_INERTIA,
     octave_swap_angles,
     rad_deg_rad,
+    swing_com_unparenthesised,
+    swing_com_velocity_slip,
 )
 from compassgait.model.kinematics import TWO_PI, swing_foot_position, unit
 from compassgait.model.params import ModelParams
@@ -126,7 +128,10 @@ def impact(params: ModelParams, q, impulse):
     (impulse at (-X2, X1) towards the hip), ``impact_inertia`` (1e-4 kg m^2 per leg body),
     ``impact_units`` (rates already in rad/s converted from degrees again), ``swap_rate`` (new
     interleg rate = old stance rate) and ``octave_kinematics`` (the appendix's degree round
-    trips in the swap).
+    trips in the swap). Variant ``"goa_ga"``: the swing leg's pre-push-off velocity is the GA
+    section's unparenthesised ``SwLCG_velocity`` (``appendix.swing_com_velocity_slip``, in
+    proportion to the pre-impact theta2_dot), in the push-off's momentum balance and in its
+    initial kinetic energy.
     """
     mech = params.mechanics
     mass_matrix, j_lead = floating_mass_matrix(params, q)
@@ -153,6 +158,17 @@ def impact(params: ModelParams, q, impulse):
     else:
         m_imp = mass_matrix
         ke0 = 0.5 * _quad(v0, mass_matrix)
+    slip = None
+    if swing_com_unparenthesised(mech):
+        # ImpulseComputationEOM takes the swing leg's pre-push-off velocity from the GA
+        # section's SwLCG_velocity, off the true one by `delta`: its momentum m J_swing^T delta
+        # enters the push-off's balance and its kinetic energy KE1
+        delta = swing_com_velocity_slip(params, q)
+        j_swing = point_jacobians(params, q)[2]
+        v_swing = _mm(j_swing, v0)
+        slip = params.leg_mass * _mm(j_swing.T, delta)
+        ke0 = ke0 + 0.5 * params.leg_mass * (jnp.sum((v_swing + delta)**2)
+                                             - jnp.sum(v_swing**2))
     if mech.push_off_frame:
         # The appendix applies the impulse at IC_StLeg_position = (-X2, X1), a point of the
         # stance-leg body in this (trailing-foot) frame, along the line to the hip.
@@ -168,6 +184,8 @@ def impact(params: ModelParams, q, impulse):
         # Push-off at the trailing foot (generalized force = J_trail^T F, J_trail = [I 0]).
         force = impulse * unit(q[0])
         gen_impulse = jnp.concatenate([force, jnp.zeros(2)])
+    if slip is not None:
+        gen_impulse = gen_impulse + slip
     if mech.impact_inertia:
         v1 = solve_spd(m_imp, p0 + gen_impulse)
     else:

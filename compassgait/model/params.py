@@ -8,10 +8,9 @@ import numpy as np
 
 from compassgait._validate import concrete
 from compassgait.model.appendix import (
-    APPENDIX_SHORT_WINDOW_S,
-    APPENDIX_TIME_LIMIT_S,
     AppendixMechanics,
     to_mechanics,
+    variant_window_s,
 )
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
@@ -100,10 +99,10 @@ class ModelParams(eqx.Module):
     @property
     def max_updates(self) -> int:
         """Number of integration updates in ``max_step_time`` (static int); with the appendix's
-        ``time_limit`` switch, the 1499 updates of its 1.5 s window (1500 samples at 1 ms)."""
+        ``time_limit`` switch, the 1499 updates of its 1.5 s window (1500 samples at 1 ms), or
+        the variant's window (``"goa"`` 0.75 s, ``"goa_ga"`` 2.0 s; ``variant_window_s``)."""
         if self.mechanics.time_limit:
-            t_max = (APPENDIX_SHORT_WINDOW_S if self.mechanics.variant == "goa"
-                     else APPENDIX_TIME_LIMIT_S)
+            t_max = variant_window_s(self.mechanics.variant)
             return int(round(t_max / self.dt)) - 1
         return int(round(self.max_step_time / self.dt))
 
