@@ -19,15 +19,21 @@ text settings), ``settings`` (text mechanics, appendix settings), ``both``; plus
 switch alone where ``one_at_a_time`` says so. SCT is E / (3 g D) throughout (the thesis's and
 today's normalisation), so the 3 g normalisation is not a factor in any row.
 
-"Appendix mechanics" differs by claim. The table (MFPT) uses ``AppendixMechanics.full()``, the
-appendix's ``StepToStepTFarchive``. The tuner and the GA ran ``StepToStepGOA``, whose outputs
-(distance, energy, window) differ from the table step's and are not reproduced; for them the
-column is :data:`DYNAMICS`, the impact/swing switches the three copies share, and the
-table-output switches (distance row, energy window, fallen states, early sample) stay off.
+"Appendix mechanics" differs by claim, because the appendix ran three step functions. The
+table (MFPT) uses ``AppendixMechanics.full()``, the appendix's ``StepToStepTFarchive``. The
+tuner's metric (``GetHeuristicFitness.m``) ran the walking-section ``StepToStepGOA``:
+``AppendixMechanics.full(TUNER_VARIANT)``. The GA (``genopt3m1.m``) ran the GA section's copy:
+``AppendixMechanics.full(GA_VARIANT)``. Each tuner/GA row also records
+``dynamics_only_text_settings``: the nine impact/swing switches of :data:`DYNAMICS` with the
+text outputs (the previous audit's "mechanics" column); the one-at-a-time entries add the
+variant alone (GOA outputs on the text dynamics).
 Appendix settings: tuner ``DescentSettings.appendix()`` (deltas 0.1/0.05, start
 (2.93, 5.6, 0.65, 2.3, 0.66, 1.4), fixed iterations), GA ``GAConfig.appendix()`` (penalty 150,
 sum w = 11, one test state, initial impulse 1 N·s), terrain ``monte_carlo_probs`` (10^6
 samples, rounded to 1e-4).
+
+Figures: ``claims_figures.png`` (Fig. 3.3, 4.18, 4.20 under text and appendix mechanics side by
+side, the thesis's fit dashed and labelled "thesis") and ``table6_2_bounds.png``.
 
 Verdict per row: the column whose gap to the thesis (:func:`gap`) is smallest, if it closes at
 least half of the text column's gap; otherwise ``unexplained``.
@@ -49,6 +55,7 @@ CONFIG = {
     "mfpt": {"grid_stride": 1, "sigma": 0.01, "mc_samples": 1_000_000, "chunk_size": 2048,
              "dynamics_only": True},
     "one_at_a_time": {"tuner": True, "ga": True, "mfpt": True},
+    "dynamics_column": True,
 }
 QUICK = {"tuner": {"iterations": 15},
          "ga": {"n_ratios": 5, "n_seeds": 1, "max_generations": 30, "n_test_states": 2,
@@ -60,7 +67,8 @@ TINY = {"tuner": {"iterations": 1},
                "n_test_states": 1, "n_validation": 4},
         "mfpt": {"grid_stride": 6, "mc_samples": 10_000, "chunk_size": 512,
                  "dynamics_only": False},
-        "one_at_a_time": {"tuner": False, "ga": False, "mfpt": False}}
+        "one_at_a_time": {"tuner": False, "ga": False, "mfpt": False},
+        "dynamics_column": False}
 """Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
 
 RULES = {"seed": {"lo": 0, "integer": True}, "tuner.iterations": {"lo": 1, "integer": True},
@@ -87,6 +95,13 @@ DYNAMICS = ("push_off_frame", "swap_rate", "impact_inertia", "impact_units",
             "outcome_checks_off")
 """The appendix switches that act in the impact and the swing (shared by the appendix's table,
 walking and GA steps); used as "appendix mechanics" for the tuner and GA claims."""
+TUNER_VARIANT = "goa"
+"""The appendix step of the tuner's metric (``GetHeuristicFitness.m`` calls the walking-section
+``StepToStepGOA.m``): the "appendix mechanics" column of the tuner rows is
+``AppendixMechanics.full(TUNER_VARIANT)``."""
+GA_VARIANT = "goa_ga"
+"""The appendix step of the GA (``genopt3m1.m`` calls the GA-section copy of
+``StepToStepGOA.m``): the "appendix mechanics" column of the GA rows."""
 COLUMNS = ("text", "mechanics", "settings", "both")
 EXPLAINED_FRACTION = 0.5
 """A column explains a row if it closes at least this fraction of the text column's gap."""
@@ -165,13 +180,25 @@ def tuner_claims(params, settings) -> dict:
                                          kp_base=kp, kd_base=kd)
             out[f"{name}_{prof}"] = {"bounds": res.bounds.tolist(),
                                      "metric": float(m.value[0]),
-                                     "iterations": res.iterations, "span": _span(c)}
+                                     "iterations": res.iterations, "span": _span(c),
+                                     "curve": {"speed": np.asarray(c.speed[0]).tolist(),
+                                               "sct": np.asarray(c.sct[0]).tolist(),
+                                               "fallen": np.asarray(c.fallen[0]).tolist()}}
     r_rng, r_min = out["t41_ramped"]["span"]
     f_rng, f_min = out["t41_flat"]["span"]
     out["ramped_vs_flat_speed_range"] = r_rng / f_rng if f_rng > 0 else float("inf")
     out["flat_minus_ramped_min_sct"] = f_min - r_min
     out["tuned_lowest_sct"] = r_min
     out["table_6_2_bounds"] = out["t61_ramped"]["bounds"]
+    # a curve with no non-falling point has no speed range or minimum SCT: say so
+    why = {}
+    for prof in ("ramped", "flat"):
+        if not np.isfinite(out[f"t41_{prof}"]["span"][1]):
+            msg = f"the tuned {prof} curve at Table 4.1 falls at every weight"
+            for k in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct") + (
+                    ("tuned_lowest_sct",) if prof == "ramped" else ()):
+                why[k] = "; ".join(filter(None, (why.get(k), msg)))
+    out["not_measurable"] = why
     return out
 
 
@@ -200,7 +227,13 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
         use, relaxed = np.asarray(v.n_failed) < g["n_validation"], True
     fit = quadratic_fit(speed[use], sct3[use]) if use.sum() >= 3 else {
         "coefficients": [float("nan")] * 3, "r2": float("nan")}
+    why = {} if use.sum() >= 3 else {
+        "fig3_3_quadratic": f"{int(use.sum())} GA points with a non-failing validation step "
+                            "(a quadratic needs 3)"}
+    if not use.any():
+        why["ga_lowest_sct"] = "no GA run has a non-failing validation step"
     return {"n_runs": int(val.size), "n_validated": int(val.sum()), "fit_relaxed": relaxed,
+            "not_measurable": why,
             "speed": speed[use].tolist(), "sct_thesis_3g": sct3[use].tolist(),
             "ga_lowest_sct": float(sct3[use].min()) if use.any() else float("nan"),
             "fig3_3_quadratic": [float(c) for c in fit["coefficients"]],
@@ -226,6 +259,89 @@ def mfpt_claim(table, probs) -> float:
     return float(mfpt(table, probs, r.policy).mfpt)
 
 
+FIGURE_COLUMNS = (("text", "text mechanics, text settings"),
+                  ("mechanics", "appendix mechanics (GOA step), text settings"),
+                  ("both", "appendix mechanics and settings"))
+"""The columns drawn side by side in ``claims_figures.png``."""
+
+
+def plot_figures(summary: dict, out_dir) -> list:
+    """Fig. 3.3, 4.18 and 4.20 under text and appendix mechanics side by side, with the
+    thesis's curves in a distinct style labelled "thesis" (``claims_figures.png``), and the
+    Table 6.1 descent's bounds beside Table 6.2 (``table6_2_bounds.png``). Returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    thesis_fit = np.asarray(THESIS["fig3_3_quadratic"])
+    xs = np.linspace(0.3, 1.3, 60)
+    tag = " [quick]" if summary["quick"] else ""
+    fig, axes = plt.subplots(3, len(FIGURE_COLUMNS), figsize=(5.2 * len(FIGURE_COLUMNS), 12),
+                             squeeze=False)
+    for j, (col, title) in enumerate(FIGURE_COLUMNS):
+        g, t = summary["ga"][col], summary["tuner"][col]
+        # Fig. 3.3: GA points and their quadratic
+        ax = axes[0, j]
+        ax.plot(g["speed"], g["sct_thesis_3g"], "b.", label="GA points (validated)")
+        if np.all(np.isfinite(g["fig3_3_quadratic"])) and len(g["speed"]):
+            lo, hi = min(g["speed"]), max(g["speed"])
+            sx = np.linspace(lo, hi, 50)
+            ax.plot(sx, np.polyval(g["fig3_3_quadratic"], sx), "b-", label="quadratic fit")
+        ax.plot(xs, np.polyval(thesis_fit, xs), "k--", lw=2, label="thesis (Fig. 3.3 fit)")
+        ax.set_title(f"Fig. 3.3 -- {title}{tag}", fontsize=9)
+        # Fig. 4.18: tuned ramped curve at Table 4.1 vs the GA points
+        ax = axes[1, j]
+        ax.plot(g["speed"], g["sct_thesis_3g"], "b.", alpha=0.5, label="GA points")
+        c = t["t41_ramped"]["curve"]
+        ok = ~np.asarray(c["fallen"], bool)
+        ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct"])[ok], "r.-",
+                label="tuned heuristic (ramped)")
+        ax.plot(xs, np.polyval(thesis_fit, xs), "k--", lw=2,
+                label="thesis (GA frontier it 'closely matches')")
+        ax.set_title(f"Fig. 4.18 -- {title}{tag}", fontsize=9)
+        # Fig. 4.20: ramped vs flat profile at Table 4.1
+        ax = axes[2, j]
+        for prof, style in (("ramped", "r.-"), ("flat", "k.-")):
+            c = t[f"t41_{prof}"]["curve"]
+            ok = ~np.asarray(c["fallen"], bool)
+            ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct"])[ok], style, label=prof)
+        ratio = t["ramped_vs_flat_speed_range"]
+        ax.text(0.02, 0.97, f"speed range ramped/flat = {ratio:.2f}x\nthesis: about 4x; flat "
+                f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: "
+                f"{t['flat_minus_ramped_min_sct']:+.2f}", transform=ax.transAxes, va="top",
+                fontsize=8, bbox={"facecolor": "white", "alpha": 0.8})
+        ax.set_title(f"Fig. 4.20 -- {title}{tag}", fontsize=9)
+    for ax in axes.ravel():
+        ax.set_xlabel("speed [m/s]")
+        ax.set_ylabel("SCT = E / (3 g D)")
+        ax.grid(True)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    paths = [out_dir / "claims_figures.png"]
+    fig.savefig(paths[0], dpi=100)
+    plt.close(fig)
+
+    names = ("bI1 [N s]", "bI2 [N s]", "bP1", "bP2", "bD1", "bD2")
+    fig, ax = plt.subplots(figsize=(9, 4))
+    series = [("thesis (Table 6.2)", THESIS["table_6_2_bounds"])] + [
+        (col, summary["tuner"][col]["table_6_2_bounds"]) for col in COLUMNS]
+    width = 0.8 / len(series)
+    for i, (label, vals) in enumerate(series):
+        ax.bar(np.arange(6) + (i - (len(series) - 1) / 2) * width, vals, width,
+               label=label, color="k" if i == 0 else None, hatch="//" if i == 0 else None,
+               alpha=0.9)
+    ax.set_xticks(np.arange(6), names)
+    ax.set_ylabel("tuned bound")
+    ax.set_title(f"Descent at Table 6.1 vs the thesis's Table 6.2 bounds{tag}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out_dir / "table6_2_bounds.png")
+    fig.savefig(paths[1], dpi=100)
+    plt.close(fig)
+    return paths
+
+
 def main(argv=None) -> dict:
     from compassgait.experiment import parse_config
 
@@ -242,6 +358,8 @@ def main(argv=None) -> dict:
     t_all = time.perf_counter()
     key = jax.random.PRNGKey(cfg["seed"])
     dyn = dynamics_mechanics()
+    tuner_app = AppendixMechanics.full(TUNER_VARIANT)
+    ga_app = AppendixMechanics.full(GA_VARIANT)
     it = cfg["tuner"]["iterations"]
     tun = {"text": tuner.DescentSettings.thesis(max_iterations=it),
            "appendix": tuner.DescentSettings.appendix(max_iterations=it)}
@@ -254,26 +372,36 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     tuner_runs = {}
     for col, (mech, sett) in combos.items():
-        tuner_runs[col] = tuner_claims(ModelParams(mechanics=dyn if mech == "app" else "text"),
-                                       tun[sett])
+        tuner_runs[col] = tuner_claims(
+            ModelParams(mechanics=tuner_app if mech == "app" else "text"), tun[sett])
+    # the nine impact/swing switches alone, with the text outputs (the previous audit's column)
+    if cfg["dynamics_column"]:
+        tuner_runs["dynamics_only"] = tuner_claims(ModelParams(mechanics=dyn), tun["text"])
     alone_tuner = {}
     if cfg["one_at_a_time"]["tuner"]:
         for name in DYNAMICS:
             alone_tuner[name] = tuner_claims(
                 ModelParams(mechanics=AppendixMechanics.only(name)), tun["text"])
+        alone_tuner[f"variant={TUNER_VARIANT}"] = tuner_claims(
+            ModelParams(mechanics=AppendixMechanics(variant=TUNER_VARIANT)), tun["text"])
     timing["tuner_s"] = time.perf_counter() - t0
     print(f"[claims] tuner claims: {timing['tuner_s']:.1f} s")
 
     # --- GA claims --------------------------------------------------------------------------
     t0 = time.perf_counter()
     ga_key = jax.random.fold_in(key, 3)
-    ga_runs = {col: ga_claims(ga_key, ModelParams(mechanics=dyn if mech == "app" else "text"),
+    ga_runs = {col: ga_claims(ga_key, ModelParams(mechanics=ga_app if mech == "app" else "text"),
                               gas[sett], cfg) for col, (mech, sett) in combos.items()}
+    if cfg["dynamics_column"]:
+        ga_runs["dynamics_only"] = ga_claims(ga_key, ModelParams(mechanics=dyn), gas["text"],
+                                             cfg)
     alone_ga = {}
     if cfg["one_at_a_time"]["ga"]:
         for name in DYNAMICS:
             alone_ga[name] = ga_claims(ga_key, ModelParams(
                 mechanics=AppendixMechanics.only(name)), gas["text"], cfg)
+        alone_ga[f"variant={GA_VARIANT}"] = ga_claims(ga_key, ModelParams(
+            mechanics=AppendixMechanics(variant=GA_VARIANT)), gas["text"], cfg)
     timing["ga_s"] = time.perf_counter() - t0
     print(f"[claims] GA claims: {timing['ga_s']:.1f} s")
 
@@ -305,10 +433,20 @@ def main(argv=None) -> dict:
 
     rows = []
 
+    def reasons(claim, col):
+        """Why column ``col`` of ``claim`` has no finite value (None if it has one)."""
+        parts = {"tuned_minus_ga_lowest_sct": [tuner_runs[col]["not_measurable"].get(
+                     "tuned_lowest_sct"), ga_runs[col]["not_measurable"].get("ga_lowest_sct")],
+                 "fig3_3_quadratic": [ga_runs[col]["not_measurable"].get(claim)]}.get(
+            claim, [tuner_runs[col]["not_measurable"].get(claim)]
+            if claim != "mfpt_sigma_0_01" else [])
+        return "; ".join(p for p in parts if p) or None
+
     def row(claim, measure, values, alone, how, mech_label):
         r = {"claim": claim, "thesis": THESIS[claim], **values, "measured_by": how,
              "appendix_mechanics": mech_label,
-             "one_at_a_time": alone}
+             "one_at_a_time": alone,
+             "not_measurable": {c: reasons(claim, c) for c in COLUMNS if reasons(claim, c)}}
         r.update(verdict(claim, values))
         if alone:
             g_alone = {k: gap(claim, v) for k, v in alone.items()}
@@ -321,16 +459,23 @@ def main(argv=None) -> dict:
                   "table_6_2_bounds"):
         row(claim, None, {c: tuner_runs[c][claim] for c in COLUMNS},
             {n: v[claim] for n, v in alone_tuner.items()},
-            "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1", "DYNAMICS")
+            "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1",
+            f"AppendixMechanics.full({TUNER_VARIANT!r})")
+        rows[-1]["dynamics_only_text_settings"] = tuner_runs.get("dynamics_only", {}).get(claim)
     row("tuned_minus_ga_lowest_sct", None, {c: tuned_minus_ga(c) for c in COLUMNS},
         {n: alone_tuner[n]["tuned_lowest_sct"] - alone_ga[n]["ga_lowest_sct"]
          for n in alone_ga if n in alone_tuner},
         "tuned ramped curve (Table 4.1) lowest SCT minus GA sweep lowest validated SCT",
-        "DYNAMICS")
+        f"tuner AppendixMechanics.full({TUNER_VARIANT!r}), "
+        f"GA AppendixMechanics.full({GA_VARIANT!r})")
+    rows[-1]["dynamics_only_text_settings"] = (tuned_minus_ga("dynamics_only")
+                                               if cfg["dynamics_column"] else None)
     row("fig3_3_quadratic", None, {c: ga_runs[c]["fig3_3_quadratic"] for c in COLUMNS},
         {n: v["fig3_3_quadratic"] for n, v in alone_ga.items()},
         "ga.run_many sweep on the Table 3.2 box, quadratic fit of validated (speed, SCT 3g)",
-        "DYNAMICS")
+        f"AppendixMechanics.full({GA_VARIANT!r})")
+    rows[-1]["dynamics_only_text_settings"] = ga_runs.get("dynamics_only", {}).get(
+        "fig3_3_quadratic")
     row("mfpt_sigma_0_01", None, {c: mfpt_cols[c] for c in COLUMNS}, alone_mfpt,
         f"build_table (Grid.strided({m['grid_stride']}), 9 PD actions) + robustness VI + MFPT",
         "AppendixMechanics.full()")
@@ -344,6 +489,7 @@ def main(argv=None) -> dict:
                "mfpt": mfpt_cols, "timing": timing,
                "wall_s": time.perf_counter() - t_all,
                "normalization": "SCT = E / (3 g D) in every column (thesis and today)"}
+    summary["figures"] = [p.name for p in plot_figures(summary, out_dir)]
     write_json(out_dir / "summary.json", summary)
     tag = " (quick)" if cfg["quick"] else ""
     print(f"claims audit{tag}:")

@@ -342,10 +342,13 @@ def _scores(out: StepOutcome, config: GAConfig):
     shape of ``out``'s leading axes; ``config`` leaves broadcast against it)."""
     dist, dur = out.distance[..., 0], out.duration[..., 0]
     spd = speed_fn(dist, dur)
-    cost = ga_cost(out.fallen[..., 0], out.convergence_height, out.max_backward_rate[..., 0],
+    h_c = out.convergence_height
+    if h_c.ndim == out.fallen.ndim:  # per height (the appendix's GOA variants): one height
+        h_c = h_c[..., 0]
+    cost = ga_cost(out.fallen[..., 0], h_c, out.max_backward_rate[..., 0],
                    out.energy[..., 0], spd, config.terrain, config.w_energy, config.w_speed,
                    config.fall_penalty)
-    failed = step_failed(out.fallen[..., 0], out.convergence_height, config.terrain)
+    failed = step_failed(out.fallen[..., 0], h_c, config.terrain)
     return cost, failed, spd, out.energy[..., 0], dist
 
 

@@ -73,6 +73,21 @@ def test_tiny_run(tmp_path):
             if r["claim"] == "mfpt_sigma_0_01":
                 # MFPT = inf is a measurement (a never-falling closed class), NaN is not
                 assert not np.any(np.isnan(v)) and np.all(v > 0), (r["claim"], col, v)
-            else:
+            elif col == "text":
                 assert np.all(np.isfinite(v)), (r["claim"], col, v)
+            else:
+                # the appendix's GOA step can leave a tiny curve with no non-falling point:
+                # then the row must say so for that column, not carry a silent NaN
+                assert np.all(np.isfinite(v)) or r["not_measurable"].get(col), (
+                    r["claim"], col, v)
         assert r["verdict"] in ("mechanics", "settings", "mechanics+settings", "unexplained")
+    # the side-by-side figures are written and listed
+    assert s["figures"] == ["claims_figures.png", "table6_2_bounds.png"]
+    assert all((tmp_path / f).stat().st_size > 0 for f in s["figures"])
+    # the tuner and GA rows say which appendix step they ran, and keep the dynamics-only column
+    by = {r["claim"]: r for r in s["rows"]}
+    assert by["table_6_2_bounds"]["appendix_mechanics"] == "AppendixMechanics.full('goa')"
+    assert claims.GA_VARIANT in by["fig3_3_quadratic"]["appendix_mechanics"]
+    # TINY skips the dynamics-only column (the full and quick configs run it)
+    assert by["table_6_2_bounds"]["dynamics_only_text_settings"] is None
+    assert claims.CONFIG["dynamics_column"] and not claims.TINY["dynamics_column"]
