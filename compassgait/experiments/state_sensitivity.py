@@ -42,7 +42,7 @@ CONFIG = {
     "n_states": 48,
     "candidate_factor": 6,
     "min_run": 5,
-    "max_iterations": 30,
+    "max_iterations": 50,  # the tuner's own cap (DescentSettings.thesis)
     "max_sets": 4,
     "max_step_time_s": 3.0,
 }
