@@ -21,9 +21,11 @@ today's normalisation), so the 3 g normalisation is not a factor in any row.
 
 "Appendix mechanics" differs by claim, because the appendix ran three step functions. The
 table (MFPT) uses ``AppendixMechanics.full()``, the appendix's ``StepToStepTFarchive``. The
-tuner's metric (``GetHeuristicFitness.m``) ran the walking-section ``StepToStepGOA``:
-``AppendixMechanics.full(TUNER_VARIANT)``. The GA (``genopt3m1.m``) ran the GA section's copy:
-``AppendixMechanics.full(GA_VARIANT)``. Each tuner/GA row also records
+tuner's metric (``GetHeuristicFitness.m``) and the GA (``genopt3m1.m``) ran ``StepToStepGOA``
+with the GA section's ``BipedOneStepEOM``: ``AppendixMechanics.full(TUNER_VARIANT)`` and
+``AppendixMechanics.full(GA_VARIANT)`` (both ``"goa_ga"``; the reading is explained at
+:data:`TUNER_VARIANT`, and the tuner rows also record the walking-section copy as
+``walking_goa_text_settings``). Each tuner/GA row also records
 ``dynamics_only_text_settings``: the nine impact/swing switches of :data:`DYNAMICS` with the
 text outputs (the previous audit's "mechanics" column); the one-at-a-time entries add the
 variant alone (GOA outputs on the text dynamics).
@@ -95,10 +97,16 @@ DYNAMICS = ("push_off_frame", "swap_rate", "impact_inertia", "impact_units",
             "outcome_checks_off")
 """The appendix switches that act in the impact and the swing (shared by the appendix's table,
 walking and GA steps); used as "appendix mechanics" for the tuner and GA claims."""
-TUNER_VARIANT = "goa"
-"""The appendix step of the tuner's metric (``GetHeuristicFitness.m`` calls the walking-section
-``StepToStepGOA.m``): the "appendix mechanics" column of the tuner rows is
-``AppendixMechanics.full(TUNER_VARIANT)``."""
+TUNER_VARIANT = "goa_ga"
+"""The appendix step of the tuner's metric: ``GetHeuristicFitness.m`` calls ``StepToStepGOA.m``,
+and the Gradient-Descent section's file list points to the GA section's ``BipedOneStepEOM.m``
+("See page 195"; it does not say which ``StepToStepGOA.m`` copy). The reference data's
+``cases_c`` runs it with the GA-section files (``ga_section``), so the "appendix mechanics"
+column of the tuner rows is ``AppendixMechanics.full(TUNER_VARIANT)``; the walking-section
+copy (:data:`TUNER_ALT_VARIANT`) is recorded beside it."""
+TUNER_ALT_VARIANT = "goa"
+"""The walking-section ``StepToStepGOA.m`` (0.75 s window, ``final_index - 1``): the other
+reading of which step the tuner ran; its text-settings value is in each tuner row."""
 GA_VARIANT = "goa_ga"
 """The appendix step of the GA (``genopt3m1.m`` calls the GA-section copy of
 ``StepToStepGOA.m``): the "appendix mechanics" column of the GA rows."""
@@ -159,7 +167,8 @@ def _span(curve):
 
 
 def tuner_claims(params, settings) -> dict:
-    """Ramped/flat descent at Table 4.1 and the ramped descent at Table 6.1 (ch4_heuristic)."""
+    """Ramped/flat descent at Table 4.1 and the ramped descent at Table 6.1 (ch4_heuristic's
+    measurement; the probes go through the lane pool, ``descend(pooled=True)``)."""
     from compassgait import thesis
     from compassgait.control.heuristic import base_profile
     from compassgait.optimize import tuner
@@ -175,9 +184,9 @@ def tuner_claims(params, settings) -> dict:
             profiles["flat"] = base_profile("flat")
         for prof, (kp, kd) in profiles.items():
             res = tuner.descend(params, x, alpha, tab["terrain_m"], kp_base=kp, kd_base=kd,
-                                **kw)
+                                pooled=True, **kw)
             c, m = tuner.evaluate_bounds(params, res.bounds[None], x, alpha, tab["terrain_m"],
-                                         kp_base=kp, kd_base=kd)
+                                         kp_base=kp, kd_base=kd, pooled=True)
             out[f"{name}_{prof}"] = {"bounds": res.bounds.tolist(),
                                      "metric": float(m.value[0]),
                                      "iterations": res.iterations, "span": _span(c),
@@ -377,6 +386,8 @@ def main(argv=None) -> dict:
     # the nine impact/swing switches alone, with the text outputs (the previous audit's column)
     if cfg["dynamics_column"]:
         tuner_runs["dynamics_only"] = tuner_claims(ModelParams(mechanics=dyn), tun["text"])
+        tuner_runs["walking_goa"] = tuner_claims(
+            ModelParams(mechanics=AppendixMechanics.full(TUNER_ALT_VARIANT)), tun["text"])
     alone_tuner = {}
     if cfg["one_at_a_time"]["tuner"]:
         for name in DYNAMICS:
@@ -462,6 +473,7 @@ def main(argv=None) -> dict:
             "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1",
             f"AppendixMechanics.full({TUNER_VARIANT!r})")
         rows[-1]["dynamics_only_text_settings"] = tuner_runs.get("dynamics_only", {}).get(claim)
+        rows[-1]["walking_goa_text_settings"] = tuner_runs.get("walking_goa", {}).get(claim)
     row("tuned_minus_ga_lowest_sct", None, {c: tuned_minus_ga(c) for c in COLUMNS},
         {n: alone_tuner[n]["tuned_lowest_sct"] - alone_ga[n]["ga_lowest_sct"]
          for n in alone_ga if n in alone_tuner},

@@ -39,6 +39,7 @@ import optax
 
 from compassgait import thesis
 from compassgait.analysis.metrics import sct_mass_kg
+from compassgait.batch import pooled_steps
 from compassgait.control.heuristic import (
     NUM_BOUNDS,
     RAMPED_KD_SI,
@@ -234,20 +235,50 @@ def _probe_fn(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base,
 _probe_jit = jax.jit(_probe_fn, static_argnames=("normalization", "speed_coeff"))
 
 
+def _probe_pooled_fn(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base,
+                     normalization, speed_coeff, n_devices):
+    """:func:`_probe_fn` with the B x W steps through the lane pool (same arithmetic per
+    step; each lane takes its next step as soon as its previous one ends)."""
+    n_b, n_w = bounds.shape[0], weights.shape[0]
+    acts = jax.vmap(lambda b: heuristic_action(b, weights, alpha_des, kp_base, kd_base))(bounds)
+    acts = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), acts)
+    xs = jnp.broadcast_to(x, (n_b * n_w, x.shape[-1]))
+    heights = jnp.reshape(terrain.astype(bounds.dtype), (1,))
+    out = pooled_steps(params, xs, acts, heights, n_devices=n_devices)
+    curves = jax.tree_util.tree_map(lambda a: a.reshape((n_b, n_w) + a.shape[1:]),
+                                    curve_points(params, out, normalization))
+    metrics = jax.vmap(lambda b, c: tradeoff_metric(b, c.speed, c.sct, c.fallen, weights,
+                                                    speed_coeff))(bounds, curves)
+    return curves, metrics
+
+
+_probe_pooled_jit = jax.jit(_probe_pooled_fn,
+                            static_argnames=("normalization", "speed_coeff", "n_devices"))
+
+
 def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=None,
                     kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI,
                     normalization: str = "thesis_3g",
-                    speed_coeff: float = SPEED_RANGE_COEFF) -> tuple[Curve, Metric]:
-    """Curves and metrics of B bound sets [B, 6] in one vmapped call of B x W steps."""
+                    speed_coeff: float = SPEED_RANGE_COEFF,
+                    pooled: bool = False) -> tuple[Curve, Metric]:
+    """Curves and metrics of B bound sets [B, 6] in one call of B x W steps.
+
+    ``pooled=False`` (default): one ``vmap`` of the step, which waits for its slowest step.
+    ``pooled=True``: the steps go through the lane pool over every local device
+    (:func:`compassgait.batch.pooled_steps`), several times faster when swing times differ;
+    the same per-step arithmetic, fused differently by XLA (metrics agree to ~1e-15, tested).
+    """
     weights = curve_weights() if weights is None else np.asarray(weights, np.float64)
     bounds = jnp.asarray(bounds, jnp.float64)
     if bounds.ndim != 2 or bounds.shape[1] != NUM_BOUNDS:
         raise ValueError(f"bounds: expected [B, 6], got shape {bounds.shape}")
     sct_mass_kg(params, normalization)
-    return _probe_jit(params, bounds, jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des),
-                      jnp.asarray(terrain, jnp.float64), jnp.asarray(weights),
-                      jnp.asarray(kp_base), jnp.asarray(kd_base), normalization,
-                      float(speed_coeff))
+    args = (params, bounds, jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des),
+            jnp.asarray(terrain, jnp.float64), jnp.asarray(weights),
+            jnp.asarray(kp_base), jnp.asarray(kd_base))
+    if pooled:
+        return _probe_pooled_jit(*args, normalization, float(speed_coeff), len(jax.devices()))
+    return _probe_jit(*args, normalization, float(speed_coeff))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,12 +342,14 @@ def descend(params: ModelParams, x, alpha_des, terrain,
             kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI, weights=None,
             max_iterations: int = 50, normalization: str = "thesis_3g",
             speed_coeff: float = SPEED_RANGE_COEFF, progress=None,
-            stop_on_revisit: bool = True) -> DescentResult:
+            stop_on_revisit: bool = True, pooled: bool = False) -> DescentResult:
     """The 64-probe diagonal descent from ``start`` (Table 4.2), stopping on a revisit.
 
     Probes are clamped at 0 (negative impulse or gain scaling is not an action). ``progress``
     is an optional callable(iteration, metric) for progress display. ``stop_on_revisit=False``
     runs exactly ``max_iterations`` moves (the appendix; see :class:`DescentSettings`).
+    ``pooled=True`` evaluates each iteration's probes through the lane pool
+    (:func:`evaluate_bounds`).
     """
     check_bounds(start)
     d = np.asarray(deltas, np.float64)
@@ -329,14 +362,14 @@ def descend(params: ModelParams, x, alpha_des, terrain,
     t0 = time.perf_counter()
     current = np.asarray(start, np.float64)
     _, m0 = evaluate_bounds(params, current[None], x, alpha_des, terrain, weights, kp_base,
-                            kd_base, normalization, speed_coeff)
+                            kd_base, normalization, speed_coeff, pooled)
     hist_b, hist_m = [current.copy()], [float(m0.value[0])]
     steps = weights.size
     converged = False
     for it in range(max_iterations):
         probes = np.maximum(current[None, :] + signs * d[None, :], 0.0)
         _, m = evaluate_bounds(params, probes, x, alpha_des, terrain, weights, kp_base,
-                               kd_base, normalization, speed_coeff)
+                               kd_base, normalization, speed_coeff, pooled)
         steps += probes.shape[0] * weights.size
         values = np.asarray(m.value)
         best = int(np.argmin(values))

@@ -86,7 +86,7 @@ def test_tiny_run(tmp_path):
     assert all((tmp_path / f).stat().st_size > 0 for f in s["figures"])
     # the tuner and GA rows say which appendix step they ran, and keep the dynamics-only column
     by = {r["claim"]: r for r in s["rows"]}
-    assert by["table_6_2_bounds"]["appendix_mechanics"] == "AppendixMechanics.full('goa')"
+    assert by["table_6_2_bounds"]["appendix_mechanics"] == "AppendixMechanics.full('goa_ga')"
     assert claims.GA_VARIANT in by["fig3_3_quadratic"]["appendix_mechanics"]
     # TINY skips the dynamics-only column (the full and quick configs run it)
     assert by["table_6_2_bounds"]["dynamics_only_text_settings"] is None

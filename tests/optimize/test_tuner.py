@@ -80,3 +80,31 @@ def test_smoothed_metric_has_finite_gradient():
     assert np.all(np.isfinite(res.history_metric))
     # the update moved the bounds (non-zero forward-mode gradient)
     assert not np.allclose(res.history_bounds[0], res.history_bounds[1])
+
+
+def test_pooled_evaluation_and_descent_equal_the_vmapped_ones():
+    """evaluate_bounds / descend with pooled=True (lane pool) == the vmapped step. Same float64
+    arithmetic per step, fused differently by XLA: run lengths, fall flags and the crops (set
+    by the run indices) must agree exactly, speeds/SCTs/P to 1e-12 relative (>> ulp)."""
+    params = ModelParams(max_step_time=1.0)
+    x = thesis.state_si(thesis.TABLE_4_1["state"])
+    alpha = thesis.TABLE_4_1["alpha_des_deg"] * thesis.DEG
+    w = np.linspace(0, 1, 4)
+    start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
+    # the start, two of its probes, and sets whose weak end cannot walk (impulse ~0, low KP)
+    probes = np.stack([start, start + 2 * np.asarray(thesis.TABLE_4_2_DELTAS),
+                       np.maximum(start - 2 * np.asarray(thesis.TABLE_4_2_DELTAS), 0.0),
+                       [0.0, 3.0, 0.1, 1.4, 0.8, 1.2], [0.0, 0.5, 0.2, 0.4, 0.3, 0.5]])
+    cv, mv = tuner.evaluate_bounds(params, probes, x, alpha, 0.01, w)
+    cp, mp = tuner.evaluate_bounds(params, probes, x, alpha, 0.01, w, pooled=True)
+    assert 0 < np.asarray(cv.fallen).sum() < cv.fallen.size  # both kinds of point occur
+    np.testing.assert_array_equal(np.asarray(cp.fallen), np.asarray(cv.fallen))
+    np.testing.assert_array_equal(np.asarray(mp.length), np.asarray(mv.length))
+    np.testing.assert_array_equal(np.asarray(mp.cropped), np.asarray(mv.cropped))
+    for a, b in ((cp.speed, cv.speed), (cp.sct, cv.sct), (mp.value, mv.value)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
+    rv = tuner.descend(params, x, alpha, 0.01, weights=w, max_iterations=3)
+    rp = tuner.descend(params, x, alpha, 0.01, weights=w, max_iterations=3, pooled=True)
+    assert (rp.iterations, rp.converged) == (rv.iterations, rv.converged)
+    np.testing.assert_array_equal(rp.history_bounds, rv.history_bounds)
+    np.testing.assert_allclose(rp.history_metric, rv.history_metric, rtol=1e-12)
