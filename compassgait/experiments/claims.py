@@ -13,6 +13,8 @@ Rows (claims) and what measures them:
 - ``table_6_2_bounds`` ((1.75, 6.27, 0.75, 2.29, 0.90, 1.35)): the descent at Table 6.1.
 - ``mfpt_sigma_0_01`` (~1e3 steps): robustness VI + MFPT on a strided Table 5.1 table at
   sigma = 0.01 m (ch5_robustness's measurement).
+- :data:`GA_SECONDARY`: chapter 3's other numbers, read off the same GA sweeps (the Fig. 3.3
+  fit's R², its slowest and fastest points, the Fig. 4.1 impulse-speed R²).
 
 Columns: ``text`` (text mechanics, text settings: today), ``mechanics`` (appendix mechanics,
 text settings), ``settings`` (text mechanics, appendix settings), ``both``; plus each appendix
@@ -91,7 +93,17 @@ THESIS = {
     "fig3_3_quadratic": [0.9247, -0.1634, 0.2335],
     "table_6_2_bounds": [1.75, 6.27, 0.75, 2.29, 0.90, 1.35],
     "mfpt_sigma_0_01": 1e3,
+    # numbers of chapter 3 (docs/results.md) from the same GA sweeps
+    "fig3_3_r2": 0.9924,
+    "ga_slowest_point": [0.33, 0.3],
+    "ga_fastest_point": [1.25, 1.5],
+    "impulse_speed_r2": 0.9736,
 }
+GA_SECONDARY = ("fig3_3_r2", "ga_slowest_point", "ga_fastest_point", "impulse_speed_r2")
+"""Chapter-3 numbers with a thesis counterpart, read off each column's GA sweep (no extra runs):
+the Fig. 3.3 fit's R², the slowest and fastest validated (speed [m/s], SCT) points (the
+thesis's Fig. 3.3 spans 0.33 .. 1.25 m/s at SCT 0.3 .. 1.5) and the Fig. 4.1 impulse-speed
+line's R²."""
 DYNAMICS = ("push_off_frame", "swap_rate", "impact_inertia", "impact_units",
             "octave_kinematics", "time_limit", "hip_check_off", "recross_falls",
             "outcome_checks_off")
@@ -236,6 +248,7 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
         use, relaxed = np.asarray(v.n_failed) < g["n_validation"], True
     fit = quadratic_fit(speed[use], sct3[use]) if use.sum() >= 3 else {
         "coefficients": [float("nan")] * 3, "r2": float("nan")}
+    impulse = np.asarray(res.genome)[:, ga.IMPULSE_INDEX][use]
     why = {} if use.sum() >= 3 else {
         "fig3_3_quadratic": f"{int(use.sum())} GA points with a non-failing validation step "
                             "(a quadratic needs 3)"}
@@ -244,9 +257,38 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
     return {"n_runs": int(val.size), "n_validated": int(val.sum()), "fit_relaxed": relaxed,
             "not_measurable": why,
             "speed": speed[use].tolist(), "sct_thesis_3g": sct3[use].tolist(),
+            "impulse_ns": impulse.tolist(),
             "ga_lowest_sct": float(sct3[use].min()) if use.any() else float("nan"),
             "fig3_3_quadratic": [float(c) for c in fit["coefficients"]],
             "fig3_3_r2": float(fit["r2"])}
+
+
+def ga_secondary(g: dict) -> dict:
+    """The :data:`GA_SECONDARY` values of one GA sweep's record ``g`` (from :func:`ga_claims`),
+    with a ``not_measurable`` reason where a value cannot be formed."""
+    from compassgait.analysis.fits import linear_fit, quadratic_fit
+
+    s, c = np.asarray(g["speed"], float), np.asarray(g["sct_thesis_3g"], float)
+    out, why = {}, {}
+    if s.size >= 3:
+        out["fig3_3_r2"] = float(quadratic_fit(s, c)["r2"])
+    else:
+        out["fig3_3_r2"] = float("nan")
+        why["fig3_3_r2"] = f"{s.size} GA points (a quadratic needs 3)"
+    for name, i in (("ga_slowest_point", np.argmin(s) if s.size else None),
+                    ("ga_fastest_point", np.argmax(s) if s.size else None)):
+        out[name] = [float(s[i]), float(c[i])] if i is not None else [float("nan")] * 2
+        if i is None:
+            why[name] = "no GA point"
+    imp = np.asarray(g.get("impulse_ns", []), float)
+    if imp.size >= 3 and imp.size == s.size:
+        out["impulse_speed_r2"] = float(linear_fit(s, imp)["r2"])
+    else:
+        out["impulse_speed_r2"] = float("nan")
+        why["impulse_speed_r2"] = ("the impulses were not recorded" if "impulse_ns" not in g
+                                   else f"{imp.size} GA points (a line needs 3)")
+    out["not_measurable"] = why
+    return out
 
 
 def build(params, cfg):
@@ -488,6 +530,14 @@ def main(argv=None) -> dict:
         f"AppendixMechanics.full({GA_VARIANT!r})")
     rows[-1]["dynamics_only_text_settings"] = ga_runs.get("dynamics_only", {}).get(
         "fig3_3_quadratic")
+    secondary = {c: ga_secondary(ga_runs[c]) for c in COLUMNS}
+    for claim in GA_SECONDARY:
+        row(claim, None, {c: secondary[c][claim] for c in COLUMNS},
+            {n: ga_secondary(v)[claim] for n, v in alone_ga.items()},
+            "the Fig. 3.3 GA sweep's validated points (fit R², slowest/fastest point) and "
+            "their impulses (Fig. 4.1 line)", f"AppendixMechanics.full({GA_VARIANT!r})")
+        rows[-1]["not_measurable"] = {c: secondary[c]["not_measurable"][claim] for c in COLUMNS
+                                      if claim in secondary[c]["not_measurable"]}
     row("mfpt_sigma_0_01", None, {c: mfpt_cols[c] for c in COLUMNS}, alone_mfpt,
         f"build_table (Grid.strided({m['grid_stride']}), 9 PD actions) + robustness VI + MFPT",
         "AppendixMechanics.full()")
@@ -496,7 +546,7 @@ def main(argv=None) -> dict:
     summary = {"quick": cfg["quick"], "rows": rows, "dynamics_switches": list(DYNAMICS),
                "tuner": tuner_runs, "tuner_one_at_a_time": alone_tuner, "ga": ga_runs,
                "ga_one_at_a_time": {k: {kk: vv for kk, vv in v.items()
-                                        if kk not in ("speed", "sct_thesis_3g")}
+                                        if kk not in ("speed", "sct_thesis_3g", "impulse_ns")}
                                     for k, v in alone_ga.items()},
                "mfpt": mfpt_cols, "timing": timing,
                "wall_s": time.perf_counter() - t_all,
