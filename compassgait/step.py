@@ -157,21 +157,24 @@ class SwingCarry(eqx.Module):
 
 
 class VariantCarry(eqx.Module):
-    """Records of the appendix variants ``"get_energy"`` and ``"goa"`` (one example; K heights).
+    """Records of the appendix variants ``"get_energy"`` and ``"goa"`` (one example; K heights,
+    S = K + 2 event slots as in :class:`SwingCarry`).
 
     Sample j = updates + 1 (sample 1 = post-impact). W = the energy window's samples
     (:func:`compassgait.model.appendix.energy_window_samples`). Energies [J] as
     ``EnergyComputationOneStep.m`` (``octave_pe``/``octave_ke``), E_j = PE_j - PE_1 + KE_j.
+    Only the records the variant's outputs read are kept (the others are ``None``).
 
-    pe1: PE_1. e_cur: E at the current sample. e_cum: sum |E_j - E_{j-1}| up to the current
-    sample (plain samples; samples W-1 and W get the appendix's rate quirk in finalize).
-    snap_cum, snap_e, snap_vmax: e_cum, E and the largest theta1_dot at sample W-2.
-    q_a, q_b: joint states at samples W-1 and W. e_lim (int32): ``"get_energy"``'s
-    min(W, smallest (c - 1) K + r over first crossings so far); e_cum_lim: e_cum at sample
-    min(e_lim, W-2) so far. e_hit [K]: e_cum at each height's first crossing (``"goa"``).
-    conv_j (int32): first sample <= W-1 whose controller error meets GOA's thresholds (W + 1 if
-    none yet); y_conv: the swing-foot height there. y_min: lowest swing-foot height so far;
-    y_min_hit [K]: the lowest over samples before each height's first crossing.
+    Both: pe1: PE_1. e_cur: E at the current sample. e_cum: sum |E_j - E_{j-1}| up to the
+    current sample (plain samples; samples W-1 and W get the appendix's rate quirk in finalize).
+    snap_cum, snap_e: e_cum and E at sample W-2. q_a, q_b: joint states at samples W-1 and W.
+    ``"get_energy"`` only: e_lim (int32): min(W, smallest (c - 1) K + r over first crossings so
+    far); e_cum_lim: e_cum at sample min(e_lim, W-2) so far. GOA variants only: snap_vmax: the
+    largest theta1_dot at sample W-2; ev_e_cum [S], ev_y_min [S]: per event slot, e_cum at the
+    event and the lowest swing-foot height over the samples before it (a crossed height's slot
+    is its first crossing); conv_j (int32): first sample <= W-1 whose controller error meets
+    GOA's thresholds (W + 1 if none yet); y_conv: the swing-foot height there; y_min: lowest
+    swing-foot height so far.
     """
 
     pe1: jnp.ndarray
@@ -179,16 +182,16 @@ class VariantCarry(eqx.Module):
     e_cum: jnp.ndarray
     snap_cum: jnp.ndarray
     snap_e: jnp.ndarray
-    snap_vmax: jnp.ndarray
     q_a: jnp.ndarray
     q_b: jnp.ndarray
-    e_lim: jnp.ndarray
-    e_cum_lim: jnp.ndarray
-    e_hit: jnp.ndarray
-    conv_j: jnp.ndarray
-    y_conv: jnp.ndarray
-    y_min: jnp.ndarray
-    y_min_hit: jnp.ndarray
+    snap_vmax: jnp.ndarray | None = None
+    e_lim: jnp.ndarray | None = None
+    e_cum_lim: jnp.ndarray | None = None
+    ev_e_cum: jnp.ndarray | None = None
+    ev_y_min: jnp.ndarray | None = None
+    conv_j: jnp.ndarray | None = None
+    y_conv: jnp.ndarray | None = None
+    y_min: jnp.ndarray | None = None
 
 
 def _goa_converged(action: Action, q):
@@ -205,40 +208,52 @@ def _variant_init(params: ModelParams, q_post, t0: Trig, action: Action, foot_y,
     pe1 = octave_pe(params, t0)
     e1 = (pe1 - pe1) + octave_ke(params, t0, q_post[2:])
     zero = jnp.zeros((), dtype)
+    v = VariantCarry(pe1=pe1, e_cur=e1, e_cum=zero, snap_cum=zero, snap_e=e1, q_a=q_post,
+                     q_b=q_post)
+    if params.mechanics.variant not in GOA_VARIANTS:  # "get_energy"
+        return eqx.tree_at(lambda v: (v.e_lim, v.e_cum_lim), v,
+                           (jnp.asarray(w, jnp.int32), zero), is_leaf=lambda x: x is None)
     conv = _goa_converged(action, q_post) & (1 <= w - 1)
-    return VariantCarry(
-        pe1=pe1, e_cur=e1, e_cum=zero, snap_cum=zero, snap_e=e1, snap_vmax=q_post[2],
-        q_a=q_post, q_b=q_post, e_lim=jnp.asarray(w, jnp.int32), e_cum_lim=zero,
-        e_hit=jnp.zeros(k, dtype), conv_j=jnp.where(conv, 1, w + 1).astype(jnp.int32),
-        y_conv=jnp.where(conv, foot_y, 0.0).astype(dtype), y_min=foot_y.astype(dtype),
-        y_min_hit=jnp.zeros(k, dtype))
+    return eqx.tree_at(
+        lambda v: (v.snap_vmax, v.ev_e_cum, v.ev_y_min, v.conv_j, v.y_conv, v.y_min), v,
+        (q_post[2], jnp.zeros(k + 2, dtype), jnp.zeros(k + 2, dtype),
+         jnp.where(conv, 1, w + 1).astype(jnp.int32),
+         jnp.where(conv, foot_y, 0.0).astype(dtype), foot_y.astype(dtype)),
+        is_leaf=lambda x: x is None)
 
 
 def _variant_update(params: ModelParams, action: Action, v: VariantCarry, active, j, q_new,
-                    t_new: Trig, foot_y, cross, vmax_prev):
-    """Advance the variant records to sample j (= updates + 1) at joint state q_new."""
+                    t_new: Trig, foot_y, cross, vmax_prev, write):
+    """Advance the variant records to sample j (= updates + 1) at joint state q_new; ``write``:
+    the event slot this update writes (K + 1: none)."""
     w = energy_window_samples(params)
     k = cross.shape[0]
     e = (octave_pe(params, t_new) - v.pe1) + octave_ke(params, t_new, q_new[2:])
     e_cum = v.e_cum + jnp.where(active, jnp.abs(e - v.e_cur), 0.0)
-    # get_energy: final_index(1) = smallest (c - 1) K + r of a first crossing (rows 1-based)
-    lin = jnp.where(cross, (j - 1) * k + jnp.arange(1, k + 1), w).astype(jnp.int32)
-    e_lim = jnp.where(active, jnp.minimum(v.e_lim, jnp.min(lin)), v.e_lim)
-    e_cum_lim = jnp.where(active & (j <= jnp.minimum(e_lim, w - 2)), e_cum, v.e_cum_lim)
     at_snap = active & (j == w - 2)
-    conv = active & _goa_converged(action, q_new) & (j <= w - 1) & (v.conv_j > w)
-    return VariantCarry(
-        pe1=v.pe1, e_cur=jnp.where(active, e, v.e_cur), e_cum=e_cum,
+    new = dict(
+        e_cur=jnp.where(active, e, v.e_cur), e_cum=e_cum,
         snap_cum=jnp.where(at_snap, e_cum, v.snap_cum), snap_e=jnp.where(at_snap, e, v.snap_e),
-        snap_vmax=jnp.where(at_snap, jnp.maximum(vmax_prev, q_new[2]), v.snap_vmax),
         q_a=jnp.where(active & (j == w - 1), q_new, v.q_a),
-        q_b=jnp.where(active & (j == w), q_new, v.q_b),
-        e_lim=e_lim, e_cum_lim=e_cum_lim,
-        e_hit=jnp.where(cross, e_cum, v.e_hit),
-        conv_j=jnp.where(conv, j, v.conv_j).astype(jnp.int32),
-        y_conv=jnp.where(conv, foot_y, v.y_conv),
-        y_min=jnp.where(active, jnp.minimum(v.y_min, foot_y), v.y_min),
-        y_min_hit=jnp.where(cross, v.y_min, v.y_min_hit))
+        q_b=jnp.where(active & (j == w), q_new, v.q_b))
+    if params.mechanics.variant not in GOA_VARIANTS:  # "get_energy"
+        # final_index(1) = smallest (c - 1) K + r of a first crossing (rows 1-based)
+        lin = jnp.where(cross, (j - 1) * k + jnp.arange(1, k + 1), w).astype(jnp.int32)
+        e_lim = jnp.where(active, jnp.minimum(v.e_lim, jnp.min(lin)), v.e_lim)
+        new.update(e_lim=e_lim,
+                   e_cum_lim=jnp.where(active & (j <= jnp.minimum(e_lim, w - 2)), e_cum,
+                                       v.e_cum_lim))
+    else:
+        conv = active & _goa_converged(action, q_new) & (j <= w - 1) & (v.conv_j > w)
+        new.update(
+            snap_vmax=jnp.where(at_snap, jnp.maximum(vmax_prev, q_new[2]), v.snap_vmax),
+            # a crossing is an event: its slot keeps e_cum and the lowest foot height before it
+            ev_e_cum=v.ev_e_cum.at[write].set(e_cum), ev_y_min=v.ev_y_min.at[write].set(v.y_min),
+            conv_j=jnp.where(conv, j, v.conv_j).astype(jnp.int32),
+            y_conv=jnp.where(conv, foot_y, v.y_conv),
+            y_min=jnp.where(active, jnp.minimum(v.y_min, foot_y), v.y_min))
+    return eqx.tree_at(lambda v: tuple(getattr(v, f) for f in new), v, tuple(new.values()),
+                       is_leaf=lambda x: x is None)
 
 
 def _variant_window_sums(params: ModelParams, v: VariantCarry):
@@ -403,7 +418,7 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
         n_cross=(c.n_cross + (active & downward).astype(jnp.int32)
                  if mech.recross_falls else None),
         var=(_variant_update(params, action, c.var, active, n + 1, q_new, t_new, foot_y, cross,
-                             c.vmax) if mech.variant != "table" else None),
+                             c.vmax, write) if mech.variant != "table" else None),
     )
 
 
@@ -553,7 +568,7 @@ def _finalize_goa(params: ModelParams, c: SwingCarry, track_convergence: bool):
         q_out = jnp.where(crossed[:, None], q_prev, q_end[None, :])
         n_out = cs - 1  # final_index as pushed: the state's sample, the duration, the search
         timed_out = ~crossed
-        y_min_c = v.y_min_hit  # lowest over samples 1..c-1
+        y_min_c = v.ev_y_min[c.slot]  # lowest over samples 1..c-1
     else:
         # GA copy: no final_index - 1, and final_index = w (= length(HitCheck_raw) - 1) with no
         # crossing; the state at sample c itself, with the window's rate quirk (sample w - 1
@@ -567,12 +582,12 @@ def _finalize_goa(params: ModelParams, c: SwingCarry, track_convergence: bool):
         timed_out = cs == w  # is_fallen = (final_index == length(HitCheck_raw) - 1)
         t_hit = jax.vmap(trig)(c.ev_q[c.slot])
         y_hit = params.leg_length * (t_hit.s1 + t_hit.s12)  # swing-foot height at sample c
-        y_min_c = jnp.minimum(v.y_min_hit, y_hit)  # lowest over samples 1..c
+        y_min_c = jnp.minimum(v.ev_y_min[c.slot], y_hit)  # lowest over samples 1..c
     x = jax.vmap(lambda qq: section_state(params, qq))(q_out)
     converged = v.conv_j <= n_out
     y_conv = jnp.where(converged, v.y_conv, jnp.where(crossed, y_min_c, v.y_min))
     a1, a2 = _variant_window_sums(params, v)
-    e = jnp.where(cs <= w - 2, v.e_hit, jnp.where(cs == w - 1, a1, a2))
+    e = jnp.where(cs <= w - 2, v.ev_e_cum[c.slot], jnp.where(cs == w - 1, a1, a2))
     status = jnp.where(timed_out, st.TIMED_OUT,
                        jnp.where(converged, st.CROSSED, st.NOT_CONVERGED)).astype(jnp.int32)
     status = jnp.where(c.valid, status, st.NONPHYSICAL_INPUT)
