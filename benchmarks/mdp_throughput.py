@@ -2,7 +2,7 @@
 TransitionOperator, each beside SciPy in the same run.
 
     python benchmarks/mdp_throughput.py --table /work/tables/walking54.npz [--json PATH]
-        [--tol 1e-10] [--repeat 5] [--float32]
+        [--tol 1e-10] [--repeat 5] [--float32] [--simplex]
 
 SciPy baseline (the strong one): one CSR matrix [S * A, S] per terrain distribution with
 duplicate successors summed and zero-probability heights and fall successors dropped;
@@ -10,12 +10,21 @@ a sweep is ``Q = gbar + gamma * (M @ V)`` then the min over actions; the batch i
 run one after another. Robustness cost (Eq. 5.3), gamma = 0.9, sigma = 0.01 m for the single
 solve, sigma in linspace(0.00375, 0.0125, 12) for the batch. Without ``--table`` a small
 strided table is built (a smoke run, not a measurement).
+
+``--simplex`` (issue 11) also measures the simplex (Kuhn/barycentric) operator of the same
+table: its continuous successors (loaded from ``<table>.successors.npz``, else simulated and
+saved there; the simulation time is recorded apart), the interpolation weights, the operator
+build, its memory (operator arrays, weights, peak RSS) and its contributions per (s, a) before
+merging (at most 5 K), then one sweep and a full VI beside SciPy on the same merged weights
+(CSR [S * A, S], fall and zero entries dropped). JSON: the ``simplex`` object.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
+from pathlib import Path
 
 
 def _best(fn, repeat):
@@ -59,6 +68,106 @@ def scipy_vi(m, cbar, gamma, tol, max_iters=10_000):
     return v, q.argmin(axis=1), it
 
 
+def scipy_weighted_matrix(index, weight, probs):
+    """Merged CSR [S * A, S] of interpolated successors: index, weight [S, A, K, V]; entry
+    (s, a) -> j sums p_k w over (k, v) with index j; fall (0), zero-weight, zero-probability
+    entries and row s = 0 dropped."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    s_n, a_n, k_n, v_n = index.shape
+    keep = (index != 0) & (weight > 0) & (probs[None, None, :, None] > 0)
+    keep[0] = False
+    flat = np.flatnonzero(keep.ravel())
+    del keep
+    data = probs[(flat // v_n) % k_n] * weight.ravel()[flat]
+    m = sp.csr_matrix((data, (flat // (k_n * v_n), index.ravel()[flat])),
+                      shape=(s_n * a_n, s_n))
+    m.sum_duplicates()
+    return m
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def simplex_section(table_path, table, p1, cost, gamma, tol, repeat) -> dict:
+    """The simplex operator of ``table`` measured beside SciPy (see the module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from compassgait.mdp.costs import expected_cost
+    from compassgait.mdp.grid_fit import successors_for_table, successors_path
+    from compassgait.mdp.interpolation import N_VERTICES, operator_value_iteration
+    from compassgait.mdp.operator import TransitionOperator
+    from compassgait.mdp.value_iteration import value_iteration
+
+    rss0 = _peak_rss_mb()
+    cached = successors_path(table_path).exists()
+    t0 = time.perf_counter()
+    succ = successors_for_table(table_path)
+    succ_s = time.perf_counter() - t0
+    if succ.spec_hash != table.spec_hash:
+        raise ValueError("table and successors were built from different inputs")
+    t0 = time.perf_counter()
+    idx, w = succ.weights("simplex", "fall")
+    idx, w = np.asarray(idx), np.asarray(w)
+    weights_s = time.perf_counter() - t0
+    del succ
+    s_n, a_n, k_n, v_n = idx.shape
+    contrib = ((idx != 0) & (w > 0)).reshape(s_n * a_n, k_n * v_n)
+    contrib[:a_n] = False  # row s = 0 (the fall state) has no successors
+    per_row = contrib.sum(axis=1)
+    del contrib
+    t0 = time.perf_counter()
+    op = TransitionOperator.from_successors(idx, w)
+    jax.block_until_ready(op.out_order)
+    build_s = time.perf_counter() - t0
+    op_mb = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(op)) / 2**20
+    cbar = expected_cost(cost, jnp.asarray(p1))
+
+    def jvi():
+        return jax.block_until_ready(operator_value_iteration(op, p1, cbar, gamma=gamma,
+                                                              tol=tol))
+
+    # one sweep as value iteration runs it (per-solve constants and entry masses formed once)
+    consts = jax.jit(lambda c: op.sweep_constants(c))(cbar)
+    mass = jax.jit(lambda p: op.entry_probs(p)[:, 0])(jnp.asarray(p1))
+    sweep = jax.jit(lambda v, c, ms: op.sweep_min(v, c, gamma, mass=ms))
+    v0 = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, op.n_states)).at[0].set(0.0)
+    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v0, consts, mass)), 10 * repeat)
+    jvi()
+    vi_s, r = _best(jvi, repeat)
+    m = scipy_weighted_matrix(idx, w, np.asarray(p1))
+    cb = np.asarray(cbar)
+    v = np.asarray(r.values[0])
+    vn = np.asarray(v0)
+    scipy_sweep_s, ref = _best(
+        lambda: (cb.ravel() + gamma * (m @ vn)).reshape(cb.shape).min(1), 10 * repeat)
+    sweep_err = float(np.max(np.abs(np.asarray(out) - ref)))
+    scipy_vi_s, (sv, spol, sit) = _best(lambda: scipy_vi(m, cb, gamma, tol), 1)
+    near = value_iteration(table, p1, cost, tol=tol)
+    return {
+        "rule": "simplex", "off_grid": "fall", "vertices": int(N_VERTICES["simplex"]),
+        "successors_s": succ_s, "successors_cached": bool(cached),
+        "weights_s": weights_s, "build_s": build_s, "operator_mb": op_mb,
+        "weights_mb": (idx.nbytes + w.nbytes) / 2**20,
+        "contributions": int(np.shape(op.contrib_entry)[0]),
+        "stored_entries": int(op.n_entries), "scipy_nnz": int(m.nnz),
+        "max_contributions_per_row": int(per_row.max()), "bound_5k": int(v_n * k_n),
+        "peak_rss_before_mb": rss0, "peak_rss_mb": _peak_rss_mb(),
+        "sweep_ms": 1e3 * sweep_s, "scipy_sweep_ms": 1e3 * scipy_sweep_s,
+        "sweep_max_abs_diff": sweep_err,
+        "vi_s": vi_s, "vi_iterations": int(r.iterations[0]), "scipy_vi_s": scipy_vi_s,
+        "scipy_vi_iterations": int(sit),
+        "vi_value_max_abs_diff": float(np.max(np.abs(v - sv))),
+        "vi_policy_states_differing": int(np.sum(np.asarray(r.policy[0]) != spol)),
+        "nearest_policy_states_differing": int(np.sum(np.asarray(r.policy[0])
+                                                      != np.asarray(near.policy))),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", default=None, help="a saved table (.npz), e.g. the 54-action one")
@@ -66,6 +175,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--float32", action="store_true", help="also time float32 values "
                     "(tol 1e-5) and report its policy disagreement with float64")
+    ap.add_argument("--simplex", action="store_true", help="also measure the simplex operator "
+                    "of the table (successors, weights, build, memory, sweep and VI vs SciPy)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -87,15 +198,19 @@ def main(argv=None) -> int:
     from compassgait.mdp.operator import TransitionOperator
     from compassgait.mdp.value_iteration import GAMMA, value_iteration
 
+    table_path = args.table
     if args.table:
         table = load_table(args.table)
     else:
+        import tempfile
+
         from compassgait.control.heuristic import robustness_actions
         from compassgait.mdp import Grid, build_table
         from compassgait.model.params import ModelParams
 
+        table_path = str(Path(tempfile.mkdtemp()) / "smoke.npz")
         table = build_table(ModelParams(), Grid.strided(4), robustness_actions(),
-                            progress=False)
+                            progress=False, path=table_path)
     heights = np.asarray(table.heights)
     nxt = np.asarray(table.next_index)
     sigmas = np.linspace(0.00375, 0.0125, 12)
@@ -114,9 +229,16 @@ def main(argv=None) -> int:
     # the sweep value iteration runs in its loop (Q for rows with entries, then the min stage;
     # the per-solve constants are formed once per solve, outside the loop)
     consts1 = jax.jit(lambda c: op.sweep_constants(c))(cbar1)
-    sweep = jax.jit(lambda v, c, p: op.sweep_min(v, c, gamma, probs=p))
+    # a single-height operator forms P = p_k per slot; one that merges heights (duplicate
+    # successors across heights) reads the entry masses, formed once per solve
+    if op.single_height:
+        sweep = jax.jit(lambda v, c, p: op.sweep_min(v, c, gamma, probs=p))
+        sweep_arg = jnp.asarray(p1)
+    else:
+        sweep = jax.jit(lambda v, c, ms: op.sweep_min(v, c, gamma, mass=ms))
+        sweep_arg = jax.jit(lambda p: op.entry_probs(p)[:, 0])(jnp.asarray(p1))
     v = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, table.n_states)).at[0].set(0.0)
-    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, consts1, jnp.asarray(p1))),
+    sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, consts1, sweep_arg)),
                          10 * args.repeat)
     m1 = scipy_matrix(nxt, p1)
     cb1 = np.asarray(cbar1)
@@ -188,6 +310,9 @@ def main(argv=None) -> int:
                         np.asarray(r32.policy) != np.asarray(r1.policy))),
                     "float32_value_max_abs_diff": float(np.max(np.abs(
                         np.asarray(r32.values, np.float64) - np.asarray(r1.values))))})
+    if args.simplex:
+        res["simplex"] = simplex_section(table_path, table, p1, cost, gamma, args.tol,
+                                         args.repeat)
     print(f"{'piece':<28} {'JAX':>10} {'SciPy':>10} {'ratio':>7}")
     for name, a, b, unit in (("one sweep [ms]", res["sweep_ms"], res["scipy_sweep_ms"], ""),
                              ("full VI [s]", vi_s, scipy_vi_s, ""),
@@ -202,6 +327,18 @@ def main(argv=None) -> int:
         for k in ("vi_float32_s", "vi_float32_iterations", "float32_policy_states_differing",
                   "float32_value_max_abs_diff"):
             print(f"  {k}: {res[k]}")
+    if args.simplex:
+        sx = res["simplex"]
+        print("simplex operator (same table, sigma = 0.01 m, robustness cost):")
+        for name, a, b in (("  one sweep [ms]", sx["sweep_ms"], sx["scipy_sweep_ms"]),
+                           ("  full VI [s]", sx["vi_s"], sx["scipy_vi_s"])):
+            print(f"{name:<28} {a:>10.3f} {b:>10.3f} {b / a:>6.2f}x")
+        for k in ("successors_s", "successors_cached", "weights_s", "build_s", "operator_mb",
+                  "weights_mb", "contributions", "stored_entries",
+                  "max_contributions_per_row", "bound_5k", "peak_rss_mb", "vi_iterations",
+                  "scipy_vi_iterations", "vi_value_max_abs_diff", "vi_policy_states_differing",
+                  "nearest_policy_states_differing"):
+            print(f"  {k}: {sx[k]}")
     if args.json:
         write_json(args.json, res)
         print(f"wrote {args.json}")
