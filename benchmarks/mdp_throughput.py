@@ -11,6 +11,9 @@ run one after another. Robustness cost (Eq. 5.3), gamma = 0.9, sigma = 0.01 m fo
 solve, sigma in linspace(0.00375, 0.0125, 12) for the batch. Without ``--table`` a small
 strided table is built (a smoke run, not a measurement).
 
+``--successors PATH`` reads a saved successors file (``grid_fit.save_successors``, e.g. the
+discretisation study's ``<out>/successors/<hash>.npz``) instead of ``--table``: the table is
+its nearest binning (identical to ``build_table``) and ``--simplex`` needs no simulation.
 ``--simplex`` (issue 11) also measures the simplex (Kuhn/barycentric) operator of the same
 table: its continuous successors (loaded from ``<table>.successors.npz``, else simulated and
 saved there; the simulation time is recorded apart), the interpolation weights, the operator
@@ -91,8 +94,9 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def simplex_section(table_path, table, p1, cost, gamma, tol, repeat) -> dict:
-    """The simplex operator of ``table`` measured beside SciPy (see the module docstring)."""
+def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) -> dict:
+    """The simplex operator of ``table`` (its successors ``succ``, else those cached beside
+    ``table_path`` or simulated) measured beside SciPy (see the module docstring)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -104,9 +108,12 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat) -> dict:
     from compassgait.mdp.value_iteration import value_iteration
 
     rss0 = _peak_rss_mb()
-    cached = successors_path(table_path).exists()
     t0 = time.perf_counter()
-    succ = successors_for_table(table_path)
+    if succ is None:
+        cached = successors_path(table_path).exists()
+        succ = successors_for_table(table_path)
+    else:
+        cached = True
     succ_s = time.perf_counter() - t0
     if succ.spec_hash != table.spec_hash:
         raise ValueError("table and successors were built from different inputs")
@@ -175,6 +182,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--float32", action="store_true", help="also time float32 values "
                     "(tol 1e-5) and report its policy disagreement with float64")
+    ap.add_argument("--successors", default=None, help="a saved successors file (.npz, "
+                    "grid_fit.save_successors) instead of --table: the table is its nearest "
+                    "binning, and --simplex reuses it without simulating")
     ap.add_argument("--simplex", action="store_true", help="also measure the simplex operator "
                     "of the table (successors, weights, build, memory, sweep and VI vs SciPy)")
     ap.add_argument("--json", default=None)
@@ -198,8 +208,18 @@ def main(argv=None) -> int:
     from compassgait.mdp.operator import TransitionOperator
     from compassgait.mdp.value_iteration import GAMMA, value_iteration
 
-    table_path = args.table
-    if args.table:
+    table_path, succ = args.table, None
+    if args.successors:
+        from compassgait.mdp.grid_fit import load_successors
+
+        if args.table:
+            raise SystemExit("mdp_throughput: give --table or --successors, not both")
+        succ = load_successors(args.successors)
+        if succ is None:
+            raise SystemExit(f"mdp_throughput: --successors {args.successors}: not a readable "
+                             "successors file")
+        table = succ.table("fall")  # identical to build_table on the same inputs
+    elif args.table:
         table = load_table(args.table)
     else:
         import tempfile
@@ -285,7 +305,8 @@ def main(argv=None) -> int:
     res = {
         "device": str(jax.devices()[0]), "n_devices": len(jax.devices()),
         "load_average_at_end": list(os.getloadavg()),
-        "table": args.table, "shape": list(nxt.shape), "tol": args.tol,
+        "table": args.table, "successors": args.successors, "shape": list(nxt.shape),
+        "tol": args.tol,
         "operator_build_s": build_s, "operator_entries": int(op.n_entries),
         "dense_entries": int(nxt.size), "scipy_nnz_sigma_0.01": int(m1.nnz),
         "sweep_ms": 1e3 * sweep_s, "scipy_sweep_ms": 1e3 * scipy_sweep_s,
@@ -312,7 +333,7 @@ def main(argv=None) -> int:
                         np.asarray(r32.values, np.float64) - np.asarray(r1.values))))})
     if args.simplex:
         res["simplex"] = simplex_section(table_path, table, p1, cost, gamma, args.tol,
-                                         args.repeat)
+                                         args.repeat, succ)
     print(f"{'piece':<28} {'JAX':>10} {'SciPy':>10} {'ratio':>7}")
     for name, a, b, unit in (("one sweep [ms]", res["sweep_ms"], res["scipy_sweep_ms"], ""),
                              ("full VI [s]", vi_s, scipy_vi_s, ""),

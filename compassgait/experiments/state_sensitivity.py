@@ -55,44 +55,16 @@ BOUND_NAMES = ("bI1", "bI2", "bP1", "bP2", "bD1", "bD2")
 
 
 def _metric_fn(params, alpha_des, terrain, weights):
-    """Jitted metric(bounds [N, B, 6], states [N, 4], active [N] or None) -> (P [N, B],
-    cropped [N, B, 6], run length [N, B]), every state x bound set x weight step in one
-    pooled evaluation (:func:`compassgait.batch.pooled_steps` over every local device): each
-    lane takes its next step as soon as its previous one ends, and the states with
-    ``active`` False are not stepped (their rows are garbage; mask them)."""
-    import jax
-    import jax.numpy as jnp
-
-    from compassgait.batch import pooled_steps
-    from compassgait.control.heuristic import heuristic_action
+    """metric(bounds [N, B, 6], states [N, 4], active [N] or None) -> (P [N, B],
+    cropped [N, B, 6], run length [N, B]): every state x bound set x weight step in one
+    pooled evaluation (:func:`compassgait.optimize.tuner.evaluate_bounds_at_states`); the
+    states with ``active`` False are not stepped (their rows are garbage; mask them)."""
     from compassgait.optimize import tuner
 
-    w = jnp.asarray(weights)
-    n_w = w.shape[0]
-    heights = jnp.reshape(jnp.asarray(terrain, jnp.float64), (1,))
-    n_devices = len(jax.devices())
-
-    @jax.jit
-    def run(bounds, states, active):
-        n, b = bounds.shape[:2]
-        acts = jax.vmap(jax.vmap(lambda bb: heuristic_action(bb, w, alpha_des)))(bounds)
-        acts = jax.tree_util.tree_map(lambda a: a.reshape((n * b * n_w,) + a.shape[3:]), acts)
-        xs = jnp.broadcast_to(states[:, None, None, :], (n, b, n_w, 4)).reshape(-1, 4)
-        valid = jnp.broadcast_to(active[:, None, None], (n, b, n_w)).reshape(-1)
-        out = pooled_steps(params, xs, acts, heights, valid, n_devices=n_devices)
-        c = jax.tree_util.tree_map(lambda a: a.reshape((n, b, n_w) + a.shape[1:]),
-                                   tuner.curve_points(params, out))
-        m = jax.vmap(jax.vmap(lambda bb, cs, cf: tuner.tradeoff_metric(bb, cs.speed, cs.sct,
-                                                                        cs.fallen, w)))(
-            bounds, c, c)
-        return m.value, m.cropped, m.length
-
     def metric(bounds, states, active=None):
-        bounds = jnp.asarray(bounds, jnp.float64)
-        states = jnp.asarray(states, jnp.float64)
-        active = (jnp.ones(states.shape[0], bool) if active is None
-                  else jnp.asarray(active, bool))
-        return run(bounds, states, active)
+        _, m = tuner.evaluate_bounds_at_states(params, bounds, states, alpha_des, terrain,
+                                               weights, active)
+        return m.value, m.cropped, m.length
 
     return metric
 

@@ -235,25 +235,61 @@ def _probe_fn(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base,
 _probe_jit = jax.jit(_probe_fn, static_argnames=("normalization", "speed_coeff"))
 
 
-def _probe_pooled_fn(params, bounds, x, alpha_des, terrain, weights, kp_base, kd_base,
-                     normalization, speed_coeff, n_devices):
-    """:func:`_probe_fn` with the B x W steps through the lane pool (same arithmetic per
-    step; each lane takes its next step as soon as its previous one ends)."""
-    n_b, n_w = bounds.shape[0], weights.shape[0]
-    acts = jax.vmap(lambda b: heuristic_action(b, weights, alpha_des, kp_base, kd_base))(bounds)
-    acts = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), acts)
-    xs = jnp.broadcast_to(x, (n_b * n_w, x.shape[-1]))
+def _probes_pooled_fn(params, bounds, xs, active, alpha_des, terrain, weights, kp_base,
+                      kd_base, normalization, speed_coeff, n_devices):
+    """:func:`_probe_fn` at N states at once, with the N x B x W steps through the lane pool
+    (same arithmetic per step; each lane takes its next step as soon as its previous one
+    ends): bounds [N, B, 6], xs [N, 4], active [N] (False: not stepped, outputs garbage) ->
+    (curves [N, B, W], metrics [N, B])."""
+    n, n_b, n_w = bounds.shape[0], bounds.shape[1], weights.shape[0]
+    acts = jax.vmap(jax.vmap(
+        lambda b: heuristic_action(b, weights, alpha_des, kp_base, kd_base)))(bounds)
+    acts = jax.tree_util.tree_map(lambda a: a.reshape((n * n_b * n_w,) + a.shape[3:]), acts)
+    x_all = jnp.broadcast_to(xs[:, None, None, :], (n, n_b, n_w, xs.shape[-1]))
+    valid = jnp.broadcast_to(active[:, None, None], (n, n_b, n_w)).reshape(-1)
     heights = jnp.reshape(terrain.astype(bounds.dtype), (1,))
-    out = pooled_steps(params, xs, acts, heights, n_devices=n_devices)
-    curves = jax.tree_util.tree_map(lambda a: a.reshape((n_b, n_w) + a.shape[1:]),
+    out = pooled_steps(params, x_all.reshape(-1, xs.shape[-1]), acts, heights, valid,
+                       n_devices=n_devices)
+    curves = jax.tree_util.tree_map(lambda a: a.reshape((n, n_b, n_w) + a.shape[1:]),
                                     curve_points(params, out, normalization))
-    metrics = jax.vmap(lambda b, c: tradeoff_metric(b, c.speed, c.sct, c.fallen, weights,
-                                                    speed_coeff))(bounds, curves)
+    metrics = jax.vmap(jax.vmap(lambda b, c: tradeoff_metric(b, c.speed, c.sct, c.fallen,
+                                                             weights, speed_coeff)))(
+        bounds, curves)
     return curves, metrics
 
 
-_probe_pooled_jit = jax.jit(_probe_pooled_fn,
-                            static_argnames=("normalization", "speed_coeff", "n_devices"))
+_probes_pooled_jit = jax.jit(_probes_pooled_fn,
+                             static_argnames=("normalization", "speed_coeff", "n_devices"))
+
+
+def evaluate_bounds_at_states(params: ModelParams, bounds, states, alpha_des, terrain,
+                              weights=None, active=None, kp_base=RAMPED_KP_SI,
+                              kd_base=RAMPED_KD_SI, normalization: str = "thesis_3g",
+                              speed_coeff: float = SPEED_RANGE_COEFF) -> tuple[Curve, Metric]:
+    """Curves and metrics of B bound sets at each of N states, one pooled call of N x B x W
+    steps over every local device (:func:`compassgait.batch.pooled_steps`).
+
+    bounds [N, B, 6], states [N, 4] (SI), active [N] bool (default all; states with False
+    are not stepped and their rows are unspecified: mask them). Returns (Curve [N, B, W],
+    Metric [N, B]); ``evaluate_bounds(..., pooled=True)`` is the N = 1 case.
+    """
+    weights = curve_weights() if weights is None else np.asarray(weights, np.float64)
+    bounds = jnp.asarray(bounds, jnp.float64)
+    states = jnp.asarray(states, jnp.float64)
+    if bounds.ndim != 3 or bounds.shape[2] != NUM_BOUNDS:
+        raise ValueError(f"bounds: expected [N, B, 6], got shape {bounds.shape}")
+    if states.shape != (bounds.shape[0], 4):
+        raise ValueError(f"states: expected [N, 4] = [{bounds.shape[0]}, 4] (one per bounds "
+                         f"row), got shape {states.shape}")
+    n = bounds.shape[0]
+    active = jnp.ones((n,), bool) if active is None else jnp.asarray(active, bool)
+    if active.shape != (n,):
+        raise ValueError(f"active: expected bool [N] = [{n}], got shape {active.shape}")
+    sct_mass_kg(params, normalization)
+    return _probes_pooled_jit(params, bounds, states, active, jnp.asarray(alpha_des),
+                              jnp.asarray(terrain, jnp.float64), jnp.asarray(weights),
+                              jnp.asarray(kp_base), jnp.asarray(kd_base), normalization,
+                              float(speed_coeff), len(jax.devices()))
 
 
 def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=None,
@@ -272,12 +308,15 @@ def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=
     bounds = jnp.asarray(bounds, jnp.float64)
     if bounds.ndim != 2 or bounds.shape[1] != NUM_BOUNDS:
         raise ValueError(f"bounds: expected [B, 6], got shape {bounds.shape}")
+    if pooled:
+        out = evaluate_bounds_at_states(params, bounds[None], jnp.asarray(x)[None], alpha_des,
+                                        terrain, weights, None, kp_base, kd_base,
+                                        normalization, speed_coeff)
+        return jax.tree_util.tree_map(lambda a: a[0], out)
     sct_mass_kg(params, normalization)
     args = (params, bounds, jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des),
             jnp.asarray(terrain, jnp.float64), jnp.asarray(weights),
             jnp.asarray(kp_base), jnp.asarray(kd_base))
-    if pooled:
-        return _probe_pooled_jit(*args, normalization, float(speed_coeff), len(jax.devices()))
     return _probe_jit(*args, normalization, float(speed_coeff))
 
 
@@ -502,6 +541,7 @@ def gradient_tune(params: ModelParams, x, alpha_des, terrain,
 __all__ = [
     "APPENDIX_DELTAS", "APPENDIX_ITERATIONS", "APPENDIX_START_BOUNDS", "Curve", "DescentResult",
     "DescentSettings", "GradientResult", "Metric", "crop_bounds", "curve_weights",
-    "descend", "evaluate_bounds", "gradient_tune", "longest_run", "probe_signs",
+    "descend", "evaluate_bounds", "evaluate_bounds_at_states", "gradient_tune", "longest_run",
+    "probe_signs",
     "curve_points", "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
 ]

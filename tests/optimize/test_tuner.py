@@ -108,3 +108,36 @@ def test_pooled_evaluation_and_descent_equal_the_vmapped_ones():
     assert (rp.iterations, rp.converged) == (rv.iterations, rv.converged)
     np.testing.assert_array_equal(rp.history_bounds, rv.history_bounds)
     np.testing.assert_allclose(rp.history_metric, rv.history_metric, rtol=1e-12)
+
+
+def test_evaluate_bounds_at_states_equals_evaluate_bounds_per_state():
+    """N states x B bound sets in one pooled call == the vmapped evaluate_bounds at each state
+    (tolerances as in the pooled test above: same float64 arithmetic, fused differently), an
+    inactive state is not stepped (the active rows do not change), and a mismatched shape is
+    a one-line error naming the argument."""
+    import pytest
+
+    params = ModelParams(max_step_time=1.0)
+    x = thesis.state_si(thesis.TABLE_4_1["state"])
+    alpha = thesis.TABLE_4_1["alpha_des_deg"] * thesis.DEG
+    w = np.linspace(0, 1, 3)
+    start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
+    bounds = np.stack([start, start * 0.8, [0.0, 0.5, 0.2, 0.4, 0.3, 0.5]])
+    states = np.stack([x, x + np.array([0.0, -0.03, -0.1, 0.05])])
+    nb = np.broadcast_to(bounds, (2, 3, 6))
+    c, m = tuner.evaluate_bounds_at_states(params, nb, states, alpha, 0.01, w)
+    assert np.shape(m.value) == (2, 3) and np.shape(c.speed) == (2, 3, 3)
+    for i in range(2):
+        cv, mv = tuner.evaluate_bounds(params, bounds, states[i], alpha, 0.01, w)
+        np.testing.assert_array_equal(np.asarray(c.fallen)[i], np.asarray(cv.fallen))
+        np.testing.assert_array_equal(np.asarray(m.length)[i], np.asarray(mv.length))
+        np.testing.assert_array_equal(np.asarray(m.cropped)[i], np.asarray(mv.cropped))
+        np.testing.assert_allclose(np.asarray(m.value)[i], np.asarray(mv.value), rtol=1e-12,
+                                   atol=1e-15)
+    _, m1 = tuner.evaluate_bounds_at_states(params, nb, states, alpha, 0.01, w,
+                                            active=np.array([True, False]))
+    np.testing.assert_array_equal(np.asarray(m1.value)[0], np.asarray(m.value)[0])
+    with pytest.raises(ValueError, match="states: expected"):
+        tuner.evaluate_bounds_at_states(params, nb, states[:1], alpha, 0.01, w)
+    with pytest.raises(ValueError, match="bounds: expected"):
+        tuner.evaluate_bounds_at_states(params, bounds, states, alpha, 0.01, w)
