@@ -357,10 +357,14 @@ def plot_figures(summary: dict, out_dir) -> list:
             c = t[f"t41_{prof}"]["curve"]
             ok = ~np.asarray(c["fallen"], bool)
             ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct"])[ok], style, label=prof)
-        ratio = t["ramped_vs_flat_speed_range"]
-        ax.text(0.02, 0.97, f"speed range ramped/flat = {ratio:.2f}x\nthesis: about 4x; flat "
-                f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: "
-                f"{t['flat_minus_ramped_min_sct']:+.2f}", transform=ax.transAxes, va="top",
+        # a summary read back from JSON has None for nan and +-1e308 for +-inf
+        ratio, dsct = (float("nan") if t[k] is None else float(t[k])
+                       for k in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct"))
+        ratio = float("inf") if ratio >= 1e308 else ratio
+        why = t.get("not_measurable", {}).get("ramped_vs_flat_speed_range")
+        ax.text(0.02, 0.97, f"speed range ramped/flat = {ratio:.3g}x\nthesis: about 4x; flat "
+                f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: {dsct:+.2f}"
+                + (f"\n({why})" if why else ""), transform=ax.transAxes, va="top",
                 fontsize=8, bbox={"facecolor": "white", "alpha": 0.8})
         ax.set_title(f"Fig. 4.20 -- {title}{tag}", fontsize=9)
     for ax in axes.ravel():
@@ -377,6 +381,10 @@ def plot_figures(summary: dict, out_dir) -> list:
     fig, ax = plt.subplots(figsize=(9, 4))
     series = [("thesis (Table 6.2)", THESIS["table_6_2_bounds"])] + [
         (col, summary["tuner"][col]["table_6_2_bounds"]) for col in COLUMNS]
+    alt = summary["tuner"].get("walking_goa")
+    if alt is not None:  # the other reading of the tuner's step (TUNER_ALT_VARIANT)
+        series.append((f"walking-section GOA ({TUNER_ALT_VARIANT!r}), text settings",
+                       alt["table_6_2_bounds"]))
     width = 0.8 / len(series)
     for i, (label, vals) in enumerate(series):
         ax.bar(np.arange(6) + (i - (len(series) - 1) / 2) * width, vals, width,
