@@ -25,6 +25,21 @@ def enable_x64() -> None:
     jax.config.update("jax_enable_x64", True)
 
 
+def release_compiled() -> None:
+    """Drop JAX's compiled programs (and the arrays they hold as constants) and collect
+    garbage. Long runs that compile many distinct programs in one process (one per static
+    configuration, e.g. per appendix switch) call it between units of work: XLA:CPU keeps every
+    executable's code mapped, and a run that kept ~100 of them failed with "LLVM compilation
+    error: Cannot allocate memory" at 4 GiB RSS (the claims audit's full run). Results do not
+    change: programs are recompiled on demand."""
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+
+
 class _NonFinite(ast.NodeTransformer):
     """``nan`` / ``inf`` as float literals, so the range checks (not a type error) name them."""
 

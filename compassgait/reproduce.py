@@ -233,15 +233,12 @@ def _predicted(name: str, quick: bool, tiny: bool, overrides: list[str] | None) 
 
 
 def _release_memory() -> None:
-    """Drop JAX's compiled programs (and the arrays they hold as constants) and collect
-    garbage, so that a phase does not carry the previous phase's memory (the phases run in
-    one process). Results do not change: programs are recompiled on demand."""
-    import gc
+    """Drop JAX's compiled programs between phases, so that a phase does not carry the previous
+    phase's memory (the phases run in one process); see
+    :func:`compassgait.experiment.release_compiled`."""
+    from compassgait.experiment import release_compiled
 
-    import jax
-
-    jax.clear_caches()
-    gc.collect()
+    release_compiled()
 
 
 def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:

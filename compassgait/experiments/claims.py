@@ -409,10 +409,13 @@ def main(argv=None) -> dict:
     import jax
 
     from compassgait import terrain
+    from compassgait.cache import cached_phase
+    from compassgait.experiment import release_compiled
     from compassgait.io import write_json
     from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs, switch_names
     from compassgait.model.params import ModelParams
     from compassgait.optimize import ga, tuner
+    from compassgait.terrain import thesis_heights
 
     t_all = time.perf_counter()
     key = jax.random.PRNGKey(cfg["seed"])
@@ -426,65 +429,88 @@ def main(argv=None) -> dict:
     combos = {"text": ("text", "text"), "mechanics": ("app", "text"),
               "settings": ("text", "appendix"), "both": ("app", "appendix")}
     timing = {}
+    phases = out_dir / "phases"
+
+    def unit(kind: str, name: str, mechanics, settings, fn):
+        """One unit of work, cached as ``<out>/phases/<kind>_<name>.json`` under a key of
+        everything it reads (its config section, seed, mechanics, settings; the package's
+        code version is added by ``cached_phase``), so a crashed or stopped run resumes at
+        the first unfinished unit; the compiled programs are dropped after each unit."""
+        key = {"unit": f"{kind}/{name}", "cfg": cfg[kind], "seed": cfg["seed"],
+               "mechanics": repr(mechanics), "settings": settings}
+        value = cached_phase(phases, f"{kind}_{name}".replace("=", "_"), key, fn,
+                             label=f"claims {kind} {name}")
+        release_compiled()
+        return _revive(value)
+
+    def tuner_unit(name, mechanics, sett):
+        return unit("tuner", name, mechanics, sett,
+                    lambda: tuner_claims(ModelParams(mechanics=mechanics), tun[sett]))
+
+    def ga_unit(name, mechanics, sett):
+        return unit("ga", name, mechanics, sett, lambda: ga_claims(
+            ga_key, ModelParams(mechanics=mechanics), gas[sett], cfg))
 
     # --- tuner claims -----------------------------------------------------------------------
     t0 = time.perf_counter()
     tuner_runs = {}
     for col, (mech, sett) in combos.items():
-        tuner_runs[col] = tuner_claims(
-            ModelParams(mechanics=tuner_app if mech == "app" else "text"), tun[sett])
+        tuner_runs[col] = tuner_unit(col, tuner_app if mech == "app" else "text", sett)
     # the nine impact/swing switches alone, with the text outputs (the previous audit's column)
     if cfg["dynamics_column"]:
-        tuner_runs["dynamics_only"] = tuner_claims(ModelParams(mechanics=dyn), tun["text"])
-        tuner_runs["walking_goa"] = tuner_claims(
-            ModelParams(mechanics=AppendixMechanics.full(TUNER_ALT_VARIANT)), tun["text"])
+        tuner_runs["dynamics_only"] = tuner_unit("dynamics_only", dyn, "text")
+        tuner_runs["walking_goa"] = tuner_unit(
+            "walking_goa", AppendixMechanics.full(TUNER_ALT_VARIANT), "text")
     alone_tuner = {}
     if cfg["one_at_a_time"]["tuner"]:
         for name in DYNAMICS:
-            alone_tuner[name] = tuner_claims(
-                ModelParams(mechanics=AppendixMechanics.only(name)), tun["text"])
-        alone_tuner[f"variant={TUNER_VARIANT}"] = tuner_claims(
-            ModelParams(mechanics=AppendixMechanics(variant=TUNER_VARIANT)), tun["text"])
+            alone_tuner[name] = tuner_unit(f"only_{name}", AppendixMechanics.only(name), "text")
+        alone_tuner[f"variant={TUNER_VARIANT}"] = tuner_unit(
+            f"variant={TUNER_VARIANT}", AppendixMechanics(variant=TUNER_VARIANT), "text")
     timing["tuner_s"] = time.perf_counter() - t0
     print(f"[claims] tuner claims: {timing['tuner_s']:.1f} s")
 
     # --- GA claims --------------------------------------------------------------------------
     t0 = time.perf_counter()
     ga_key = jax.random.fold_in(key, 3)
-    ga_runs = {col: ga_claims(ga_key, ModelParams(mechanics=ga_app if mech == "app" else "text"),
-                              gas[sett], cfg) for col, (mech, sett) in combos.items()}
+    ga_runs = {col: ga_unit(col, ga_app if mech == "app" else "text", sett)
+               for col, (mech, sett) in combos.items()}
     if cfg["dynamics_column"]:
-        ga_runs["dynamics_only"] = ga_claims(ga_key, ModelParams(mechanics=dyn), gas["text"],
-                                             cfg)
+        ga_runs["dynamics_only"] = ga_unit("dynamics_only", dyn, "text")
     alone_ga = {}
     if cfg["one_at_a_time"]["ga"]:
         for name in DYNAMICS:
-            alone_ga[name] = ga_claims(ga_key, ModelParams(
-                mechanics=AppendixMechanics.only(name)), gas["text"], cfg)
-        alone_ga[f"variant={GA_VARIANT}"] = ga_claims(ga_key, ModelParams(
-            mechanics=AppendixMechanics(variant=GA_VARIANT)), gas["text"], cfg)
+            alone_ga[name] = ga_unit(f"only_{name}", AppendixMechanics.only(name), "text")
+        alone_ga[f"variant={GA_VARIANT}"] = ga_unit(
+            f"variant={GA_VARIANT}", AppendixMechanics(variant=GA_VARIANT), "text")
     timing["ga_s"] = time.perf_counter() - t0
     print(f"[claims] GA claims: {timing['ga_s']:.1f} s")
 
     # --- MFPT -------------------------------------------------------------------------------
     t0 = time.perf_counter()
     m = cfg["mfpt"]
-    tables = {"text": build(ModelParams(), cfg), "app": build(ModelParams(mechanics="appendix"),
-                                                              cfg)}
-    h = tables["text"].heights
+    h = np.asarray(thesis_heights())
     probs = {"text": terrain.gaussian(m["sigma"], h),
              "appendix": monte_carlo_probs(jax.random.fold_in(key, 5), m["sigma"], h,
                                            n_samples=m["mc_samples"])}
-    mfpt_cols = {col: mfpt_claim(tables[mech], probs[sett]) for col, (mech, sett) in
-                 combos.items()}
+
+    def mfpt_unit(name, mechanics, setts):
+        """One table (built once) solved under each terrain setting in ``setts``."""
+        def fn():
+            table = build(ModelParams(mechanics=mechanics), cfg)
+            return {sett: mfpt_claim(table, probs[sett]) for sett in setts}
+        return unit("mfpt", name, mechanics, list(setts), fn)
+
+    by_mech = {mech: mfpt_unit(mech, "appendix" if mech == "app" else "text",
+                               ("text", "appendix")) for mech in ("text", "app")}
+    mfpt_cols = {col: by_mech[mech][sett] for col, (mech, sett) in combos.items()}
     alone_mfpt = {}
     if cfg["one_at_a_time"]["mfpt"]:
         for name in switch_names():
-            alone_mfpt[name] = mfpt_claim(build(ModelParams(
-                mechanics=AppendixMechanics.only(name)), cfg), probs["text"])
+            alone_mfpt[name] = mfpt_unit(f"only_{name}", AppendixMechanics.only(name),
+                                         ("text",))["text"]
     if m["dynamics_only"]:
-        mfpt_cols["dynamics_only"] = mfpt_claim(build(ModelParams(mechanics=dyn), cfg),
-                                                probs["text"])
+        mfpt_cols["dynamics_only"] = mfpt_unit("dynamics_only", dyn, ("text",))["text"]
     timing["mfpt_s"] = time.perf_counter() - t0
     print(f"[claims] MFPT: {timing['mfpt_s']:.1f} s")
 
@@ -572,6 +598,21 @@ def main(argv=None) -> dict:
                  else ""))
     print(f"wrote {out_dir / 'summary.json'} ({summary['wall_s']:.1f} s)")
     return summary
+
+
+def _revive(v):
+    """A cached phase's value back from JSON: None -> nan, +-1e308 -> +-inf (the inverse of
+    :func:`compassgait.io.to_jsonable` for floats; these records hold no real None), so a
+    fresh and a resumed run hand the rows the same values."""
+    if isinstance(v, dict):
+        return {k: _revive(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_revive(x) for x in v]
+    if v is None:
+        return float("nan")
+    if isinstance(v, float) and abs(v) >= 1e308:
+        return float("inf") if v > 0 else float("-inf")
+    return v
 
 
 def _fmt(v):

@@ -94,8 +94,9 @@ class TransitionOperator(eqx.Module):
     non-empty rows (descending; ``state_rank [S]`` is each state's position in that order),
     slice j of ``min_index`` (length ``min_lengths[j]``) holds the bucket-result position of
     the j-th non-empty row of each state that has more than j. Static: ``n_states`` S,
-    ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz, ``single_height`` (every entry has
-    one height), ``support`` (tuple of K bools: the heights kept at build time).
+    ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz (padded layout: with its padding
+    slots), ``single_height`` (every entry has one height), ``support`` (tuple of K bools:
+    the heights kept at build time).
     """
 
     buckets: tuple
@@ -148,10 +149,13 @@ class TransitionOperator(eqx.Module):
         finite; None = all 1, i.e. V = 1 nearest-bin successors). ``support [K]`` (bool):
         heights to keep (default all). Entries with index 0 or weight 0, and row s = 0,
         are dropped; equal successors of one (s, a) are merged. ``layout``: ``"buckets"``
-        (bucketed ELL, unrolled per slot: the fast sweep), ``"segments"`` (entries sorted by
-        row, one segment sum: compiles in seconds whatever the row widths) or ``"auto"``
+        (bucketed ELL, one bucket per row width, unrolled per slot: the fast sweep),
+        ``"padded"`` (the same, with rows padded up to a few width classes,
+        :func:`width_classes`; padding slots hold successor 0 with mass 0 and
+        ``entry_row`` -1), ``"segments"`` (entries sorted by row, one segment sum; measured
+        ~10x slower per sweep than padded on the full simplex operator) or ``"auto"``
         (buckets unless they would unroll more than ``MAX_UNROLLED_TERMS`` slot terms, as
-        interpolated operators with rows of up to 5 K entries do).
+        interpolated operators with rows of up to 5 K entries do; then padded).
         """
         if layout not in LAYOUTS:
             raise ValueError(f"layout={layout!r}: expected one of {LAYOUTS}")
@@ -206,6 +210,12 @@ class TransitionOperator(eqx.Module):
         width = np.bincount(e_row, minlength=n_rows)
         starts = np.concatenate([[0], np.cumsum(width)[:-1]])
         slot = np.arange(uniq.size) - starts[e_row]
+        if layout == "auto":
+            n_terms_exact = int(np.unique(width[width > 0]).sum())
+            layout = "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"
+        # bucket width of each row: its own width, or (padded) its width class
+        bwidth = width_classes(width) if layout == "padded" else width
+        padded = layout == "padded"
         if single:  # one contribution per entry: its height and weight, in entry order
             e_h = np.empty(uniq.size, np.int8)
             e_h[inverse] = hk
@@ -215,13 +225,14 @@ class TransitionOperator(eqx.Module):
         out_pos = np.full(n_rows, -1, np.int64)
         entry_row, entry_col = [], []
         offset, done_rows = 0, 0
-        for wb in (int(x) for x in np.unique(width[width > 0])):
-            rows = np.flatnonzero(width == wb)
+        for wb in (int(x) for x in np.unique(bwidth[width > 0])):
+            rows = np.flatnonzero((bwidth == wb) & (width > 0))
             nr = rows.size
             local = np.full(n_rows, -1, np.int64)
             local[rows] = np.arange(nr)
-            sel = np.flatnonzero(width[e_row] == wb)
+            sel = np.flatnonzero(bwidth[e_row] == wb)
             lin = slot[sel] * nr + local[e_row[sel]]  # slot-major position in the bucket
+            # slots past a row's own width (padded layout) are padding: successor 0, mass 0
             cols = np.zeros(nr * wb, np.int32)
             cols[lin] = e_col[sel]
             heights = weights = None
@@ -229,14 +240,16 @@ class TransitionOperator(eqx.Module):
                 h = np.zeros(nr * wb, np.int8)
                 h[lin] = e_h[sel]
                 heights = jnp.asarray(h.reshape(wb, nr))
-                if not unit:
+                if not unit or padded:  # a padding slot needs weight 0
                     ww = np.zeros(nr * wb)
                     ww[lin] = e_w[sel]
                     weights = jnp.asarray(ww.reshape(wb, nr), _float())
             flat_pos[sel] = offset + lin
             buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr)), heights=heights,
                                   weights=weights, offset=offset, n_rows=int(nr), width=wb))
-            entry_row.append(np.tile(rows, wb).astype(np.int32))
+            er = np.full(nr * wb, -1, np.int32)
+            er[lin] = e_row[sel]
+            entry_row.append(er)
             entry_col.append(cols)
             out_pos[rows] = done_rows + np.arange(nr)
             offset += nr * wb
@@ -256,9 +269,6 @@ class TransitionOperator(eqx.Module):
         min_offsets = np.concatenate([[0], np.cumsum(min_lengths)]).astype(np.int64)
         min_index = np.empty(ne_s.size, np.int64)
         min_index[min_offsets[j_of] + state_rank[ne_s]] = out_pos[ne_s * n_a + ne_a]
-        n_terms = int(sum(b.width for b in buckets))
-        if layout == "auto":
-            layout = "buckets" if n_terms <= MAX_UNROLLED_TERMS else "segments"
         seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
         if layout == "segments":  # flat entries sorted by their row's result position
             f_row = np.concatenate([np.tile(np.flatnonzero(width == b.width), b.width)
@@ -432,12 +442,35 @@ class TransitionOperator(eqx.Module):
         return cost_bar + gamma * ev
 
 
-LAYOUTS = ("auto", "buckets", "segments")
+LAYOUTS = ("auto", "buckets", "padded", "segments")
 """Sweep layouts of :class:`TransitionOperator` (see ``from_successors``)."""
 MAX_UNROLLED_TERMS = 1024
-"""``layout="auto"`` unrolls at most this many slot terms (sum of bucket widths; 153 for a
-17-height table); wider operators use the segment-sum layout, whose compile time does not grow
-with the row widths."""
+"""``layout="auto"`` unrolls at most this many slot terms (sum of the distinct row widths; 153
+for a 17-height table); wider operators (interpolated: rows of up to 5 K entries) use the
+padded layout, whose few width classes keep the unrolled terms bounded."""
+EXACT_WIDTHS = 8
+"""Padded layout: rows of up to this many entries keep their own bucket width."""
+PAD_RATIO = 1.25
+"""Padded layout: wider rows are padded up to the next width class, the classes growing by
+this ratio (at most 25 % padding per row; 461 unrolled terms for rows of up to 85 entries)."""
+
+
+def width_classes(width) -> np.ndarray:
+    """The padded layout's bucket width for each row width (int array -> int array): the width
+    itself up to :data:`EXACT_WIDTHS`, else the smallest class ``ceil(EXACT_WIDTHS *
+    PAD_RATIO^n)`` >= it, capped at the widest row (whose class is its own width)."""
+    width = np.asarray(width, np.int64)
+    top = int(width.max()) if width.size else 0
+    classes = list(range(1, min(EXACT_WIDTHS, top) + 1))
+    c = float(EXACT_WIDTHS)
+    while classes and classes[-1] < top:
+        c *= PAD_RATIO
+        classes.append(min(int(np.ceil(c)), top))
+    classes = np.unique(np.asarray(classes, np.int64))
+    out = np.zeros_like(width)
+    pos = width > 0
+    out[pos] = classes[np.searchsorted(classes, width[pos])]
+    return out
 _IN_BOUNDS = "promise_in_bounds"
 """Gather mode of the sweep: every index is in bounds by construction."""
 
@@ -446,4 +479,4 @@ def _float():
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
-__all__ = ["Bucket", "TransitionOperator"]
+__all__ = ["Bucket", "LAYOUTS", "TransitionOperator", "width_classes"]

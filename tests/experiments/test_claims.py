@@ -62,7 +62,16 @@ def test_impact_units_alone_reproduces_the_text_tuner_claims_bit_for_bit():
         assert np.array_equal(np.asarray(text[k]), np.asarray(alone[k])), k
 
 
-def test_tiny_run(tmp_path):
+def test_revive_inverts_the_json_floats():
+    from compassgait.io import to_jsonable
+
+    v = {"a": [1.0, float("nan"), float("inf")], "b": -float("inf"), "c": "why", "d": 3}
+    r = claims._revive(to_jsonable(v))
+    assert np.isnan(r["a"][1]) and r["a"][2] == np.inf and r["b"] == -np.inf
+    assert r["a"][0] == 1.0 and r["c"] == "why" and r["d"] == 3
+
+
+def test_tiny_run(tmp_path, capsys):
     s = claims.main(["--tiny", "--out", str(tmp_path)])
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert [r["claim"] for r in on_disk["rows"]] == [r["claim"] for r in s["rows"]]
@@ -91,3 +100,21 @@ def test_tiny_run(tmp_path):
     # TINY skips the dynamics-only column (the full and quick configs run it)
     assert by["table_6_2_bounds"]["dynamics_only_text_settings"] is None
     assert claims.CONFIG["dynamics_column"] and not claims.TINY["dynamics_column"]
+    # every unit is cached under <out>/phases; a rerun reuses them all and reports the same
+    # rows (resume after a crash), and a unit whose stored key differs is recomputed
+    units = sorted(p.stem for p in (tmp_path / "phases").glob("*.json"))
+    assert {"tuner_text", "ga_text", "mfpt_text", "mfpt_app"} <= set(units)
+    f = tmp_path / "phases" / "tuner_text.json"
+    stored = json.loads(f.read_text())
+    stored["key"]["seed"] = -1
+    f.write_text(json.dumps(stored))
+    capsys.readouterr()
+    s2 = claims.main(["--tiny", "--out", str(tmp_path)])
+    log = capsys.readouterr().out
+    assert "[claims tuner text] cache is stale" in log
+    assert log.count("reused") == len(units) - 1
+    strip = ("timing", "wall_s")
+    a = json.dumps({k: v for k, v in on_disk.items() if k not in strip}, sort_keys=True)
+    b = json.loads((tmp_path / "summary.json").read_text())
+    assert a == json.dumps({k: v for k, v in b.items() if k not in strip}, sort_keys=True)
+    assert [r["verdict"] for r in s2["rows"]] == [r["verdict"] for r in s["rows"]]

@@ -144,8 +144,8 @@ def test_sweep_min_equals_min_of_dense_q(weighted):
 
 @pytest.mark.parametrize("weighted", [False, True])
 def test_segment_layout_matches_dense(weighted):
-    """The segment-sum layout (chosen automatically for wide interpolated operators) gives the
-    dense NumPy backup, like the bucketed one."""
+    """The segment-sum and padded layouts give the dense NumPy backup, like the bucketed one
+    (rows of up to 20 entries here: the padded layout pads the wider ones)."""
     rng = np.random.default_rng(11)
     s_n, a_n, k_n, v_n = 19, 3, 4, (5 if weighted else 1)
     index = rng.integers(0, s_n, size=(s_n, a_n, k_n, v_n))
@@ -155,7 +155,7 @@ def test_segment_layout_matches_dense(weighted):
     cbar = rng.normal(size=(s_n, a_n))
     cbar[0] = 0.0
     q_ref = cbar + 0.9 * dense_expected_next(index, weight, probs, values)
-    for layout in ("buckets", "segments"):
+    for layout in ("buckets", "padded", "segments"):
         op = TransitionOperator.from_successors(index, weight if weighted else None,
                                                 layout=layout)
         assert op.layout == layout
@@ -167,3 +167,46 @@ def test_segment_layout_matches_dense(weighted):
         np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
     with pytest.raises(ValueError, match="layout"):
         TransitionOperator.from_successors(index, layout="csr")
+
+
+def test_width_classes_bound_the_padding():
+    """Each row's class is >= its width, exact up to EXACT_WIDTHS, at most PAD_RATIO x its
+    width (+1 for the ceiling) above, and the widest row keeps its own width."""
+    from compassgait.mdp.operator import EXACT_WIDTHS, PAD_RATIO, width_classes
+
+    w = np.arange(0, 86)
+    c = width_classes(w)
+    assert c[0] == 0 and np.all(c[1:] >= w[1:])
+    assert np.array_equal(c[1:EXACT_WIDTHS + 1], w[1:EXACT_WIDTHS + 1])
+    assert np.all(c[1:] <= np.ceil(PAD_RATIO * w[1:]) + 1)
+    assert c[-1] == 85 and np.all(np.diff(c[1:]) >= 0)
+    assert len(np.unique(c[1:])) < 20  # few buckets: bounded unrolling
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_padded_layout_pads_and_matches_dense(weighted):
+    """Rows wider than EXACT_WIDTHS are padded (padding slots: successor 0, mass 0, entry_row
+    -1), and the sweep, the entry masses and the flat entries still give the dense backup."""
+    rng = np.random.default_rng(5)
+    s_n, a_n, k_n, v_n = 29, 3, 12, (3 if weighted else 1)
+    index = rng.integers(1, s_n, size=(s_n, a_n, k_n, v_n))
+    index[rng.random(index.shape) < 0.3] = 0
+    weight = rng.uniform(0.1, 1.0, index.shape) if weighted else np.ones(index.shape)
+    probs = rng.dirichlet(np.ones(k_n))
+    values = _values(rng, s_n)
+    cbar = rng.normal(size=(s_n, a_n))
+    q_ref = cbar + 0.9 * dense_expected_next(index, weight, probs, values)
+    exact = TransitionOperator.from_successors(index, weight if weighted else None,
+                                               layout="buckets")
+    op = TransitionOperator.from_successors(index, weight if weighted else None,
+                                            layout="padded")
+    er = np.asarray(op.entry_row)
+    assert op.n_entries > exact.n_entries and np.sum(er >= 0) == exact.n_entries
+    assert np.all(np.asarray(op.entry_col)[er < 0] == 0)
+    kw = ({"probs": probs} if op.single_height else {"mass": op.entry_probs(probs)[:, 0]})
+    if not op.single_height:
+        assert np.all(np.asarray(kw["mass"])[er < 0] == 0.0)
+    v_new, q = op.backup_1d(values, cbar, 0.9, **kw)
+    np.testing.assert_allclose(np.asarray(q), q_ref, rtol=0, atol=TIGHT)
+    got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, **kw)
+    np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
