@@ -155,13 +155,36 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) 
     sweep_err = float(np.max(np.abs(np.asarray(out) - ref)))
     scipy_vi_s, (sv, spol, sit) = _best(lambda: scipy_vi(m, cb, gamma, tol), 1)
     near = value_iteration(table, p1, cost, tol=tol)
+    # the other sweep layouts of the same operator, one sweep each (same process)
+    layouts = {op.layout: {"build_s": build_s, "sweep_ms": 1e3 * sweep_s,
+                           "operator_mb": op_mb, "n_entries": int(op.n_entries)}}
+    for lay in ("padded", "segments"):
+        if lay in layouts:
+            continue
+        t0 = time.perf_counter()
+        op2 = TransitionOperator.from_successors(idx, w, layout=lay)
+        jax.block_until_ready(op2.out_order)
+        b2 = time.perf_counter() - t0
+        c2 = jax.jit(lambda c, o=op2: o.sweep_constants(c))(cbar)
+        m2 = jax.jit(lambda p, o=op2: o.entry_probs(p)[:, 0])(jnp.asarray(p1))
+        sw2 = jax.jit(lambda v, c, ms, o=op2: o.sweep_min(v, c, gamma, mass=ms))
+        t2, out2 = _best(lambda f=sw2, c=c2, ms=m2: jax.block_until_ready(f(v0, c, ms)),
+                         10 * repeat)
+        layouts[lay] = {"build_s": b2, "sweep_ms": 1e3 * t2, "n_entries": int(op2.n_entries),
+                        "operator_mb": sum(np.asarray(x).nbytes for x in
+                                           jax.tree_util.tree_leaves(op2)) / 2**20,
+                        "sweep_max_abs_diff_vs_auto": float(np.max(np.abs(
+                            np.asarray(out2) - np.asarray(out))))}
+        del op2, c2, m2
     return {
+        "layout": op.layout, "layouts": layouts,
         "rule": "simplex", "off_grid": "fall", "vertices": int(N_VERTICES["simplex"]),
         "successors_s": succ_s, "successors_cached": bool(cached),
         "weights_s": weights_s, "build_s": build_s, "operator_mb": op_mb,
         "weights_mb": (idx.nbytes + w.nbytes) / 2**20,
         "contributions": int(np.shape(op.contrib_entry)[0]),
-        "stored_entries": int(op.n_entries), "scipy_nnz": int(m.nnz),
+        "stored_entries": int(np.sum(np.asarray(op.entry_row) >= 0)),
+        "padded_entries": int(op.n_entries), "scipy_nnz": int(m.nnz),
         "max_contributions_per_row": int(per_row.max()), "bound_5k": int(v_n * k_n),
         "peak_rss_before_mb": rss0, "peak_rss_mb": _peak_rss_mb(),
         "sweep_ms": 1e3 * sweep_s, "scipy_sweep_ms": 1e3 * scipy_sweep_s,
@@ -354,7 +377,11 @@ def main(argv=None) -> int:
         for name, a, b in (("  one sweep [ms]", sx["sweep_ms"], sx["scipy_sweep_ms"]),
                            ("  full VI [s]", sx["vi_s"], sx["scipy_vi_s"])):
             print(f"{name:<28} {a:>10.3f} {b:>10.3f} {b / a:>6.2f}x")
-        for k in ("successors_s", "successors_cached", "weights_s", "build_s", "operator_mb",
+        for lay, d in sx["layouts"].items():
+            print(f"  layout {lay}: sweep {d['sweep_ms']:.1f} ms, build {d['build_s']:.1f} s, "
+                  f"{d['n_entries']:,} entries, {d['operator_mb']:.0f} MB")
+        for k in ("layout", "successors_s", "successors_cached", "weights_s", "build_s",
+                  "operator_mb",
                   "weights_mb", "contributions", "stored_entries",
                   "max_contributions_per_row", "bound_5k", "peak_rss_mb", "vi_iterations",
                   "scipy_vi_iterations", "vi_value_max_abs_diff", "vi_policy_states_differing",
