@@ -190,8 +190,8 @@ def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
     The same core as :func:`compassgait.mdp.value_iteration.value_iteration` (each problem in
     its own loop, :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs
     already averaged over the heights. An interpolated operator (rows of up to 5 K entries)
-    gets the segment-sum layout from ``TransitionOperator.from_successors`` (``layout="auto"``),
-    which compiles in seconds whatever the row widths.
+    gets the padded bucket layout from ``TransitionOperator.from_successors``
+    (``layout="auto"``), whose unrolled terms stay bounded whatever the row widths.
     """
     from compassgait.mdp.value_iteration import _vi_jit
 
