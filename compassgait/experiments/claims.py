@@ -40,7 +40,9 @@ Figures: ``claims_figures.png`` (Fig. 3.3, 4.18, 4.20 under text and appendix me
 side, the thesis's fit dashed and labelled "thesis") and ``table6_2_bounds.png``.
 
 Verdict per row: the column whose gap to the thesis (:func:`gap`) is smallest, if it closes at
-least half of the text column's gap; otherwise ``unexplained``.
+least half of the text column's gap; otherwise ``unexplained``. Rows measured one switch at a
+time also get a ``switch_verdict`` (:func:`switch_verdict`): the best switch alone, if it closes
+half of the gap by itself.
 
     python experiments/claims.py [--quick] [--tiny] [--set tuner.iterations=10] [--out DIR]
 """
@@ -164,6 +166,28 @@ def verdict(claim: str, values: dict) -> dict:
         "unexplained"
     return {"verdict": label, "closest_column": best, "gap": g,
             "fraction_of_gap_closed": float(closed)}
+
+
+def switch_verdict(row: dict) -> dict:
+    """The best single switch of a row (its ``one_at_a_time`` values, text settings otherwise):
+    ``best_single_switch`` {switch, value, gap, fraction_of_gap_closed} and
+    ``switch_verdict``: ``"<switch> alone"`` if it closes at least
+    :data:`EXPLAINED_FRACTION` of the text column's gap, else ``"no single switch"``. A row
+    can be unexplained by the columns (every defect together) and still be explained by one
+    defect alone, when the others move it away again. Empty for a row without switches.
+    Works on a row read back from ``summary.json`` too (values through :func:`_revive`)."""
+    alone = row.get("one_at_a_time") or {}
+    if not alone:
+        return {}
+    claim = row["claim"]
+    g0 = gap(claim, _revive(row["text"]))
+    g_alone = {k: gap(claim, _revive(v)) for k, v in alone.items()}
+    best = min(g_alone, key=g_alone.get)
+    closed = (g0 - g_alone[best]) / g0 if np.isfinite(g0) and g0 > 0 else 0.0
+    return {"best_single_switch": {"switch": best, "value": alone[best], "gap": g_alone[best],
+                                   "fraction_of_gap_closed": float(closed)},
+            "switch_verdict": (f"{best} alone" if closed >= EXPLAINED_FRACTION
+                               else "no single switch")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -535,11 +559,7 @@ def main(argv=None) -> dict:
              "one_at_a_time": alone,
              "not_measurable": {c: reasons(claim, c) for c in COLUMNS if reasons(claim, c)}}
         r.update(verdict(claim, values))
-        if alone:
-            g_alone = {k: gap(claim, v) for k, v in alone.items()}
-            best = min(g_alone, key=g_alone.get)
-            r["best_single_switch"] = {"switch": best, "value": alone[best],
-                                       "gap": g_alone[best]}
+        r.update(switch_verdict(r))
         rows.append(r)
 
     for claim in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct",
@@ -594,8 +614,8 @@ def main(argv=None) -> dict:
         print(f"- {r['claim']}: thesis {_fmt(r['thesis'])}; {vals} -> {r['verdict']} "
               f"({r['fraction_of_gap_closed']:.0%} of the gap, {r['closest_column']})"
               + (f"; best switch alone {r['best_single_switch']['switch']} "
-                 f"{_fmt(r['best_single_switch']['value'])}" if "best_single_switch" in r
-                 else ""))
+                 f"{_fmt(r['best_single_switch']['value'])} ({r['switch_verdict']})"
+                 if "best_single_switch" in r else ""))
     print(f"wrote {out_dir / 'summary.json'} ({summary['wall_s']:.1f} s)")
     return summary
 

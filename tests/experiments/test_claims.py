@@ -33,6 +33,21 @@ def test_gap_and_verdict_on_hand_values():
     assert v["verdict"] == "unexplained"
 
 
+def test_switch_verdict_on_hand_values():
+    # text 0.317 (gap 0.083 to the thesis's 0.4); switch a reaches 0.386 (gap 0.014: 83 %
+    # closed), b moves away: a explains the row alone although no column might
+    row = {"claim": "flat_minus_ramped_min_sct", "text": 0.317,
+           "one_at_a_time": {"a": 0.386, "b": 0.2}}
+    v = claims.switch_verdict(row)
+    assert v["switch_verdict"] == "a alone"
+    assert np.isclose(v["best_single_switch"]["fraction_of_gap_closed"], 0.069 / 0.083)
+    row["one_at_a_time"] = {"b": 0.2, "c": 0.37}  # c: gap 0.03, closes 0.053 / 0.083 = 64 %
+    assert claims.switch_verdict(row)["switch_verdict"] == "c alone"
+    row["one_at_a_time"] = {"b": 0.2, "d": 0.33}  # 16 %
+    assert claims.switch_verdict(row)["switch_verdict"] == "no single switch"
+    assert claims.switch_verdict({"claim": "fig3_3_r2", "text": 0.9}) == {}
+
+
 def test_appendix_descent_preset_runs_fixed_iterations():
     s = tuner.DescentSettings.appendix(max_iterations=3)
     assert s.start == (2.93, 5.6, 0.65, 2.3, 0.66, 1.4)
