@@ -25,9 +25,38 @@ merging (at most 5 K), then one sweep and a full VI beside SciPy on the same mer
 from __future__ import annotations
 
 import argparse
+import functools
 import resource
 import time
 from pathlib import Path
+
+
+@functools.cache
+def _jitted():
+    """The timed sweep pieces, jitted with the operator as an argument (as value iteration
+    passes it), so its arrays are inputs of the program, not constants folded into it."""
+    import equinox as eqx
+
+    return (eqx.filter_jit(lambda o, c: o.sweep_constants(c)),
+            eqx.filter_jit(lambda o, p: o.entry_probs(p)[:, 0]),
+            eqx.filter_jit(lambda o, v, c, ms, gamma: o.sweep_min(v, c, gamma, mass=ms)),
+            eqx.filter_jit(lambda o, v, c, p, gamma: o.sweep_min(v, c, gamma, probs=p)))
+
+
+def _constants_jit(op, cost_bar):
+    return _jitted()[0](op, cost_bar)
+
+
+def _mass_jit(op, probs):
+    return _jitted()[1](op, probs)
+
+
+def _sweep_mass_jit(op, v, c, ms, gamma):
+    return _jitted()[2](op, v, c, ms, gamma)
+
+
+def _sweep_probs_jit(op, v, c, p, gamma):
+    return _jitted()[3](op, v, c, p, gamma)
 
 
 def _best(fn, repeat):
@@ -139,9 +168,9 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) 
                                                               tol=tol))
 
     # one sweep as value iteration runs it (per-solve constants and entry masses formed once)
-    consts = jax.jit(lambda c: op.sweep_constants(c))(cbar)
-    mass = jax.jit(lambda p: op.entry_probs(p)[:, 0])(jnp.asarray(p1))
-    sweep = jax.jit(lambda v, c, ms: op.sweep_min(v, c, gamma, mass=ms))
+    consts = _constants_jit(op, cbar)
+    mass = _mass_jit(op, jnp.asarray(p1))
+    sweep = functools.partial(_sweep_mass_jit, op, gamma=gamma)
     v0 = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, op.n_states)).at[0].set(0.0)
     sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v0, consts, mass)), 10 * repeat)
     jvi()
@@ -165,9 +194,9 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) 
         op2 = TransitionOperator.from_successors(idx, w, layout=lay)
         jax.block_until_ready(op2.out_order)
         b2 = time.perf_counter() - t0
-        c2 = jax.jit(lambda c, o=op2: o.sweep_constants(c))(cbar)
-        m2 = jax.jit(lambda p, o=op2: o.entry_probs(p)[:, 0])(jnp.asarray(p1))
-        sw2 = jax.jit(lambda v, c, ms, o=op2: o.sweep_min(v, c, gamma, mass=ms))
+        c2 = _constants_jit(op2, cbar)
+        m2 = _mass_jit(op2, jnp.asarray(p1))
+        sw2 = functools.partial(_sweep_mass_jit, op2, gamma=gamma)
         t2, out2 = _best(lambda f=sw2, c=c2, ms=m2: jax.block_until_ready(f(v0, c, ms)),
                          10 * repeat)
         layouts[lay] = {"build_s": b2, "sweep_ms": 1e3 * t2, "n_entries": int(op2.n_entries),
@@ -271,15 +300,15 @@ def main(argv=None) -> int:
     cbar1 = expected_cost(cost, jnp.asarray(p1))
     # the sweep value iteration runs in its loop (Q for rows with entries, then the min stage;
     # the per-solve constants are formed once per solve, outside the loop)
-    consts1 = jax.jit(lambda c: op.sweep_constants(c))(cbar1)
+    consts1 = _constants_jit(op, cbar1)
     # a single-height operator forms P = p_k per slot; one that merges heights (duplicate
     # successors across heights) reads the entry masses, formed once per solve
     if op.single_height:
-        sweep = jax.jit(lambda v, c, p: op.sweep_min(v, c, gamma, probs=p))
+        sweep = functools.partial(_sweep_probs_jit, op, gamma=gamma)
         sweep_arg = jnp.asarray(p1)
     else:
-        sweep = jax.jit(lambda v, c, ms: op.sweep_min(v, c, gamma, mass=ms))
-        sweep_arg = jax.jit(lambda p: op.entry_probs(p)[:, 0])(jnp.asarray(p1))
+        sweep = functools.partial(_sweep_mass_jit, op, gamma=gamma)
+        sweep_arg = _mass_jit(op, jnp.asarray(p1))
     v = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, table.n_states)).at[0].set(0.0)
     sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, consts1, sweep_arg)),
                          10 * args.repeat)
