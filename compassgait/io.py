@@ -10,9 +10,13 @@ from typing import Any
 
 import numpy as np
 
+JSON_INF = 1e308
+"""How :func:`to_jsonable` writes +-inf (JSON has no infinity; NaN is written as null)."""
+
 
 def to_jsonable(obj: Any) -> Any:
-    """Convert NumPy/JAX arrays and scalars (recursively) to plain JSON types."""
+    """Convert NumPy/JAX arrays and scalars (recursively) to plain JSON types (NaN -> None,
+    +-inf -> +-:data:`JSON_INF`)."""
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -24,7 +28,7 @@ def to_jsonable(obj: Any) -> Any:
         return to_jsonable(arr.tolist())
     if isinstance(obj, float):
         if np.isnan(obj) or np.isinf(obj):
-            return None if np.isnan(obj) else (1e308 if obj > 0 else -1e308)
+            return None if np.isnan(obj) else (JSON_INF if obj > 0 else -JSON_INF)
         return obj
     if isinstance(obj, (np.integer,)):
         return int(obj)
@@ -32,6 +36,21 @@ def to_jsonable(obj: Any) -> Any:
         return to_jsonable(float(obj))
     if isinstance(obj, (np.bool_,)):
         return bool(obj)
+    return obj
+
+
+def from_jsonable(obj: Any) -> Any:
+    """The floats of a :func:`to_jsonable` value back (recursively): None -> nan,
+    +-:data:`JSON_INF` -> +-inf. For records whose None can only mean NaN (e.g. a cached
+    phase of numbers), so that a value read back equals the one first computed."""
+    if isinstance(obj, dict):
+        return {k: from_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [from_jsonable(v) for v in obj]
+    if obj is None:
+        return float("nan")
+    if isinstance(obj, float) and abs(obj) >= JSON_INF:
+        return float("inf") if obj > 0 else float("-inf")
     return obj
 
 

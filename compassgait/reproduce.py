@@ -232,15 +232,6 @@ def _predicted(name: str, quick: bool, tiny: bool, overrides: list[str] | None) 
         return 0.0
 
 
-def _release_memory() -> None:
-    """Drop JAX's compiled programs between phases, so that a phase does not carry the previous
-    phase's memory (the phases run in one process); see
-    :func:`compassgait.experiment.release_compiled`."""
-    from compassgait.experiment import release_compiled
-
-    release_compiled()
-
-
 def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:
     """(HEAD's hash, working tree dirty?) of the checkout at ``root``; (None, None) outside
     a git checkout."""
@@ -319,7 +310,9 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
         pred = _predicted(name, quick, tiny, overrides.get(name))
         print(f"[reproduce] {i + 1}/{len(names)} {name}: running {' '.join(argv)} "
               f"(predicted {pred:.0f} s)")
-        _release_memory()  # the previous phase's compiled programs and their constants
+        from compassgait.experiment import release_compiled
+
+        release_compiled()  # the previous phase's compiled programs and their constants
         exact = _reset_peak_rss()
         bar = _PhaseProgress(name, pred, progress and pred > 0)
         t0 = time.perf_counter()

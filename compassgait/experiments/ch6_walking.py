@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from compassgait import thesis
+from compassgait.io import JSON_INF
 
 CONFIG = {
     "seed": 0,
@@ -473,8 +474,6 @@ def _pct(v) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{100 * v:.1f} %"
 
 
-JSON_INF = 1e308
-"""How :func:`compassgait.io.to_jsonable` writes +-inf (JSON has no infinity)."""
 
 
 def _num(v, fmt: str) -> str:

@@ -53,6 +53,8 @@ import time
 
 import numpy as np
 
+from compassgait.io import from_jsonable
+
 CONFIG = {
     "seed": 0,
     "tuner": {"iterations": 50},
@@ -175,13 +177,14 @@ def switch_verdict(row: dict) -> dict:
     :data:`EXPLAINED_FRACTION` of the text column's gap, else ``"no single switch"``. A row
     can be unexplained by the columns (every defect together) and still be explained by one
     defect alone, when the others move it away again. Empty for a row without switches.
-    Works on a row read back from ``summary.json`` too (values through :func:`_revive`)."""
+    Works on a row read back from ``summary.json`` too (values through
+    :func:`compassgait.io.from_jsonable`)."""
     alone = row.get("one_at_a_time") or {}
     if not alone:
         return {}
     claim = row["claim"]
-    g0 = gap(claim, _revive(row["text"]))
-    g_alone = {k: gap(claim, _revive(v)) for k, v in alone.items()}
+    g0 = gap(claim, from_jsonable(row["text"]))
+    g_alone = {k: gap(claim, from_jsonable(v)) for k, v in alone.items()}
     best = min(g_alone, key=g_alone.get)
     closed = (g0 - g_alone[best]) / g0 if np.isfinite(g0) and g0 > 0 else 0.0
     return {"best_single_switch": {"switch": best, "value": alone[best], "gap": g_alone[best],
@@ -381,10 +384,9 @@ def plot_figures(summary: dict, out_dir) -> list:
             c = t[f"t41_{prof}"]["curve"]
             ok = ~np.asarray(c["fallen"], bool)
             ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct"])[ok], style, label=prof)
-        # a summary read back from JSON has None for nan and +-1e308 for +-inf
-        ratio, dsct = (float("nan") if t[k] is None else float(t[k])
+        # a summary read back from JSON has None for nan and +-JSON_INF for +-inf
+        ratio, dsct = (float(from_jsonable(t[k]))
                        for k in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct"))
-        ratio = float("inf") if ratio >= 1e308 else ratio
         why = t.get("not_measurable", {}).get("ramped_vs_flat_speed_range")
         ax.text(0.02, 0.97, f"speed range ramped/flat = {ratio:.3g}x\nthesis: about 4x; flat "
                 f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: {dsct:+.2f}"
@@ -465,7 +467,7 @@ def main(argv=None) -> dict:
         value = cached_phase(phases, f"{kind}_{name}".replace("=", "_"), key, fn,
                              label=f"claims {kind} {name}")
         release_compiled()
-        return _revive(value)
+        return from_jsonable(value)
 
     def tuner_unit(name, mechanics, sett):
         return unit("tuner", name, mechanics, sett,
@@ -618,21 +620,6 @@ def main(argv=None) -> dict:
                  if "best_single_switch" in r else ""))
     print(f"wrote {out_dir / 'summary.json'} ({summary['wall_s']:.1f} s)")
     return summary
-
-
-def _revive(v):
-    """A cached phase's value back from JSON: None -> nan, +-1e308 -> +-inf (the inverse of
-    :func:`compassgait.io.to_jsonable` for floats; these records hold no real None), so a
-    fresh and a resumed run hand the rows the same values."""
-    if isinstance(v, dict):
-        return {k: _revive(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_revive(x) for x in v]
-    if v is None:
-        return float("nan")
-    if isinstance(v, float) and abs(v) >= 1e308:
-        return float("inf") if v > 0 else float("-inf")
-    return v
 
 
 def _fmt(v):

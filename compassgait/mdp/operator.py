@@ -153,7 +153,7 @@ class TransitionOperator(eqx.Module):
         ``"padded"`` (the same, with rows padded up to a few width classes,
         :func:`width_classes`; padding slots hold successor 0 with mass 0 and
         ``entry_row`` -1), ``"segments"`` (entries sorted by row, one segment sum; measured
-        ~10x slower per sweep than padded on the full simplex operator) or ``"auto"``
+        1.8x slower per sweep than padded on the full simplex operator) or ``"auto"``
         (buckets unless they would unroll more than ``MAX_UNROLLED_TERMS`` slot terms, as
         interpolated operators with rows of up to 5 K entries do; then padded).
         """
@@ -471,6 +471,8 @@ def width_classes(width) -> np.ndarray:
     pos = width > 0
     out[pos] = classes[np.searchsorted(classes, width[pos])]
     return out
+
+
 _IN_BOUNDS = "promise_in_bounds"
 """Gather mode of the sweep: every index is in bounds by construction."""
 

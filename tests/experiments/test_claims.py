@@ -78,10 +78,10 @@ def test_impact_units_alone_reproduces_the_text_tuner_claims_bit_for_bit():
 
 
 def test_revive_inverts_the_json_floats():
-    from compassgait.io import to_jsonable
+    from compassgait.io import from_jsonable, to_jsonable
 
     v = {"a": [1.0, float("nan"), float("inf")], "b": -float("inf"), "c": "why", "d": 3}
-    r = claims._revive(to_jsonable(v))
+    r = from_jsonable(to_jsonable(v))
     assert np.isnan(r["a"][1]) and r["a"][2] == np.inf and r["b"] == -np.inf
     assert r["a"][0] == 1.0 and r["c"] == "why" and r["d"] == 3
 
