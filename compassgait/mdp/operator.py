@@ -34,7 +34,7 @@ Fall successors, zero weights and heights outside ``support`` are never stored. 
 25,651 x 54 x 17 walking table no two heights of one (s, a) share a successor (8,206,324
 non-fall entries, 8,206,324 distinct (s, a, j)), so each entry there has exactly one height
 (``single_height``): the sweep then forms P = w p_k on the fly from a per-entry height index
-(int8) and a [K, B] probability table, and B terrain distributions share one pass over the
+(uint8) and a [K, B] probability table, and B terrain distributions share one pass over the
 indices. Operators with merged heights (interpolation) use the per-entry masses
 ``entry_probs`` instead, computed once per solve.
 
@@ -64,9 +64,12 @@ from compassgait.mdp.grid import FALL_STATE
 class Bucket(eqx.Module):
     """Rows with ``width`` entries each (static ``n_rows`` R_w, ``offset`` of its first entry
     in the flat entry list, which stores the bucket slot-major: entry ``offset + i * R_w + j``
-    is slot i of the bucket's row j). ``cols [w, R_w]`` (int32 successor states),
-    ``heights [w, R_w]`` (int8 height index; None unless the operator is single-height),
-    ``weights [w, R_w]`` (None when every weight is 1, as in a table)."""
+    is slot i of the bucket's row j). ``cols [w, R_w]`` (uint32 successor states),
+    ``heights [w, R_w]`` (uint8 height index; None unless the operator is single-height),
+    ``weights [w, R_w]`` (None when every weight is 1, as in a table). Static
+    ``slot_heights`` (w ints, or empty): slot i's height when every row of the bucket has the
+    same height there (as in the rows that keep all K heights: slot i is height i), else -1;
+    the sweep then reads p_k as a scalar instead of gathering it per entry."""
 
     cols: jnp.ndarray
     heights: jnp.ndarray | None
@@ -74,6 +77,7 @@ class Bucket(eqx.Module):
     offset: int = eqx.field(static=True)
     n_rows: int = eqx.field(static=True)
     width: int = eqx.field(static=True)
+    slot_heights: tuple = eqx.field(static=True, default=())
 
 
 class TransitionOperator(eqx.Module):
@@ -81,19 +85,18 @@ class TransitionOperator(eqx.Module):
 
     Build with :meth:`from_table` or :meth:`from_successors` (see the module docstring).
 
-    Fields: ``buckets`` (tuple of :class:`Bucket`); ``out_order [S * A]`` (int32): for row
+    Fields: ``buckets`` (tuple of :class:`Bucket`); ``out_order [S * A]`` (uint32): for row
     r = s * A + a, its position in the concatenated bucket results (rows without entries
     point to a zero row at the end); ``contrib_entry [C]`` (int32, sorted),
-    ``contrib_height [C]`` (int32), ``contrib_weight [C]``: the C contributions (entry, k,
+    ``contrib_height [C]`` (uint32), ``contrib_weight [C]``: the C contributions (entry, k,
     weight) that make up the entry masses; ``entry_row [nnz]``, ``entry_col [nnz]`` (int32)
     the flat entries (row = s * A + a) for host-side use (MFPT chain matrices, SciPy
-    baselines). The sweep's min stage (:meth:`sweep_min`): ``result_row [R]`` (int32) the
+    baselines). The sweep's min stage (:meth:`sweep_min`): ``result_row [R]`` (uint32) the
     row r of each of the R bucket results (rows with at least one entry), ``row_empty [S * A]``
-    (bool) rows without entries (their Q is the cost alone), ``min_index [R]`` (int32) and
-    static ``min_lengths`` (M ints, non-increasing): states ordered by their number of
-    non-empty rows (descending; ``state_rank [S]`` is each state's position in that order),
-    slice j of ``min_index`` (length ``min_lengths[j]``) holds the bucket-result position of
-    the j-th non-empty row of each state that has more than j. Static: ``n_states`` S,
+    (bool) rows without entries (their Q is the cost alone), ``min_pad [M, S]`` (uint32; M
+    the largest number of non-empty rows of a state): ``min_pad[j, s]`` is the bucket-result
+    position of state s's j-th non-empty row, or R (the sweep's +inf past the results) where
+    s has no more. Static: ``n_states`` S,
     ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz (padded layout: with its padding
     slots), ``single_height`` (every entry has one height), ``support`` (tuple of K bools:
     the heights kept at build time).
@@ -113,15 +116,13 @@ class TransitionOperator(eqx.Module):
     seg_weights: jnp.ndarray | None
     result_row: jnp.ndarray
     row_empty: jnp.ndarray
-    min_index: jnp.ndarray
-    state_rank: jnp.ndarray
+    min_pad: jnp.ndarray
     n_states: int = eqx.field(static=True)
     n_actions: int = eqx.field(static=True)
     n_heights: int = eqx.field(static=True)
     n_entries: int = eqx.field(static=True)
     single_height: bool = eqx.field(static=True)
     support: tuple = eqx.field(static=True)
-    min_lengths: tuple = eqx.field(static=True)
     n_results: int = eqx.field(static=True)
     layout: str = eqx.field(static=True)
 
@@ -217,7 +218,7 @@ class TransitionOperator(eqx.Module):
         bwidth = width_classes(width) if layout == "padded" else width
         padded = layout == "padded"
         if single:  # one contribution per entry: its height and weight, in entry order
-            e_h = np.empty(uniq.size, np.int8)
+            e_h = np.empty(uniq.size, HEIGHT_DTYPE)
             e_h[inverse] = hk
             e_w = np.empty(uniq.size)
             e_w[inverse] = cw
@@ -236,17 +237,21 @@ class TransitionOperator(eqx.Module):
             cols = np.zeros(nr * wb, np.int32)
             cols[lin] = e_col[sel]
             heights = weights = None
+            slot_h = ()
             if single:
-                h = np.zeros(nr * wb, np.int8)
+                h = np.zeros(nr * wb, HEIGHT_DTYPE)
                 h[lin] = e_h[sel]
-                heights = jnp.asarray(h.reshape(wb, nr))
+                h = h.reshape(wb, nr)
+                slot_h = tuple(int(hs[0]) if np.all(hs == hs[0]) else -1 for hs in h)
+                heights = jnp.asarray(h)
                 if not unit or padded:  # a padding slot needs weight 0
                     ww = np.zeros(nr * wb)
                     ww[lin] = e_w[sel]
                     weights = jnp.asarray(ww.reshape(wb, nr), _float())
             flat_pos[sel] = offset + lin
-            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr)), heights=heights,
-                                  weights=weights, offset=offset, n_rows=int(nr), width=wb))
+            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr), INDEX_DTYPE),
+                                  heights=heights, weights=weights, offset=offset,
+                                  n_rows=int(nr), width=wb, slot_heights=slot_h))
             er = np.full(nr * wb, -1, np.int32)
             er[lin] = e_row[sel]
             entry_row.append(er)
@@ -257,18 +262,14 @@ class TransitionOperator(eqx.Module):
         row_empty = out_pos < 0
         result_row = np.empty(done_rows, np.int64)
         result_row[out_pos[~row_empty]] = np.flatnonzero(~row_empty)
-        # min stage: states by descending count of non-empty rows; slice j = j-th such row
+        # min stage: row j of min_pad [M, S] holds the result position of each state's j-th
+        # non-empty row, padded with done_rows (the sweep's +inf element past the results)
         counts = (~row_empty).reshape(n_s, n_a).sum(axis=1)
-        order_s = np.argsort(-counts, kind="stable")
-        state_rank = np.empty(n_s, np.int64)
-        state_rank[order_s] = np.arange(n_s)
         ne_s, ne_a = np.nonzero(~row_empty.reshape(n_s, n_a))  # sorted by state, then action
         j_of = np.arange(ne_s.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[ne_s]
         n_max = int(counts.max()) if counts.size else 0
-        min_lengths = tuple(int(np.count_nonzero(counts > j)) for j in range(n_max))
-        min_offsets = np.concatenate([[0], np.cumsum(min_lengths)]).astype(np.int64)
-        min_index = np.empty(ne_s.size, np.int64)
-        min_index[min_offsets[j_of] + state_rank[ne_s]] = out_pos[ne_s * n_a + ne_a]
+        min_pad = np.full((n_max, n_s), done_rows, np.int64)
+        min_pad[j_of, ne_s] = out_pos[ne_s * n_a + ne_a]
         seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
         if layout == "segments":  # flat entries sorted by their row's result position
             f_row = np.concatenate([np.tile(np.flatnonzero(width == b.width), b.width)
@@ -277,18 +278,18 @@ class TransitionOperator(eqx.Module):
             f_col[flat_pos] = e_col
             pos = out_pos[f_row]
             order_e = np.argsort(pos, kind="stable")
-            seg["seg_perm"] = jnp.asarray(order_e, jnp.int32)
-            seg["seg_cols"] = jnp.asarray(f_col[order_e], jnp.int32)
+            seg["seg_perm"] = jnp.asarray(order_e, INDEX_DTYPE)
+            seg["seg_cols"] = jnp.asarray(f_col[order_e], INDEX_DTYPE)
             seg["seg_ids"] = jnp.asarray(pos[order_e], jnp.int32)
             if single:
-                f_h = np.zeros(offset, np.int8)
+                f_h = np.zeros(offset, HEIGHT_DTYPE)
                 f_h[flat_pos] = e_h
                 seg["seg_heights"] = jnp.asarray(f_h[order_e])
                 if not unit:
                     f_w = np.zeros(offset)
                     f_w[flat_pos] = e_w
                     seg["seg_weights"] = jnp.asarray(f_w[order_e], _float())
-            buckets = [Bucket(cols=jnp.zeros((0, 0), jnp.int32), heights=None, weights=None,
+            buckets = [Bucket(cols=jnp.zeros((0, 0), INDEX_DTYPE), heights=None, weights=None,
                               offset=b.offset, n_rows=b.n_rows, width=b.width)
                        for b in buckets]  # sizes only (no unrolled sweep)
         out_pos[row_empty] = done_rows  # rows without entries: the zero row
@@ -299,17 +300,16 @@ class TransitionOperator(eqx.Module):
         def cat(xs):
             return np.concatenate(xs).astype(np.int32) if xs else np.zeros(0, np.int32)
 
-        return cls(buckets=tuple(buckets), out_order=jnp.asarray(out_order, jnp.int32),
+        return cls(buckets=tuple(buckets), out_order=jnp.asarray(out_order, INDEX_DTYPE),
                    contrib_entry=jnp.asarray(c_entry[order], jnp.int32),
-                   contrib_height=jnp.asarray(hk[order], jnp.int32),
+                   contrib_height=jnp.asarray(hk[order], INDEX_DTYPE),
                    contrib_weight=jnp.asarray(cw[order], _float()),
                    entry_row=jnp.asarray(cat(entry_row)), entry_col=jnp.asarray(cat(entry_col)),
-                   **seg, result_row=jnp.asarray(result_row, jnp.int32),
-                   row_empty=jnp.asarray(row_empty), min_index=jnp.asarray(min_index, jnp.int32),
-                   state_rank=jnp.asarray(state_rank, jnp.int32),
+                   **seg, result_row=jnp.asarray(result_row, INDEX_DTYPE),
+                   row_empty=jnp.asarray(row_empty), min_pad=jnp.asarray(min_pad, INDEX_DTYPE),
                    n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
                    n_entries=int(offset), single_height=bool(single), support=support,
-                   min_lengths=min_lengths, n_results=int(done_rows), layout=layout)
+                   n_results=int(done_rows), layout=layout)
 
     # --- sizes ---------------------------------------------------------------------------
 
@@ -338,8 +338,9 @@ class TransitionOperator(eqx.Module):
         return jax.ops.segment_sum(vals, self.contrib_entry, num_segments=self.n_entries,
                                    indices_are_sorted=True)
 
-    def _bucket_sums(self, values, mass=None, probs=None):
-        """sum_j P(r, j) V(j) for the R rows with entries, in bucket order: values [S] -> [R].
+    def _bucket_sums(self, values, mass=None, probs=None, extra: int = 0):
+        """sum_j P(r, j) V(j) for the R rows with entries, in bucket order, then ``extra``
+        zeros: values [S] -> [R + extra].
 
         Either ``mass`` [nnz] (one column of :meth:`entry_probs`) or, for a
         ``single_height`` operator, ``probs`` [K] (P = weight * p_k formed per slot). Every
@@ -362,14 +363,17 @@ class TransitionOperator(eqx.Module):
             else:
                 m = mass.at[self.seg_perm].get(mode=_IN_BOUNDS)
             return jax.ops.segment_sum(m * values.at[self.seg_cols].get(mode=_IN_BOUNDS),
-                                       self.seg_ids, num_segments=self.n_results,
+                                       self.seg_ids, num_segments=self.n_results + extra,
                                        indices_are_sorted=True)
         outs = []
         for bk in self.buckets:
             acc = None
             for i in range(bk.width):
                 if mass is None:
-                    m = pk.at[bk.heights[i]].get(mode=_IN_BOUNDS)
+                    if bk.slot_heights and bk.slot_heights[i] >= 0:
+                        m = pk[bk.slot_heights[i]]  # every row has this height here
+                    else:
+                        m = pk.at[bk.heights[i]].get(mode=_IN_BOUNDS)
                     if bk.weights is not None:
                         m = bk.weights[i].astype(dt) * m
                 else:
@@ -378,6 +382,8 @@ class TransitionOperator(eqx.Module):
                 term = m * values.at[bk.cols[i]].get(mode=_IN_BOUNDS)
                 acc = term if acc is None else acc + term
             outs.append(acc)
+        if extra:
+            outs.append(jnp.zeros((extra,), dt))
         return jnp.concatenate(outs) if outs else jnp.zeros((0,), dt)
 
     def expected_next_1d(self, values, mass=None, probs=None):
@@ -385,40 +391,36 @@ class TransitionOperator(eqx.Module):
 
         Either ``mass`` [nnz] (one column of :meth:`entry_probs`) or, for a
         ``single_height`` operator, ``probs`` [K] (P = weight * p_k formed per slot)."""
-        res = self._bucket_sums(values, mass=mass, probs=probs)
-        res = jnp.concatenate([res, jnp.zeros((1,), res.dtype)])
+        res = self._bucket_sums(values, mass=mass, probs=probs, extra=1)
         return res.at[self.out_order].get(mode=_IN_BOUNDS)
 
     def sweep_constants(self, cost_bar):
         """Per-solve constants of :meth:`sweep_min` for one problem's cost_bar [S, A]:
-        ``(cost_rows [R], v_empty [S])``: the cost of every row with entries, in bucket order,
-        and, in the min stage's state order, the min over each state's rows without entries
-        of their cost (+inf where a state has none)."""
+        ``(cost_rows [R + 1], v_empty [S])``: the cost of every row with entries, in bucket
+        order, then +inf (the min stage's padding), and the min over each state's rows without
+        entries of their cost (+inf where a state has none)."""
         cb = jnp.asarray(cost_bar)
         flat = cb.reshape(-1)
-        cost_rows = flat.at[self.result_row].get(mode=_IN_BOUNDS)
+        cost_rows = jnp.concatenate([flat.at[self.result_row].get(mode=_IN_BOUNDS),
+                                     jnp.full((1,), jnp.inf, cb.dtype)])
         empty = jnp.where(self.row_empty, flat, jnp.inf).reshape(self.n_states, self.n_actions)
-        v_empty = jnp.full((self.n_states,), jnp.inf, cb.dtype).at[self.state_rank].set(
-            jnp.min(empty, axis=1), unique_indices=True)
-        return cost_rows, v_empty
+        return cost_rows, jnp.min(empty, axis=1)
 
     def sweep_min(self, values, constants, gamma, mass=None, probs=None):
         """One Bellman sweep's new values V_new [S] = min_a Q(s, a) (values [S]), without
         forming Q in (s, a) order: Q is formed for the rows with entries only (bucket order),
         rows without entries contribute their cost (``constants`` from
         :meth:`sweep_constants`), and the min over each state's rows is a sequence of 1-D
-        gathers of decreasing length (states ordered by their row count). Equal to
-        ``backup_1d(...)[0]`` (the same sums; min is exact)."""
+        gathers, one per row of ``min_pad``, in one elementwise fusion (padding reads the +inf
+        past the results). Equal to ``backup_1d(...)[0]`` (the same sums; min is exact).
+        Measured on the walking table: 3.6 ms against 7.0 ms for a sequence of shrinking
+        gathers over states sorted by row count (54 fusions), docs/performance.md."""
         cost_rows, v_empty = constants
-        q = cost_rows + gamma * self._bucket_sums(values, mass=mass, probs=probs)
-        part = v_empty
-        off = 0
-        for n_j in self.min_lengths:
-            g = q.at[jax.lax.slice_in_dim(self.min_index, off, off + n_j)].get(mode=_IN_BOUNDS)
-            part = jax.lax.dynamic_update_slice_in_dim(
-                part, jnp.minimum(jax.lax.slice_in_dim(part, 0, n_j), g), 0, axis=0)
-            off += n_j
-        return part.at[self.state_rank].get(mode=_IN_BOUNDS)
+        q = cost_rows + gamma * self._bucket_sums(values, mass=mass, probs=probs, extra=1)
+        out = v_empty
+        for j in range(self.min_pad.shape[0]):
+            out = jnp.minimum(out, q.at[self.min_pad[j]].get(mode=_IN_BOUNDS))
+        return out
 
     def backup_1d(self, values, cost_bar, gamma, mass=None, probs=None):
         """One Bellman sweep of one problem: Q [S, A] = cost_bar [S, A] + gamma *
@@ -475,6 +477,13 @@ def width_classes(width) -> np.ndarray:
 
 _IN_BOUNDS = "promise_in_bounds"
 """Gather mode of the sweep: every index is in bounds by construction."""
+INDEX_DTYPE = jnp.uint32
+"""Dtype of the sweep's gather indices (successor states, result positions, orders). Unsigned,
+because ``jnp`` indexing wraps negative indices of a signed dtype (a compare and select per
+element fused into every gather): measured 2.6x faster on the walking table's largest bucket
+(5.9 M entries, 13.9 -> 5.4 ms, docs/performance.md)."""
+HEIGHT_DTYPE = np.uint8
+"""Dtype of the per-entry height index of single-height operators (K <= 127 heights)."""
 
 
 def _float():

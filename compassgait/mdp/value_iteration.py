@@ -106,7 +106,7 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
 
     # per-solve constants of the loop's sweep (costs of rows with entries, in bucket order;
     # the min over rows without entries): V_new without forming Q in (s, a) order
-    consts = jax.vmap(op.sweep_constants)(cost_bar)  # ([B, R], [B, S])
+    consts = jax.vmap(op.sweep_constants)(cost_bar)  # ([B, R + 1], [B, S])
 
     def solve_one(b):
         """Problem b's own while_loop: sweeps until max|dV| < tol or max_iters."""

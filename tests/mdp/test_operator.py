@@ -139,7 +139,15 @@ def test_sweep_min_equals_min_of_dense_q(weighted):
     else:
         got = op.sweep_min(values, consts, 0.9, mass=op.entry_probs(probs)[:, 0])
     np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=TIGHT)
-    assert list(op.min_lengths) == sorted(op.min_lengths, reverse=True)
+    # the min stage's padding: one column per state, one row per non-empty row of the state
+    # with the most, padded with R (the +inf past the results), which every all-fall state
+    # reads alone
+    pad = np.asarray(op.min_pad)
+    n_ne = (index != 0).any(axis=(2, 3))  # non-empty rows [S, A] (every weight is > 0)
+    n_ne[0] = False  # the fall state's row is dropped
+    assert pad.shape == (n_ne.sum(axis=1).max(), s_n)
+    assert np.all((pad != op.n_results).sum(axis=0) == n_ne.sum(axis=1))
+    assert np.all(pad[:, 5] == op.n_results)
 
 
 @pytest.mark.parametrize("weighted", [False, True])
@@ -209,4 +217,25 @@ def test_padded_layout_pads_and_matches_dense(weighted):
     v_new, q = op.backup_1d(values, cbar, 0.9, **kw)
     np.testing.assert_allclose(np.asarray(q), q_ref, rtol=0, atol=TIGHT)
     got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, **kw)
+    np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
+
+
+def test_constant_slot_heights_read_the_probability_as_a_scalar():
+    """Rows whose successors rise with the height (as a table's full rows do) put height i in
+    slot i: the bucket records it (``slot_heights``), and its sweep, which then reads p_k as a
+    scalar, still gives the dense NumPy backup; rows with falls keep per-entry heights."""
+    rng = np.random.default_rng(3)
+    s_n, a_n, k_n = 31, 4, 5
+    index = np.sort(rng.choice(np.arange(1, s_n), size=(s_n, a_n, k_n)), axis=2)[..., None]
+    index = np.where(np.diff(index[..., 0], axis=2, prepend=0)[..., None] == 0, 0, index)
+    index[rng.random(index.shape) < 0.2] = 0  # falls (rows of every width)
+    probs = rng.dirichlet(np.ones(k_n))
+    values = _values(rng, s_n)
+    cbar = rng.normal(size=(s_n, a_n))
+    q_ref = cbar + 0.9 * dense_expected_next(index, np.ones(index.shape), probs, values)
+    op = TransitionOperator.from_successors(index)
+    full = [b for b in op.buckets if b.width == k_n]
+    assert full and full[0].slot_heights == tuple(range(k_n))
+    assert any(-1 in b.slot_heights for b in op.buckets)  # some slot mixes heights
+    got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, probs=probs)
     np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
