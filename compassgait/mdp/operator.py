@@ -64,7 +64,7 @@ from compassgait.mdp.grid import FALL_STATE
 class Bucket(eqx.Module):
     """Rows with ``width`` entries each (static ``n_rows`` R_w, ``offset`` of its first entry
     in the flat entry list, which stores the bucket slot-major: entry ``offset + i * R_w + j``
-    is slot i of the bucket's row j). ``cols [w, R_w]`` (uint32 successor states),
+    is slot i of the bucket's row j). ``cols [w, R_w]`` (successor states, :func:`col_dtype`),
     ``heights [w, R_w]`` (uint8 height index; None unless the operator is single-height),
     ``weights [w, R_w]`` (None when every weight is 1, as in a table). Static
     ``slot_heights`` (w ints, or empty): slot i's height when every row of the bucket has the
@@ -249,7 +249,7 @@ class TransitionOperator(eqx.Module):
                     ww[lin] = e_w[sel]
                     weights = jnp.asarray(ww.reshape(wb, nr), _float())
             flat_pos[sel] = offset + lin
-            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr), INDEX_DTYPE),
+            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr), col_dtype(n_s)),
                                   heights=heights, weights=weights, offset=offset,
                                   n_rows=int(nr), width=wb, slot_heights=slot_h))
             er = np.full(nr * wb, -1, np.int32)
@@ -279,7 +279,7 @@ class TransitionOperator(eqx.Module):
             pos = out_pos[f_row]
             order_e = np.argsort(pos, kind="stable")
             seg["seg_perm"] = jnp.asarray(order_e, INDEX_DTYPE)
-            seg["seg_cols"] = jnp.asarray(f_col[order_e], INDEX_DTYPE)
+            seg["seg_cols"] = jnp.asarray(f_col[order_e], col_dtype(n_s))
             seg["seg_ids"] = jnp.asarray(pos[order_e], jnp.int32)
             if single:
                 f_h = np.zeros(offset, HEIGHT_DTYPE)
@@ -339,13 +339,16 @@ class TransitionOperator(eqx.Module):
                                    indices_are_sorted=True)
 
     def _bucket_sums(self, values, mass=None, probs=None, extra: int = 0):
-        """sum_j P(r, j) V(j) for the R rows with entries, in bucket order, then ``extra``
-        zeros: values [S] -> [R + extra].
+        """sum_j P(r, j) V(j, b) for the R rows with entries, in bucket order, then ``extra``
+        zero rows: values [S, B] -> [R + extra, B].
 
-        Either ``mass`` [nnz] (one column of :meth:`entry_probs`) or, for a
-        ``single_height`` operator, ``probs`` [K] (P = weight * p_k formed per slot). Every
-        index is in bounds by construction, so the gathers skip XLA's bounds handling
-        (``promise_in_bounds``; measured 1.6x faster per sweep on the walking table)."""
+        Either ``mass`` [nnz, B'] (:meth:`entry_probs`) or, for a ``single_height`` operator,
+        ``probs`` [K, B'] (P = weight * p_k formed per slot); B' = B, or 1 (shared by all B
+        problems). The B problems share one pass over the indices: each entry gathers a row of
+        B values (B contiguous in memory), which XLA:CPU vectorises (measured per problem on
+        the walking table: one sweep of 12 problems 1.9x faster than 12 one-problem sweeps,
+        docs/performance.md). Every index is in bounds by construction, so the gathers skip
+        XLA's bounds handling (``promise_in_bounds``)."""
         values = jnp.asarray(values)
         dt = values.dtype
         if mass is None:
@@ -359,7 +362,7 @@ class TransitionOperator(eqx.Module):
             if mass is None:
                 m = pk.at[self.seg_heights].get(mode=_IN_BOUNDS)
                 if self.seg_weights is not None:
-                    m = self.seg_weights.astype(dt) * m
+                    m = self.seg_weights.astype(dt)[:, None] * m
             else:
                 m = mass.at[self.seg_perm].get(mode=_IN_BOUNDS)
             return jax.ops.segment_sum(m * values.at[self.seg_cols].get(mode=_IN_BOUNDS),
@@ -371,56 +374,71 @@ class TransitionOperator(eqx.Module):
             for i in range(bk.width):
                 if mass is None:
                     if bk.slot_heights and bk.slot_heights[i] >= 0:
-                        m = pk[bk.slot_heights[i]]  # every row has this height here
+                        m = pk[bk.slot_heights[i]][None, :]  # every row has this height here
                     else:
                         m = pk.at[bk.heights[i]].get(mode=_IN_BOUNDS)
                     if bk.weights is not None:
-                        m = bk.weights[i].astype(dt) * m
+                        m = bk.weights[i].astype(dt)[:, None] * m
                 else:
                     start = bk.offset + i * bk.n_rows
                     m = jax.lax.slice_in_dim(mass, start, start + bk.n_rows)
                 term = m * values.at[bk.cols[i]].get(mode=_IN_BOUNDS)
                 acc = term if acc is None else acc + term
             outs.append(acc)
-        if extra:
-            outs.append(jnp.zeros((extra,), dt))
-        return jnp.concatenate(outs) if outs else jnp.zeros((0,), dt)
+        if extra or not outs:
+            outs.append(jnp.zeros((extra, values.shape[1]), dt))
+        return jnp.concatenate(outs)
 
-    def expected_next_1d(self, values, mass=None, probs=None):
-        """sum_j P(r, j) V(j) for one problem: values [S] -> [S * A] (row r = s * A + a).
+    def expected_next(self, values, mass=None, probs=None):
+        """sum_j P(r, j) V(j, b) for every row r = s * A + a: values [S, B] -> [S * A, B].
 
-        Either ``mass`` [nnz] (one column of :meth:`entry_probs`) or, for a
-        ``single_height`` operator, ``probs`` [K] (P = weight * p_k formed per slot)."""
+        Either ``mass`` [nnz, B'] (:meth:`entry_probs`; B' = B, or 1 shared by all problems)
+        or, for a ``single_height`` operator, ``probs`` [K, B']."""
         res = self._bucket_sums(values, mass=mass, probs=probs, extra=1)
         return res.at[self.out_order].get(mode=_IN_BOUNDS)
 
+    def expected_next_1d(self, values, mass=None, probs=None):
+        """:meth:`expected_next` for one problem: values [S], ``mass`` [nnz] or ``probs`` [K]
+        -> [S * A] (row r = s * A + a)."""
+        return self.expected_next(*_as_columns(values, mass, probs))[:, 0]
+
     def sweep_constants(self, cost_bar):
-        """Per-solve constants of :meth:`sweep_min` for one problem's cost_bar [S, A]:
-        ``(cost_rows [R + 1], v_empty [S])``: the cost of every row with entries, in bucket
-        order, then +inf (the min stage's padding), and the min over each state's rows without
-        entries of their cost (+inf where a state has none)."""
+        """Per-solve constants of :meth:`sweep_min` for cost_bar [S, A] (one problem) or
+        [B, S, A]: ``(cost_rows [R + 1], v_empty [S])`` (with a trailing [B] axis for a
+        batch): the cost of every row with entries, in bucket order, then +inf (the min
+        stage's padding), and the min over each state's rows without entries of their cost
+        (+inf where a state has none)."""
         cb = jnp.asarray(cost_bar)
-        flat = cb.reshape(-1)
+        one = cb.ndim == 2
+        cb = cb[None] if one else cb
+        flat = cb.reshape(cb.shape[0], -1).T  # [S * A, B]
         cost_rows = jnp.concatenate([flat.at[self.result_row].get(mode=_IN_BOUNDS),
-                                     jnp.full((1,), jnp.inf, cb.dtype)])
-        empty = jnp.where(self.row_empty, flat, jnp.inf).reshape(self.n_states, self.n_actions)
-        return cost_rows, jnp.min(empty, axis=1)
+                                     jnp.full((1, cb.shape[0]), jnp.inf, cb.dtype)])
+        empty = jnp.where(self.row_empty[:, None], flat, jnp.inf)
+        v_empty = jnp.min(empty.reshape(self.n_states, self.n_actions, -1), axis=1)
+        return (cost_rows[:, 0], v_empty[:, 0]) if one else (cost_rows, v_empty)
 
     def sweep_min(self, values, constants, gamma, mass=None, probs=None):
-        """One Bellman sweep's new values V_new [S] = min_a Q(s, a) (values [S]), without
-        forming Q in (s, a) order: Q is formed for the rows with entries only (bucket order),
-        rows without entries contribute their cost (``constants`` from
-        :meth:`sweep_constants`), and the min over each state's rows is a sequence of 1-D
-        gathers, one per row of ``min_pad``, in one elementwise fusion (padding reads the +inf
-        past the results). Equal to ``backup_1d(...)[0]`` (the same sums; min is exact).
-        Measured on the walking table: 3.6 ms against 7.0 ms for a sequence of shrinking
-        gathers over states sorted by row count (54 fusions), docs/performance.md."""
+        """One Bellman sweep's new values V_new = min_a Q(s, a), for values [S] (with
+        ``mass`` [nnz] or ``probs`` [K]) or [S, B] (``mass`` [nnz, B'] or ``probs`` [K, B'];
+        ``constants`` from :meth:`sweep_constants` of the matching cost_bar), without forming
+        Q in (s, a) order: Q is formed for the rows with entries only (bucket order), rows
+        without entries contribute their cost, and the min over each state's rows is an
+        elementwise min of 1-D gathers, one per row of ``min_pad``, in one fusion (padding
+        reads the +inf past the results). Equal to ``backup_1d(...)[0]`` (the same sums; min
+        is exact). Measured on the walking table: 3.6 ms against 7.0 ms for a sequence of
+        shrinking gathers over states sorted by row count (54 fusions),
+        docs/performance.md."""
         cost_rows, v_empty = constants
+        one = jnp.ndim(values) == 1
+        if one:
+            values, mass, probs = _as_columns(values, mass, probs)
+            cost_rows, v_empty = cost_rows[:, None], v_empty[:, None]
         q = cost_rows + gamma * self._bucket_sums(values, mass=mass, probs=probs, extra=1)
         out = v_empty
         for j in range(self.min_pad.shape[0]):
             out = jnp.minimum(out, q.at[self.min_pad[j]].get(mode=_IN_BOUNDS))
-        return out
+        return out[:, 0] if one else out
 
     def backup_1d(self, values, cost_bar, gamma, mass=None, probs=None):
         """One Bellman sweep of one problem: Q [S, A] = cost_bar [S, A] + gamma *
@@ -429,19 +447,16 @@ class TransitionOperator(eqx.Module):
         q = cost_bar + gamma * ev.reshape(self.n_states, self.n_actions)
         return jnp.min(q, axis=1), q
 
-    def expected_next(self, values, mass):
-        """sum_j P(r, j) V(j, b) for every row r = s * A + a: values [S, B], mass [nnz, B']
-        (B' = B, or 1 shared by all problems) -> [S * A, B]."""
-        b_n = values.shape[1]
-        cols = [self.expected_next_1d(values[:, b], mass=mass[:, b if mass.shape[1] > 1
-                                                                 else 0])
-                for b in range(b_n)]
-        return jnp.stack(cols, axis=1)
-
     def q_values(self, values, mass, cost_bar, gamma):
         """Q [S, A, B] = cost_bar [S, A, B] + gamma * expected_next (values [S, B])."""
         ev = self.expected_next(values, mass).reshape(self.n_states, self.n_actions, -1)
         return cost_bar + gamma * ev
+
+
+def _as_columns(values, mass, probs):
+    """One problem's values [S], mass [nnz] / probs [K] as the [.., 1] columns of a batch."""
+    return (jnp.asarray(values)[:, None], None if mass is None else jnp.asarray(mass)[:, None],
+            None if probs is None else jnp.asarray(probs)[:, None])
 
 
 LAYOUTS = ("auto", "buckets", "padded", "segments")
@@ -483,6 +498,15 @@ because ``jnp`` indexing wraps negative indices of a signed dtype (a compare and
 element fused into every gather): measured 2.6x faster on the walking table's largest bucket
 (5.9 M entries, 13.9 -> 5.4 ms, docs/performance.md)."""
 HEIGHT_DTYPE = np.uint8
+COL16_MAX_STATES = 2**16
+
+
+def col_dtype(n_states: int):
+    """Dtype of the successor-state indices (``Bucket.cols``, ``seg_cols``): uint16 for at
+    most :data:`COL16_MAX_STATES` states (Table 5.1's 25,651), else uint32. Half the index
+    stream of a sweep: measured 1.9x per problem on the walking table's largest bucket in a
+    12-problem sweep (3.6 -> 1.9 ms, one core, docs/performance.md)."""
+    return jnp.uint16 if n_states <= COL16_MAX_STATES else jnp.uint32
 """Dtype of the per-entry height index of single-height operators (K <= 127 heights)."""
 
 

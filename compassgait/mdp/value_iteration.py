@@ -10,10 +10,11 @@ Each sweep is the Bellman backup
 with gbar = sum_k p_k g(s, a, k) computed once per solve and P the merged, fall-folded
 :class:`~compassgait.mdp.operator.TransitionOperator` (built once per table, reused for
 every sigma and weight triple). :func:`value_iteration` solves B problems in one jitted
-call, one after another, each in its own ``lax.while_loop`` to its own convergence: probs [K]
-or [B, K] (a roughness sweep), cost [S, A, K] or [B, S, A, K], or Eq. 6.1 weight triples [3]
-or [B, 3] (a weight sweep, :func:`solve_weights`), so each problem's result is the one a
-single solve gives. The on-trajectory (asynchronous) VI is
+call, swept together (values [S, B]: one pass over the operator's indices per sweep for all
+B) in one ``lax.while_loop``, each problem frozen at its own convergence: probs [K] or [B, K]
+(a roughness sweep), cost [S, A, K] or [B, S, A, K], or Eq. 6.1 weight triples [3] or [B, 3]
+(a weight sweep, :func:`solve_weights`), so each problem's result is the one a single solve
+gives. The on-trajectory (asynchronous) VI is
 :mod:`compassgait.mdp.learning`; :func:`bellman_q` is the dense [S, A, K] backup it uses.
 """
 
@@ -88,53 +89,37 @@ def _vi_core(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iter
     """The one synchronous VI core for B problems (traceable).
 
     cost_bar [B, S, A]; probs [B', K] (B' = B or 1; used when ``mass`` is None, i.e. a
-    single-height operator); mass [nnz, B'] or None; values0 [B, S]. Each problem is swept
-    (1-D gathers over the operator, :meth:`TransitionOperator.sweep_min`) until
-    max|dV| < tol or ``max_iters``, in its own ``while_loop``; the B loops run one after
-    another inside one jitted call.
+    single-height operator); mass [nnz, B'] or None; values0 [B, S]. The B problems are swept
+    together, values laid out [S, B] (:meth:`TransitionOperator.sweep_min` streams the
+    operator's indices once per sweep for all of them), in one ``while_loop`` that runs while
+    any problem is unconverged. A problem stops at its own convergence (max|dV| < tol) or at
+    ``max_iters``: from then on its values, iteration count and residual are frozen, so each
+    problem's result is the one its own loop gives.
     """
     n_b = cost_bar.shape[0]
+    consts = op.sweep_constants(cost_bar)  # ([R + 1, B], [S, B])
+    p_kw = {"probs": probs.T} if mass is None else {"mass": mass}  # [K, B'] / [nnz, B']
 
-    def p_args(b):
-        if mass is None:
-            return {"probs": probs[jnp.minimum(b, probs.shape[0] - 1)]}
-        return {"mass": jax.lax.dynamic_index_in_dim(mass, jnp.minimum(b, mass.shape[1] - 1),
-                                                     axis=1, keepdims=False)}
+    def active(it, res):
+        return (it < max_iters) & (res >= tol)
 
-    def sweep(b, v_b):  # the full backup, Q [S, A] included (final policy)
-        return op.backup_1d(v_b, cost_bar[b], gamma, **p_args(b))
+    def cond(c):
+        _, it, res = c
+        return jnp.any(active(it, res))
 
-    # per-solve constants of the loop's sweep (costs of rows with entries, in bucket order;
-    # the min over rows without entries): V_new without forming Q in (s, a) order
-    consts = jax.vmap(op.sweep_constants)(cost_bar)  # ([B, R + 1], [B, S])
+    def body(c):
+        v, it, res = c
+        run = active(it, res)
+        vn = op.sweep_min(v, consts, gamma, **p_kw)
+        r = jnp.max(jnp.abs(vn - v), axis=0)
+        return (jnp.where(run[None, :], vn, v), it + run.astype(it.dtype),
+                jnp.where(run, r, res))
 
-    def solve_one(b):
-        """Problem b's own while_loop: sweeps until max|dV| < tol or max_iters."""
-        # problem b's constants and probabilities, sliced once, outside the loop
-        cb = jax.tree_util.tree_map(lambda x: x[b], consts)
-        pb = p_args(b)
-
-        def cond(c):
-            _, it, res = c
-            return (it < max_iters) & (res >= tol)
-
-        def body(c):
-            v, it, _ = c
-            vn = op.sweep_min(v, cb, gamma, **pb)
-            return vn, it + 1, jnp.max(jnp.abs(vn - v))
-
-        init = (values0[b], jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, values0.dtype))
-        return jax.lax.while_loop(cond, body, init)
-
-    # B problems one after another, each in its own loop (a problem stops at its own
-    # convergence; measured faster than sweeping all B per iteration with a per-problem
-    # lax.cond, which also cost a dynamic slice of every per-problem array per sweep)
-    if n_b == 1:
-        v, it, res = jax.tree_util.tree_map(lambda x: x[None], solve_one(0))
-    else:
-        v, it, res = jax.lax.map(solve_one, jnp.arange(n_b))
-    q = jax.lax.map(lambda b: sweep(b, v[b])[1], jnp.arange(n_b))
-    return VIResult(values=v, policy=jnp.argmin(q, axis=2).astype(jnp.int32), q=q,
+    init = (values0.T, jnp.zeros((n_b,), jnp.int32), jnp.full((n_b,), jnp.inf, values0.dtype))
+    v, it, res = jax.lax.while_loop(cond, body, init)
+    ev = op.expected_next(v, **p_kw).reshape(op.n_states, op.n_actions, n_b)
+    q = cost_bar + gamma * jnp.moveaxis(ev, 2, 0)  # [B, S, A]
+    return VIResult(values=v.T, policy=jnp.argmin(q, axis=2).astype(jnp.int32), q=q,
                     iterations=it, residual=res, converged=res < tol)
 
 
@@ -145,8 +130,8 @@ _vi_jit = jax.jit(_vi_core)
 def _vi_sharded(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_iters, values0,
                 *, devices: tuple, shard_probs: bool) -> VIResult:
     """:func:`_vi_core` with the B problems split over a 1-D mesh of ``devices`` (B a multiple
-    of the device count; no communication: each device solves its problems one after another
-    with the operator replicated). ``shard_probs``: probs [B, K] / mass [nnz, B] are split
+    of the device count; no communication: each device sweeps its problems jointly, with the
+    operator replicated). ``shard_probs``: probs [B, K] / mass [nnz, B] are split
     too (else shared, B' = 1)."""
     from jax.sharding import PartitionSpec as P
 
@@ -193,10 +178,10 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     ``dtype``: float dtype of values and costs (default float64 when x64 is enabled; float32
     halves the memory traffic, see docs/mdp.md for its policy error; tol must then be
     >= ~1e-6 |V|). ``batch_size``: solve at most this many problems per jitted call (bounds
-    the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices (default
-    ``jax.devices()``; every core when the host is split into one XLA device per core, see
-    :mod:`compassgait.devices`), each solving its share one problem after another; pass one
-    device to keep a batch on it. ``return_q=False``: drop each chunk's Q as soon as it is
+    the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices, each sweeping
+    its share jointly (default: every accelerator; on a CPU-only host one device, whose
+    threads use every core, because the host's XLA devices of :mod:`compassgait.devices`
+    share those cores: measured faster than splitting, docs/performance.md). ``return_q=False``: drop each chunk's Q as soon as it is
     solved (``q`` is then None), so a sweep over many problems holds only its values and
     policies (41 weight triples on a 99-action table: 0.8 GB less).
 
@@ -309,12 +294,17 @@ def _solve_chunk(table, op, probs, bp, cost, weights, bc, sl, gamma, tol, max_it
     mass = None if op.single_height else op.entry_probs(pr, dtype)
     scalars = (jnp.asarray(gamma, dtype), jnp.asarray(tol, dtype),
                jnp.asarray(max_iters, jnp.int32))
-    devs = tuple(jax.devices()) if devices is None else tuple(devices)
+    if devices is None:
+        # CPU "devices" (compassgait.devices splits the host into one per core) share the
+        # host's cores, and one joint sweep of all B problems uses them all: measured 14.7 s
+        # on one device against 16.3 s split over two, 12 problems (docs/performance.md).
+        # Accelerators each bring their own compute: split the problems over them.
+        devs = tuple(d for d in jax.devices() if d.platform != "cpu") or tuple(jax.devices()[:1])
+    else:
+        devs = tuple(devices)
     if len(devs) > 1 and n > 1 and jax.process_count() == 1:
-        # split the problems over the devices (measured: a sweep inside a while_loop ran 1.5x
-        # slower than on its own, so two problems at once use the second core better than one
-        # problem's threads do; docs/performance.md); pad B to a multiple of the device count
-        # with copies of the last problem
+        # split the problems over the devices, each sweeping its share jointly; pad B to a
+        # multiple of the device count with copies of the last problem
         d = min(len(devs), n)
         devs = devs[:d]
         pad = (-n) % d

@@ -271,8 +271,12 @@ def test_batch_split_over_two_devices_equals_single_solves():
         h = np.asarray(t.heights)
         probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.004, 0.01, 0.03)])
         cost = robustness_cost(t)
-        b = value_iteration(t, probs, cost, tol=1e-12)
+        b = value_iteration(t, probs, cost, tol=1e-12, devices=jax.devices())
         assert b.values.shape == (3, t.n_states)
+        # by default a CPU host keeps the batch on one device (its threads use every core)
+        d = value_iteration(t, probs, cost, tol=1e-12)
+        assert np.array_equal(np.asarray(d.iterations), np.asarray(b.iterations))
+        assert np.array_equal(np.asarray(d.policy), np.asarray(b.policy))
         for i in range(3):
             one = value_iteration(t, probs[i], cost, tol=1e-12, devices=jax.devices()[:1])
             assert int(b.iterations[i]) == int(one.iterations), (i, b.iterations, one.iterations)
