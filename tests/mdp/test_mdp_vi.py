@@ -305,3 +305,27 @@ def test_return_q_false_drops_q_and_keeps_the_solution(tiny_table):
     assert lean.q is None and np.shape(full.q) == (3, tiny_table.n_states, tiny_table.n_actions)
     for f in ("values", "policy", "iterations"):
         np.testing.assert_array_equal(np.asarray(getattr(lean, f)), np.asarray(getattr(full, f)))
+
+
+def test_batch_member_stopped_by_max_iters_is_frozen(tiny_table):
+    """In a batch, a problem that reaches max_iters stops there while the others sweep on:
+    each member's iterations, residual and values are those of its own single solve with the
+    same max_iters (unconverged where max_iters cut it short), whatever the batch's longest
+    solve does."""
+    h = np.asarray(tiny_table.heights)
+    probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.005, 0.01, 0.02)])
+    cost = robustness_cost(tiny_table)
+    free = value_iteration(tiny_table, probs, cost, tol=1e-12)
+    its = np.asarray(free.iterations)
+    cap = int(np.sort(its)[1])  # the middle solve's count: the longest one is cut short
+    assert its.max() > cap
+    batch = value_iteration(tiny_table, probs, cost, tol=1e-12, max_iters=cap)
+    for i in range(3):
+        one = value_iteration(tiny_table, probs[i], cost, tol=1e-12, max_iters=cap)
+        assert int(batch.iterations[i]) == int(one.iterations) == min(int(its[i]), cap)
+        assert bool(batch.converged[i]) == bool(one.converged) == (its[i] <= cap)
+        # the same sweeps on the same numbers: equal to float64 rounding
+        np.testing.assert_allclose(np.asarray(batch.values[i]), np.asarray(one.values),
+                                   rtol=0, atol=1e-14)
+        np.testing.assert_allclose(float(batch.residual[i]), float(one.residual), rtol=1e-12,
+                                   atol=1e-15)

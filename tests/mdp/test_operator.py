@@ -239,3 +239,31 @@ def test_constant_slot_heights_read_the_probability_as_a_scalar():
     assert any(-1 in b.slot_heights for b in op.buckets)  # some slot mixes heights
     got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, probs=probs)
     np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("layout", ["buckets", "padded", "segments"])
+def test_batched_sweep_matches_dense_per_problem(weighted, layout):
+    """values [S, B] with per-problem probabilities (B' = B) or shared ones (B' = 1): every
+    column of the batched sweep is its problem's dense NumPy backup minimum."""
+    rng = np.random.default_rng(13)
+    s_n, a_n, k_n, v_n, b_n = 21, 3, 4, (3 if weighted else 1), 3
+    index = rng.integers(0, s_n, size=(s_n, a_n, k_n, v_n))
+    index[4] = 0  # a state whose every row falls
+    weight = rng.uniform(0.1, 1.0, index.shape) if weighted else np.ones(index.shape)
+    probs = rng.dirichlet(np.ones(k_n), size=b_n)  # [B, K]
+    values = np.stack([_values(rng, s_n) for _ in range(b_n)], axis=1)  # [S, B]
+    cbar = rng.normal(size=(b_n, s_n, a_n))
+    op = TransitionOperator.from_successors(index, weight if weighted else None,
+                                            layout=layout)
+    consts = op.sweep_constants(cbar)
+    assert consts[0].shape == (op.n_results + 1, b_n) and consts[1].shape == (s_n, b_n)
+    for shared in (False, True):
+        pr = probs[:1] if shared else probs
+        kw = ({"probs": pr.T} if op.single_height else {"mass": op.entry_probs(pr)})
+        got = np.asarray(op.sweep_min(values, consts, 0.9, **kw))
+        assert got.shape == (s_n, b_n)
+        for b in range(b_n):
+            p_b = pr[0 if shared else b]
+            ref = (cbar[b] + 0.9 * dense_expected_next(index, weight, p_b, values[:, b]))
+            np.testing.assert_allclose(got[:, b], ref.min(axis=1), rtol=0, atol=TIGHT)
