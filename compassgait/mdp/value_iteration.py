@@ -178,12 +178,13 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     ``dtype``: float dtype of values and costs (default float64 when x64 is enabled; float32
     halves the memory traffic, see docs/mdp.md for its policy error; tol must then be
     >= ~1e-6 |V|). ``batch_size``: solve at most this many problems per jitted call (bounds
-    the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices, each sweeping
-    its share jointly (default: every accelerator; on a CPU-only host one device, whose
-    threads use every core, because the host's XLA devices of :mod:`compassgait.devices`
-    share those cores: measured faster than splitting, docs/performance.md). ``return_q=False``: drop each chunk's Q as soon as it is
-    solved (``q`` is then None), so a sweep over many problems holds only its values and
-    policies (41 weight triples on a 99-action table: 0.8 GB less).
+    the [B, S, A] cost and Q arrays). ``devices``: a batch is split over these devices, each
+    sweeping its share jointly (default: every accelerator; on a CPU-only host one device,
+    whose threads use every core, because the host's XLA devices of
+    :mod:`compassgait.devices` share those cores: measured faster than splitting,
+    docs/performance.md). ``return_q=False``: drop each chunk's Q as soon as it is solved
+    (``q`` is then None), so a sweep over many problems holds only its values and policies
+    (41 weight triples on a 99-action table: 0.8 GB less).
 
     Returns :class:`VIResult`: values [S], policy [S], q [S, A], iterations, residual,
     converged for one problem; the same with a leading [B] axis when any input is batched.
