@@ -187,9 +187,10 @@ def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
     """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
     [B, S, A] (all B problems share ``probs`` [K]).
 
-    The same core as :func:`compassgait.mdp.value_iteration.value_iteration` (each problem in
-    its own loop, :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs
-    already averaged over the heights. An interpolated operator (rows of up to 5 K entries)
+    The same core as :func:`compassgait.mdp.value_iteration.value_iteration` (the B problems
+    swept together, each frozen at its own convergence,
+    :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs already
+    averaged over the heights. An interpolated operator (rows of up to 5 K entries)
     gets the padded bucket layout from ``TransitionOperator.from_successors``
     (``layout="auto"``), whose unrolled terms stay bounded whatever the row widths.
     """
