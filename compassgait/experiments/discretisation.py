@@ -47,12 +47,17 @@ CONFIG = {
     "km_m": 1000.0,
     "chain_walk": {"n_walkers": 500, "max_steps": 6000},
     "closed_loop": {"n_walkers": 32, "max_steps": 4000},
+    # where the 1 km closed-loop walks end without one fall or grid exit, their censored MLE
+    # is infinite: then walk without a distance target, to measure the MFPT instead of
+    # bounding it (n_walkers x max_steps steps; 0 walkers: off)
+    "long_walk": {"n_walkers": 128, "max_steps": 20000},
 }
 QUICK = {
     "strides": [3, 2],
     "max_step_time_s": 2.0,
     "chain_walk": {"n_walkers": 300, "max_steps": 4000},
     "closed_loop": {"n_walkers": 16, "max_steps": 3000},
+    "long_walk": {"n_walkers": 32, "max_steps": 10000},
 }
 TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
     "strides": [[6, 3, 4, 4]], "max_step_time_s": 1.5, "chunk_size": 512,
@@ -61,6 +66,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "low_sigmas": [0.005], "km_m": 5.0,
     "chain_walk": {"n_walkers": 8, "max_steps": 30},
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
+    "long_walk": {"n_walkers": 2, "max_steps": 40},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -80,6 +86,8 @@ RULES = {
     "chain_walk.max_steps": {"lo": 1, "integer": True},
     "closed_loop.n_walkers": {"lo": 1, "integer": True},
     "closed_loop.max_steps": {"lo": 1, "integer": True},
+    "long_walk.n_walkers": {"lo": 0, "integer": True},
+    "long_walk.max_steps": {"lo": 1, "integer": True},
 }
 """Allowed ranges of the config entries (checked before any work)."""
 
@@ -151,6 +159,32 @@ def _box(grid, xs):
 def _rel(a, b):
     return float(abs(b - a) / abs(a)) if a not in (0.0,) and np.isfinite(a) and \
         np.isfinite(b) else float("inf")
+
+
+ZERO_EVENT_95 = 3.0
+"""-ln(0.05): with no fall in T geometric trials, MFPT >= T / 3.0 at 95 % (one-sided)."""
+
+
+def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, rule):
+    """Closed-loop walks with no distance target (see CONFIG["long_walk"]) -> summary dict
+    with the censored MLE of the MFPT, or its 95 % lower bound where nothing ended."""
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.closed_loop import closed_loop_walks
+
+    lw = cfg["long_walk"]
+    t0 = time.perf_counter()
+    st = closed_loop_walks(key, params, grid, actions, policy_arg, x0, probs,
+                           lw["n_walkers"], heights=heights, target_m=float("inf"),
+                           max_steps=lw["max_steps"], off_grid="stop", interpolation=rule)
+    s = walk_summary(st, params, float("inf"))
+    steps = int(np.sum(np.asarray(st.steps)))
+    ended = s["falls"] + s["left_grid"]
+    return {"n_walkers": int(lw["n_walkers"]), "max_steps": int(lw["max_steps"]),
+            "steps": steps, "falls": s["falls"], "left_grid": s["left_grid"],
+            "mfpt_censored_mle": s["mfpt_censored_mle"],
+            "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
+            "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"],
+            "wall_s": time.perf_counter() - t0}
 
 
 def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
@@ -228,6 +262,13 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             bb = walk_summary(st_b, params, target)
             t_b = time.perf_counter() - t0
             mc = bb["mfpt_censored_mle"]
+            long = None
+            if cfg["long_walk"]["n_walkers"] > 0 and bb["falls"] + bb["left_grid"] == 0:
+                # a key of its own (not from the split chain), so every other number of the
+                # study is unchanged by this stage
+                long = long_walk(cfg, jax.random.fold_in(k_b, 1), params, grid, actions,
+                                 policy_arg, x0, probs, heights, rule)
+            ml = long["mfpt_censored_mle"] if long is not None else mc
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
@@ -239,6 +280,10 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 "mfpt_ratio_chain_over_closed": (float(m["mfpt"]) / mc
                                                  if np.isfinite(mc) and mc > 0
                                                  else float("nan")),
+                "closed_loop_long": long,
+                "mfpt_ratio_chain_over_long": (float(m["mfpt"]) / ml
+                                               if long is not None and np.isfinite(ml)
+                                               and ml > 0 else float("nan")),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
                 "chain": a, "closed_loop": bb,
                 "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
@@ -249,7 +294,10 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             print(f"[discretisation] {label:>14} {rule:>8} {cost:>10}: chain v="
                   f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
                   f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
-                  f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}")
+                  f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}"
+                  + ("" if long is None else
+                     f" long {long['mfpt_censored_mle']:.4g} ({long['falls']} falls, "
+                     f"{long['left_grid']} exits in {long['steps']} steps)"))
     return rows, walked
 
 
@@ -403,6 +451,8 @@ def main(argv=None) -> dict:
         if r is None:
             continue
         ratio = r["mfpt_ratio_chain_over_closed"]
+        if r.get("closed_loop_long") is not None:  # measured, not bounded
+            ratio = r["mfpt_ratio_chain_over_long"]
         targets[rule] = {
             "grid": r["grid"], "closed_loop_completed": r["closed_loop"]["completed_fraction"],
             "completed_ge_95pct": r["closed_loop"]["completed_fraction"] >= 0.95,

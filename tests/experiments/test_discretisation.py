@@ -32,6 +32,17 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
         assert np.isfinite(c["speed_gap_rel"]) or c["chain"]["speed_mps"] == 0.0
         if c["cost"] == "robustness":
             assert set(c["low_sigma_mfpt_robustness"]) == {"0.005"}
+        # the long walks run exactly where the 1 km walks ended with no fall and no exit
+        cl, long = c["closed_loop"], c["closed_loop_long"]
+        assert (long is not None) == (cl["falls"] + cl["left_grid"] == 0)
+        if long is not None:
+            lw = discretisation.TINY["long_walk"]
+            assert long["n_walkers"] == lw["n_walkers"]
+            assert 0 < long["steps"] <= lw["n_walkers"] * lw["max_steps"]
+            ended = long["falls"] + long["left_grid"]
+            # the MLE is finite exactly when a walk ended; else only the 95 % bound is given
+            assert np.isfinite(long["mfpt_censored_mle"]) == (ended > 0)
+            assert (long["mfpt_lower_95"] is None) == (ended > 0)
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
     assert ent["simplex"] > ent["nearest"]
