@@ -109,15 +109,20 @@ class SwingCarry(eqx.Module):
     e_pos, e_neg: positive and negative hip work so far [J] (e_neg <= 0).
     vmax: largest stance rate theta1_dot so far [rad/s].
     valid: the input state was physical (False: every height is NONPHYSICAL_INPUT).
-    resolved [K]: the height's outcome is fixed (crossed or hip down). crossed [K]: crossed.
-    below [K]: before its event, the swing foot was ahead of the scuff zone and more than
-        FOOT_PENETRATION_TOL_M below min(0, height).
+    resolved_bits, crossed_bits, below_bits [W] (uint32, W = ceil(K / 32); bit k % 32 of word
+        k // 32 is height k): the height's outcome is fixed (crossed or hip down); crossed;
+        before its event, the swing foot was ahead of the scuff zone and more than
+        FOOT_PENETRATION_TOL_M below min(0, height). The properties ``resolved``, ``crossed``
+        and ``below`` unpack them to bool [K]. Bit masks keep every per-height test of an
+        update a few operations on the lane's words (measured: as bool [K] arrays these tests
+        took about 60 % of a pooled update, XLA:CPU vectorising [lanes, K] poorly).
     lift_n: first sample index (0 = post-impact) with a negative stance-foot normal force,
         ``max_updates + 1`` if none yet or not checked (``ModelParams.check_liftoff``; int32).
-    slot [K]: event slot of each height (int32). Heights resolved in the same update share one
-        slot, so the per-update cost is a [K] int32 select plus one slot write instead of
-        [K, 7] float selects. Slots 0..K-1: event updates; slot K: the initial sample;
-        slot K+1: discarded writes. n_slots: slots used (int32).
+    ev_bits [S, W]: per slot, the heights resolved at that event (uint32 masks). Heights
+        resolved in the same update share one slot, so an update writes one slot. Slots
+        0..K-1: event updates; slot K: the initial sample (heights resolved before the first
+        update); slot K+1: discarded writes. n_slots: slots used (int32). The property
+        ``slot`` [K] gives each height's slot (K + 1 while unresolved).
     ev_n [S], ev_q [S, 4], ev_work [S], ev_vback [S]: per slot, the update count, joint state,
         hip work (e_pos - e_neg) and vmax at the event.
     conv_over: the convergence search is over. conv_n: update at which it ended (int32).
@@ -138,11 +143,11 @@ class SwingCarry(eqx.Module):
     e_neg: jnp.ndarray
     vmax: jnp.ndarray
     valid: jnp.ndarray
-    resolved: jnp.ndarray
-    crossed: jnp.ndarray
-    below: jnp.ndarray
+    resolved_bits: jnp.ndarray
+    crossed_bits: jnp.ndarray
+    below_bits: jnp.ndarray
     lift_n: jnp.ndarray
-    slot: jnp.ndarray
+    ev_bits: jnp.ndarray
     n_slots: jnp.ndarray
     ev_n: jnp.ndarray
     ev_q: jnp.ndarray
@@ -154,6 +159,79 @@ class SwingCarry(eqx.Module):
     ev_q_prev: jnp.ndarray | None = None
     n_cross: jnp.ndarray | None = None
     var: VariantCarry | None = None
+
+    @property
+    def n_heights(self) -> int:
+        """K (static: the slot arrays hold K + 2 slots)."""
+        return self.ev_n.shape[-1] - 2
+
+    @property
+    def resolved(self):
+        """bool [K]: the height's outcome is fixed."""
+        return unpack_bits(self.resolved_bits, self.n_heights)
+
+    @property
+    def crossed(self):
+        """bool [K]: the height was crossed."""
+        return unpack_bits(self.crossed_bits, self.n_heights)
+
+    @property
+    def below(self):
+        """bool [K]: the foot went below the terrain ahead of the scuff zone before the event."""
+        return unpack_bits(self.below_bits, self.n_heights)
+
+    @property
+    def slot(self):
+        """int32 [K]: each height's event slot (K: resolved at the start; K + 1: unresolved)."""
+        k = self.n_heights
+        bits = unpack_bits(self.ev_bits[..., :k + 1, :], k)  # [K + 1 slots, K heights]
+        slot_ids = jnp.arange(k + 1, dtype=jnp.int32)[:, None]
+        # each resolved height is in exactly one slot's mask (an event resolves it once)
+        in_slot = jnp.sum(jnp.where(bits, slot_ids, 0), axis=-2, dtype=jnp.int32)
+        return jnp.where(self.resolved, in_slot, k + 1).astype(jnp.int32)
+
+
+WORD_BITS = 32
+"""Heights per uint32 mask word."""
+
+
+def n_words(k: int) -> int:
+    """Mask words W for K heights."""
+    return -(-int(k) // WORD_BITS)
+
+
+def unpack_bits(bits, k: int):
+    """uint32 masks [..., W] -> bool [..., K] (bit k % 32 of word k // 32 is height k)."""
+    idx = np.arange(k)
+    words = bits[..., idx // WORD_BITS]
+    return ((words >> jnp.asarray(idx % WORD_BITS, jnp.uint32)) & jnp.uint32(1)).astype(bool)
+
+
+def pack_tests(test, heights):
+    """uint32 masks [W]: bit k set where ``test(heights[k])`` (a scalar bool) holds.
+
+    Unrolled over the K heights, so under ``vmap`` every test is one vector operation over
+    the lanes (no [lanes, K] arrays)."""
+    k = heights.shape[-1]
+    words = []
+    for w in range(n_words(k)):
+        m = jnp.zeros(jnp.shape(heights)[:-1], jnp.uint32)
+        for j in range(w * WORD_BITS, min(k, (w + 1) * WORD_BITS)):
+            m = m | jnp.where(test(heights[..., j]), jnp.uint32(1 << (j % WORD_BITS)),
+                              jnp.uint32(0))
+        words.append(m)
+    return jnp.stack(words, axis=-1)
+
+
+def all_bits(k: int):
+    """uint32 [W]: the masks with every one of the K heights set."""
+    full = [(1 << min(WORD_BITS, k - w * WORD_BITS)) - 1 for w in range(n_words(k))]
+    return jnp.asarray(np.asarray(full, np.uint64).astype(np.uint32))
+
+
+def _mask_if(flag, k: int):
+    """uint32 [W]: every height's bit where the scalar ``flag`` holds, else none."""
+    return jnp.where(flag, all_bits(k), jnp.uint32(0))
 
 
 class VariantCarry(eqx.Module):
@@ -332,14 +410,18 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
     t0 = trig(q_post)
     _, foot_y, hip_y, conv = _probes(params, action, q_post, t0)
     mech = params.mechanics
-    hip0 = jnp.zeros(heights.shape, bool) if mech.hip_check_off else hip_y <= heights
-    dead0 = hip0 | ~valid
+    w = n_words(k)
+    hip0 = (jnp.zeros(w, jnp.uint32) if mech.hip_check_off
+            else pack_tests(lambda h: hip_y <= h, heights))
+    dead0 = hip0 | _mask_if(~valid, k)
     return SwingCarry(
         n=jnp.zeros((), jnp.int32), q=q_post, trig=t0, y_prev=foot_y,
         e_pos=jnp.zeros((), dtype), e_neg=jnp.zeros((), dtype), vmax=q_post[2],
-        valid=valid, resolved=dead0, crossed=jnp.zeros(k, bool), below=jnp.zeros(k, bool),
+        valid=valid, resolved_bits=dead0, crossed_bits=jnp.zeros(w, jnp.uint32),
+        below_bits=jnp.zeros(w, jnp.uint32),
         lift_n=jnp.asarray(params.max_updates + 1, jnp.int32),
-        slot=jnp.where(dead0, k, k + 1).astype(jnp.int32), n_slots=jnp.zeros((), jnp.int32),
+        ev_bits=jnp.zeros((k + 2, w), jnp.uint32).at[k].set(dead0),
+        n_slots=jnp.zeros((), jnp.int32),
         ev_n=jnp.zeros(k + 2, jnp.int32),
         ev_q=jnp.zeros((k + 2, 4), dtype).at[k].set(q_post),
         ev_work=jnp.zeros(k + 2, dtype),
@@ -360,7 +442,7 @@ def swing_pending(params: ModelParams, c: SwingCarry, track_convergence: bool = 
     convergence height not yet found when tracked) and has time left."""
     if params.mechanics.recross_falls or params.mechanics.variant != "table":
         return c.n < params.max_updates  # every crossing / the whole window counts
-    pending = ~jnp.all(c.resolved)
+    pending = jnp.any(c.resolved_bits != all_bits(c.n_heights))
     if track_convergence:
         pending = pending | ~c.conv_over
     return pending & (c.n < params.max_updates)
@@ -383,28 +465,46 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
     n = c.n + active.astype(jnp.int32)
     foot_x, foot_y, hip_y, conv = _probes(params, action, q_new, t_new)
     mech = params.mechanics
-    open_ = ~c.resolved & active
-    dead = jnp.zeros_like(open_) if mech.hip_check_off else open_ & (hip_y <= heights)
-    downward = (foot_y <= heights) & (heights < c.y_prev) & (foot_x > params.scuff_clearance)
+    k = heights.shape[0]
+    # per-height tests as bit masks [W] (see SwingCarry): the same boolean algebra as on
+    # bool [K] arrays, bit by bit
+    hip_test = (jnp.zeros_like(c.resolved_bits) if mech.hip_check_off
+                else pack_tests(lambda h: hip_y <= h, heights))
+    foot_test = pack_tests(lambda h: (foot_y <= h) & (h < c.y_prev), heights)
+    below_test = pack_tests(lambda h: foot_y < jnp.minimum(h, 0.0) - FOOT_PENETRATION_TOL_M,
+                            heights)
+    # computed once: XLA would otherwise fuse the K-fold tests into each consumer (measured:
+    # six copies per update), and XLA:CPU drops optimization barriers before fusion. A
+    # scatter's output is materialised, so the tests go through one (index 0, which XLA
+    # cannot prove, so it keeps the scatter).
+    zero = jnp.minimum(c.n_slots, 0)
+    tests = jnp.zeros((1, 3) + hip_test.shape, jnp.uint32).at[zero].set(
+        jnp.stack([hip_test, foot_test, below_test]), mode="promise_in_bounds")[0]
+    hip_test, foot_test, below_test = tests[0], tests[1], tests[2]
+    open_ = ~c.resolved_bits & _mask_if(active, k)
+    dead = open_ & hip_test
+    ahead = _mask_if(foot_x > params.scuff_clearance, k)
+    downward = foot_test & ahead
     cross = open_ & ~dead & downward
     event = dead | cross
-    below = c.below | (open_ & ~event & (foot_x > params.scuff_clearance)
-                       & (foot_y < jnp.minimum(heights, 0.0) - FOOT_PENETRATION_TOL_M))
+    below = c.below_bits | (open_ & ~event & ahead & below_test)
     if params.check_liftoff:
         lifting = active & (stance_normal_force(params, q, c.trig, acc) < 0)
         lift_n = jnp.where(lifting & (c.lift_n > c.n), c.n, c.lift_n)
     else:
         lift_n = c.lift_n
-    any_event = jnp.any(event)
-    k = heights.shape[0]
+    any_event = jnp.any(event != 0)
     write = jnp.where(any_event, c.n_slots, k + 1)
     conv_now = ~c.conv_over & conv & active
     conv_over = c.conv_over | (active & (conv | (hip_y <= jnp.min(heights))))
+    appendix_bools = mech.recross_falls or mech.variant != "table"
+    cross_k = unpack_bits(cross, k) if appendix_bools else None
+    downward_k = unpack_bits(downward, k) if appendix_bools else None
     return SwingCarry(
         n=n, q=q_new, trig=t_new, y_prev=jnp.where(active, foot_y, c.y_prev),
         e_pos=e_pos, e_neg=e_neg, vmax=vmax, valid=c.valid,
-        resolved=c.resolved | event, crossed=c.crossed | cross, below=below, lift_n=lift_n,
-        slot=jnp.where(event, c.n_slots, c.slot),
+        resolved_bits=c.resolved_bits | event, crossed_bits=c.crossed_bits | cross,
+        below_bits=below, lift_n=lift_n, ev_bits=c.ev_bits.at[write].set(event),
         n_slots=c.n_slots + any_event.astype(jnp.int32),
         ev_n=c.ev_n.at[write].set(n),
         ev_q=c.ev_q.at[write].set(q_new),
@@ -415,9 +515,9 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
         h_c=jnp.where(conv_now, foot_y, c.h_c),
         ev_q_prev=(c.ev_q_prev.at[write].set(q)
                    if mech.output_sample_early or mech.variant == "goa" else None),
-        n_cross=(c.n_cross + (active & downward).astype(jnp.int32)
+        n_cross=(c.n_cross + (active & downward_k).astype(jnp.int32)
                  if mech.recross_falls else None),
-        var=(_variant_update(params, action, c.var, active, n + 1, q_new, t_new, foot_y, cross,
+        var=(_variant_update(params, action, c.var, active, n + 1, q_new, t_new, foot_y, cross_k,
                              c.vmax, write) if mech.variant != "table" else None),
     )
 
