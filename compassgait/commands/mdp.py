@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import time
 
+TABLE_CHUNK_SIZE = 32768
+"""``--chunk-size`` default: compassgait.mdp.build.DEFAULT_CHUNK_SIZE, spelled out so that the
+parser does not import jax before the devices are set up (a test checks they agree)."""
+
 
 def _grid(name: str, stride: int):
     from compassgait.mdp import Grid
@@ -74,9 +78,10 @@ def register(sub) -> None:
                         "default %(default)s = the full grid)")
     p.add_argument("--max-step-time", type=float, default=5.0,
                    help="swing time limit > 0 [s] (default %(default)s)")
-    p.add_argument("--chunk-size", type=int, default=8192,
-                   help="(state, action) pairs simulated per saved chunk, integer >= 1; an "
-                        "interrupted build resumes per chunk (default %(default)s)")
+    p.add_argument("--chunk-size", type=int, default=TABLE_CHUNK_SIZE,
+                   help="at most this many (state, action) pairs simulated per saved chunk, "
+                        "integer >= 1; an interrupted build resumes per chunk (default "
+                        "%(default)s)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="multi-process build (jax.distributed): address of process 0; every "
                         "process runs the same command with its own --process-id, the chunks "

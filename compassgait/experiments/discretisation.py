@@ -162,7 +162,8 @@ def _rel(a, b):
 
 
 ZERO_EVENT_95 = 3.0
-"""-ln(0.05): with no fall in T geometric trials, MFPT >= T / 3.0 at 95 % (one-sided)."""
+"""-ln(0.05) = 2.996, rounded (the rule of three): with no fall in T geometric trials, the MFPT is
+at least T / 3.0 at 95 % (one-sided)."""
 
 
 def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, rule):
@@ -185,6 +186,15 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
             "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
             "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"],
             "wall_s": time.perf_counter() - t0}
+
+
+def long_ratio_bound(mfpt_chain: float, long: dict | None) -> float:
+    """Chain MFPT / the long walks' 95 % lower bound, where they ended no walk: the largest
+    chain / closed-loop ratio consistent with them at 95 % (nan where they measured an MLE,
+    or did not run)."""
+    if long is None or long.get("mfpt_lower_95") is None:
+        return float("nan")
+    return float(mfpt_chain) / float(long["mfpt_lower_95"])
 
 
 def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
@@ -284,6 +294,9 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 "mfpt_ratio_chain_over_long": (float(m["mfpt"]) / ml
                                                if long is not None and np.isfinite(ml)
                                                and ml > 0 else float("nan")),
+                # no fall in the long walks either: the closed loop's MFPT is at least its
+                # 95 % bound, so the ratio is at most this (95 %)
+                "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
                 "chain": a, "closed_loop": bb,
                 "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
@@ -451,8 +464,10 @@ def main(argv=None) -> dict:
         if r is None:
             continue
         ratio = r["mfpt_ratio_chain_over_closed"]
-        if r.get("closed_loop_long") is not None:  # measured, not bounded
+        ratio_max = float("nan")
+        if r.get("closed_loop_long") is not None:  # measured, or bounded from longer walks
             ratio = r["mfpt_ratio_chain_over_long"]
+            ratio_max = r["mfpt_ratio_chain_over_long_max_95"]
         targets[rule] = {
             "grid": r["grid"], "closed_loop_completed": r["closed_loop"]["completed_fraction"],
             "completed_ge_95pct": r["closed_loop"]["completed_fraction"] >= 0.95,
@@ -460,6 +475,8 @@ def main(argv=None) -> dict:
             "speed_sct_within_2pct": r["speed_gap_rel"] <= 0.02 and r["sct_gap_rel"] <= 0.02,
             "mfpt_ratio": ratio,
             "mfpt_within_factor_2": bool(np.isfinite(ratio) and 0.5 <= ratio <= 2.0),
+            # < 0.5: the chain's MFPT is below half the closed loop's at 95 % (missed, measured)
+            "mfpt_ratio_max_95": ratio_max,
         }
     summary = {
         "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],

@@ -40,12 +40,21 @@ from compassgait.model.params import ModelParams
 from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
 from compassgait.terrain import check_heights, thesis_heights
 
-DEFAULT_CHUNK_SIZE = 8192
+DEFAULT_CHUNK_SIZE = 32768
 """(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array. Each
-chunk is its own lane-pool run, which idles lanes while its last swings finish; at 2,048 pairs
-(1,024 per device, two pools of 512 lanes) that tail cost 45 % of the build, at 8,192 pairs
-the build ran 1.8x faster (7.5 s vs 13.6 s for the stride-2 walking table, identical arrays;
-docs/performance.md)."""
+chunk is its own lane-pool run, which idles lanes while its last swings finish, so larger
+chunks pay that tail less often: the full 54-action walking table built in 75.6 s at 32,768
+pairs against 96.5 s at 8,192 (same process, identical arrays; docs/performance.md)."""
+
+
+def chunk_layout(n_pairs: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
+    """(pairs per chunk, chunks) for ``n_pairs`` pairs in chunks of at most ``chunk_size``
+    (rounded up to a multiple of the device count), the chunks made equal so that the last
+    one is not mostly padding."""
+    cap = -(-int(chunk_size) // n_devices) * n_devices
+    n_chunks = max(1, -(-int(n_pairs) // cap))
+    per = -(-int(n_pairs) // n_chunks)
+    return -(-per // n_devices) * n_devices, n_chunks
 
 
 def _check_actions(actions: Action) -> int:
@@ -122,7 +131,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         path: optional ``.npz`` cache. If it exists with the same ``spec_hash`` it is loaded
             (after verifying ``data_hash``); a different hash raises ``ValueError`` unless
             ``overwrite``. Partial results go to ``<stem>.parts/`` and are resumed.
-        chunk_size: pairs per chunk (rounded up to a multiple of the device count).
+        chunk_size: at most this many pairs per chunk (:func:`chunk_layout`: equal chunks,
+            a multiple of the device count).
         progress: show a tqdm bar over chunks.
         devices: devices to shard each chunk over (default ``jax.devices()``).
         resume: reuse finished chunks of an interrupted build (same spec and chunk size).
@@ -158,10 +168,9 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
 
     devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)
-    csize = -(-int(chunk_size) // n_dev) * n_dev
     n_grid, k = grid.n_grid, h.shape[0]
     n_pairs = n_grid * n_act
-    n_chunks = -(-n_pairs // csize)
+    csize, n_chunks = chunk_layout(n_pairs, chunk_size, n_dev)
     writer = jax.process_index() == 0
 
     parts = None
@@ -246,4 +255,4 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     return table
 
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "build_table", "simulate_chunk", "simulate_pairs"]
+__all__ = ["DEFAULT_CHUNK_SIZE", "build_table", "chunk_layout", "simulate_chunk", "simulate_pairs"]

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait.control.action import Action
-from compassgait.mdp.build import simulate_chunk
+from compassgait.mdp.build import DEFAULT_CHUNK_SIZE, chunk_layout, simulate_chunk
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.interpolation import N_VERTICES, check_rule, clamp_to_grid, state_weights
 from compassgait.mdp.table import TransitionTable, spec_hash, table_spec
@@ -193,7 +193,7 @@ def coverage(grid: Grid, states, mask, probs) -> float:
 # --- Simulation -------------------------------------------------------------------------------
 
 def simulate_successors(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
-                        chunk_size: int = 8192, progress: bool = False,
+                        chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = False,
                         devices=None) -> Successors:
     """Simulate every grid state x action x height; keep the continuous successors.
 
@@ -211,9 +211,9 @@ def simulate_successors(params: ModelParams, grid: Grid, actions: Action, height
     n_act = int(np.shape(actions.alpha_des)[0])
     shash = spec_hash(table_spec(params, grid, actions, h))
     devices = tuple(jax.devices() if devices is None else devices)
-    csize = -(-int(chunk_size) // len(devices)) * len(devices)
     n_grid, k = grid.n_grid, h.shape[0]
     n_pairs = n_grid * n_act
+    csize, n_chunks = chunk_layout(n_pairs, chunk_size, len(devices))
     shard = leading_sharding(mesh_1d(devices))
     states_all = grid.states()
     out = {"next_state": np.zeros((n_pairs, k, 4)), "fallen": np.zeros((n_pairs, k), bool),
@@ -221,14 +221,20 @@ def simulate_successors(params: ModelParams, grid: Grid, actions: Action, height
            "energy": np.zeros((n_pairs, k))}
     from tqdm.auto import tqdm
 
-    n_chunks = -(-n_pairs // csize)
+    def dispatch(i):
+        pair = np.arange(i * csize, (i + 1) * csize) % n_pairs
+        return simulate_chunk(params, jnp.asarray(h), actions,
+                              put_leading(states_all[pair // n_act], shard),
+                              put_leading((pair % n_act).astype(np.int32), shard),
+                              devices=devices)
+
+    # chunk i + 1 is dispatched before chunk i is fetched (JAX dispatch is asynchronous), so
+    # the devices compute while the host copies
+    pending = dispatch(0)
     for i in tqdm(range(n_chunks), desc="successors", disable=not progress):
+        res = pending
+        pending = dispatch(i + 1) if i + 1 < n_chunks else None
         lo, hi = i * csize, min((i + 1) * csize, n_pairs)
-        pair = np.arange(lo, lo + csize) % n_pairs
-        res = simulate_chunk(params, jnp.asarray(h), actions,
-                             put_leading(states_all[pair // n_act], shard),
-                             put_leading((pair % n_act).astype(np.int32), shard),
-                             devices=devices)
         for name in out:
             out[name][lo:hi] = fetch(res[name])[: hi - lo]
     full = {}
@@ -279,7 +285,7 @@ def successors_path(table_path):
     return p.with_name(p.stem + ".successors.npz")
 
 
-def successors_for_table(table_path, *, chunk_size: int = 8192,
+def successors_for_table(table_path, *, chunk_size: int = DEFAULT_CHUNK_SIZE,
                          progress: bool = True) -> Successors:
     """The continuous successors of a saved table: loaded from ``<stem>.successors.npz`` when
     its spec hash matches the table's, else re-simulated from the inputs recorded in the
@@ -397,7 +403,7 @@ def fit_axes(states, weights=None, *, base: Grid | None = None, coverage: float 
 
 def fit_grid(params: ModelParams, actions: Action, probs, heights=None, *,
              base: Grid | None = None, coverage: float = 0.999, iterations: int = 3,
-             chunk_size: int = 8192, progress: bool = False, **fit_kw):
+             chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = False, **fit_kw):
     """Iterated fit: simulate the current grid's successors, :func:`fit_axes` to them, repeat
     until the fitted grid's own successors have ``coverage`` of their mass inside.
 

@@ -43,8 +43,18 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             # the MLE is finite exactly when a walk ended; else only the 95 % bound is given
             assert np.isfinite(long["mfpt_censored_mle"]) == (ended > 0)
             assert (long["mfpt_lower_95"] is None) == (ended > 0)
+
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
     assert ent["simplex"] > ent["nearest"]
     # a rerun reuses the cached successors
     assert list((out / "successors").glob("*.npz"))
+
+
+def test_long_ratio_bound_by_hand():
+    # 2,000 chain steps against no fall in 30,000 closed-loop steps: MFPT >= 10,000 (95 %),
+    # so chain / closed <= 0.2
+    bound = discretisation.long_ratio_bound(2000.0, {"mfpt_lower_95": 30000 / 3.0})
+    assert bound == 0.2
+    assert np.isnan(discretisation.long_ratio_bound(2000.0, None))
+    assert np.isnan(discretisation.long_ratio_bound(2000.0, {"mfpt_lower_95": None}))

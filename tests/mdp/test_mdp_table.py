@@ -180,3 +180,26 @@ def test_bad_inputs():
         build_table(TINY_PARAMS, TINY_GRID, tiny_actions(), TINY_HEIGHTS, chunk_size=0)
     with pytest.raises(ValueError, match=".npz"):
         build_table(TINY_PARAMS, TINY_GRID, tiny_actions(), TINY_HEIGHTS, path="x.bin")
+
+
+@pytest.mark.parametrize("n_pairs,chunk,n_dev", [(1, 64, 2), (100, 16, 2), (22_680, 32_768, 2),
+                                                 (40_000, 32_768, 2), (1_385_100, 32_768, 2),
+                                                 (1_385_100, 8_192, 3), (7, 7, 1)])
+def test_chunk_layout_covers_every_pair_with_little_padding(n_pairs, chunk, n_dev):
+    from compassgait.mdp.build import chunk_layout
+
+    csize, n_chunks = chunk_layout(n_pairs, chunk, n_dev)
+    cap = -(-chunk // n_dev) * n_dev
+    assert csize % n_dev == 0 and csize <= cap  # a device multiple, never above the cap
+    assert csize * n_chunks >= n_pairs  # every pair is in a chunk
+    assert n_chunks == -(-n_pairs // cap)  # as few chunks as the cap allows
+    # equal chunks: the padding is less than one device multiple per chunk (was up to a
+    # whole chunk: 40,000 pairs in chunks of 32,768 padded 25,536)
+    assert csize * n_chunks - n_pairs < n_chunks * n_dev
+
+
+def test_cli_chunk_default_is_the_library_default():
+    from compassgait.commands.mdp import TABLE_CHUNK_SIZE
+    from compassgait.mdp.build import DEFAULT_CHUNK_SIZE
+
+    assert TABLE_CHUNK_SIZE == DEFAULT_CHUNK_SIZE
