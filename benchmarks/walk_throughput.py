@@ -65,7 +65,13 @@ def main(argv=None) -> dict:
            "grid_shape": list(grid.shape),
            "n_actions": int(acts.alpha_des.shape[0])}
     t0 = time.perf_counter()
-    table = build_table(params, grid, acts, path=args.table)
+    try:
+        table = build_table(params, grid, acts, path=args.table)
+    except ValueError as exc:  # this benchmark's own cache, built by other code: rebuild it
+        if "built from different inputs" not in str(exc):
+            raise
+        print(f"[walk_throughput] {args.table} is stale; rebuilding it")
+        table = build_table(params, grid, acts, path=args.table, overwrite=True)
     res["table_s"] = time.perf_counter() - t0
     res["table_pairs"] = grid.n_grid * res["n_actions"]
     probs = terrain.gaussian(0.01)

@@ -129,8 +129,9 @@ class SwingCarry(eqx.Module):
     h_c: convergence height [m] (-leg_length until found).
     ev_q_prev [S, 4]: per slot, the joint state one update before the event (only with the
         appendix's ``output_sample_early`` switch or ``"goa"`` variant, else ``None``).
-    n_cross [K]: crossings counted over the whole window (only with ``recross_falls``, int32,
-        else ``None``).
+    cross_bits [2, W]: the heights crossed downward at least once and at least twice over the
+        whole window (only with ``recross_falls``, uint32 masks, else ``None``; the property
+        ``n_cross`` [K] is the count, saturated at 2).
     var: the appendix ``"get_energy"``/``"goa"`` variants' records (:class:`VariantCarry`), else
         ``None``.
     """
@@ -157,7 +158,7 @@ class SwingCarry(eqx.Module):
     conv_n: jnp.ndarray
     h_c: jnp.ndarray
     ev_q_prev: jnp.ndarray | None = None
-    n_cross: jnp.ndarray | None = None
+    cross_bits: jnp.ndarray | None = None
     var: VariantCarry | None = None
 
     @property
@@ -179,6 +180,16 @@ class SwingCarry(eqx.Module):
     def below(self):
         """bool [K]: the foot went below the terrain ahead of the scuff zone before the event."""
         return unpack_bits(self.below_bits, self.n_heights)
+
+    @property
+    def n_cross(self):
+        """int32 [K]: downward crossings over the window, saturated at 2 (``recross_falls``
+        only; else ``None``)."""
+        if self.cross_bits is None:
+            return None
+        k = self.n_heights
+        return (unpack_bits(self.cross_bits[..., 0, :], k).astype(jnp.int32)
+                + unpack_bits(self.cross_bits[..., 1, :], k).astype(jnp.int32))
 
     @property
     def slot(self):
@@ -227,6 +238,11 @@ def all_bits(k: int):
     """uint32 [W]: the masks with every one of the K heights set."""
     full = [(1 << min(WORD_BITS, k - w * WORD_BITS)) - 1 for w in range(n_words(k))]
     return jnp.asarray(np.asarray(full, np.uint64).astype(np.uint32))
+
+
+def _count_crossings(bits, new):
+    """[2, W] masks (crossed at least once, at least twice) after the crossings ``new`` [W]."""
+    return jnp.stack([bits[0] | new, bits[1] | (bits[0] & new)])
 
 
 def _mask_if(flag, k: int):
@@ -431,7 +447,7 @@ def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True)
         h_c=jnp.where(conv & valid, foot_y, -params.leg_length).astype(dtype),
         ev_q_prev=(jnp.zeros((k + 2, 4), dtype).at[k].set(q_post)
                    if mech.output_sample_early or mech.variant == "goa" else None),
-        n_cross=jnp.zeros(k, jnp.int32) if mech.recross_falls else None,
+        cross_bits=jnp.zeros((2, w), jnp.uint32) if mech.recross_falls else None,
         var=(_variant_init(params, q_post, t0, action, foot_y, k)
              if mech.variant != "table" else None),
     )
@@ -497,9 +513,7 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
     write = jnp.where(any_event, c.n_slots, k + 1)
     conv_now = ~c.conv_over & conv & active
     conv_over = c.conv_over | (active & (conv | (hip_y <= jnp.min(heights))))
-    appendix_bools = mech.recross_falls or mech.variant != "table"
-    cross_k = unpack_bits(cross, k) if appendix_bools else None
-    downward_k = unpack_bits(downward, k) if appendix_bools else None
+    cross_k = unpack_bits(cross, k) if mech.variant != "table" else None
     return SwingCarry(
         n=n, q=q_new, trig=t_new, y_prev=jnp.where(active, foot_y, c.y_prev),
         e_pos=e_pos, e_neg=e_neg, vmax=vmax, valid=c.valid,
@@ -515,8 +529,8 @@ def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
         h_c=jnp.where(conv_now, foot_y, c.h_c),
         ev_q_prev=(c.ev_q_prev.at[write].set(q)
                    if mech.output_sample_early or mech.variant == "goa" else None),
-        n_cross=(c.n_cross + (active & downward_k).astype(jnp.int32)
-                 if mech.recross_falls else None),
+        cross_bits=(_count_crossings(c.cross_bits, downward & _mask_if(active, k))
+                    if mech.recross_falls else None),
         var=(_variant_update(params, action, c.var, active, n + 1, q_new, t_new, foot_y, cross_k,
                              c.vmax, write) if mech.variant != "table" else None),
     )
@@ -730,7 +744,7 @@ def _finalize_text(params: ModelParams, c: SwingCarry, track_convergence: bool) 
 
 def params_recross(c: SwingCarry) -> bool:
     """Whether the carry counts every crossing (the appendix's ``recross_falls``; static)."""
-    return c.n_cross is not None
+    return c.cross_bits is not None
 
 
 def updates_needed(c: SwingCarry, track_convergence: bool = True):

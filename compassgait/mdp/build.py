@@ -40,11 +40,12 @@ from compassgait.model.params import ModelParams
 from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
 from compassgait.terrain import check_heights, thesis_heights
 
-DEFAULT_CHUNK_SIZE = 32768
+DEFAULT_CHUNK_SIZE = 8192
 """(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array. Each
-chunk is its own lane-pool run, which idles lanes while its last swings finish, so larger
-chunks pay that tail less often: the full 54-action walking table built in 75.6 s at 32,768
-pairs against 96.5 s at 8,192 (same process, identical arrays; docs/performance.md)."""
+chunk is its own lane-pool run, which idles lanes while its last swings finish; at 2,048 pairs
+that tail cost 45 % of the stride-2 walking table's build, and 8,192 built it 1.8x faster.
+For the full 54-action table, 8,192 and 32,768 measured the same within this machine's noise
+(medians 77.3 s and 80.7 s over five same-process builds each; docs/performance.md)."""
 
 
 def chunk_layout(n_pairs: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
