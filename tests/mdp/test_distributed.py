@@ -32,15 +32,18 @@ def _env(n_devices):
 
 @pytest.mark.slow
 def test_two_process_build_equals_one_process_build(tmp_path):
+    one = tmp_path / "one.npz"
+    single = subprocess.run(_cmd(one), env=_env(2), capture_output=True, text=True,
+                            timeout=900)
+    # the two processes start after the one-process build: run beside it (three compiling
+    # processes on CI's 2 cores, next to another test worker), one process once reached Gloo's
+    # context setup more than its 30 s key-value timeout after the other
     port = _free_port()
     two = tmp_path / "two.npz"
     procs = [subprocess.Popen(_cmd(two, "--coordinator", f"127.0.0.1:{port}",
                                    "--num-processes", "2", "--process-id", str(i)),
                               env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True) for i in range(2)]
-    one = tmp_path / "one.npz"
-    single = subprocess.run(_cmd(one), env=_env(2), capture_output=True, text=True,
-                            timeout=900)
     logs = [p.communicate(timeout=900)[0] for p in procs]
     assert single.returncode == 0, single.stderr[-2000:]
     assert all(p.returncode == 0 for p in procs), "\n".join(x[-2000:] for x in logs)
