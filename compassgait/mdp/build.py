@@ -180,9 +180,11 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         manifest = {"spec_hash": shash, "chunk_size": csize, "n_chunks": n_chunks,
                     "n_pairs": n_pairs}
         mf = parts / "manifest.json"
-        if parts.exists() and overwrite:  # --overwrite: never resume stale chunks
-            shutil.rmtree(parts)
-        if parts.exists() and mf.exists() and resume:
+        # every process reads the same files, so all reach the same verdict; only process 0
+        # removes, creates or writes, and the others wait for it (a process that removed a
+        # folder process 0 was writing into once crashed a 2-process build)
+        resuming = resume and not overwrite and parts.exists() and mf.exists()
+        if resuming:
             try:
                 old = json.loads(mf.read_text())
             except (OSError, json.JSONDecodeError) as exc:
@@ -193,11 +195,15 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
                     f"partial build {parts} belongs to a different build (its manifest "
                     f"{ {k_: old.get(k_) for k_ in manifest} } != {manifest}); delete the "
                     "folder, or resume with the same inputs and chunk_size")
-        elif parts.exists():
-            shutil.rmtree(parts)
         if writer:
+            if parts.exists() and not resuming:  # --overwrite, or a stale partial build
+                shutil.rmtree(parts)
             parts.mkdir(parents=True, exist_ok=True)
             write_json(mf, manifest)
+        if jax.process_count() > 1:
+            from jax.experimental import multihost_utils
+
+            multihost_utils.sync_global_devices("compassgait.build_table: chunk folder ready")
 
     sharding = leading_sharding(mesh_1d(devices))
     h_dev = jnp.asarray(h)
