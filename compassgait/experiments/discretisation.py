@@ -278,7 +278,6 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 # study is unchanged by this stage
                 long = long_walk(cfg, jax.random.fold_in(k_b, 1), params, grid, actions,
                                  policy_arg, x0, probs, heights, rule)
-            ml = long["mfpt_censored_mle"] if long is not None else mc
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
@@ -291,9 +290,10 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                                                  if np.isfinite(mc) and mc > 0
                                                  else float("nan")),
                 "closed_loop_long": long,
-                "mfpt_ratio_chain_over_long": (float(m["mfpt"]) / ml
-                                               if long is not None and np.isfinite(ml)
-                                               and ml > 0 else float("nan")),
+                "mfpt_ratio_chain_over_long": (
+                    float(m["mfpt"]) / long["mfpt_censored_mle"]
+                    if long is not None and np.isfinite(long["mfpt_censored_mle"])
+                    else float("nan")),
                 # no fall in the long walks either: the closed loop's MFPT is at least its
                 # 95 % bound, so the ratio is at most this (95 %)
                 "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),

@@ -58,6 +58,19 @@ def chunk_layout(n_pairs: int, chunk_size: int, n_devices: int) -> tuple[int, in
     return -(-per // n_devices) * n_devices, n_chunks
 
 
+def start_chunk(params: ModelParams, heights, actions: Action, states_all, i: int, csize: int,
+                n_act: int, sharding, devices: tuple, grid: Grid | None = None) -> dict:
+    """Dispatch chunk ``i`` (pairs ``i * csize ..``, wrapping around to pad the last one) of
+    the states_all [N, 4] x A actions pairs, state-major, to :func:`simulate_chunk`;
+    asynchronous (fetch the result to wait for it)."""
+    n_pairs = states_all.shape[0] * n_act
+    pair = np.arange(i * csize, (i + 1) * csize) % n_pairs
+    return simulate_chunk(params, heights, actions,
+                          put_leading(states_all[pair // n_act], sharding),
+                          put_leading((pair % n_act).astype(np.int32), sharding), grid,
+                          devices=devices)
+
+
 def _check_actions(actions: Action) -> int:
     if not isinstance(actions, Action):
         raise ValueError("actions: expected a stacked Action (compassgait.stack_actions)")
@@ -227,10 +240,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         done = _load_chunk(cf, hi - lo, k) if (cf is not None and cf.exists()) else None
         if done is not None:
             return lo, hi, cf, done, None
-        pair = np.arange(lo, lo + csize) % n_pairs
-        s_idx, a_idx = pair // n_act, (pair % n_act).astype(np.int32)
-        res = simulate_chunk(params, h_dev, actions, put_leading(states_all[s_idx], sharding),
-                             put_leading(a_idx, sharding), grid, devices=devices)
+        res = start_chunk(params, h_dev, actions, states_all, i, csize, n_act, sharding,
+                          devices, grid)
         return lo, hi, cf, None, res
 
     # the next chunk is dispatched before this one is fetched and saved, so the devices
@@ -262,4 +273,5 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     return table
 
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "build_table", "chunk_layout", "simulate_chunk", "simulate_pairs"]
+__all__ = ["DEFAULT_CHUNK_SIZE", "build_table", "chunk_layout", "simulate_chunk",
+           "simulate_pairs", "start_chunk"]

@@ -43,12 +43,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait.control.action import Action
-from compassgait.mdp.build import DEFAULT_CHUNK_SIZE, chunk_layout, simulate_chunk
+from compassgait.mdp.build import DEFAULT_CHUNK_SIZE, chunk_layout, start_chunk
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.interpolation import N_VERTICES, check_rule, clamp_to_grid, state_weights
 from compassgait.mdp.table import TransitionTable, spec_hash, table_spec
 from compassgait.model.params import ModelParams
-from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading
+from compassgait.sharding import fetch, leading_sharding, mesh_1d
 from compassgait.terrain import check_heights, thesis_heights
 
 OFF_GRID_RULES = ("fall", "clamp")
@@ -221,12 +221,10 @@ def simulate_successors(params: ModelParams, grid: Grid, actions: Action, height
            "energy": np.zeros((n_pairs, k))}
     from tqdm.auto import tqdm
 
+    h_dev = jnp.asarray(h)
+
     def dispatch(i):
-        pair = np.arange(i * csize, (i + 1) * csize) % n_pairs
-        return simulate_chunk(params, jnp.asarray(h), actions,
-                              put_leading(states_all[pair // n_act], shard),
-                              put_leading((pair % n_act).astype(np.int32), shard),
-                              devices=devices)
+        return start_chunk(params, h_dev, actions, states_all, i, csize, n_act, shard, devices)
 
     # chunk i + 1 is dispatched before chunk i is fetched (JAX dispatch is asynchronous), so
     # the devices compute while the host copies
