@@ -1,6 +1,6 @@
 """Transition-table build time per chunk size, beside the step benchmark in the same process.
 
-    python benchmarks/table_throughput.py [--chunks 32768 8192] [--stride 1] [--json PATH]
+    python benchmarks/table_throughput.py [--chunks 65536 8192] [--stride 1] [--json PATH]
 
 Workload: the chapter-6 table, Table 5.1 (``--stride`` keeps every n-th value per axis; 1 =
 all 25,650 states) x the 54 walking actions x the 17 heights, float64, ``max_step_time`` 5 s,
@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--chunks", type=int, nargs="+", default=[32768, 8192],
+    ap.add_argument("--chunks", type=int, nargs="+", default=[65536, 8192],
                     help="chunk sizes to time, in order (integers >= 1)")
     ap.add_argument("--stride", type=int, default=1, help="Table 5.1 stride (integer >= 1)")
     ap.add_argument("--json", default=None)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-TABLE_CHUNK_SIZE = 8192
+TABLE_CHUNK_SIZE = 65536
 """``--chunk-size`` default: compassgait.mdp.build.DEFAULT_CHUNK_SIZE, spelled out so that the
 parser does not import jax before the devices are set up (a test checks they agree)."""
 

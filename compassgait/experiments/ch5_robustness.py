@@ -19,7 +19,7 @@ from compassgait import thesis
 CONFIG = {
     "grid_stride": 1,  # 1 = the full Table 5.1 grid; 2 = every other value per axis
     "max_step_time_s": 5.0,
-    "chunk_size": 8192,
+    "chunk_size": 65536,
     "table_path": None,  # default <out>/table.npz
     # the thesis's roughness sweep (Fig. 5.6): 12 sigmas from 0.00375 to 0.0125 m
     "sigmas": {"start": thesis.ROUGHNESS_SWEEP_M[0], "stop": thesis.ROUGHNESS_SWEEP_M[1],

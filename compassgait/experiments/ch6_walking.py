@@ -31,7 +31,7 @@ CONFIG = {
     "seed": 0,
     "grid_stride": [1, 1, 1, 1],  # per axis (X1..X4); 1 = the full Table 5.1 grid
     "max_step_time_s": 5.0,
-    "chunk_size": 8192,
+    "chunk_size": 65536,
     "sigma": 0.01,
     "weights": list(thesis.TRADEOFF_WEIGHTS),  # (W_R, W_E, W_S) of the thesis's walk
     "step_sizes_deg": None,  # None = the 9 of Table 5.1

@@ -32,7 +32,7 @@ import numpy as np
 CONFIG = {
     "seed": 0,
     "max_step_time_s": 5.0,
-    "chunk_size": 8192,
+    "chunk_size": 65536,
     "sigma": 0.01,
     "weights": [1.0, 1.25, 0.0325],  # (W_R, W_E, W_S): the thesis's walking triple
     "step_sizes_deg": None,  # None = the 9 of Table 5.1

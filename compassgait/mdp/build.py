@@ -40,12 +40,14 @@ from compassgait.model.params import ModelParams
 from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
 from compassgait.terrain import check_heights, thesis_heights
 
-DEFAULT_CHUNK_SIZE = 8192
-"""(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array. Each
-chunk is its own lane-pool run, which idles lanes while its last swings finish; at 2,048 pairs
-that tail cost 45 % of the stride-2 walking table's build, and 8,192 built it 1.8x faster.
-For the full 54-action table, 8,192 and 32,768 measured the same within this machine's noise
-(medians 77.3 s and 80.7 s over five same-process builds each; docs/performance.md)."""
+DEFAULT_CHUNK_SIZE = 65536
+"""(state, action) pairs per chunk: bounds memory at ~C x K x (4 + 4) floats per array (about
+80 MB of outputs at 65,536 pairs and K = 17). Each chunk is its own lane-pool run, which idles
+lanes while its last swings finish, so larger chunks waste less: at 2,048 pairs that tail cost
+45 % of the stride-2 walking table's build, and 8,192 built it 1.8x faster. For the full
+54-action table (22 chunks), 65,536 built it 1.14-1.16x faster than 8,192 in two alternating
+same-process pairs (67.4 / 77.2 s, 71.8 / 83.2 s), and one 65,536-pair chunk ran at 1.09-1.11x
+eight 8,192-pair chunks of the same pairs (docs/performance.md)."""
 
 
 def chunk_layout(n_pairs: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
