@@ -2,7 +2,8 @@
 TransitionOperator, each beside SciPy in the same run.
 
     python benchmarks/mdp_throughput.py --table /work/tables/walking54.npz [--json PATH]
-        [--tol 1e-10] [--repeat 5] [--float32] [--simplex]
+        [--tol 1e-10] [--repeat 5] [--float32] [--simplex] [--layout auto]
+        [--also-layout buckets]
 
 SciPy baseline (the strong one): one CSR matrix [S * A, S] per terrain distribution with
 duplicate successors summed and zero-probability heights and fall successors dropped;
@@ -10,6 +11,11 @@ a sweep is ``Q = gbar + gamma * (M @ V)`` then the min over actions; the batch i
 run one after another. Robustness cost (Eq. 5.3), gamma = 0.9, sigma = 0.01 m for the single
 solve, sigma in linspace(0.00375, 0.0125, 12) for the batch. Without ``--table`` a small
 strided table is built (a smoke run, not a measurement).
+
+``--layout`` picks the operator's sweep layout (default ``auto``: ``slots`` for a table whose
+heights never share a successor); ``--also-layout L`` times one sweep, the full VI and the
+batch with layout L too, in the same process (JSON ``also_layout``: ``layout``, ``sweep_ms``,
+``vi_s``, ``batched_vi_s``, and the same-run speed-ups of the main layout over it).
 
 ``--successors PATH`` reads a saved successors file (``grid_fit.save_successors``, e.g. the
 discretisation study's ``<out>/successors/<hash>.npz``) instead of ``--table``: the table is
@@ -239,6 +245,10 @@ def main(argv=None) -> int:
                     "binning, and --simplex reuses it without simulating")
     ap.add_argument("--simplex", action="store_true", help="also measure the simplex operator "
                     "of the table (successors, weights, build, memory, sweep and VI vs SciPy)")
+    ap.add_argument("--layout", default="auto",
+                    help="operator layout: auto, slots, buckets, padded or segments")
+    ap.add_argument("--also-layout", default=None,
+                    help="also time this layout in the same process (e.g. buckets)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -292,7 +302,7 @@ def main(argv=None) -> int:
     gamma = float(GAMMA)
 
     t0 = time.perf_counter()
-    op = TransitionOperator.from_table(table)
+    op = TransitionOperator.from_table(table, layout=args.layout)
     jax.block_until_ready(op.out_order)
     build_s = time.perf_counter() - t0
 
@@ -370,7 +380,38 @@ def main(argv=None) -> int:
         "scipy_batched_vi_s": scipy_batched_s, "batch": len(sigmas),
         "batched_value_max_abs_diff": batch_value_err,
         "batched_iterations": np.asarray(rb.iterations).tolist(),
+        "layout": op.layout,
     }
+    if args.also_layout:
+        op2 = TransitionOperator.from_table(table, layout=args.also_layout)
+        if op2.single_height:
+            sw2 = functools.partial(_sweep_probs_jit, op2, gamma=gamma)
+            arg2 = jnp.asarray(p1)
+        else:
+            sw2 = functools.partial(_sweep_mass_jit, op2, gamma=gamma)
+            arg2 = _mass_jit(op2, jnp.asarray(p1))
+        c2 = _constants_jit(op2, cbar1)
+        sweep2_s, _ = _best(lambda: jax.block_until_ready(sw2(v, c2, arg2)), 10 * args.repeat)
+
+        def run2(p):
+            return jax.block_until_ready(value_iteration(table, p, cost, tol=args.tol,
+                                                         operator=op2))
+
+        run2(p1)
+        vi2_s, r2 = _best(lambda: run2(p1), args.repeat)
+        run2(pb)
+        batch2_s, rb2 = _best(lambda: run2(pb), max(1, args.repeat - 1))
+        res["also_layout"] = {
+            "layout": op2.layout, "operator_entries": int(op2.n_entries),
+            "sweep_ms": 1e3 * sweep2_s, "vi_s": vi2_s, "batched_vi_s": batch2_s,
+            "sweep_speedup_of_main": sweep2_s / sweep_s, "vi_speedup_of_main": vi2_s / vi_s,
+            "batched_speedup_of_main": batch2_s / batched_s,
+            "vi_value_max_abs_diff_vs_main": float(np.max(np.abs(
+                np.asarray(r2.values) - np.asarray(r1.values)))),
+            "batched_value_max_abs_diff_vs_main": float(np.max(np.abs(
+                np.asarray(rb2.values) - np.asarray(rb.values)))),
+            "vi_policy_states_differing_vs_main": int(np.sum(
+                np.asarray(r2.policy) != np.asarray(r1.policy)))}
     if args.float32:
         def jvi32():
             r = value_iteration(table, p1, cost, tol=1e-5, operator=op, dtype=jnp.float32)
@@ -394,8 +435,16 @@ def main(argv=None) -> int:
         print(f"{name:<28} {a:>10.3f} {b:>10.3f} {b / a:>6.2f}x{unit}")
     for k in ("operator_build_s", "vi_iterations", "scipy_vi_iterations",
               "vi_value_max_abs_diff", "vi_policy_states_differing",
-              "batched_value_max_abs_diff", "n_devices"):
+              "batched_value_max_abs_diff", "n_devices", "layout"):
         print(f"  {k}: {res[k]}")
+    if args.also_layout:
+        al = res["also_layout"]
+        print(f"  layout {al['layout']}, same run: sweep {al['sweep_ms']:.2f} ms, VI "
+              f"{al['vi_s']:.3f} s, batch {al['batched_vi_s']:.3f} s; {res['layout']} is "
+              f"{al['sweep_speedup_of_main']:.2f}x / {al['vi_speedup_of_main']:.2f}x / "
+              f"{al['batched_speedup_of_main']:.2f}x faster (max |dV| "
+              f"{al['batched_value_max_abs_diff_vs_main']:.1e}, "
+              f"{al['vi_policy_states_differing_vs_main']} greedy actions differ)")
     if args.float32:
         for k in ("vi_float32_s", "vi_float32_iterations", "float32_policy_states_differing",
                   "float32_value_max_abs_diff"):

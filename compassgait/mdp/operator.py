@@ -117,6 +117,7 @@ class TransitionOperator(eqx.Module):
     result_row: jnp.ndarray
     row_empty: jnp.ndarray
     min_pad: jnp.ndarray
+    min_valid: jnp.ndarray | None
     n_states: int = eqx.field(static=True)
     n_actions: int = eqx.field(static=True)
     n_heights: int = eqx.field(static=True)
@@ -211,9 +212,19 @@ class TransitionOperator(eqx.Module):
         width = np.bincount(e_row, minlength=n_rows)
         starts = np.concatenate([[0], np.cumsum(width)[:-1]])
         slot = np.arange(uniq.size) - starts[e_row]
+        sup_h = np.flatnonzero(np.asarray(support, bool))  # the heights kept, in order
+        n_nonempty = int(np.count_nonzero(width))
+        slots_ok = single and unit and uniq.size > 0
+        if layout == "slots" and not slots_ok:
+            raise ValueError("layout='slots': needs unit weights with one height per entry (a "
+                             "nearest-bin table whose heights never share a successor); use "
+                             "'auto'")
         if layout == "auto":
             n_terms_exact = int(np.unique(width[width > 0]).sum())
-            layout = "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"
+            if slots_ok and sup_h.size * n_nonempty <= SLOTS_MAX_PAD * uniq.size:
+                layout = "slots"
+            else:
+                layout = "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"
         # bucket width of each row: its own width, or (padded) its width class
         bwidth = width_classes(width) if layout == "padded" else width
         padded = layout == "padded"
@@ -226,7 +237,31 @@ class TransitionOperator(eqx.Module):
         out_pos = np.full(n_rows, -1, np.int64)
         entry_row, entry_col = [], []
         offset, done_rows = 0, 0
-        for wb in (int(x) for x in np.unique(bwidth[width > 0])):
+        if layout == "slots":
+            # one bucket, rows in (s, a) order, slot i = kept height sup_h[i]; a row without
+            # a successor at that height points to state n_s, the zero row the sweep appends
+            rows = np.flatnonzero(width > 0)
+            nr = rows.size
+            local = np.full(n_rows, -1, np.int64)
+            local[rows] = np.arange(nr)
+            slot_of_h = np.full(n_k, -1, np.int64)
+            slot_of_h[sup_h] = np.arange(sup_h.size)
+            lin = slot_of_h[e_h.astype(np.int64)] * nr + local[e_row]
+            cols = np.full(sup_h.size * nr, n_s, np.int64)
+            cols[lin] = e_col
+            flat_pos[:] = lin
+            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(sup_h.size, nr),
+                                                   col_dtype(n_s + 1)),
+                                  heights=None, weights=None, offset=0, n_rows=int(nr),
+                                  width=int(sup_h.size),
+                                  slot_heights=tuple(int(x) for x in sup_h)))
+            er = np.full(sup_h.size * nr, -1, np.int32)
+            er[lin] = e_row
+            entry_row.append(er)
+            entry_col.append(np.where(er >= 0, cols, 0))
+            out_pos[rows] = np.arange(nr)
+            offset, done_rows = sup_h.size * nr, nr
+        for wb in (int(x) for x in np.unique(bwidth[width > 0] if layout != "slots" else [])):
             rows = np.flatnonzero((bwidth == wb) & (width > 0))
             nr = rows.size
             local = np.full(n_rows, -1, np.int64)
@@ -269,6 +304,17 @@ class TransitionOperator(eqx.Module):
         j_of = np.arange(ne_s.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[ne_s]
         n_max = int(counts.max()) if counts.size else 0
         min_pad = np.full((n_max, n_s), done_rows, np.int64)
+        min_valid = None
+        if layout == "slots":
+            # no +inf row past the results (it would cost a copy of them every sweep): a
+            # state's padding repeats its first row (neutral for the min), and states
+            # without rows are masked (min_valid)
+            has = counts > 0
+            first = np.zeros(n_s, np.int64)
+            u_s, u_i = np.unique(ne_s, return_index=True)
+            first[u_s] = out_pos[ne_s[u_i] * n_a + ne_a[u_i]]
+            min_pad[:] = np.where(has, first, 0)[None, :]
+            min_valid = jnp.asarray(has)
         min_pad[j_of, ne_s] = out_pos[ne_s * n_a + ne_a]
         seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
         if layout == "segments":  # flat entries sorted by their row's result position
@@ -307,6 +353,7 @@ class TransitionOperator(eqx.Module):
                    entry_row=jnp.asarray(cat(entry_row)), entry_col=jnp.asarray(cat(entry_col)),
                    **seg, result_row=jnp.asarray(result_row, INDEX_DTYPE),
                    row_empty=jnp.asarray(row_empty), min_pad=jnp.asarray(min_pad, INDEX_DTYPE),
+                   min_valid=min_valid,
                    n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
                    n_entries=int(offset), single_height=bool(single), support=support,
                    n_results=int(done_rows), layout=layout)
@@ -368,6 +415,8 @@ class TransitionOperator(eqx.Module):
             return jax.ops.segment_sum(m * values.at[self.seg_cols].get(mode=_IN_BOUNDS),
                                        self.seg_ids, num_segments=self.n_results + extra,
                                        indices_are_sorted=True)
+        if self.layout == "slots":  # padding slots read state S: a zero row
+            values = jnp.concatenate([values, jnp.zeros((1, values.shape[1]), dt)])
         outs = []
         for bk in self.buckets:
             acc = None
@@ -387,7 +436,7 @@ class TransitionOperator(eqx.Module):
             outs.append(acc)
         if extra or not outs:
             outs.append(jnp.zeros((extra, values.shape[1]), dt))
-        return jnp.concatenate(outs)
+        return outs[0] if len(outs) == 1 else jnp.concatenate(outs)
 
     def expected_next(self, values, mass=None, probs=None):
         """sum_j P(r, j) V(j, b) for every row r = s * A + a: values [S, B] -> [S * A, B].
@@ -434,6 +483,20 @@ class TransitionOperator(eqx.Module):
         if one:
             values, mass, probs = _as_columns(values, mass, probs)
             cost_rows, v_empty = cost_rows[:, None], v_empty[:, None]
+        if self.layout == "slots":
+            # Q of the R rows (no +inf row: min_pad repeats a state's own row, and states
+            # without rows are masked by min_valid)
+            q = cost_rows[:self.n_results] + gamma * self._bucket_sums(
+                values, mass=mass, probs=probs)
+            out = None
+            for j in range(self.min_pad.shape[0]):
+                g = q.at[self.min_pad[j]].get(mode=_IN_BOUNDS)
+                out = g if out is None else jnp.minimum(out, g)
+            if out is None:
+                out = v_empty
+            else:
+                out = jnp.minimum(v_empty, jnp.where(self.min_valid[:, None], out, jnp.inf))
+            return out[:, 0] if one else out
         q = cost_rows + gamma * self._bucket_sums(values, mass=mass, probs=probs, extra=1)
         out = v_empty
         for j in range(self.min_pad.shape[0]):
@@ -459,8 +522,13 @@ def _as_columns(values, mass, probs):
             None if probs is None else jnp.asarray(probs)[:, None])
 
 
-LAYOUTS = ("auto", "buckets", "padded", "segments")
+LAYOUTS = ("auto", "slots", "buckets", "padded", "segments")
 """Sweep layouts of :class:`TransitionOperator` (see ``from_successors``)."""
+SLOTS_MAX_PAD = 1.5
+"""``layout="auto"`` picks ``"slots"`` when the operator qualifies (unit weights, one height per
+entry) and its K x R slots hold at most this many times the entries (1.26 on the walking
+table, where it measured 1.7-1.8x faster per sweep of 12 problems than the buckets; wider
+padding was not measured)."""
 MAX_UNROLLED_TERMS = 1024
 """``layout="auto"`` unrolls at most this many slot terms (sum of the distinct row widths; 153
 for a 17-height table); wider operators (interpolated: rows of up to 5 K entries) use the

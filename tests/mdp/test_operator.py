@@ -132,7 +132,8 @@ def test_sweep_min_equals_min_of_dense_q(weighted):
     cbar = rng.normal(size=(s_n, a_n))
     cbar[0] = 0.0
     ref = (cbar + 0.9 * dense_expected_next(index, weight, probs, values)).min(axis=1)
-    op = TransitionOperator.from_successors(index, weight if weighted else None)
+    op = TransitionOperator.from_successors(index, weight if weighted else None,
+                                            layout="buckets")
     consts = op.sweep_constants(cbar)
     if op.single_height:
         got = op.sweep_min(values, consts, 0.9, probs=probs)
@@ -233,7 +234,7 @@ def test_constant_slot_heights_read_the_probability_as_a_scalar():
     values = _values(rng, s_n)
     cbar = rng.normal(size=(s_n, a_n))
     q_ref = cbar + 0.9 * dense_expected_next(index, np.ones(index.shape), probs, values)
-    op = TransitionOperator.from_successors(index)
+    op = TransitionOperator.from_successors(index, layout="buckets")
     full = [b for b in op.buckets if b.width == k_n]
     assert full and full[0].slot_heights == tuple(range(k_n))
     assert any(-1 in b.slot_heights for b in op.buckets)  # some slot mixes heights
@@ -267,3 +268,67 @@ def test_batched_sweep_matches_dense_per_problem(weighted, layout):
             p_b = pr[0 if shared else b]
             ref = (cbar[b] + 0.9 * dense_expected_next(index, weight, p_b, values[:, b]))
             np.testing.assert_allclose(got[:, b], ref.min(axis=1), rtol=0, atol=TIGHT)
+
+
+def _distinct_successors(rng, s_n, a_n, k_n, fall_frac):
+    """index [S, A, K, 1] whose heights never share a successor within a row (single-height),
+    with falls (index 0) in a fraction of the entries and a state (4) whose every row falls."""
+    index = np.stack([np.stack([rng.choice(np.arange(1, s_n), k_n, replace=False)
+                                for _ in range(a_n)]) for _ in range(s_n)])[..., None]
+    index[rng.random(index.shape) < fall_frac] = 0
+    index[4] = 0
+    return index
+
+
+@pytest.mark.parametrize("use_support", [False, True])
+def test_slots_layout_matches_dense(use_support):
+    """The height-slot layout (slot i = height i, rows in (s, a) order, absent heights read an
+    appended zero row): its 1-D and batched sweeps, Q, entry masses and flat entries against
+    the dense NumPy backup. V(0) is set non-zero here, so a padding slot that read the fall
+    state's value instead of the zero row would show."""
+    rng = np.random.default_rng(21)
+    s_n, a_n, k_n, b_n = 27, 4, 5, 3
+    index = _distinct_successors(rng, s_n, a_n, k_n, 0.3)
+    probs = rng.dirichlet(np.ones(k_n), size=b_n)
+    probs[:, 1] = 0.0
+    probs /= probs.sum(axis=1, keepdims=True)
+    support = (probs > 0).any(axis=0) if use_support else None
+    op = TransitionOperator.from_successors(index, support=support)
+    assert op.layout == "slots" and op.single_height  # chosen by "auto"
+    ones = np.ones(index.shape)
+    values = np.stack([_values(rng, s_n) for _ in range(b_n)], axis=1)
+    values[0] = 5.0
+    cbar = rng.normal(size=(b_n, s_n, a_n))
+    refs = [cbar[b] + 0.9 * dense_expected_next(index, ones, probs[b], values[:, b])
+            for b in range(b_n)]
+    got = np.asarray(op.sweep_min(values, op.sweep_constants(cbar), 0.9, probs=probs.T))
+    for b in range(b_n):
+        np.testing.assert_allclose(got[:, b], refs[b].min(axis=1), rtol=0, atol=TIGHT)
+        v1 = op.sweep_min(values[:, b], op.sweep_constants(cbar[b]), 0.9, probs=probs[b])
+        np.testing.assert_allclose(np.asarray(v1), refs[b].min(axis=1), rtol=0, atol=TIGHT)
+        _, q = op.backup_1d(values[:, b], cbar[b], 0.9, mass=op.entry_probs(probs[b])[:, 0])
+        np.testing.assert_allclose(np.asarray(q), refs[b], rtol=0, atol=TIGHT)
+    # the flat entries are the non-fall successors of grid states, once each
+    keep = index[..., 0] != 0
+    keep[0] = False
+    if use_support:
+        keep &= support[None, None, :]
+    er = np.asarray(op.entry_row)
+    assert int(np.sum(er >= 0)) == int(keep.sum())
+    # min stage: a state's padding repeats one of its own rows; the all-fall state 4 is masked
+    pad = np.asarray(op.min_pad)
+    res_row = np.asarray(op.result_row)
+    assert np.all(res_row[pad[:, 3]] // a_n == 3)
+    assert not bool(np.asarray(op.min_valid)[4])
+
+
+def test_slots_layout_needs_single_height_unit_weights():
+    rng = np.random.default_rng(2)
+    index = rng.integers(1, 4, size=(6, 2, 5, 1))  # 5 heights onto 3 states: shared successors
+    with pytest.raises(ValueError, match="slots"):
+        TransitionOperator.from_successors(index, layout="slots")
+    distinct = _distinct_successors(rng, 9, 2, 3, 0.2)
+    with pytest.raises(ValueError, match="slots"):
+        TransitionOperator.from_successors(distinct, np.full(distinct.shape, 0.5),
+                                           layout="slots")
+    assert TransitionOperator.from_successors(index).layout == "buckets"  # auto falls back
