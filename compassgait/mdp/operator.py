@@ -38,7 +38,15 @@ non-fall entries, 8,206,324 distinct (s, a, j)), so each entry there has exactly
 indices. Operators with merged heights (interpolation) use the per-entry masses
 ``entry_probs`` instead, computed once per solve.
 
-Layout (chosen by measurement, docs/performance.md): bucketed ELL, *slot-major*. Rows are
+Layouts (chosen by measurement, docs/performance.md). ``"slots"`` (the default for a
+nearest-bin table whose heights never share a successor, unless it pads more than
+``SLOTS_MAX_PAD``): one block ``cols [K', R]`` over the R rows with entries, in (s, a) order,
+slot i holding the successor at the i-th kept height (state S, a zero row the sweep appends
+to V, where that height falls). Its backup is the unrolled sum over the K' slots of
+``p_k * V[cols[i]]``, p_k a scalar per slot, so one fusion writes the row sums with no
+per-entry height and no copy; the min stage's padding repeats a state's own row. On the
+walking table it holds 1.26x the entries of the buckets and sweeps 12 problems 1.84x faster
+(one problem about the same). Otherwise: bucketed ELL, *slot-major*. Rows are
 grouped by their number of entries w; a bucket holds ``cols [w, R_w]`` (and ``heights``,
 ``weights`` [w, R_w]); its backup is the unrolled sum over the w slots of
 ``P[slot] * V[cols[slot]]`` -- elementwise loop fusions of 1-D gathers, which XLA:CPU runs
@@ -96,7 +104,8 @@ class TransitionOperator(eqx.Module):
     (bool) rows without entries (their Q is the cost alone), ``min_pad [M, S]`` (uint32; M
     the largest number of non-empty rows of a state): ``min_pad[j, s]`` is the bucket-result
     position of state s's j-th non-empty row, or R (the sweep's +inf past the results) where
-    s has no more. Static: ``n_states`` S,
+    s has no more (``"slots"`` layout: s's first row, and ``min_valid [S]`` (bool) masks the
+    states without one; None for the other layouts). Static: ``n_states`` S,
     ``n_actions`` A, ``n_heights`` K, ``n_entries`` nnz (padded layout: with its padding
     slots), ``single_height`` (every entry has one height), ``support`` (tuple of K bools:
     the heights kept at build time).
@@ -157,7 +166,10 @@ class TransitionOperator(eqx.Module):
         ``entry_row`` -1), ``"segments"`` (entries sorted by row, one segment sum; measured
         1.8x slower per sweep than padded on the full simplex operator) or ``"auto"``
         (buckets unless they would unroll more than ``MAX_UNROLLED_TERMS`` slot terms, as
-        interpolated operators with rows of up to 5 K entries do; then padded).
+        interpolated operators with rows of up to 5 K entries do; then padded), except that
+        an operator with unit weights and one height per entry (a nearest-bin table) gets
+        ``"slots"`` (one slot per kept height, rows in (s, a) order; see the module doc)
+        when its slots hold at most ``SLOTS_MAX_PAD`` x its entries.
         """
         if layout not in LAYOUTS:
             raise ValueError(f"layout={layout!r}: expected one of {LAYOUTS}")
