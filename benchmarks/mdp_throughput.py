@@ -65,6 +65,15 @@ def _sweep_probs_jit(op, v, c, p, gamma):
     return _jitted()[3](op, v, c, p, gamma)
 
 
+def _sweep_of(op, probs, gamma):
+    """(sweep(v, consts, arg), arg) of operator ``op`` for probs [K]: a single-height operator
+    forms P = p_k per slot; one that merges heights (duplicate successors across heights)
+    reads the entry masses, formed once per solve."""
+    if op.single_height:
+        return functools.partial(_sweep_probs_jit, op, gamma=gamma), probs
+    return functools.partial(_sweep_mass_jit, op, gamma=gamma), _mass_jit(op, probs)
+
+
 def _best(fn, repeat):
     out = fn()
     best = float("inf")
@@ -311,14 +320,7 @@ def main(argv=None) -> int:
     # the sweep value iteration runs in its loop (Q for rows with entries, then the min stage;
     # the per-solve constants are formed once per solve, outside the loop)
     consts1 = _constants_jit(op, cbar1)
-    # a single-height operator forms P = p_k per slot; one that merges heights (duplicate
-    # successors across heights) reads the entry masses, formed once per solve
-    if op.single_height:
-        sweep = functools.partial(_sweep_probs_jit, op, gamma=gamma)
-        sweep_arg = jnp.asarray(p1)
-    else:
-        sweep = functools.partial(_sweep_mass_jit, op, gamma=gamma)
-        sweep_arg = _mass_jit(op, jnp.asarray(p1))
+    sweep, sweep_arg = _sweep_of(op, jnp.asarray(p1), gamma)
     v = jnp.asarray(np.random.default_rng(0).uniform(-10, 0, table.n_states)).at[0].set(0.0)
     sweep_s, out = _best(lambda: jax.block_until_ready(sweep(v, consts1, sweep_arg)),
                          10 * args.repeat)
@@ -384,12 +386,7 @@ def main(argv=None) -> int:
     }
     if args.also_layout:
         op2 = TransitionOperator.from_table(table, layout=args.also_layout)
-        if op2.single_height:
-            sw2 = functools.partial(_sweep_probs_jit, op2, gamma=gamma)
-            arg2 = jnp.asarray(p1)
-        else:
-            sw2 = functools.partial(_sweep_mass_jit, op2, gamma=gamma)
-            arg2 = _mass_jit(op2, jnp.asarray(p1))
+        sw2, arg2 = _sweep_of(op2, jnp.asarray(p1), gamma)
         c2 = _constants_jit(op2, cbar1)
         sweep2_s, _ = _best(lambda: jax.block_until_ready(sw2(v, c2, arg2)), 10 * args.repeat)
 
