@@ -75,23 +75,12 @@ def _mm(a, b):
     results are bit-identical however a batch is split across devices.
     """
     if b.ndim == 1:
-        return _sum_terms([a[:, j] * b[j] for j in range(a.shape[1])])
-    return _sum_terms([a[:, j, None] * b[None, j, :] for j in range(a.shape[1])])
-
-
-def _sum_terms(terms):
-    """Sum of a list of equally shaped arrays, left to right from 0, as elementwise adds.
-    A ``jnp.sum`` over a small axis of a vmapped product is turned by XLA:CPU into a library
-    (YNNPACK) dot fusion, which took 0.57 ms per 512 impacts (docs/performance.md)."""
-    acc = jnp.zeros_like(terms[0])
-    for t in terms:
-        acc = acc + t
-    return acc
+        return jnp.sum(a * b[None, :], axis=-1)
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
 def _quad(v, m):
-    mv = _mm(m, v)
-    return _sum_terms([v[j] * mv[j] for j in range(v.shape[0])])
+    return jnp.sum(v * _mm(m, v))
 
 
 def _perp(v):
