@@ -4,7 +4,10 @@
 the slowest lane finishes, and keeps the whole batch's carry in memory on every update. Swings
 differ a lot in length (a few hundred updates to the 5 s limit), so :func:`step_batch` instead
 keeps a small, cache-resident *pool* of lanes busy: every ``refill_every`` updates, finished
-lanes write their outcome and take the next pending (state, action) item. Each lane runs the
+lanes write their outcome and take the next pending (state, action) item. A refill services
+only those lanes (at most ``pool / refill_divisor`` of them, gathered and scattered back), and
+the items' impacts are computed ``pool`` at a time into a buffer ahead of the queue, so its
+cost no longer scales with the whole pool. Each lane runs the
 same per-example functions (:func:`~compassgait.step.swing_init`, ``swing_update``,
 ``swing_finalize``) as :func:`~compassgait.step.step_unchecked`, so results are identical to a
 ``vmap`` of it (tested). With several devices, items are split across them with
@@ -40,6 +43,9 @@ DEFAULT_POOL = 512
 """Lanes per device: small enough that the pool's carry stays in cache (measured)."""
 DEFAULT_REFILL_EVERY = 128
 """Integration updates between pool refills (idle lanes waste at most this many)."""
+DEFAULT_REFILL_DIVISOR = 4
+"""A refill services at most pool / this many lanes (measured: about pool / 6 finish per
+block of 128 updates on the walking workload; fewer slots make finished lanes wait)."""
 POOL_SHRINK = 8
 """Pool size ratio between successive draining phases."""
 MIN_POOL = 8
@@ -66,8 +72,13 @@ def _take(tree, idx):
 
 def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int = DEFAULT_POOL,
                refill_every: int = DEFAULT_REFILL_EVERY,
-               track_convergence: bool = False, n_valid=None) -> StepOutcome:
+               track_convergence: bool = False, n_valid=None,
+               refill_divisor: int = DEFAULT_REFILL_DIVISOR) -> StepOutcome:
     """Traceable single-device pool scheduler over items xs [N, 4] with per-item actions [N].
+
+    Every ``refill_every`` updates, at most ``ceil(lanes / refill_divisor)`` (but at least
+    ``MIN_POOL``) finished or empty lanes are serviced: their outcome is written and they
+    take the next queue items. The rest wait for the next refill, idling.
 
     ``n_valid`` (traced int, default N): only items ``0 .. n_valid - 1`` are run; the outputs
     of the rest stay zero. Use inside your own jit / shard_map; :func:`step_batch` is the
@@ -85,16 +96,23 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
         imp = impact(params, q_pre, a.impulse)
         return imp.q_post, physical, imp.impulse_energy, imp.collision_loss
 
-    def init_lanes(items):
+    def impacts(start):
+        # The impact of the ``pool`` queue items from ``start`` on: always [pool] lanes.
+        idx = jnp.clip(start + jnp.arange(pool, dtype=jnp.int32), 0, n_items - 1)
+        return jax.vmap(pre)(xs[idx], _take(actions, idx))
+
+    def init_from(items, imp):
         safe = jnp.clip(items, 0, n_items - 1)
         acts = _take(actions, safe)
-        q_post, physical, e_imp, e_col = jax.vmap(pre)(xs[safe], acts)
+        q_post, physical, e_imp, e_col = imp
         carry = jax.vmap(lambda q, a, v: swing_init(params, q, a, heights, v))(
             q_post, acts, physical)
         return _Lane(carry, e_imp, e_col, physical), acts
 
     items0 = jnp.arange(pool, dtype=jnp.int32)
-    carry0, acts0 = init_lanes(items0)
+    carry0, acts0 = init_from(items0, impacts(jnp.int32(0)))
+    buf_start0 = jnp.minimum(jnp.int32(pool), n_valid)
+    buf0 = impacts(buf_start0)
 
     def finalize_lanes(c):
         out = jax.vmap(lambda cc: swing_finalize(params, cc, track_convergence))(c.swing)
@@ -108,7 +126,7 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     update_fn = jax.vmap(lambda a, c, act: swing_update(params, a, heights, c, act))
 
     def body(state):
-        items, carry, acts, next_item, outputs = state
+        items, carry, acts, next_item, outputs, buf_start, buf = state
 
         def inner(_, c):
             # Lanes that finished mid-block idle on: once every height is resolved (and the
@@ -119,27 +137,50 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
                          c.physical)
 
         carry = jax.lax.fori_loop(0, refill_every, inner, carry)
+        size = items.shape[0]
         finished = (items >= 0) & ~pending_fn(carry.swing)
-        res = finalize_lanes(carry)
-        dest = jnp.where(finished, items, n_items)
+        # Only the lanes that need it are serviced: those that finished (their outcome is
+        # written) and, while the queue lasts, empty ones. At most ``m`` per refill (the
+        # rest wait one block, idling as above), so the finalize, impact and init run on
+        # [m] lanes instead of the whole pool.
+        m = min(size, max(MIN_POOL, -(-size // refill_divisor)))
+        service = finished | ((items < 0) & (next_item < n_valid))
+        sel = jnp.nonzero(service, size=m, fill_value=size)[0]
+        ok = sel < size
+        sel_c = jnp.minimum(sel, size - 1)
+        sub = _take(carry, sel_c)
+        sub_items = items[sel_c]
+        res = finalize_lanes(sub)
+        dest = jnp.where(ok & (sub_items >= 0), sub_items, n_items)
         outputs = jax.tree_util.tree_map(
             lambda o, r: o.at[dest].set(r, mode="drop"), outputs, res)
-        free = finished | (items < 0)
-        rank = jnp.cumsum(free, dtype=jnp.int32) - 1
+        rank = jnp.cumsum(ok, dtype=jnp.int32) - 1
         candidate = next_item + rank
-        new_items = jnp.where(free, jnp.where(candidate < n_valid, candidate, -1), items)
-        next_item = jnp.minimum(next_item + jnp.sum(free, dtype=jnp.int32), n_valid)
-        fresh_carry, fresh_acts = init_lanes(new_items)
-        refill = free & (new_items >= 0)
-        carry = _tree_where(refill, fresh_carry, carry)
-        acts = _tree_where(refill, fresh_acts, acts)
-        return new_items, carry, acts, next_item, outputs
+        new_sub = jnp.where(ok, jnp.where(candidate < n_valid, candidate, -1), sub_items)
+        # The new items' impacts come from a buffer of the next ``pool`` queue items,
+        # recomputed when it runs out (the impact always runs on [pool] lanes).
+        refresh = (next_item + m > buf_start + pool) & (next_item < n_valid)
+        buf_start, buf = jax.lax.cond(refresh, lambda: (next_item, impacts(next_item)),
+                                      lambda: (buf_start, buf))
+        pos = jnp.clip(new_sub - buf_start, 0, pool - 1)
+        fresh_carry, fresh_acts = init_from(new_sub, _take(buf, pos))
+        refill = ok & (new_sub >= 0)
+        new_carry = _tree_where(refill, fresh_carry, sub)
+        new_acts = _tree_where(refill, fresh_acts, _take(acts, sel_c))
+        carry = jax.tree_util.tree_map(lambda a, b: a.at[sel].set(b, mode="drop"), carry,
+                                       new_carry)
+        acts = jax.tree_util.tree_map(lambda a, b: a.at[sel].set(b, mode="drop"), acts,
+                                      new_acts)
+        new_items = items.at[sel].set(new_sub, mode="drop")
+        next_item = jnp.minimum(next_item + jnp.sum(ok, dtype=jnp.int32), n_valid)
+        return new_items, carry, acts, next_item, outputs, buf_start, buf
 
     def compact(state, size):
         # Keep the (at most ``size``) busy lanes: the queue is empty when this is called.
-        items, carry, acts, next_item, outputs = state
+        items, carry, acts, next_item, outputs, buf_start, buf = state
         order = jnp.argsort(items < 0, stable=True)[:size]
-        return (items[order], _take(carry, order), _take(acts, order), next_item, outputs)
+        return (items[order], _take(carry, order), _take(acts, order), next_item, outputs,
+                buf_start, buf)
 
     # Phases with shrinking pools: once the queue is drained, the last long swings would
     # otherwise keep a mostly idle pool running (up to max_step_time).
@@ -147,7 +188,7 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
     while sizes[-1] // POOL_SHRINK >= MIN_POOL:
         sizes.append(sizes[-1] // POOL_SHRINK)
     state = (jnp.where(items0 < n_valid, items0, -1), carry0, acts0,
-             jnp.minimum(jnp.int32(pool), n_valid), outputs0)
+             jnp.minimum(jnp.int32(pool), n_valid), outputs0, buf_start0, buf0)
     for i, size in enumerate(sizes):
         if i > 0:
             state = compact(state, size)
@@ -169,11 +210,12 @@ def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int =
 
 
 @functools.partial(jax.jit, static_argnames=("pool", "refill_every", "track_convergence",
-                                             "n_devices"))
+                                             "n_devices", "refill_divisor"))
 def _step_batch_jit(params, xs, actions, heights, pool, refill_every, track_convergence,
-                    n_devices):
+                    n_devices, refill_divisor=DEFAULT_REFILL_DIVISOR):
     run = functools.partial(pool_steps, params, pool=pool, refill_every=refill_every,
-                            track_convergence=track_convergence)
+                            track_convergence=track_convergence,
+                            refill_divisor=refill_divisor)
     if n_devices == 1:
         return run(xs, actions, heights)
     mesh = Mesh(np.array(jax.devices()[:n_devices]), ("items",))
@@ -195,8 +237,8 @@ def broadcast_actions(actions: Action, n: int) -> Action:
 
 def step_batch(params: ModelParams, xs, actions: Action, heights, *,
                track_convergence: bool = False, pool: int = DEFAULT_POOL,
-               refill_every: int = DEFAULT_REFILL_EVERY, devices: int | None = None
-               ) -> StepOutcome:
+               refill_every: int = DEFAULT_REFILL_EVERY, devices: int | None = None,
+               refill_divisor: int = DEFAULT_REFILL_DIVISOR) -> StepOutcome:
     """:func:`~compassgait.step.step_unchecked` for many items, fast.
 
     Args:
@@ -206,6 +248,7 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
         track_convergence: also search the convergence height (GA); off by default.
         pool: lanes per device; refill_every: updates between refills.
         devices: number of local devices to split items over (default: all).
+        refill_divisor: a refill services at most pool / refill_divisor lanes.
     Returns:
         StepOutcome with a leading [N] axis on every field.
     """
@@ -216,6 +259,10 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
     check_heights(heights)
     heights = jnp.asarray(heights, dtype=xs.dtype)
     n = xs.shape[0]
+    for name, v in (("pool", pool), ("refill_every", refill_every),
+                    ("refill_divisor", refill_divisor)):
+        if int(v) < 1:
+            raise ValueError(f"{name}={v}: must be a positive integer")
     actions = broadcast_actions(actions, n)
     n_dev = len(jax.devices()) if devices is None else int(devices)
     if not 1 <= n_dev <= len(jax.devices()):
@@ -227,7 +274,7 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
         actions = jax.tree_util.tree_map(
             lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), actions)
     out = _step_batch_jit(params, xs, actions, heights, pool, refill_every,
-                          track_convergence, n_dev)
+                          track_convergence, n_dev, refill_divisor)
     if pad:
         out = jax.tree_util.tree_map(lambda a: a[:n], out)
     return out
@@ -257,7 +304,8 @@ def _balanced_layout(valid, n_devices: int):
 def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, *,
                  n_devices: int = 1, pool: int = DEFAULT_POOL,
                  refill_every: int = DEFAULT_REFILL_EVERY,
-                 track_convergence: bool = False) -> StepOutcome:
+                 track_convergence: bool = False,
+                 refill_divisor: int = DEFAULT_REFILL_DIVISOR) -> StepOutcome:
     """Traceable pooled evaluation of many items over ``n_devices`` local devices.
 
     The building block for callers that evaluate inside their own jitted loops (the GA's
@@ -283,7 +331,8 @@ def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, 
     # At most the items per device: idle lanes cost as much as busy ones. (Results agree across
     # device counts up to the last bits of floats either way: XLA compiles each program apart.)
     run = functools.partial(pool_steps, params, pool=min(pool, layout.shape[0] // n_devices),
-                            refill_every=refill_every, track_convergence=track_convergence)
+                            refill_every=refill_every, track_convergence=track_convergence,
+                            refill_divisor=refill_divisor)
     # shard_map even on one device: the per-device program is then the same for every
     # device count (XLA fuses across a plain call differently, changing last bits).
     mesh = Mesh(np.array(jax.devices()[:n_devices]), ("items",))

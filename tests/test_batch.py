@@ -4,9 +4,10 @@ spreads valid items over devices, skipped items, and agreement with a vmap of th
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from compassgait import Action, ModelParams, stack_actions, thesis
-from compassgait.batch import _balanced_layout, pooled_steps
+from compassgait.batch import _balanced_layout, pooled_steps, step_batch
 from compassgait.step import step_unchecked
 
 HEIGHTS = jnp.asarray([0.01, 0.0, -0.01])
@@ -58,3 +59,40 @@ def test_pooled_steps_skip_invalid_items_and_match_vmap():
                                    np.asarray(getattr(ref, f))[v], atol=FUSION_TOL, err_msg=f)
     # skipped items are never simulated: the pool leaves their outputs at zero
     assert np.all(np.asarray(out.updates)[~v] == 0)
+
+
+def test_refill_servicing_limit_keeps_every_item_and_its_bits():
+    # pool 64, refill_every 128: swings here take 400-1000 updates, so about 10 lanes finish
+    # per block, more than the 8 a refill services with refill_divisor 16 (m = max(MIN_POOL,
+    # 64 / 16)): finished lanes wait a block, and the impact buffer (64 queue items) is
+    # refreshed several times over 150 items.
+    params = ModelParams(max_step_time=1.0)
+    rng = np.random.default_rng(5)
+    lo = np.array([-0.03, 0.3, -100 * thesis.DEG, -10 * thesis.DEG])
+    hi = np.array([0.03, 0.6, -40 * thesis.DEG, 10 * thesis.DEG])
+    xs = jnp.asarray(rng.uniform(lo, hi, size=(150, 4)))
+    acts = stack_actions([Action.ramped((20 + i % 3 * 5) * thesis.DEG, 2.0 + 0.01 * i, 1.0, 1.0)
+                          for i in range(150)])
+    ref = jax.jit(jax.vmap(lambda x, a: step_unchecked(params, x, a, HEIGHTS,
+                                                       track_convergence=False)))(xs, acts)
+    runs = [step_batch(params, xs, acts, HEIGHTS, pool=64, refill_every=128, devices=1,
+                       refill_divisor=d) for d in (1, 16)]
+    for f in runs[0].__dataclass_fields__:
+        a, b = getattr(runs[0], f), getattr(runs[1], f)
+        if a is not None:  # servicing fewer lanes per refill changes no bit of any outcome
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f)
+    out = runs[1]
+    for f in ("fallen", "crossing_updates", "updates", "status"):
+        np.testing.assert_array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(ref, f)),
+                                      err_msg=f)
+    for f in ("next_state", "distance", "duration", "energy", "max_backward_rate"):
+        np.testing.assert_allclose(np.asarray(getattr(out, f)), np.asarray(getattr(ref, f)),
+                                   atol=FUSION_TOL, err_msg=f)
+    assert np.all(np.asarray(out.updates) > 0)  # every item was run
+
+
+@pytest.mark.parametrize("name", ["pool", "refill_every", "refill_divisor"])
+def test_step_batch_rejects_non_positive_scheduler_sizes(name):
+    with pytest.raises(ValueError, match=name):
+        step_batch(ModelParams(), jnp.zeros((2, 4)).at[:, 1].set(0.4),
+                   Action.robustness_pd(0.4), HEIGHTS, **{name: 0})
