@@ -9,7 +9,9 @@ warm-up build of the first chunk size (compilation). First the step benchmark's 
 (``step_batch`` on the Table 5.1 states x one walking action) runs in the same process, so
 ``build_ratio_vs_step`` = pairs/s of the build over the step benchmark's swings/s is a
 same-machine ratio. Keys: ``step_swings_per_second``, ``builds`` (``chunk_size``,
-``wall_s``, ``pairs_per_second``, ``build_ratio_vs_step``), ``n_pairs``, ``n_devices``.
+``wall_s``, ``pairs_per_second``, ``build_ratio_vs_step``, ``data_hash``: the table's
+content hash, computed after the timing, so builds with other chunk sizes or other code can
+be checked bit-identical), ``n_pairs``, ``n_devices``.
 Without XLA_FLAGS every core is one XLA host device.
 """
 
@@ -50,6 +52,7 @@ def main(argv=None) -> dict:
     from compassgait.io import write_json
     from compassgait.mdp.build import build_table, chunk_layout, simulate_chunk
     from compassgait.mdp.grid import Grid
+    from compassgait.mdp.table import ARRAY_FIELDS, data_hash
     from compassgait.model.params import ModelParams
     from compassgait.sharding import leading_sharding, mesh_1d, put_leading
 
@@ -82,12 +85,15 @@ def main(argv=None) -> dict:
         jax.block_until_ready(tab.next_index)
         wall = time.perf_counter() - t0
         rate = n_pairs / wall
+        arrays = {n: np.asarray(getattr(tab, n)) for n in ARRAY_FIELDS}
+        arrays["heights"] = np.asarray(tab.heights, np.float64)
         builds.append({"chunk_size": c, "wall_s": wall, "pairs_per_second": rate,
-                       "build_ratio_vs_step": rate / step_rate})
-    print(f"{'chunk':>8} {'wall s':>9} {'pairs/s':>10} {'vs step':>8}")
+                       "build_ratio_vs_step": rate / step_rate,
+                       "data_hash": data_hash(arrays)})
+    print(f"{'chunk':>8} {'wall s':>9} {'pairs/s':>10} {'vs step':>8}  data_hash")
     for b in builds:
         print(f"{b['chunk_size']:>8} {b['wall_s']:>9.1f} {b['pairs_per_second']:>10,.0f} "
-              f"{b['build_ratio_vs_step']:>8.2f}")
+              f"{b['build_ratio_vs_step']:>8.2f}  {b['data_hash'][:16]}")
     res = {"n_pairs": n_pairs, "grid_shape": list(grid.shape), "stride": args.stride,
            "step_swings_per_second": step_rate, "builds": builds,
            "jax_version": jax.__version__, "devices": [str(d) for d in jax.devices()],
