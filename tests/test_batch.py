@@ -17,6 +17,17 @@ HEIGHTS = jnp.asarray([0.01, 0.0, -0.01])
 FUSION_TOL = 1e-10
 
 
+def _sample(n, seed, impulse_step):
+    """n random walking states [n, 4] (SI) and ramped actions [n] (impulses 2.0 + step * i)."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([-0.03, 0.3, -100 * thesis.DEG, -10 * thesis.DEG])
+    hi = np.array([0.03, 0.6, -40 * thesis.DEG, 10 * thesis.DEG])
+    xs = jnp.asarray(rng.uniform(lo, hi, size=(n, 4)))
+    acts = stack_actions([Action.ramped((20 + i % 3 * 5) * thesis.DEG,
+                                        2.0 + impulse_step * i, 1.0, 1.0) for i in range(n)])
+    return rng, xs, acts
+
+
 def test_balanced_layout_spreads_valid_items_round_robin():
     rng = np.random.default_rng(0)
     for m, d in ((11, 3), (8, 2), (5, 1), (3, 4)):
@@ -37,12 +48,7 @@ def test_balanced_layout_spreads_valid_items_round_robin():
 
 def test_pooled_steps_skip_invalid_items_and_match_vmap():
     params = ModelParams(max_step_time=1.0)
-    rng = np.random.default_rng(2)
-    lo = np.array([-0.03, 0.3, -100 * thesis.DEG, -10 * thesis.DEG])
-    hi = np.array([0.03, 0.6, -40 * thesis.DEG, 10 * thesis.DEG])
-    xs = jnp.asarray(rng.uniform(lo, hi, size=(24, 4)))
-    acts = stack_actions([Action.ramped((20 + i % 3 * 5) * thesis.DEG, 2.0 + 0.1 * i, 1.0, 1.0)
-                          for i in range(24)])
+    rng, xs, acts = _sample(24, 2, 0.1)
     valid = jnp.asarray(rng.random(24) < 0.5)
     ref = jax.jit(jax.vmap(lambda x, a: step_unchecked(params, x, a, HEIGHTS,
                                                        track_convergence=True)))(xs, acts)
@@ -67,12 +73,7 @@ def test_refill_servicing_limit_keeps_every_item_and_its_bits():
     # 64 / 16)): finished lanes wait a block, and the impact buffer (64 queue items) is
     # refreshed several times over 150 items.
     params = ModelParams(max_step_time=1.0)
-    rng = np.random.default_rng(5)
-    lo = np.array([-0.03, 0.3, -100 * thesis.DEG, -10 * thesis.DEG])
-    hi = np.array([0.03, 0.6, -40 * thesis.DEG, 10 * thesis.DEG])
-    xs = jnp.asarray(rng.uniform(lo, hi, size=(150, 4)))
-    acts = stack_actions([Action.ramped((20 + i % 3 * 5) * thesis.DEG, 2.0 + 0.01 * i, 1.0, 1.0)
-                          for i in range(150)])
+    _, xs, acts = _sample(150, 5, 0.01)
     ref = jax.jit(jax.vmap(lambda x, a: step_unchecked(params, x, a, HEIGHTS,
                                                        track_convergence=False)))(xs, acts)
     runs = [step_batch(params, xs, acts, HEIGHTS, pool=64, refill_every=128, devices=1,
