@@ -36,6 +36,10 @@ import resource
 import time
 from pathlib import Path
 
+LAYOUT_CHOICES = ("auto", "slots", "buckets", "padded", "segments")
+"""``compassgait.mdp.operator.LAYOUTS``, spelled out: argparse runs before jax may be imported
+(the host's device split is set first); checked against it after the import."""
+
 
 @functools.cache
 def _jitted():
@@ -254,9 +258,9 @@ def main(argv=None) -> int:
                     "binning, and --simplex reuses it without simulating")
     ap.add_argument("--simplex", action="store_true", help="also measure the simplex operator "
                     "of the table (successors, weights, build, memory, sweep and VI vs SciPy)")
-    ap.add_argument("--layout", default="auto",
-                    help="operator layout: auto, slots, buckets, padded or segments")
-    ap.add_argument("--also-layout", default=None,
+    ap.add_argument("--layout", default="auto", choices=LAYOUT_CHOICES,
+                    help="operator layout (default auto)")
+    ap.add_argument("--also-layout", default=None, choices=LAYOUT_CHOICES,
                     help="also time this layout in the same process (e.g. buckets)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -276,8 +280,11 @@ def main(argv=None) -> int:
     from compassgait.io import write_json
     from compassgait.mdp import load_table
     from compassgait.mdp.costs import expected_cost, robustness_cost
-    from compassgait.mdp.operator import TransitionOperator
+    from compassgait.mdp.operator import LAYOUTS, TransitionOperator
     from compassgait.mdp.value_iteration import GAMMA, value_iteration
+
+    if LAYOUT_CHOICES != LAYOUTS:
+        raise RuntimeError(f"LAYOUT_CHOICES {LAYOUT_CHOICES} != operator LAYOUTS {LAYOUTS}")
 
     table_path, succ = args.table, None
     if args.successors:

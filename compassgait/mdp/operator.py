@@ -273,7 +273,9 @@ class TransitionOperator(eqx.Module):
             entry_col.append(np.where(er >= 0, cols, 0))
             out_pos[rows] = np.arange(nr)
             offset, done_rows = sup_h.size * nr, nr
-        for wb in (int(x) for x in np.unique(bwidth[width > 0] if layout != "slots" else [])):
+        # the slots layout holds every row in its one block: no width buckets
+        bucket_widths = [] if layout == "slots" else np.unique(bwidth[width > 0])
+        for wb in (int(x) for x in bucket_widths):
             rows = np.flatnonzero((bwidth == wb) & (width > 0))
             nr = rows.size
             local = np.full(n_rows, -1, np.int64)
