@@ -51,6 +51,11 @@ CONFIG = {
     # is infinite: then walk without a distance target, to measure the MFPT instead of
     # bounding it (n_walkers x max_steps steps; 0 walkers: off)
     "long_walk": {"n_walkers": 128, "max_steps": 20000},
+    # a grid meshed where the closed-loop walker goes (Grid.fit's Saglam & Byl anchor, on
+    # walked states): walk the simplex `cost` policy of the `base_stride` grid, record its
+    # states, and fit_walk_axes to them (refine: Table 5.1 spacing divisors on X2..X4)
+    "walk_fit": {"enabled": True, "base_stride": 1, "cost": "tradeoff", "n_walkers": 32,
+                 "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999},
 }
 QUICK = {
     "strides": [3, 2],
@@ -58,6 +63,7 @@ QUICK = {
     "chain_walk": {"n_walkers": 300, "max_steps": 4000},
     "closed_loop": {"n_walkers": 16, "max_steps": 3000},
     "long_walk": {"n_walkers": 32, "max_steps": 10000},
+    "walk_fit": {"base_stride": 2, "n_walkers": 16, "max_steps": 1000},
 }
 TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
     "strides": [[6, 3, 4, 4]], "max_step_time_s": 1.5, "chunk_size": 512,
@@ -67,6 +73,8 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "chain_walk": {"n_walkers": 8, "max_steps": 30},
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
     "long_walk": {"n_walkers": 2, "max_steps": 40},
+    "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
+                 "refine": [1, 1, 1]},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -88,6 +96,10 @@ RULES = {
     "closed_loop.max_steps": {"lo": 1, "integer": True},
     "long_walk.n_walkers": {"lo": 0, "integer": True},
     "long_walk.max_steps": {"lo": 1, "integer": True},
+    "walk_fit.n_walkers": {"lo": 1, "integer": True},
+    "walk_fit.max_steps": {"lo": 1, "integer": True},
+    "walk_fit.refine": {"lo": 1.0},
+    "walk_fit.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True, "hi_open": True},
 }
 """Allowed ranges of the config entries (checked before any work)."""
 
@@ -101,11 +113,22 @@ def _check(cfg):
         if check_rule(r) == "multilinear":
             raise ValueError("--set rules: 'multilinear' is not part of this study "
                              "(nearest, simplex)")
-    for s in list(cfg["strides"]) + [cfg["fitted"]["base_stride"]]:
+    for s in list(cfg["strides"]) + [cfg["fitted"]["base_stride"],
+                                     cfg["walk_fit"]["base_stride"]]:
         a = np.asarray(s)
         if a.shape not in ((), (4,)) or np.any(a < 1):
             raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
                              f"got {s!r}")
+    wf = cfg["walk_fit"]
+    if wf["enabled"]:
+        if "simplex" not in cfg["rules"]:
+            raise ValueError("--set walk_fit.enabled: needs 'simplex' in rules (it walks the "
+                             "simplex policy)")
+        if wf["cost"] not in COSTS:
+            raise ValueError(f"--set walk_fit.cost={wf['cost']!r}: must be one of {COSTS}")
+        if np.shape(wf["refine"]) != (3,):
+            raise ValueError(f"--set walk_fit.refine={wf['refine']!r}: expected 3 spacing "
+                             f"divisors (X2, X3, X4), each >= 1")
 
 
 def _strided(stride):
@@ -251,7 +274,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
         for b, cost in enumerate(COSTS):
             pol = np.asarray(vi.policy[b])
             m = operator_mfpt(op, probs, pol, fall)
-            walked[(rule, cost)] = (pol, np.asarray(m["qsd"]))
+            walked[(rule, cost)] = (pol, np.asarray(m["qsd"]), np.asarray(vi.q[b]))
             m_start = float(interpolate(jnp.asarray(m["per_state"]), xi, xw))
             k_a, k_b, key = jax.random.split(key, 3)
             starts = sample_starts(jax.random.fold_in(k_a, 1), grid, x0,
@@ -318,7 +341,7 @@ def _policy_cloud(succ, probs, walked):
     """Equal-weight mixture of the QSD-weighted successor clouds of every (rule, cost) policy
     (where the walker goes on that grid)."""
     xs, ws = [], []
-    for pol, qsd in walked.values():
+    for pol, qsd, _ in walked.values():
         if qsd.sum() <= 0:  # a class that never falls: no QSD; use its start-free uniform
             qsd = np.ones_like(qsd)
             qsd[0] = 0.0
@@ -326,6 +349,51 @@ def _policy_cloud(succ, probs, walked):
         xs.append(x)
         ws.append(w / len(walked))
     return np.concatenate(xs), np.concatenate(ws)
+
+
+WALK_FIT_KEY = 11
+"""``fold_in`` of the seed's key for the walk-fitted grid's stage, so that every other number
+of the study is unchanged by it."""
+
+
+def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, x0, probs):
+    """The walk-fitted grid (CONFIG["walk_fit"]): record closed-loop walks of the base grid's
+    simplex policy, fit_walk_axes to their states, evaluate that grid -> (info, rows)."""
+    import jax
+
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.mdp.grid_fit import fit_walk_axes
+
+    wf = cfg["walk_fit"]
+    _, _, q = base_walked[("simplex", wf["cost"])]
+    k_rec, k_eval = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg["seed"]),
+                                                        WALK_FIT_KEY))
+    g0 = base_succ.grid
+    st, rec = closed_loop_walks(k_rec, params, g0, actions, q, x0, probs, wf["n_walkers"],
+                                heights=heights, target_m=float("inf"),
+                                max_steps=wf["max_steps"], off_grid="stop",
+                                interpolation="simplex", record=True)
+    visited = np.asarray(rec.x)[np.asarray(rec.active)]
+    g = fit_walk_axes(visited, x0, heights, refine=wf["refine"], coverage=wf["coverage"])
+    print(f"[discretisation] walk-fitted grid {g.shape} = {g.n_grid} states from "
+          f"{visited.shape[0]} visited states of {_label(wf['base_stride'])}'s simplex "
+          f"{wf['cost']} policy")
+    succ = _successors(out, "walkfit", params, g, actions, heights, cfg["chunk_size"])
+    rows, _ = evaluate_grid(cfg, "walkfit", succ, params, actions, x0, probs, k_eval)
+    info = {
+        "rule": "fit_walk_axes to the states visited by closed-loop walks of the base grid's "
+                "simplex policy",
+        "base_grid": _label(wf["base_stride"]), "cost": wf["cost"],
+        "visited_states": int(visited.shape[0]),
+        "recording_falls": int(np.sum(np.asarray(st.fell))),
+        "recording_left_grid": int(np.sum(np.asarray(st.left_grid))),
+        "shape": list(g.shape), "n_grid": g.n_grid, "axes_si": g.to_dict(),
+        "axes_thesis_units": {
+            "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
+            "x3_degps": list(map(float, np.rad2deg(g.x3))),
+            "x4_degps": list(map(float, np.rad2deg(g.x4)))},
+        "coverage_of_successors": succ.inside_fraction(probs)}
+    return info, rows
 
 
 def _figure(path: Path, rows):
@@ -337,7 +405,9 @@ def _figure(path: Path, rows):
     fig, axs = plt.subplots(1, 3, figsize=(13, 4))
     for rule, mk in (("nearest", "o-"), ("simplex", "s-")):
         sel = sorted((r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
-                      and not r["grid"].startswith("fitted")), key=lambda r: r["n_grid"])
+                      and r["grid"].startswith("stride")), key=lambda r: r["n_grid"])
+        walk = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
+                and r["grid"] == "walkfit"]
         fit = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                and r["grid"].startswith("fitted")]
         for ax, _key, fn in ((axs[0], "speed_gap_rel", lambda r: 100 * r["speed_gap_rel"]),
@@ -350,6 +420,10 @@ def _figure(path: Path, rows):
                 if fit:
                     ax.plot([r["n_grid"] for r in fit], [fn(r) for r in fit], "*",
                             ms=12, color=line.get_color(), label=f"{rule} (fitted grid)")
+                if walk:
+                    ax.plot([r["n_grid"] for r in walk], [fn(r) for r in walk], "D",
+                            ms=8, color=line.get_color(),
+                            label=f"{rule} (grid fitted to closed-loop walks)")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
     axs[2].set_ylabel("MFPT chain (QSD) / closed-loop MLE")
@@ -396,6 +470,10 @@ def main(argv=None) -> dict:
     base_label = _label(fc["base_stride"])
     if fc["enabled"] and base_label not in [lab for lab, _ in grids]:
         grids.append((base_label, _strided(fc["base_stride"])))
+    wf = cfg["walk_fit"]
+    walk_label = _label(wf["base_stride"])
+    if wf["enabled"] and walk_label not in [lab for lab, _ in grids]:
+        grids.append((walk_label, _strided(wf["base_stride"])))
     rows, coverage, walked, succs = [], {}, {}, {}
     for lab, g in grids:
         succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
@@ -403,7 +481,7 @@ def main(argv=None) -> dict:
         key, k = jax.random.split(key)
         r, walked[lab] = evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
         rows += r
-        if lab == base_label:
+        if lab in (base_label, walk_label):
             succs[lab] = succ
 
     fit_info = None
@@ -450,6 +528,12 @@ def main(argv=None) -> dict:
         print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
               f"(Table 5.1: 25,650); history {history}")
 
+    walk_info = None
+    if wf["enabled"]:
+        walk_info, r = _walk_fit(cfg, out, succs[walk_label], walked[walk_label], params,
+                                 actions, heights, x0, probs)
+        rows += r
+
     fig = out / "fig_discretisation_gap.png"
     _figure(fig, rows)
 
@@ -481,7 +565,8 @@ def main(argv=None) -> dict:
     summary = {
         "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],
         "weights": cfg["weights"], "off_grid_rule": "fall (chain) / stop (closed loop)",
-        "coverage_of_successors": coverage, "fitted_grid": fit_info, "cases": rows,
+        "coverage_of_successors": coverage, "fitted_grid": fit_info,
+        "walk_fitted_grid": walk_info, "cases": rows,
         "targets_best_grid": targets, "figure": fig.name,
         "wall_s": time.perf_counter() - t_start,
     }

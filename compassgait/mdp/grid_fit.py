@@ -430,6 +430,77 @@ def fit_grid(params: ModelParams, actions: Action, probs, heights=None, *,
     return g, succ, history
 
 
-__all__ = ["OFF_GRID_RULES", "Successors", "coverage", "fit_axes", "fit_axis", "fit_grid",
-           "load_successors", "save_successors", "simulate_successors", "successors_for_table",
-           "successors_path"]
+WALK_REFINE = (4, 2, 2)
+"""Default refinement of Table 5.1's median spacing on X2, X3, X4 in :func:`fit_walk_axes`
+(0.015 m, 5 deg/s, 2.5 deg/s)."""
+
+
+def _walk_axis(base, x, start: float, *, tail: float, refine: float) -> np.ndarray:
+    """X2..X4 of :func:`fit_walk_axes`: fine over the visited range, coarse out to the rest."""
+    step = float(np.median(np.diff(np.asarray(base, np.float64))))
+    fine = step / float(refine)
+    lo = float(np.quantile(x, tail)) - fine
+    hi = float(np.quantile(x, 1.0 - tail)) + fine
+    vals = lo + fine * np.arange(int(np.ceil((hi - lo) / fine)) + 1)
+    # out to the walk's start and every visited value, at the base spacing; the grid's upper
+    # edge is exclusive (Grid.bin), so the top value lies strictly above them
+    low, high = min(start, float(np.min(x))), max(start, float(np.max(x)))
+    below, above = [vals[0]], [vals[-1]]
+    while below[-1] > low:
+        below.append(below[-1] - step)
+    while above[-1] <= high:
+        above.append(above[-1] + step)
+    return np.unique(np.concatenate([below[1:], vals, above[1:]]))
+
+
+def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
+                  refine=WALK_REFINE, coverage: float = 0.999) -> Grid:
+    """A grid meshed where a closed-loop walker goes: ``states`` [M, 4] (SI) are the Poincaré
+    states it visited (e.g. :func:`compassgait.closed_loop.closed_loop_walks` with
+    ``record=True``), ``x0`` [4] the walks' start, ``heights`` [K] the terrain heights (m).
+
+    - X1: after a step onto a height h the next X1 is -h plus a small residual (about 1 mm
+      here), so the axis has one value per height, at -h plus the visited median residual,
+      its two ends widened to hold every visited X1 and x0.
+    - X2, X3, X4: the base grid's median spacing / ``refine`` [3] over the range holding
+      ``coverage`` of the visited values (a ``(1 - coverage) / 2`` tail each side) widened by
+      one fine step; beyond it the base spacing, out to x0 and every visited value.
+
+    Saglam & Byl's meshing puts mesh points where the walker goes; this keeps a tensor grid,
+    so its points go along each axis.
+    """
+    base = Grid.thesis() if base is None else base
+    x = np.asarray(states, np.float64)
+    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] != 4 or not np.all(np.isfinite(x)):
+        raise ValueError(f"states: expected finite visited states [M, 4] with M >= 1, got "
+                         f"shape {x.shape}")
+    x0 = np.asarray(x0, np.float64)
+    if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0: expected a finite start state [4], got {x0.tolist()}")
+    h = np.asarray(check_heights(heights), np.float64)
+    r = np.broadcast_to(np.asarray(refine, np.float64), (3,))
+    if not np.all(r >= 1.0):
+        raise ValueError(f"refine={list(r)}: each must be >= 1 (a base spacing divisor)")
+    if not 0.5 < coverage < 1.0:
+        raise ValueError(f"coverage={coverage}: must lie in (0.5, 1)")
+    lattice = np.unique(-h)
+    near = lattice[np.argmin(np.abs(x[:, :1] - lattice[None, :]), axis=1)]
+    res = x[:, 0] - near  # the residual of X1 about -h
+    x1 = lattice + float(np.median(res))
+    gap = float(np.min(np.diff(lattice))) if lattice.size > 1 else 1e-3
+    # the ends hold every height's residual range seen, not only the visited extremes
+    x1[0] = min(x1[0], lattice[0] + float(np.min(res)), float(np.min(x[:, 0])), x0[0]) \
+        - 0.1 * gap
+    x1[-1] = max(x1[-1], lattice[-1] + float(np.max(res)), float(np.max(x[:, 0])), x0[0]) \
+        + 0.1 * gap
+    if x1.size == 1:
+        x1 = np.array([x1[0] - gap, x1[0] + gap])
+    tail = (1.0 - coverage) / 2.0
+    axes = [x1] + [_walk_axis(base.axes[d], x[:, d], float(x0[d]), tail=tail,
+                              refine=float(r[d - 1])) for d in (1, 2, 3)]
+    return Grid(*axes)
+
+
+__all__ = ["OFF_GRID_RULES", "WALK_REFINE", "Successors", "coverage", "fit_axes", "fit_axis",
+           "fit_grid", "fit_walk_axes", "load_successors", "save_successors",
+           "simulate_successors", "successors_for_table", "successors_path"]

@@ -12,10 +12,21 @@ from compassgait.experiments import discretisation
 def test_tiny_run_writes_a_consistent_summary(tmp_path):
     out = tmp_path / "disc"
     s = discretisation.main(["--tiny", "--out", str(out), "--set", "fitted.enabled=False"])
+    # the walk-fitted grid: fitted to the visited states of the base grid's simplex policy,
+    # and evaluated like every other grid
+    wf = s["walk_fitted_grid"]
+    assert wf["n_grid"] == int(np.prod(wf["shape"])) and len(wf["shape"]) == 4
+    lw = discretisation.TINY["walk_fit"]
+    assert 0 < wf["visited_states"] <= lw["n_walkers"] * lw["max_steps"]
+    assert wf["axes_thesis_units"]["x2_m"] == sorted(wf["axes_thesis_units"]["x2_m"])
+    walk_cases = [c for c in s["cases"] if c["grid"] == "walkfit"]
+    assert {(c["rule"], c["cost"]) for c in walk_cases} == {
+        (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
+    assert all(c["n_grid"] == wf["n_grid"] for c in walk_cases)
     assert (out / "summary.json").is_file() and (out / "config.json").is_file()
     assert (out / s["figure"]).is_file()
     assert json.loads((out / "config.json").read_text())["quick"] is True
-    cases = s["cases"]
+    cases = [c for c in s["cases"] if c["grid"] != "walkfit"]
     # one grid x {nearest, simplex} x {tradeoff, robustness}
     assert {(c["rule"], c["cost"]) for c in cases} == {
         (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}

@@ -5,6 +5,7 @@ direct counting of the mass inside a box, and the construction rules of the fit 
 quantiles, base spacing continued outward, midpoints inserted where mass concentrates).
 """
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import TINY_GRID, TINY_HEIGHTS, TINY_PARAMS, tiny_actions
@@ -93,3 +94,40 @@ def test_policy_cloud_weights_states_by_their_distribution(tiny_successors):
     np.testing.assert_allclose(np.sort(w), np.sort(expect / expect.sum()), rtol=1e-12)
     np.testing.assert_allclose(
         np.sort(x[:, 0]), np.sort([np.asarray(s.next_state)[st, pol[st], k, 0] for st, k in keep]))
+
+
+def test_fit_walk_axes_meshes_the_visited_states():
+    from compassgait import thesis
+    from compassgait.mdp.grid_fit import fit_walk_axes
+
+    rng = np.random.default_rng(3)
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    n = 4000
+    # a walker's visited states: X1 = -h + a residual in [0, 1.6 mm], the rest a tight cloud
+    h = rng.choice(heights, n)
+    x = np.stack([-h + rng.uniform(0.0, 0.0016, n), rng.normal(0.67, 0.006, n),
+                  rng.normal(-2.0, 0.15, n), rng.normal(0.0, 0.05, n)], axis=1)
+    x0 = thesis.state_si(thesis.WALK_START_STATE)  # X2 = 0.46 m: far below the cloud
+    g = fit_walk_axes(x, x0, heights, refine=(4, 2, 2))
+    # every visited state and the start lie inside (the upper edge is exclusive in Grid.bin)
+    assert np.all(np.asarray(g.bin(jnp.asarray(x))) != FALL_STATE)
+    assert int(g.bin(jnp.asarray(x0))) != FALL_STATE
+    # X1: one value per height, the interior at -h plus the median residual
+    x1 = np.asarray(g.x1)
+    lattice = np.unique(-heights)
+    assert x1.size == lattice.size
+    np.testing.assert_allclose(np.diff(x1)[1:-1], np.diff(lattice)[1:-1], atol=1e-12)
+    # X2..X4: Table 5.1's median spacing / refine where the cloud is
+    base = Grid.thesis()
+    for d, r in zip((1, 2, 3), (4, 2, 2), strict=True):
+        a = np.asarray(g.axes[d])
+        fine = np.median(np.diff(np.asarray(base.axes[d]))) / r
+        inside = a[(a > np.quantile(x[:, d], 0.01)) & (a < np.quantile(x[:, d], 0.99))]
+        np.testing.assert_allclose(np.diff(inside), fine, rtol=1e-9)
+        assert a[-1] > max(np.max(x[:, d]), x0[d]) and a[0] <= min(np.min(x[:, d]), x0[d])
+    with pytest.raises(ValueError, match="refine"):
+        fit_walk_axes(x, x0, heights, refine=(0.5, 1, 1))
+    with pytest.raises(ValueError, match="states"):
+        fit_walk_axes(np.zeros((0, 4)), x0, heights)
+    with pytest.raises(ValueError, match="x0"):
+        fit_walk_axes(x, [0.0, np.nan, 0.0, 0.0], heights)
