@@ -55,7 +55,7 @@ CONFIG = {
     # walked states): walk the simplex `cost` policy of the `base_stride` grid, record its
     # states, and fit_walk_axes to them (refine: Table 5.1 spacing divisors on X2..X4)
     "walk_fit": {"enabled": True, "base_stride": 1, "cost": "tradeoff", "n_walkers": 32,
-                 "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999},
+                 "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999, "iterations": 1},
 }
 QUICK = {
     "strides": [3, 2],
@@ -74,7 +74,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
     "long_walk": {"n_walkers": 2, "max_steps": 40},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
-                 "refine": [1, 1, 1]},
+                 "refine": [1, 1, 1], "iterations": 2},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -97,6 +97,7 @@ RULES = {
     "long_walk.n_walkers": {"lo": 0, "integer": True},
     "long_walk.max_steps": {"lo": 1, "integer": True},
     "walk_fit.n_walkers": {"lo": 1, "integer": True},
+    "walk_fit.iterations": {"lo": 1, "integer": True},
     "walk_fit.max_steps": {"lo": 1, "integer": True},
     "walk_fit.refine": {"lo": 1.0},
     "walk_fit.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True, "hi_open": True},
@@ -358,35 +359,49 @@ of the study is unchanged by it."""
 
 def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, x0, probs):
     """The walk-fitted grid (CONFIG["walk_fit"]): record closed-loop walks of the base grid's
-    simplex policy, fit_walk_axes to their states, evaluate that grid -> (info, rows)."""
+    simplex policy, fit_walk_axes to their states, evaluate that grid; then (``iterations``
+    > 1) walk that grid's own policy, fit again, ... -> (info, rows). Intermediate grids are
+    labelled walkfit1, walkfit2, ..., the last one walkfit."""
     import jax
 
     from compassgait.closed_loop import closed_loop_walks
     from compassgait.mdp.grid_fit import fit_walk_axes
 
     wf = cfg["walk_fit"]
-    _, _, q = base_walked[("simplex", wf["cost"])]
-    k_rec, k_eval = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg["seed"]),
-                                                        WALK_FIT_KEY))
-    g0 = base_succ.grid
-    st, rec = closed_loop_walks(k_rec, params, g0, actions, q, x0, probs, wf["n_walkers"],
-                                heights=heights, target_m=float("inf"),
-                                max_steps=wf["max_steps"], off_grid="stop",
-                                interpolation="simplex", record=True)
-    visited = np.asarray(rec.x)[np.asarray(rec.active)]
-    g = fit_walk_axes(visited, x0, heights, refine=wf["refine"], coverage=wf["coverage"])
-    print(f"[discretisation] walk-fitted grid {g.shape} = {g.n_grid} states from "
-          f"{visited.shape[0]} visited states of {_label(wf['base_stride'])}'s simplex "
-          f"{wf['cost']} policy")
-    succ = _successors(out, "walkfit", params, g, actions, heights, cfg["chunk_size"])
-    rows, _ = evaluate_grid(cfg, "walkfit", succ, params, actions, x0, probs, k_eval)
+    n_it = int(wf["iterations"])
+    key0 = jax.random.fold_in(jax.random.PRNGKey(cfg["seed"]), WALK_FIT_KEY)
+    succ, walked, src = base_succ, base_walked, _label(wf["base_stride"])
+    rows, history = [], []
+    for it in range(n_it):
+        # iteration 0 keeps the key of a one-iteration run (its numbers do not depend on
+        # how many iterations follow)
+        k_rec, k_eval = jax.random.split(key0 if it == 0 else jax.random.fold_in(key0, it))
+        _, _, q = walked[("simplex", wf["cost"])]
+        st, rec = closed_loop_walks(k_rec, params, succ.grid, actions, q, x0, probs,
+                                    wf["n_walkers"], heights=heights, target_m=float("inf"),
+                                    max_steps=wf["max_steps"], off_grid="stop",
+                                    interpolation="simplex", record=True)
+        visited = np.asarray(rec.x)[np.asarray(rec.active)]
+        g = fit_walk_axes(visited, x0, heights, refine=wf["refine"], coverage=wf["coverage"])
+        label = "walkfit" if it == n_it - 1 else f"walkfit{it + 1}"
+        print(f"[discretisation] {label}: grid {g.shape} = {g.n_grid} states from "
+              f"{visited.shape[0]} visited states of {src}'s simplex {wf['cost']} policy")
+        history.append({"grid": label, "walked_grid": src, "shape": list(g.shape),
+                        "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
+                        "recording_falls": int(np.sum(np.asarray(st.fell))),
+                        "recording_left_grid": int(np.sum(np.asarray(st.left_grid)))})
+        succ = _successors(out, label, params, g, actions, heights, cfg["chunk_size"])
+        r, walked = evaluate_grid(cfg, label, succ, params, actions, x0, probs, k_eval)
+        rows += r
+        src = label
     info = {
         "rule": "fit_walk_axes to the states visited by closed-loop walks of the base grid's "
-                "simplex policy",
-        "base_grid": _label(wf["base_stride"]), "cost": wf["cost"],
-        "visited_states": int(visited.shape[0]),
-        "recording_falls": int(np.sum(np.asarray(st.fell))),
-        "recording_left_grid": int(np.sum(np.asarray(st.left_grid))),
+                "simplex policy (then of each fitted grid's own policy)",
+        "base_grid": _label(wf["base_stride"]), "cost": wf["cost"], "iterations": n_it,
+        "history": history,
+        "visited_states": history[-1]["visited_states"],
+        "recording_falls": history[-1]["recording_falls"],
+        "recording_left_grid": history[-1]["recording_left_grid"],
         "shape": list(g.shape), "n_grid": g.n_grid, "axes_si": g.to_dict(),
         "axes_thesis_units": {
             "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
@@ -407,7 +422,7 @@ def _figure(path: Path, rows):
         sel = sorted((r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                       and r["grid"].startswith("stride")), key=lambda r: r["n_grid"])
         walk = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
-                and r["grid"] == "walkfit"]
+                and r["grid"].startswith("walkfit")]
         fit = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                and r["grid"].startswith("fitted")]
         for ax, _key, fn in ((axs[0], "speed_gap_rel", lambda r: 100 * r["speed_gap_rel"]),

@@ -19,14 +19,19 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
     lw = discretisation.TINY["walk_fit"]
     assert 0 < wf["visited_states"] <= lw["n_walkers"] * lw["max_steps"]
     assert wf["axes_thesis_units"]["x2_m"] == sorted(wf["axes_thesis_units"]["x2_m"])
-    walk_cases = [c for c in s["cases"] if c["grid"] == "walkfit"]
-    assert {(c["rule"], c["cost"]) for c in walk_cases} == {
-        (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
-    assert all(c["n_grid"] == wf["n_grid"] for c in walk_cases)
+    # TINY runs two iterations: walkfit1 fitted to the base grid's walks, walkfit to walkfit1's
+    assert [h["grid"] for h in wf["history"]] == ["walkfit1", "walkfit"]
+    assert wf["history"][1]["walked_grid"] == "walkfit1"
+    for it, lab in enumerate(("walkfit1", "walkfit")):
+        walk_cases = [c for c in s["cases"] if c["grid"] == lab]
+        assert {(c["rule"], c["cost"]) for c in walk_cases} == {
+            (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
+        assert all(c["n_grid"] == wf["history"][it]["n_grid"] for c in walk_cases)
+    assert wf["n_grid"] == wf["history"][-1]["n_grid"]
     assert (out / "summary.json").is_file() and (out / "config.json").is_file()
     assert (out / s["figure"]).is_file()
     assert json.loads((out / "config.json").read_text())["quick"] is True
-    cases = [c for c in s["cases"] if c["grid"] != "walkfit"]
+    cases = [c for c in s["cases"] if not c["grid"].startswith("walkfit")]
     # one grid x {nearest, simplex} x {tradeoff, robustness}
     assert {(c["rule"], c["cost"]) for c in cases} == {
         (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
