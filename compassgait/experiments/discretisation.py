@@ -51,11 +51,17 @@ CONFIG = {
     # is infinite: then walk without a distance target, to measure the MFPT instead of
     # bounding it (n_walkers x max_steps steps; 0 walkers: off)
     "long_walk": {"n_walkers": 128, "max_steps": 20000},
+    # also evaluate the interpolated chains with the closed loop's policy lookup (the greedy
+    # action of interpolated Q at each continuous successor; compassgait.mdp.successor_chain)
+    "successor_chain": True,
     # a grid meshed where the closed-loop walker goes (Grid.fit's Saglam & Byl anchor, on
     # walked states): walk the simplex `cost` policy of the `base_stride` grid, record its
     # states, and fit_walk_axes to them (refine: Table 5.1 spacing divisors on X2..X4)
     "walk_fit": {"enabled": True, "base_stride": 1, "cost": "tradeoff", "n_walkers": 32,
-                 "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999, "iterations": 1},
+                 "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999, "iterations": 1,
+                 # the last iteration's divisors (None: refine); the earlier grids, their
+                 # walks and cached successors stay those of `refine`
+                 "final_refine": None},
 }
 QUICK = {
     "strides": [3, 2],
@@ -74,7 +80,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
     "long_walk": {"n_walkers": 2, "max_steps": 40},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
-                 "refine": [1, 1, 1], "iterations": 2},
+                 "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2]},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -99,7 +105,7 @@ RULES = {
     "walk_fit.n_walkers": {"lo": 1, "integer": True},
     "walk_fit.iterations": {"lo": 1, "integer": True},
     "walk_fit.max_steps": {"lo": 1, "integer": True},
-    "walk_fit.refine": {"lo": 1.0},
+    "walk_fit.refine": {"lo": 1.0}, "walk_fit.final_refine": {"lo": 1.0},
     "walk_fit.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True, "hi_open": True},
 }
 """Allowed ranges of the config entries (checked before any work)."""
@@ -127,9 +133,10 @@ def _check(cfg):
                              "simplex policy)")
         if wf["cost"] not in COSTS:
             raise ValueError(f"--set walk_fit.cost={wf['cost']!r}: must be one of {COSTS}")
-        if np.shape(wf["refine"]) != (3,):
-            raise ValueError(f"--set walk_fit.refine={wf['refine']!r}: expected 3 spacing "
-                             f"divisors (X2, X3, X4), each >= 1")
+        for name in ("refine", "final_refine"):
+            if (wf[name] is not None or name == "refine") and np.shape(wf[name]) != (3,):
+                raise ValueError(f"--set walk_fit.{name}={wf[name]!r}: expected 3 spacing "
+                                 f"divisors (X2, X3, X4), each >= 1")
 
 
 def _strided(stride):
@@ -221,6 +228,55 @@ def long_ratio_bound(mfpt_chain: float, long: dict | None) -> float:
     return float(mfpt_chain) / float(long["mfpt_lower_95"])
 
 
+SUCCESSOR_WALK_KEY = 7
+"""``fold_in`` of a row's chain-walk key for the successor-lookup chain's walks (so every
+other number of the row is unchanged by them)."""
+
+
+def _mfpt_ratio(mfpt_chain: float, closed: dict | None) -> float:
+    m = None if closed is None else closed.get("mfpt_censored_mle")
+    return (float(mfpt_chain) / m if m is not None and np.isfinite(m) and m > 0
+            else float("nan"))
+
+
+def successor_lookup(cfg, key, params, grid, idx, w, table, probs, q, policy, x0, rule,
+                     closed, long):
+    """The successor-lookup chain of the greedy policy of ``q`` [S, A]
+    (:mod:`compassgait.mdp.successor_chain`: the closed loop's lookup inside the chain):
+    its MFPT, its 1 km walks and their gaps to the closed loop ``closed`` (and ``long``)."""
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.mdp.successor_chain import (
+        successor_chain,
+        successor_chain_mfpt,
+        successor_chain_walks,
+        vertex_disagreement,
+    )
+
+    t0 = time.perf_counter()
+    ch = successor_chain(grid, idx, w, table, np.asarray(q), np.asarray(probs), x0, rule)
+    m = successor_chain_mfpt(ch, np.asarray(probs))
+    target = float(cfg["km_m"])
+    st = successor_chain_walks(key, ch, probs, cfg["chain_walk"]["n_walkers"],
+                               target_m=target, max_steps=cfg["chain_walk"]["max_steps"])
+    a = walk_summary(st, params, target)
+    qsd = np.asarray(m["qsd"])
+    return {
+        "pairs": ch.n_pairs, "mfpt_qsd": float(m["mfpt"]),
+        "mfpt_from_start": float(m["mfpt_from_start"]),
+        # QSD mass on pairs whose action is not the vertex's own greedy action: how often the
+        # vertex chain walks with another action than the closed loop's lookup
+        "vertex_disagreement_qsd": (vertex_disagreement(ch, policy, qsd)
+                                    if qsd.sum() > 0 else float("nan")),
+        "walks": a,
+        "speed_gap_rel": _rel(a["speed_mps"], closed["speed_mps"]),
+        "sct_gap_rel": _rel(a["sct_total_mass"], closed["sct_total_mass"]),
+        "completed_gap": float(closed["completed_fraction"] - a["completed_fraction"]),
+        "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], closed),
+        "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
+        "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
+        "s": time.perf_counter() - t0}
+
+
 def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     """Every rule x cost on one simulated grid -> list of result dicts."""
     import jax
@@ -302,6 +358,11 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 # study is unchanged by this stage
                 long = long_walk(cfg, jax.random.fold_in(k_b, 1), params, grid, actions,
                                  policy_arg, x0, probs, heights, rule)
+            succ_row = None
+            if rule != "nearest" and cfg["successor_chain"]:
+                succ_row = successor_lookup(cfg, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY),
+                                            params, grid, idx, w, table, probs, vi.q[b], pol,
+                                            x0, rule, bb, long)
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
@@ -322,7 +383,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 # 95 % bound, so the ratio is at most this (95 %)
                 "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
-                "chain": a, "closed_loop": bb,
+                "chain": a, "closed_loop": bb, "successor_chain": succ_row,
                 "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
                 "sct_gap_rel": _rel(a["sct_total_mass"], bb["sct_total_mass"]),
                 "completed_gap": float(bb["completed_fraction"] - a["completed_fraction"]),
@@ -334,7 +395,10 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                   f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}"
                   + ("" if long is None else
                      f" long {long['mfpt_censored_mle']:.4g} ({long['falls']} falls, "
-                     f"{long['left_grid']} exits in {long['steps']} steps)"))
+                     f"{long['left_grid']} exits in {long['steps']} steps)")
+                  + ("" if succ_row is None else
+                     f" | successor lookup v={succ_row['walks']['speed_mps']:.3f} MFPT "
+                     f"{succ_row['mfpt_qsd']:.4g} ({succ_row['pairs']} pairs)"))
     return rows, walked
 
 
@@ -382,11 +446,15 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
                                     max_steps=wf["max_steps"], off_grid="stop",
                                     interpolation="simplex", record=True)
         visited = np.asarray(rec.x)[np.asarray(rec.active)]
-        g = fit_walk_axes(visited, x0, heights, refine=wf["refine"], coverage=wf["coverage"])
-        label = "walkfit" if it == n_it - 1 else f"walkfit{it + 1}"
+        last = it == n_it - 1
+        refine = wf["final_refine"] if last and wf["final_refine"] is not None \
+            else wf["refine"]
+        g = fit_walk_axes(visited, x0, heights, refine=refine, coverage=wf["coverage"])
+        label = "walkfit" if last else f"walkfit{it + 1}"
         print(f"[discretisation] {label}: grid {g.shape} = {g.n_grid} states from "
               f"{visited.shape[0]} visited states of {src}'s simplex {wf['cost']} policy")
-        history.append({"grid": label, "walked_grid": src, "shape": list(g.shape),
+        history.append({"grid": label, "walked_grid": src, "refine": list(map(float, refine)),
+                        "shape": list(g.shape),
                         "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
                         "recording_falls": int(np.sum(np.asarray(st.fell))),
                         "recording_left_grid": int(np.sum(np.asarray(st.left_grid)))})
@@ -411,6 +479,40 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
     return info, rows
 
 
+def _chain_gaps(row, lookup: str) -> dict:
+    """The row's chain-vs-closed-loop gaps of the vertex chain or of the successor-lookup
+    chain (``row["successor_chain"]``)."""
+    return row if lookup == "vertex" else row["successor_chain"]
+
+
+def _targets(row, gaps) -> dict:
+    """The issue's targets on one row, with the gaps of one chain (:func:`_chain_gaps`)."""
+    ratio = gaps["mfpt_ratio_chain_over_closed"]
+    ratio_max = float("nan")
+    if row.get("closed_loop_long") is not None:  # measured, or bounded from longer walks
+        ratio = gaps["mfpt_ratio_chain_over_long"]
+        ratio_max = gaps["mfpt_ratio_chain_over_long_max_95"]
+    done = row["closed_loop"]["completed_fraction"]
+    return {
+        "grid": row["grid"], "closed_loop_completed": done,
+        "completed_ge_95pct": done >= 0.95,
+        "speed_gap_rel": gaps["speed_gap_rel"], "sct_gap_rel": gaps["sct_gap_rel"],
+        "speed_sct_within_2pct": gaps["speed_gap_rel"] <= 0.02 and gaps["sct_gap_rel"] <= 0.02,
+        "mfpt_ratio": ratio,
+        "mfpt_within_factor_2": bool(np.isfinite(ratio) and 0.5 <= ratio <= 2.0),
+        # < 0.5: the chain's MFPT is below half the closed loop's at 95 % (missed, measured)
+        "mfpt_ratio_max_95": ratio_max,
+    }
+
+
+def _mfpt_ratio_row(gaps, row) -> float:
+    """The chain / closed-loop MFPT ratio of ``gaps`` (a row or its successor_chain entry):
+    against the long walks where they ran, else against the 1 km walks."""
+    if row.get("closed_loop_long") is not None:
+        return gaps["mfpt_ratio_chain_over_long"]
+    return gaps["mfpt_ratio_chain_over_closed"]
+
+
 def _figure(path: Path, rows):
     import matplotlib
 
@@ -428,7 +530,7 @@ def _figure(path: Path, rows):
         for ax, _key, fn in ((axs[0], "speed_gap_rel", lambda r: 100 * r["speed_gap_rel"]),
                             (axs[1], "completed", lambda r: r["closed_loop"][
                                 "completed_fraction"] * 100),
-                            (axs[2], "mfpt", lambda r: r["mfpt_ratio_chain_over_closed"])):
+                            (axs[2], "mfpt", lambda r: _mfpt_ratio_row(r, r))):
             if sel:
                 line, = ax.plot([r["n_grid"] for r in sel], [fn(r) for r in sel], mk,
                                 label=f"{rule} (Table 5.1 strides)")
@@ -439,9 +541,19 @@ def _figure(path: Path, rows):
                     ax.plot([r["n_grid"] for r in walk], [fn(r) for r in walk], "D",
                             ms=8, color=line.get_color(),
                             label=f"{rule} (grid fitted to closed-loop walks)")
+    # the simplex chains with the closed loop's policy lookup (successor_chain rows)
+    succ = sorted((r for r in rows if r["cost"] == "tradeoff"
+                   and r.get("successor_chain") is not None), key=lambda r: r["n_grid"])
+    if succ:
+        axs[0].plot([r["n_grid"] for r in succ],
+                    [100 * r["successor_chain"]["speed_gap_rel"] for r in succ], "v",
+                    ms=9, mfc="none", color="k", label="simplex, successor lookup chain")
+        axs[2].plot([r["n_grid"] for r in succ], [_mfpt_ratio_row(r["successor_chain"], r)
+                                                  for r in succ], "v", ms=9, mfc="none",
+                    color="k")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
-    axs[2].set_ylabel("MFPT chain (QSD) / closed-loop MLE")
+    axs[2].set_ylabel("MFPT chain (QSD) / closed-loop MLE (long walks where run)")
     axs[2].set_yscale("log")
     for ax in axs:
         ax.set_xscale("log")
@@ -552,31 +664,19 @@ def main(argv=None) -> dict:
     fig = out / "fig_discretisation_gap.png"
     _figure(fig, rows)
 
-    def best(rule):  # most closed-loop 1 km walks completed, then the smallest speed gap
-        sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"]
+    def best(rule, lookup):  # most closed-loop 1 km walks completed, then the smallest gap
+        sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
+               and (lookup == "vertex" or r.get("successor_chain") is not None)]
         return min(sel, key=lambda r: (-r["closed_loop"]["completed_fraction"],
-                                       r["speed_gap_rel"])) if sel else None
+                                       _chain_gaps(r, lookup)["speed_gap_rel"])) if sel else None
 
     targets = {}
     for rule in cfg["rules"]:
-        r = best(rule)
-        if r is None:
-            continue
-        ratio = r["mfpt_ratio_chain_over_closed"]
-        ratio_max = float("nan")
-        if r.get("closed_loop_long") is not None:  # measured, or bounded from longer walks
-            ratio = r["mfpt_ratio_chain_over_long"]
-            ratio_max = r["mfpt_ratio_chain_over_long_max_95"]
-        targets[rule] = {
-            "grid": r["grid"], "closed_loop_completed": r["closed_loop"]["completed_fraction"],
-            "completed_ge_95pct": r["closed_loop"]["completed_fraction"] >= 0.95,
-            "speed_gap_rel": r["speed_gap_rel"], "sct_gap_rel": r["sct_gap_rel"],
-            "speed_sct_within_2pct": r["speed_gap_rel"] <= 0.02 and r["sct_gap_rel"] <= 0.02,
-            "mfpt_ratio": ratio,
-            "mfpt_within_factor_2": bool(np.isfinite(ratio) and 0.5 <= ratio <= 2.0),
-            # < 0.5: the chain's MFPT is below half the closed loop's at 95 % (missed, measured)
-            "mfpt_ratio_max_95": ratio_max,
-        }
+        for lookup in ("vertex", "successor"):
+            r = best(rule, lookup)
+            if r is not None:
+                targets[rule if lookup == "vertex" else f"{rule}_successor_lookup"] = \
+                    _targets(r, _chain_gaps(r, lookup))
     summary = {
         "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],
         "weights": cfg["weights"], "off_grid_rule": "fall (chain) / stop (closed loop)",

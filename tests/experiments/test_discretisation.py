@@ -28,6 +28,9 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
         assert all(c["n_grid"] == wf["history"][it]["n_grid"] for c in walk_cases)
     assert wf["n_grid"] == wf["history"][-1]["n_grid"]
+    # the last iteration's divisors are final_refine, the earlier ones refine
+    assert wf["history"][0]["refine"] == lw["refine"]
+    assert wf["history"][-1]["refine"] == lw["final_refine"]
     assert (out / "summary.json").is_file() and (out / "config.json").is_file()
     assert (out / s["figure"]).is_file()
     assert json.loads((out / "config.json").read_text())["quick"] is True
@@ -48,6 +51,15 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
         assert np.isfinite(c["speed_gap_rel"]) or c["chain"]["speed_mps"] == 0.0
         if c["cost"] == "robustness":
             assert set(c["low_sigma_mfpt_robustness"]) == {"0.005"}
+        # the successor-lookup chain: on the simplex rows only (with nearest weights it is
+        # the vertex chain); its walks are as many as the chain's, its MFPT at least a step
+        sc = c["successor_chain"]
+        assert (sc is not None) == (c["rule"] == "simplex")
+        if sc is not None:
+            assert sc["pairs"] >= 1 and sc["mfpt_qsd"] >= 1.0
+            assert sc["walks"]["n_walkers"] == discretisation.TINY["chain_walk"]["n_walkers"]
+            assert 0.0 <= sc["vertex_disagreement_qsd"] <= 1.0 or np.isnan(
+                sc["vertex_disagreement_qsd"])
         # the long walks run exactly where the 1 km walks ended with no fall and no exit
         cl, long = c["closed_loop"], c["closed_loop_long"]
         assert (long is not None) == (cl["falls"] + cl["left_grid"] == 0)
@@ -63,6 +75,8 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
     assert ent["simplex"] > ent["nearest"]
+    # targets for both chains of the simplex rule
+    assert {"nearest", "simplex", "simplex_successor_lookup"} <= set(s["targets_best_grid"])
     # a rerun reuses the cached successors
     assert list((out / "successors").glob("*.npz"))
 
