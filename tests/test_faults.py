@@ -110,6 +110,7 @@ BAD_VALUES = [
     (["walk", "--walkers", "0"], "--walkers"),
     (["walk", "--chain-walkers", "0"], "--chain-walkers"),
     (["walk", "--max-steps", "0"], "--max-steps"),
+    (["walk", "--chain-lookup", "successor"], "--chain-lookup"),
     (["walk", "--sigma", "-0.01"], "--sigma"),
     (["walk", "--weights", "nan", "1", "1"], "--weights"),
     (["walk", "--stride", "0"], "--stride"),

@@ -53,6 +53,11 @@ def register(sub) -> None:
                    help="walk length > 0 [km] (default %(default)s)")
     p.add_argument("--max-steps", type=int, default=4000,
                    help="step limit per walker, >= 1 (default %(default)s)")
+    p.add_argument("--chain-lookup", choices=("vertex", "successor"), default="vertex",
+                   help="policy of the interpolated chain (a): each vertex's own greedy "
+                        "action, or the closed loop's lookup (greedy interpolated Q) at each "
+                        "continuous successor (compassgait.mdp.successor_chain; needs "
+                        "--interpolation simplex; default %(default)s)")
     p.add_argument("--learn", action="store_true",
                    help="use the thesis's on-trajectory learning loop instead of sync VI")
     p.add_argument("--json", default=None, help="write the results to this file (default: none)")
@@ -193,6 +198,10 @@ def run_walk(args) -> int:
     for opt in ("json", "figure"):
         if getattr(args, opt):
             check_output_path(getattr(args, opt), f"--{opt}")
+    lookup_rule = getattr(args, "chain_lookup", "vertex")
+    if lookup_rule == "successor" and getattr(args, "interpolation", "nearest") == "nearest":
+        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
+                         "nearest weights it is the vertex chain)")
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
@@ -212,10 +221,19 @@ def run_walk(args) -> int:
         pol, lookup, idx, w = itp.solve_tradeoff_interpolated(args.table, table, probs,
                                                               args.weights, interp)
         k = jax.random.PRNGKey(args.seed + 1)
-        ch = itp.weighted_chain_walks(
-            k, idx, w, table, probs, pol,
-            itp.sample_starts(jax.random.fold_in(k, 1), table.grid, x0, args.chain_walkers,
-                              interp), target_m=target, max_steps=max(args.max_steps, 10))
+        if lookup_rule == "successor":
+            from compassgait.mdp.successor_chain import successor_chain, successor_chain_walks
+
+            sc = successor_chain(table.grid, idx, w, table, lookup, probs, x0, interp)
+            print(f"successor-lookup chain: {sc.n_pairs} reachable (state, action) pairs")
+            ch = successor_chain_walks(k, sc, probs, args.chain_walkers, target_m=target,
+                                       max_steps=max(args.max_steps, 10))
+        else:
+            ch = itp.weighted_chain_walks(
+                k, idx, w, table, probs, pol,
+                itp.sample_starts(jax.random.fold_in(k, 1), table.grid, x0,
+                                  args.chain_walkers, interp),
+                target_m=target, max_steps=max(args.max_steps, 10))
     a = walk_summary(ch, params, target)
     st = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
                            lookup, x0, probs, args.walkers, heights=table.heights,
@@ -232,7 +250,7 @@ def run_walk(args) -> int:
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
                                "closed_loop": b, "off_grid": args.off_grid,
-                               "interpolation": interp})
+                               "interpolation": interp, "chain_lookup": lookup_rule})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
     return 0
