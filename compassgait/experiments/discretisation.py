@@ -61,7 +61,10 @@ CONFIG = {
                  "max_steps": 2000, "refine": [4, 2, 2], "coverage": 0.999, "iterations": 1,
                  # the last iteration's divisors (None: refine); the earlier grids, their
                  # walks and cached successors stay those of `refine`
-                 "final_refine": None},
+                 "final_refine": None,
+                 # base-spacing values added below/above X2, X3, X4 of the last grid
+                 # ([3, 2] integers; None: none)
+                 "final_margin": None},
 }
 QUICK = {
     "strides": [3, 2],
@@ -80,7 +83,8 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
     "long_walk": {"n_walkers": 2, "max_steps": 40},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
-                 "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2]},
+                 "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2],
+                 "final_margin": [[0, 0], [0, 0], [0, 1]]},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -133,6 +137,12 @@ def _check(cfg):
                              "simplex policy)")
         if wf["cost"] not in COSTS:
             raise ValueError(f"--set walk_fit.cost={wf['cost']!r}: must be one of {COSTS}")
+        m = wf["final_margin"]
+        if m is not None and (np.shape(m) != (3, 2) or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                for row in m for v in row)):
+            raise ValueError(f"--set walk_fit.final_margin={m!r}: expected [3, 2] integers "
+                             f">= 0 (base cells below, above X2, X3, X4)")
         for name in ("refine", "final_refine"):
             if (wf[name] is not None or name == "refine") and np.shape(wf[name]) != (3,):
                 raise ValueError(f"--set walk_fit.{name}={wf[name]!r}: expected 3 spacing "
@@ -449,11 +459,14 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
         last = it == n_it - 1
         refine = wf["final_refine"] if last and wf["final_refine"] is not None \
             else wf["refine"]
-        g = fit_walk_axes(visited, x0, heights, refine=refine, coverage=wf["coverage"])
+        margin = wf["final_margin"] if last else None
+        g = fit_walk_axes(visited, x0, heights, refine=refine, coverage=wf["coverage"],
+                          margin=margin)
         label = "walkfit" if last else f"walkfit{it + 1}"
         print(f"[discretisation] {label}: grid {g.shape} = {g.n_grid} states from "
               f"{visited.shape[0]} visited states of {src}'s simplex {wf['cost']} policy")
         history.append({"grid": label, "walked_grid": src, "refine": list(map(float, refine)),
+                        "margin": None if margin is None else np.asarray(margin).tolist(),
                         "shape": list(g.shape),
                         "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
                         "recording_falls": int(np.sum(np.asarray(st.fell))),

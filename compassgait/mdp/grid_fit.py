@@ -435,8 +435,10 @@ WALK_REFINE = (4, 2, 2)
 (0.015 m, 5 deg/s, 2.5 deg/s)."""
 
 
-def _walk_axis(base, x, start: float, *, tail: float, refine: float) -> np.ndarray:
-    """X2..X4 of :func:`fit_walk_axes`: fine over the visited range, coarse out to the rest."""
+def _walk_axis(base, x, start: float, *, tail: float, refine: float,
+               margin=(0, 0)) -> np.ndarray:
+    """X2..X4 of :func:`fit_walk_axes`: fine over the visited range, coarse out to the rest,
+    then ``margin`` = (below, above) more base-spacing values beyond the two ends."""
     step = float(np.median(np.diff(np.asarray(base, np.float64))))
     fine = step / float(refine)
     lo = float(np.quantile(x, tail)) - fine
@@ -450,11 +452,13 @@ def _walk_axis(base, x, start: float, *, tail: float, refine: float) -> np.ndarr
         below.append(below[-1] - step)
     while above[-1] <= high:
         above.append(above[-1] + step)
+    below += [below[-1] - step * (i + 1) for i in range(int(margin[0]))]
+    above += [above[-1] + step * (i + 1) for i in range(int(margin[1]))]
     return np.unique(np.concatenate([below[1:], vals, above[1:]]))
 
 
 def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
-                  refine=WALK_REFINE, coverage: float = 0.999) -> Grid:
+                  refine=WALK_REFINE, coverage: float = 0.999, margin=None) -> Grid:
     """A grid meshed where a closed-loop walker goes: ``states`` [M, 4] (SI) are the Poincaré
     states it visited (e.g. :func:`compassgait.closed_loop.closed_loop_walks` with
     ``record=True``), ``x0`` [4] the walks' start, ``heights`` [K] the terrain heights (m).
@@ -465,6 +469,9 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
     - X2, X3, X4: the base grid's median spacing / ``refine`` [3] over the range holding
       ``coverage`` of the visited values (a ``(1 - coverage) / 2`` tail each side) widened by
       one fine step; beyond it the base spacing, out to x0 and every visited value.
+    - ``margin`` [3, 2] (integers >= 0; None = none): for X2, X3, X4, that many more
+      base-spacing values below and above the axis's ends (room for successors that the
+      walks did not reach, e.g. those of the chain's vertices).
 
     Saglam & Byl's meshing puts mesh points where the walker goes; this keeps a tensor grid,
     so its points go along each axis.
@@ -495,9 +502,14 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
         + 0.1 * gap
     if x1.size == 1:
         x1 = np.array([x1[0] - gap, x1[0] + gap])
+    mg = np.zeros((3, 2)) if margin is None else np.asarray(margin, np.float64)
+    if mg.shape != (3, 2) or not np.all(np.isfinite(mg)) or np.any(mg < 0) or np.any(
+            mg != np.round(mg)):
+        raise ValueError(f"margin={np.asarray(margin).tolist()}: expected [3, 2] integers >= 0 "
+                         f"(base cells below, above X2, X3, X4)")
     tail = (1.0 - coverage) / 2.0
     axes = [x1] + [_walk_axis(base.axes[d], x[:, d], float(x0[d]), tail=tail,
-                              refine=float(r[d - 1])) for d in (1, 2, 3)]
+                              refine=float(r[d - 1]), margin=mg[d - 1]) for d in (1, 2, 3)]
     return Grid(*axes)
 
 

@@ -31,6 +31,8 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
     # the last iteration's divisors are final_refine, the earlier ones refine
     assert wf["history"][0]["refine"] == lw["refine"]
     assert wf["history"][-1]["refine"] == lw["final_refine"]
+    assert wf["history"][0]["margin"] is None
+    assert wf["history"][-1]["margin"] == lw["final_margin"]
     assert (out / "summary.json").is_file() and (out / "config.json").is_file()
     assert (out / s["figure"]).is_file()
     assert json.loads((out / "config.json").read_text())["quick"] is True

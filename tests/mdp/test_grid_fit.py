@@ -125,6 +125,22 @@ def test_fit_walk_axes_meshes_the_visited_states():
         inside = a[(a > np.quantile(x[:, d], 0.01)) & (a < np.quantile(x[:, d], 0.99))]
         np.testing.assert_allclose(np.diff(inside), fine, rtol=1e-9)
         assert a[-1] > max(np.max(x[:, d]), x0[d]) and a[0] <= min(np.min(x[:, d]), x0[d])
+    # margin: exactly that many more base-spacing values beyond each end, the rest unchanged
+    mg = [[0, 1], [2, 0], [0, 3]]
+    gm = fit_walk_axes(x, x0, heights, refine=(4, 2, 2), margin=mg)
+    np.testing.assert_array_equal(np.asarray(gm.x1), x1)
+    for d in (1, 2, 3):
+        a, am = np.asarray(g.axes[d]), np.asarray(gm.axes[d])
+        step = np.median(np.diff(np.asarray(base.axes[d])))
+        lo, hi = mg[d - 1]
+        assert am.size == a.size + lo + hi
+        np.testing.assert_allclose(am[lo: am.size - hi], a, atol=1e-12)
+        np.testing.assert_allclose(np.diff(am[:lo + 1]), step, rtol=1e-9)
+        np.testing.assert_allclose(np.diff(am[am.size - hi - 1:]), step, rtol=1e-9)
+    with pytest.raises(ValueError, match="margin"):
+        fit_walk_axes(x, x0, heights, margin=[[0, -1], [0, 0], [0, 0]])
+    with pytest.raises(ValueError, match="margin"):
+        fit_walk_axes(x, x0, heights, margin=[0, 1])
     with pytest.raises(ValueError, match="refine"):
         fit_walk_axes(x, x0, heights, refine=(0.5, 1, 1))
     with pytest.raises(ValueError, match="states"):
