@@ -50,7 +50,8 @@ CONFIG = {
     # where the 1 km closed-loop walks end without one fall or grid exit, their censored MLE
     # is infinite: then walk without a distance target, to measure the MFPT instead of
     # bounding it (n_walkers x max_steps steps; 0 walkers: off)
-    "long_walk": {"n_walkers": 128, "max_steps": 20000},
+    # (grids: the grid labels to run them on; None = every grid)
+    "long_walk": {"n_walkers": 128, "max_steps": 20000, "grids": None},
     # also evaluate the interpolated chains with the closed loop's policy lookup (the greedy
     # action of interpolated Q at each continuous successor; compassgait.mdp.successor_chain)
     "successor_chain": True,
@@ -130,6 +131,10 @@ def _check(cfg):
         if a.shape not in ((), (4,)) or np.any(a < 1):
             raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
                              f"got {s!r}")
+    lg = cfg["long_walk"]["grids"]
+    if lg is not None and (not isinstance(lg, list) or not all(isinstance(g, str) for g in lg)):
+        raise ValueError(f"--set long_walk.grids={lg!r}: expected a list of grid labels "
+                         f"(e.g. [\"walkfit\"]) or None")
     wf = cfg["walk_fit"]
     if wf["enabled"]:
         if "simplex" not in cfg["rules"]:
@@ -363,7 +368,9 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             t_b = time.perf_counter() - t0
             mc = bb["mfpt_censored_mle"]
             long = None
-            if cfg["long_walk"]["n_walkers"] > 0 and bb["falls"] + bb["left_grid"] == 0:
+            lw_grids = cfg["long_walk"]["grids"]
+            if (cfg["long_walk"]["n_walkers"] > 0 and bb["falls"] + bb["left_grid"] == 0
+                    and (lw_grids is None or label in lw_grids)):
                 # a key of its own (not from the split chain), so every other number of the
                 # study is unchanged by this stage
                 long = long_walk(cfg, jax.random.fold_in(k_b, 1), params, grid, actions,

@@ -83,6 +83,18 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
     assert list((out / "successors").glob("*.npz"))
 
 
+def test_config_errors_name_the_field(capsys):
+    import pytest
+
+    for arg, field in (("long_walk.grids=3", "long_walk.grids"),
+                       ("walk_fit.final_margin=[1,2]", "walk_fit.final_margin"),
+                       ("walk_fit.final_margin=[[0,0],[0,0],[0,-1]]", "walk_fit.final_margin"),
+                       ("walk_fit.final_refine=[1,2]", "walk_fit.final_refine")):
+        with pytest.raises(SystemExit):
+            discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
+        assert field in capsys.readouterr().err
+
+
 def test_long_ratio_bound_by_hand():
     # 2,000 chain steps against no fall in 30,000 closed-loop steps: MFPT >= 10,000 (95 %),
     # so chain / closed <= 0.2
