@@ -573,7 +573,10 @@ def _figure(path: Path, rows):
                     color="k")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
-    axs[2].set_ylabel("MFPT chain (QSD) / closed-loop MLE (long walks where run)")
+    axs[2].set_ylabel("MFPT chain (QSD) / closed loop (MLE)")
+    # the targets: speed within 2 %, MFPT within a factor of 2
+    axs[0].axhline(2.0, color="0.5", lw=0.8, ls="--")
+    axs[2].axhspan(0.5, 2.0, color="0.85", zorder=0)
     axs[2].set_yscale("log")
     for ax in axs:
         ax.set_xscale("log")
