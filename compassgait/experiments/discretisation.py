@@ -254,13 +254,14 @@ def _mfpt_ratio(mfpt_chain: float, closed: dict | None) -> float:
             else float("nan"))
 
 
-def successor_lookup(cfg, key, params, grid, idx, w, table, probs, q, policy, x0, rule,
-                     closed, long):
+def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0, rule,
+                     closed, long, vertex_qsd):
     """The successor-lookup chain of the greedy policy of ``q`` [S, A]
     (:mod:`compassgait.mdp.successor_chain`: the closed loop's lookup inside the chain):
     its MFPT, its 1 km walks and their gaps to the closed loop ``closed`` (and ``long``)."""
     from compassgait.analysis.walks import walk_summary
     from compassgait.mdp.successor_chain import (
+        exit_mass,
         successor_chain,
         successor_chain_mfpt,
         successor_chain_walks,
@@ -268,6 +269,7 @@ def successor_lookup(cfg, key, params, grid, idx, w, table, probs, q, policy, x0
     )
 
     t0 = time.perf_counter()
+    grid = succ.grid
     ch = successor_chain(grid, idx, w, table, np.asarray(q), np.asarray(probs), x0, rule)
     m = successor_chain_mfpt(ch, np.asarray(probs))
     target = float(cfg["km_m"])
@@ -275,6 +277,14 @@ def successor_lookup(cfg, key, params, grid, idx, w, table, probs, q, policy, x0
                                target_m=target, max_steps=cfg["chain_walk"]["max_steps"])
     a = walk_summary(st, params, target)
     qsd = np.asarray(m["qsd"])
+    vq = np.asarray(vertex_qsd)
+    n = np.arange(1, grid.n_states)
+    exits = {  # where each chain ends its walks, per step under its QSD (sum = 1 / MFPT)
+        "successor_chain": exit_mass(grid, succ.next_state, succ.fallen, probs,
+                                     np.asarray(ch.state)[1:], np.asarray(ch.action)[1:],
+                                     qsd[1:]) if qsd.sum() > 0 else None,
+        "vertex_chain": exit_mass(grid, succ.next_state, succ.fallen, probs, n,
+                                  np.asarray(policy)[1:], vq[1:]) if vq.sum() > 0 else None}
     return {
         "pairs": ch.n_pairs, "mfpt_qsd": float(m["mfpt"]),
         "mfpt_from_start": float(m["mfpt_from_start"]),
@@ -282,7 +292,7 @@ def successor_lookup(cfg, key, params, grid, idx, w, table, probs, q, policy, x0
         # vertex chain walks with another action than the closed loop's lookup
         "vertex_disagreement_qsd": (vertex_disagreement(ch, policy, qsd)
                                     if qsd.sum() > 0 else float("nan")),
-        "walks": a,
+        "walks": a, "end_mass_per_step_qsd": exits,
         "speed_gap_rel": _rel(a["speed_mps"], closed["speed_mps"]),
         "sct_gap_rel": _rel(a["sct_total_mass"], closed["sct_total_mass"]),
         "completed_gap": float(closed["completed_fraction"] - a["completed_fraction"]),
@@ -378,8 +388,8 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             succ_row = None
             if rule != "nearest" and cfg["successor_chain"]:
                 succ_row = successor_lookup(cfg, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY),
-                                            params, grid, idx, w, table, probs, vi.q[b], pol,
-                                            x0, rule, bb, long)
+                                            params, succ, idx, w, table, probs, vi.q[b], pol,
+                                            x0, rule, bb, long, m["qsd"])
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),

@@ -218,6 +218,33 @@ def vertex_disagreement(chain: SuccessorChain, policy, weights) -> float:
     return float(np.sum(wt[differs]) / tot) if tot > 0 else float("nan")
 
 
+def exit_mass(grid: Grid, next_state, fallen, probs, states, actions, weights) -> dict:
+    """Where a chain leaves the grid: for each axis side, the probability per step that the
+    continuous successor of (states[i], actions[i]) lies outside the grid's closed box on that
+    side, averaged over i with ``weights`` (normalised), and the probability that it falls.
+
+    next_state [S, A, K, 4] and fallen [S, A, K]: the simulated successors (``Successors``);
+    states, actions, weights [P]: e.g. a :class:`SuccessorChain`'s pairs 1..P with its QSD,
+    or the grid states 1..N with a vertex policy and its QSD. Returns {"fall": ...,
+    "x1_below": ..., "x1_above": ..., ..., "x4_above": ...} (a successor outside on two sides
+    counts on both). Under the QSD with every exit on one side, their sum is 1 / MFPT.
+    """
+    s = np.asarray(states)
+    a = np.asarray(actions)
+    wt = np.asarray(weights, np.float64)
+    tot = wt.sum()
+    wt = wt / tot if tot > 0 else wt
+    xn = np.asarray(next_state)[s, a]  # [P, K, 4]
+    fl = np.asarray(fallen)[s, a]
+    mass = wt[:, None] * np.asarray(probs, np.float64)[None, :]  # [P, K]
+    out = {"fall": float(np.sum(mass[fl]))}
+    for d, ax in enumerate(grid.axes):
+        ax = np.asarray(ax)
+        out[f"x{d + 1}_below"] = float(np.sum(mass[~fl & (xn[..., d] < ax[0])]))
+        out[f"x{d + 1}_above"] = float(np.sum(mass[~fl & (xn[..., d] > ax[-1])]))
+    return out
+
+
 @functools.partial(jax.jit, static_argnames=("max_steps",))
 def _walks_jit(key, chain, probs, starts, target_m, max_steps):
     from compassgait.mdp.walk import chain_walker
@@ -243,5 +270,6 @@ def successor_chain_walks(key, chain: SuccessorChain, probs, n_walkers: int, *,
     return _walks_jit(key, chain, jnp.asarray(probs), starts, float(target_m), int(max_steps))
 
 
-__all__ = ["SuccessorChain", "successor_actions", "successor_chain", "successor_chain_matrices",
-           "successor_chain_mfpt", "successor_chain_walks", "vertex_disagreement"]
+__all__ = ["SuccessorChain", "exit_mass", "successor_actions", "successor_chain",
+           "successor_chain_matrices", "successor_chain_mfpt", "successor_chain_walks",
+           "vertex_disagreement"]

@@ -62,6 +62,13 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             assert sc["walks"]["n_walkers"] == discretisation.TINY["chain_walk"]["n_walkers"]
             assert 0.0 <= sc["vertex_disagreement_qsd"] <= 1.0 or np.isnan(
                 sc["vertex_disagreement_qsd"])
+            # under each chain's QSD, falls plus exits per step are 1 / MFPT (an exit beyond
+            # two sides counts twice, hence >=); float64 sums: 1e-9
+            for name, mfpt in (("successor_chain", sc["mfpt_qsd"]),
+                               ("vertex_chain", c["mfpt_chain_qsd"])):
+                e = sc["end_mass_per_step_qsd"][name]
+                if e is not None and np.isfinite(mfpt):
+                    assert sum(e.values()) >= (1.0 / mfpt) * (1 - 1e-9)
         # the long walks run exactly where the 1 km walks ended with no fall and no exit
         cl, long = c["closed_loop"], c["closed_loop_long"]
         assert (long is not None) == (cl["falls"] + cl["left_grid"] == 0)

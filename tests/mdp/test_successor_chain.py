@@ -15,6 +15,7 @@ from compassgait.mdp.interpolation import (
 )
 from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.successor_chain import (
+    exit_mass,
     successor_actions,
     successor_chain,
     successor_chain_mfpt,
@@ -125,6 +126,20 @@ def test_mfpt_matches_a_dense_pair_chain_from_the_definition(seed):
     # every pair's row is a probability distribution once the fall is counted
     mass = np.asarray(ch.weight)[1:].sum(-1) @ probs
     np.testing.assert_allclose(mass, 1.0, atol=1e-12)
+
+
+def test_exit_mass_under_the_qsd_is_one_over_the_mfpt():
+    """Under the QSD the chain ends each step with probability 1 - lambda2 = 1 / MFPT: the
+    falls plus the exits (the toy's off-grid successors all lie above X2, one side each)."""
+    x, fallen, probs, q, table = _toy(6, off_prob=0.1)
+    idx, w = _weights(x, fallen, "simplex")
+    ch = successor_chain(GRID, idx, w, table, q, probs, X0)
+    m = successor_chain_mfpt(ch, probs)
+    e = exit_mass(GRID, x, fallen, probs, np.asarray(ch.state)[1:], np.asarray(ch.action)[1:],
+                  np.asarray(m["qsd"])[1:])
+    assert e["x2_above"] > 0.0
+    assert all(v == 0.0 for k, v in e.items() if k not in ("fall", "x2_above"))
+    np.testing.assert_allclose(e["fall"] + e["x2_above"], 1.0 / m["mfpt"], rtol=1e-9)
 
 
 def test_nearest_lookup_is_the_vertex_chain():
