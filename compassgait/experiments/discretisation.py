@@ -398,14 +398,9 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,
                 "mfpt_chain_qsd": float(m["mfpt"]), "mfpt_chain_from_start": m_start,
                 "mfpt_closed_loop_mle": mc,
-                "mfpt_ratio_chain_over_closed": (float(m["mfpt"]) / mc
-                                                 if np.isfinite(mc) and mc > 0
-                                                 else float("nan")),
+                "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], bb),
                 "closed_loop_long": long,
-                "mfpt_ratio_chain_over_long": (
-                    float(m["mfpt"]) / long["mfpt_censored_mle"]
-                    if long is not None and np.isfinite(long["mfpt_censored_mle"])
-                    else float("nan")),
+                "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
                 # no fall in the long walks either: the closed loop's MFPT is at least its
                 # 95 % bound, so the ratio is at most this (95 %)
                 "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
@@ -517,11 +512,9 @@ def _chain_gaps(row, lookup: str) -> dict:
 
 def _targets(row, gaps) -> dict:
     """The issue's targets on one row, with the gaps of one chain (:func:`_chain_gaps`)."""
-    ratio = gaps["mfpt_ratio_chain_over_closed"]
-    ratio_max = float("nan")
-    if row.get("closed_loop_long") is not None:  # measured, or bounded from longer walks
-        ratio = gaps["mfpt_ratio_chain_over_long"]
-        ratio_max = gaps["mfpt_ratio_chain_over_long_max_95"]
+    ratio = _mfpt_ratio_row(gaps, row)
+    ratio_max = (gaps["mfpt_ratio_chain_over_long_max_95"]  # bounded from longer walks
+                 if row.get("closed_loop_long") is not None else float("nan"))
     done = row["closed_loop"]["completed_fraction"]
     return {
         "grid": row["grid"], "closed_loop_completed": done,
