@@ -63,9 +63,9 @@ CONFIG = {
                  # the last iteration's divisors (None: refine); the earlier grids, their
                  # walks and cached successors stay those of `refine`
                  "final_refine": None,
-                 # base-spacing values added below/above X2, X3, X4 of the last grid
-                 # ([3, 2] integers; None: none)
-                 "final_margin": None},
+                 # values added below/above X2, X3, X4 of the last grid ([3, 2] integers;
+                 # None: none), spaced by Table 5.1's spacing ("base") or the fine one
+                 "final_margin": None, "final_margin_spacing": "base"},
 }
 QUICK = {
     "strides": [3, 2],
@@ -85,7 +85,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "long_walk": {"n_walkers": 2, "max_steps": 40},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
                  "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2],
-                 "final_margin": [[0, 0], [0, 0], [0, 1]]},
+                 "final_margin": [[0, 0], [0, 0], [0, 1]], "final_margin_spacing": "fine"},
 }
 
 _STRIDE = {"lo": 1, "integer": True}
@@ -119,6 +119,7 @@ COSTS = ("tradeoff", "robustness")
 
 
 def _check(cfg):
+    from compassgait.mdp.grid_fit import MARGIN_SPACINGS
     from compassgait.mdp.interpolation import check_rule
 
     for r in cfg["rules"]:
@@ -147,7 +148,10 @@ def _check(cfg):
                 isinstance(v, int) and not isinstance(v, bool) and v >= 0
                 for row in m for v in row)):
             raise ValueError(f"--set walk_fit.final_margin={m!r}: expected [3, 2] integers "
-                             f">= 0 (base cells below, above X2, X3, X4)")
+                             f">= 0 (cells below, above X2, X3, X4)")
+        if wf["final_margin_spacing"] not in MARGIN_SPACINGS:
+            raise ValueError(f"--set walk_fit.final_margin_spacing="
+                             f"{wf['final_margin_spacing']!r}: must be one of {MARGIN_SPACINGS}")
         for name in ("refine", "final_refine"):
             if (wf[name] is not None or name == "refine") and np.shape(wf[name]) != (3,):
                 raise ValueError(f"--set walk_fit.{name}={wf[name]!r}: expected 3 spacing "
@@ -473,12 +477,14 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
             else wf["refine"]
         margin = wf["final_margin"] if last else None
         g = fit_walk_axes(visited, x0, heights, refine=refine, coverage=wf["coverage"],
-                          margin=margin)
+                          margin=margin, margin_spacing=wf["final_margin_spacing"])
         label = "walkfit" if last else f"walkfit{it + 1}"
         print(f"[discretisation] {label}: grid {g.shape} = {g.n_grid} states from "
               f"{visited.shape[0]} visited states of {src}'s simplex {wf['cost']} policy")
         history.append({"grid": label, "walked_grid": src, "refine": list(map(float, refine)),
                         "margin": None if margin is None else np.asarray(margin).tolist(),
+                        "margin_spacing": None if margin is None
+                        else wf["final_margin_spacing"],
                         "shape": list(g.shape),
                         "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
                         "recording_falls": int(np.sum(np.asarray(st.fell))),

@@ -435,10 +435,15 @@ WALK_REFINE = (4, 2, 2)
 (0.015 m, 5 deg/s, 2.5 deg/s)."""
 
 
+MARGIN_SPACINGS = ("base", "fine")
+"""Spacings of :func:`fit_walk_axes`'s ``margin`` values: the base grid's, or the fine one."""
+
+
 def _walk_axis(base, x, start: float, *, tail: float, refine: float,
-               margin=(0, 0)) -> np.ndarray:
+               margin=(0, 0), margin_spacing: str = "base") -> np.ndarray:
     """X2..X4 of :func:`fit_walk_axes`: fine over the visited range, coarse out to the rest,
-    then ``margin`` = (below, above) more base-spacing values beyond the two ends."""
+    then ``margin`` = (below, above) more values beyond the two ends, spaced by the base
+    spacing or (``margin_spacing="fine"``) the fine one."""
     step = float(np.median(np.diff(np.asarray(base, np.float64))))
     fine = step / float(refine)
     lo = float(np.quantile(x, tail)) - fine
@@ -452,13 +457,15 @@ def _walk_axis(base, x, start: float, *, tail: float, refine: float,
         below.append(below[-1] - step)
     while above[-1] <= high:
         above.append(above[-1] + step)
-    below += [below[-1] - step * (i + 1) for i in range(int(margin[0]))]
-    above += [above[-1] + step * (i + 1) for i in range(int(margin[1]))]
+    m_step = step if margin_spacing == "base" else fine
+    below += [below[-1] - m_step * (i + 1) for i in range(int(margin[0]))]
+    above += [above[-1] + m_step * (i + 1) for i in range(int(margin[1]))]
     return np.unique(np.concatenate([below[1:], vals, above[1:]]))
 
 
 def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
-                  refine=WALK_REFINE, coverage: float = 0.999, margin=None) -> Grid:
+                  refine=WALK_REFINE, coverage: float = 0.999, margin=None,
+                  margin_spacing: str = "base") -> Grid:
     """A grid meshed where a closed-loop walker goes: ``states`` [M, 4] (SI) are the Poincaré
     states it visited (e.g. :func:`compassgait.closed_loop.closed_loop_walks` with
     ``record=True``), ``x0`` [4] the walks' start, ``heights`` [K] the terrain heights (m).
@@ -472,6 +479,8 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
     - ``margin`` [3, 2] (integers >= 0; None = none): for X2, X3, X4, that many more
       base-spacing values below and above the axis's ends (room for successors that the
       walks did not reach, e.g. those of the chain's vertices).
+    - ``margin_spacing``: ``"base"`` (the base grid's spacing, as above) or ``"fine"`` (the
+      axis's fine spacing, base / ``refine``: room at the edge without coarser edge cells).
 
     Saglam & Byl's meshing puts mesh points where the walker goes; this keeps a tensor grid,
     so its points go along each axis.
@@ -507,12 +516,15 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
             mg != np.round(mg)):
         raise ValueError(f"margin={np.asarray(margin).tolist()}: expected [3, 2] integers >= 0 "
                          f"(base cells below, above X2, X3, X4)")
+    if margin_spacing not in MARGIN_SPACINGS:
+        raise ValueError(f"margin_spacing={margin_spacing!r}: must be one of {MARGIN_SPACINGS}")
     tail = (1.0 - coverage) / 2.0
     axes = [x1] + [_walk_axis(base.axes[d], x[:, d], float(x0[d]), tail=tail,
-                              refine=float(r[d - 1]), margin=mg[d - 1]) for d in (1, 2, 3)]
+                              refine=float(r[d - 1]), margin=mg[d - 1],
+                              margin_spacing=margin_spacing) for d in (1, 2, 3)]
     return Grid(*axes)
 
 
-__all__ = ["OFF_GRID_RULES", "WALK_REFINE", "Successors", "coverage", "fit_axes", "fit_axis",
-           "fit_grid", "fit_walk_axes", "load_successors", "save_successors",
-           "simulate_successors", "successors_for_table", "successors_path"]
+__all__ = ["MARGIN_SPACINGS", "OFF_GRID_RULES", "WALK_REFINE", "Successors", "coverage",
+           "fit_axes", "fit_axis", "fit_grid", "fit_walk_axes", "load_successors",
+           "save_successors", "simulate_successors", "successors_for_table", "successors_path"]

@@ -33,6 +33,7 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
     assert wf["history"][-1]["refine"] == lw["final_refine"]
     assert wf["history"][0]["margin"] is None
     assert wf["history"][-1]["margin"] == lw["final_margin"]
+    assert wf["history"][-1]["margin_spacing"] == lw["final_margin_spacing"]
     assert (out / "summary.json").is_file() and (out / "config.json").is_file()
     assert (out / s["figure"]).is_file()
     assert json.loads((out / "config.json").read_text())["quick"] is True
@@ -96,7 +97,9 @@ def test_config_errors_name_the_field(capsys):
     for arg, field in (("long_walk.grids=3", "long_walk.grids"),
                        ("walk_fit.final_margin=[1,2]", "walk_fit.final_margin"),
                        ("walk_fit.final_margin=[[0,0],[0,0],[0,-1]]", "walk_fit.final_margin"),
-                       ("walk_fit.final_refine=[1,2]", "walk_fit.final_refine")):
+                       ("walk_fit.final_refine=[1,2]", "walk_fit.final_refine"),
+                       ("walk_fit.final_margin_spacing=coarse",
+                        "walk_fit.final_margin_spacing")):
         with pytest.raises(SystemExit):
             discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
         assert field in capsys.readouterr().err

@@ -137,6 +137,18 @@ def test_fit_walk_axes_meshes_the_visited_states():
         np.testing.assert_allclose(am[lo: am.size - hi], a, atol=1e-12)
         np.testing.assert_allclose(np.diff(am[:lo + 1]), step, rtol=1e-9)
         np.testing.assert_allclose(np.diff(am[am.size - hi - 1:]), step, rtol=1e-9)
+    # margin_spacing="fine": the same count of values, spaced by the axis's fine spacing
+    gf = fit_walk_axes(x, x0, heights, refine=(4, 2, 2), margin=mg, margin_spacing="fine")
+    for d, r in zip((1, 2, 3), (4, 2, 2), strict=True):
+        a, af = np.asarray(g.axes[d]), np.asarray(gf.axes[d])
+        fine = np.median(np.diff(np.asarray(base.axes[d]))) / r
+        lo, hi = mg[d - 1]
+        assert af.size == a.size + lo + hi
+        np.testing.assert_allclose(af[lo: af.size - hi], a, atol=1e-12)
+        np.testing.assert_allclose(np.diff(af[:lo + 1]), fine, rtol=1e-9)
+        np.testing.assert_allclose(np.diff(af[af.size - hi - 1:]), fine, rtol=1e-9)
+    with pytest.raises(ValueError, match="margin_spacing"):
+        fit_walk_axes(x, x0, heights, margin=mg, margin_spacing="coarse")
     with pytest.raises(ValueError, match="margin"):
         fit_walk_axes(x, x0, heights, margin=[[0, -1], [0, 0], [0, 0]])
     with pytest.raises(ValueError, match="margin"):
