@@ -123,18 +123,19 @@ def _closed_walker(params, grid, actions, policy, logp, heights, key, x0, target
         return (x_new, st), rec
 
     c0 = (x0, init_stats(x0.dtype, grid.bin(x0)))
-    (_, st), rec = jax.lax.scan(body, c0, jnp.arange(max_steps))
-    return st, rec
+    (x_end, st), rec = jax.lax.scan(body, c0, jnp.arange(max_steps))
+    return st, rec, x_end
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
-                                             "off_grid", "interpolation"))
+                                             "off_grid", "interpolation", "final_x"))
 def _closed_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
-                continuous_sigma, record, off_grid, interpolation="nearest"):
+                continuous_sigma, record, off_grid, interpolation="nearest", final_x=False):
     logp = jnp.log(probs)
-    return jax.vmap(lambda k: _closed_walker(params, grid, actions, policy, logp, heights, k,
-                                             x0, target_m, max_steps, continuous_sigma,
-                                             record, off_grid, interpolation))(keys)
+    st, rec, x_end = jax.vmap(lambda k: _closed_walker(
+        params, grid, actions, policy, logp, heights, k, x0, target_m, max_steps,
+        continuous_sigma, record, off_grid, interpolation))(keys)
+    return (st, rec, x_end) if final_x else (st, rec)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,10 +288,10 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
                                              "off_grid", "interpolation", "n_devices", "pool",
-                                             "refill_every"))
+                                             "refill_every", "final_x"))
 def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
                 continuous_sigma, record, off_grid, interpolation, n_devices, pool,
-                refill_every):
+                refill_every, final_x=False):
     logp = jnp.log(probs)
     n_w = keys.shape[0]
     layout, counts, position = _balanced_layout(jnp.ones((n_w,), bool), n_devices)
@@ -306,7 +307,7 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
         out_specs=spec, check_vma=False)(keys[layout], counts)
     st, x_end, rec = _take((st, x_end, rec), position)
     if not record:
-        return st, None
+        return (st, None, x_end) if final_x else (st, None)
     # Steps not taken (after the walker stopped) are recorded as _closed_walker records them:
     # the frozen state, the sampled height, the action looked up at x = 0, active False.
     t_all = jnp.arange(max_steps)
@@ -317,7 +318,7 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
     rx = jnp.where(active[..., None], rx, x_end[:, None, :])
     rh = jnp.where(active, rh, h)
     ra = jnp.where(active, ra, a_idle)
-    return st, (rx, rh, ra, active)
+    return (st, (rx, rh, ra, active), x_end) if final_x else (st, (rx, rh, ra, active))
 
 
 class WalkRecord(eqx.Module):
@@ -335,7 +336,7 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
                       max_steps: int = 4000, continuous_sigma: float | None = None,
                       record: bool = False, off_grid: str = "stop",
                       interpolation: str = "nearest", devices: int | None = None,
-                      pooled: bool = True):
+                      pooled: bool = True, final_x: bool = False):
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -344,7 +345,9 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     actions[a], [h])``. A walker stops at a fall, when its state bins off the grid
     (``left_grid``), at ``target_m`` or after ``max_steps``; ``off_grid='nearest'`` instead
     looks the policy up at the nearest edge bin and walks on (see :func:`lookup_state`).
-    Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``).
+    Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``; then, if
+    ``final_x``, each walker's last true state [W, 4] (SI): for a walker that ``left_grid``,
+    the off-grid state it stopped at, e.g. for :func:`exit_sides`).
     ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
     and each step takes the greedy action of Q interpolated at the true state.
 
@@ -394,24 +397,25 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     if not 1 <= n_dev <= n_all:
         raise ValueError(f"devices={devices}: must lie in [1, {n_all}]")
     keys = jax.random.split(key, int(n_walkers))
+    sig = None if continuous_sigma is None else float(continuous_sigma)
     if not pooled:  # the per-walker lax.scan reference (one step for all walkers at a time)
-        st, rec = _closed_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
-                              jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
-                              int(max_steps),
-                              None if continuous_sigma is None else float(continuous_sigma),
-                              bool(record), off_grid, interpolation)
-        if record:
-            return st, WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
-        return st
-    st, rec = _pooled_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
+        out = _closed_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
-                          int(max_steps),
-                          None if continuous_sigma is None else float(continuous_sigma),
-                          bool(record), off_grid, interpolation, min(n_dev, int(n_walkers)),
-                          DEFAULT_POOL, DEFAULT_REFILL_EVERY)
+                          int(max_steps), sig, bool(record), off_grid, interpolation,
+                          bool(final_x))
+    else:
+        out = _pooled_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
+                          jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
+                          int(max_steps), sig, bool(record), off_grid, interpolation,
+                          min(n_dev, int(n_walkers)), DEFAULT_POOL, DEFAULT_REFILL_EVERY,
+                          bool(final_x))
+    st, rec = out[0], out[1]
+    res = (st,)
     if record:
-        return st, WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
-    return st
+        res += (WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3]),)
+    if final_x:
+        res += (out[2],)
+    return res[0] if len(res) == 1 else res
 
 
 

@@ -73,3 +73,31 @@ def test_public_walks_use_the_pool(setup):
     with pytest.raises(ValueError, match="devices"):
         closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0, probs, 2,
                                       heights=HEIGHTS, devices=len(jax.devices()) + 1)
+
+
+def test_final_x_is_the_last_true_state(setup):
+    # final_x adds each walker's last true state and changes nothing else; a walker that left
+    # the grid stopped at a state that bins off it, every other one at its final bin
+    grid, acts, policy, probs, x0 = setup
+    key = jax.random.PRNGKey(3)
+    for pooled in (True, False):
+        kw = dict(heights=HEIGHTS, max_steps=6, off_grid="stop", pooled=pooled)
+        st0 = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0, probs, 40,
+                                            **kw)
+        st, xf = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0, probs, 40,
+                                               final_x=True, **kw)
+        for name in ("steps", "fell", "left_grid", "done", "final_state"):
+            np.testing.assert_array_equal(getattr(st, name), getattr(st0, name))
+        np.testing.assert_array_equal(st.distance, st0.distance)
+        left = np.asarray(st.left_grid)
+        bins = np.asarray(grid.bin(xf))
+        assert xf.shape == (40, 4) and left.any() and (~left).any()
+        assert np.all(bins[left] == 0)
+        np.testing.assert_array_equal(bins[~left & ~np.asarray(st.fell)],
+                                      np.asarray(st.final_state)[~left & ~np.asarray(st.fell)])
+        st_r, rec, xf_r = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0,
+                                                        probs, 40, record=True, final_x=True,
+                                                        **kw)
+        np.testing.assert_array_equal(st_r.steps, st.steps)
+        np.testing.assert_allclose(xf_r, xf, rtol=TOL, atol=TOL)
+

@@ -50,8 +50,9 @@ CONFIG = {
     # where the 1 km closed-loop walks end without one fall or grid exit, their censored MLE
     # is infinite: then walk without a distance target, to measure the MFPT instead of
     # bounding it (n_walkers x max_steps steps; 0 walkers: off)
-    # (grids: the grid labels to run them on; None = every grid)
-    "long_walk": {"n_walkers": 128, "max_steps": 20000, "grids": None},
+    # (grids: the grid labels to run them on; None = every grid; exit_sides: also return
+    # each walker's last true state and count the grid exits per axis side)
+    "long_walk": {"n_walkers": 128, "max_steps": 20000, "grids": None, "exit_sides": False},
     # also evaluate the interpolated chains with the closed loop's policy lookup (the greedy
     # action of interpolated Q at each continuous successor; compassgait.mdp.successor_chain)
     "successor_chain": True,
@@ -82,7 +83,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "low_sigmas": [0.005], "km_m": 5.0,
     "chain_walk": {"n_walkers": 8, "max_steps": 30},
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
-    "long_walk": {"n_walkers": 2, "max_steps": 40},
+    "long_walk": {"n_walkers": 2, "max_steps": 40, "exit_sides": True},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
                  "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2],
                  "final_margin": [[0, 0], [0, 0], [0, 1]], "final_margin_spacing": "fine"},
@@ -132,6 +133,9 @@ def _check(cfg):
         if a.shape not in ((), (4,)) or np.any(a < 1):
             raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
                              f"got {s!r}")
+    if not isinstance(cfg["long_walk"]["exit_sides"], bool):
+        raise ValueError(f"--set long_walk.exit_sides={cfg['long_walk']['exit_sides']!r}: "
+                         f"expected true or false")
     lg = cfg["long_walk"]["grids"]
     if lg is not None and (not isinstance(lg, list) or not all(isinstance(g, str) for g in lg)):
         raise ValueError(f"--set long_walk.grids={lg!r}: expected a list of grid labels "
@@ -223,19 +227,42 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
     from compassgait.closed_loop import closed_loop_walks
 
     lw = cfg["long_walk"]
+    sides = bool(lw["exit_sides"])
     t0 = time.perf_counter()
-    st = closed_loop_walks(key, params, grid, actions, policy_arg, x0, probs,
-                           lw["n_walkers"], heights=heights, target_m=float("inf"),
-                           max_steps=lw["max_steps"], off_grid="stop", interpolation=rule)
+    out = closed_loop_walks(key, params, grid, actions, policy_arg, x0, probs,
+                            lw["n_walkers"], heights=heights, target_m=float("inf"),
+                            max_steps=lw["max_steps"], off_grid="stop", interpolation=rule,
+                            final_x=sides)
+    st = out[0] if sides else out
     s = walk_summary(st, params, float("inf"))
     steps = int(np.sum(np.asarray(st.steps)))
     ended = s["falls"] + s["left_grid"]
-    return {"n_walkers": int(lw["n_walkers"]), "max_steps": int(lw["max_steps"]),
-            "steps": steps, "falls": s["falls"], "left_grid": s["left_grid"],
-            "mfpt_censored_mle": s["mfpt_censored_mle"],
-            "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
-            "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"],
-            "wall_s": time.perf_counter() - t0}
+    res = {"n_walkers": int(lw["n_walkers"]), "max_steps": int(lw["max_steps"]),
+           "steps": steps, "falls": s["falls"], "left_grid": s["left_grid"],
+           "mfpt_censored_mle": s["mfpt_censored_mle"],
+           "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
+           "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"]}
+    if sides:
+        res["exits_per_step"] = exit_sides_per_step(grid, out[1], st.left_grid, steps)
+    res["wall_s"] = time.perf_counter() - t0
+    return res
+
+
+def exit_sides_per_step(grid, final_x, left_grid, steps: int) -> dict:
+    """Grid exits of closed-loop walks per step and axis side: final_x [W, 4] (SI, each
+    walker's last true state), left_grid [W]; keys as :func:`successor_chain.exit_mass`'s
+    ("x1_below", ..., "x4_above"; an exit outside on two sides counts on both)."""
+    from compassgait.analysis.walks import off_box_fractions
+
+    left = np.asarray(left_grid, bool)
+    f = off_box_fractions(grid, final_x, left)
+    n = f["n"]
+    out = {}
+    for d in range(4):
+        for side, key in (("below", "low"), ("above", "high")):
+            frac = f[f"x{d + 1}"][key] if n > 0 else 0.0
+            out[f"x{d + 1}_{side}"] = float(frac * n / steps) if steps > 0 else float("nan")
+    return out
 
 
 def long_ratio_bound(mfpt_chain: float, long: dict | None) -> float:

@@ -81,6 +81,10 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             # the MLE is finite exactly when a walk ended; else only the 95 % bound is given
             assert np.isfinite(long["mfpt_censored_mle"]) == (ended > 0)
             assert (long["mfpt_lower_95"] is None) == (ended > 0)
+            # TINY asks for the exit sides: every exit lies outside on at least one side
+            e = long["exits_per_step"]
+            assert set(e) == {f"x{d}_{sd}" for d in (1, 2, 3, 4) for sd in ("below", "above")}
+            assert sum(e.values()) * long["steps"] >= long["left_grid"] - 1e-9
 
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
@@ -99,10 +103,24 @@ def test_config_errors_name_the_field(capsys):
                        ("walk_fit.final_margin=[[0,0],[0,0],[0,-1]]", "walk_fit.final_margin"),
                        ("walk_fit.final_refine=[1,2]", "walk_fit.final_refine"),
                        ("walk_fit.final_margin_spacing=coarse",
-                        "walk_fit.final_margin_spacing")):
+                        "walk_fit.final_margin_spacing"),
+                       ("long_walk.exit_sides=3", "long_walk.exit_sides")):
         with pytest.raises(SystemExit):
             discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
         assert field in capsys.readouterr().err
+
+
+def test_exit_sides_per_step_by_hand():
+    from compassgait.mdp import Grid
+
+    g = Grid([0.0, 1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])
+    x = np.array([[-0.5, 0.5, 0.5, 0.5],   # X1 below
+                  [0.5, 0.5, 1.0, 0.5],    # X3 at its last value: above (upper edge exclusive)
+                  [0.5, 0.5, 0.5, 2.0],    # X4 above, and
+                  [0.5, 0.5, 0.5, 0.5]])   # inside, but did not leave: not counted
+    e = discretisation.exit_sides_per_step(g, x, [True, True, True, False], steps=100)
+    assert e == {"x1_below": 0.01, "x1_above": 0.0, "x2_below": 0.0, "x2_above": 0.0,
+                 "x3_below": 0.0, "x3_above": 0.01, "x4_below": 0.0, "x4_above": 0.01}
 
 
 def test_long_ratio_bound_by_hand():
