@@ -199,6 +199,29 @@ def off_box_fractions(grid, x, active) -> dict:
     return out
 
 
+def exit_side_counts(grid, final_x, left_grid) -> dict:
+    """Grid exits of closed-loop walks per axis side: ``final_x`` [W, 4] (SI), each walker's
+    last true state (``closed_loop_walks(..., final_x=True)``), ``left_grid`` [W].
+
+    Returns {"x1_below": n, "x1_above": n, ..., "x4_above": n} (counts of the walkers that left
+    the grid; "below" = under the axis's first value, "above" = at or over its last, the
+    binning's half-open box; an exit outside on two sides counts on both). The keys are
+    those of :func:`compassgait.mdp.successor_chain.exit_mass`.
+    """
+    xs = np.asarray(final_x, np.float64).reshape(-1, 4)
+    left = np.asarray(left_grid, bool).ravel()
+    if left.size != xs.shape[0]:
+        raise ValueError(f"left_grid: expected {xs.shape[0]} entries (one per walker), got "
+                         f"{left.size}")
+    xs = xs[left]
+    out = {}
+    for d, a in enumerate(grid.axes):
+        a = np.asarray(a, np.float64)
+        out[f"x{d + 1}_below"] = int(np.sum(xs[:, d] < a[0]))
+        out[f"x{d + 1}_above"] = int(np.sum(xs[:, d] >= a[-1]))
+    return out
+
+
 def representative(labels, speed, sct, centres, tol=POINT_TOL) -> list[int]:
     """For each operating point c (``centres`` [C, 2]), the member (label c) nearest its centre
     in tolerance-scaled Chebyshev distance: one triple index per point."""
@@ -212,5 +235,6 @@ def representative(labels, speed, sct, centres, tol=POINT_TOL) -> list[int]:
     return reps
 
 
-__all__ = ["POINT_TOL", "edge_fractions", "kmeans_points", "mfpt_from_walks", "off_box_fractions",
-           "operating_points", "representative", "successor_counts", "walk_summary"]
+__all__ = ["POINT_TOL", "edge_fractions", "exit_side_counts", "kmeans_points",
+           "mfpt_from_walks", "off_box_fractions", "operating_points", "representative",
+           "successor_counts", "walk_summary"]

@@ -235,25 +235,36 @@ def run_walk(args) -> int:
                                   args.chain_walkers, interp),
                 target_m=target, max_steps=max(args.max_steps, 10))
     a = walk_summary(ch, params, target)
-    st = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
-                           lookup, x0, probs, args.walkers, heights=table.heights,
-                           target_m=target, max_steps=args.max_steps, off_grid=args.off_grid,
-                           interpolation=interp)
+    st, x_end = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
+                                  lookup, x0, probs, args.walkers, heights=table.heights,
+                                  target_m=target, max_steps=args.max_steps,
+                                  off_grid=args.off_grid, interpolation=interp, final_x=True)
     b = walk_summary(st, params, target)
+    exits = _exit_sides(table.grid, x_end, st.left_grid)
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
             "mean_steps", "falls_per_km", "energy_per_step_j", "mfpt_censored_mle")
     print(f"{'quantity':<22}{'chain (a)':>14}{'closed loop (b)':>18}")
     for k in keys:
         print(f"{k:<22}{a[k]:>14.4g}{b[k]:>18.4g}")
+    if exits:
+        print("closed loop left the grid: " + ", ".join(f"{k} {v}" for k, v in exits.items()))
     print(f"walks: {wall:.1f} s")
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
-                               "closed_loop": b, "off_grid": args.off_grid,
+                               "closed_loop": b, "closed_loop_exit_sides": exits,
+                               "off_grid": args.off_grid,
                                "interpolation": interp, "chain_lookup": lookup_rule})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
     return 0
+
+
+def _exit_sides(grid, x_end, left_grid) -> dict:
+    """The closed loop's grid exits per axis side, the sides with none left out."""
+    from compassgait.analysis.walks import exit_side_counts
+
+    return {k: v for k, v in exit_side_counts(grid, x_end, left_grid).items() if v}
 
 
 def _animate(args, params, acts, table, probs, pol, *, steps, gif, plot, fps=20):

@@ -249,20 +249,12 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
 
 
 def exit_sides_per_step(grid, final_x, left_grid, steps: int) -> dict:
-    """Grid exits of closed-loop walks per step and axis side: final_x [W, 4] (SI, each
-    walker's last true state), left_grid [W]; keys as :func:`successor_chain.exit_mass`'s
-    ("x1_below", ..., "x4_above"; an exit outside on two sides counts on both)."""
-    from compassgait.analysis.walks import off_box_fractions
+    """Grid exits of closed-loop walks per step and axis side (final_x [W, 4]: each walker's
+    last true state; left_grid [W]): :func:`analysis.walks.exit_side_counts` / steps."""
+    from compassgait.analysis.walks import exit_side_counts
 
-    left = np.asarray(left_grid, bool)
-    f = off_box_fractions(grid, final_x, left)
-    n = f["n"]
-    out = {}
-    for d in range(4):
-        for side, key in (("below", "low"), ("above", "high")):
-            frac = f[f"x{d + 1}"][key] if n > 0 else 0.0
-            out[f"x{d + 1}_{side}"] = float(frac * n / steps) if steps > 0 else float("nan")
-    return out
+    c = exit_side_counts(grid, final_x, left_grid)
+    return {k: (v / steps if steps > 0 else float("nan")) for k, v in c.items()}
 
 
 def long_ratio_bound(mfpt_chain: float, long: dict | None) -> float:

@@ -119,3 +119,22 @@ def test_recorded_chain_successors():
     for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(st2),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_exit_side_counts_by_hand():
+    import pytest
+
+    from compassgait.analysis.walks import exit_side_counts
+    from compassgait.mdp import Grid
+
+    g = Grid([0.0, 1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])
+    x = np.array([[-0.5, 0.5, 0.5, 0.5],   # X1 below its first value
+                  [0.5, 0.5, 1.0, 2.0],    # X3 at its last value (the upper edge is
+                                           # exclusive) and X4 above: counts on both
+                  [0.5, -1.0, 0.5, 0.5],   # X2 below, but this walker did not leave
+                  [0.5, 0.5, 0.5, 0.5]])
+    c = exit_side_counts(g, x, [True, True, False, False])
+    assert c == {"x1_below": 1, "x1_above": 0, "x2_below": 0, "x2_above": 0,
+                 "x3_below": 0, "x3_above": 1, "x4_below": 0, "x4_above": 1}
+    with pytest.raises(ValueError, match="left_grid"):
+        exit_side_counts(g, x, [True, False])
