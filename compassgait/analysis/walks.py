@@ -164,6 +164,16 @@ def successor_counts(successors, n_states: int) -> np.ndarray:
     return np.bincount(s[s >= 0], minlength=int(n_states)).astype(np.int64)
 
 
+def _selected_states(x, mask, mask_name: str, per: str) -> np.ndarray:
+    """States x [..., 4] flattened to [M, 4], keeping those where ``mask`` (one per state)."""
+    xs = np.asarray(x, np.float64).reshape(-1, 4)
+    m = np.asarray(mask, bool).ravel()
+    if m.size != xs.shape[0]:
+        raise ValueError(f"{mask_name}: expected {xs.shape[0]} entries (one per {per}), got "
+                         f"{m.size}")
+    return xs[m]
+
+
 def off_box_fractions(grid, x, active) -> dict:
     """Where closed-loop true states x [..., 4] (SI) with ``active`` [...] (the step was taken)
     lie relative to Table 5.1's box, the region that bins to a grid state: per axis,
@@ -175,12 +185,7 @@ def off_box_fractions(grid, x, active) -> dict:
     Returns {"n": active steps, "any": fraction outside the box, "x1".."x4": {"low", "high",
     "edge_low", "edge_high"}} (fractions of n; NaN when n = 0).
     """
-    xs = np.asarray(x, np.float64).reshape(-1, 4)
-    act = np.asarray(active, bool).ravel()
-    if act.size != xs.shape[0]:
-        raise ValueError(f"active: expected {xs.shape[0]} entries (one per state), got "
-                         f"{act.size}")
-    xs = xs[act]
+    xs = _selected_states(x, active, "active", "state")
     n = xs.shape[0]
     frac = (lambda m: float(np.mean(m))) if n > 0 else (lambda m: float("nan"))
     out = {"n": int(n)}
@@ -208,12 +213,7 @@ def exit_side_counts(grid, final_x, left_grid) -> dict:
     binning's half-open box; an exit outside on two sides counts on both). The keys are
     those of :func:`compassgait.mdp.successor_chain.exit_mass`.
     """
-    xs = np.asarray(final_x, np.float64).reshape(-1, 4)
-    left = np.asarray(left_grid, bool).ravel()
-    if left.size != xs.shape[0]:
-        raise ValueError(f"left_grid: expected {xs.shape[0]} entries (one per walker), got "
-                         f"{left.size}")
-    xs = xs[left]
+    xs = _selected_states(final_x, left_grid, "left_grid", "walker")
     out = {}
     for d, a in enumerate(grid.axes):
         a = np.asarray(a, np.float64)
