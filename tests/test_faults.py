@@ -97,6 +97,7 @@ BAD_VALUES = [
     (["solve", "--table", "t.npz", "--gamma", "1"], "--gamma"),
     (["solve", "--table", "t.npz", "--gamma", "nan"], "--gamma"),
     (["solve", "--table", "t.npz", "--tol", "0"], "--tol"),
+    (["solve", "--table", "t.npz", "--chain-lookup", "successor"], "--chain-lookup"),
     (["sweep-roughness", "--table", "t.npz", "--sigmas", "0.01", "-0.01"], "--sigmas"),
     (["sweep-roughness", "--table", "t.npz", "--sigmas", "nan"], "--sigmas"),
     (["sweep-roughness", "--table", "t.npz", "--gamma", "0"], "--gamma"),

@@ -54,6 +54,10 @@ def _check_solve_args(args) -> None:
         if args.cost != "tradeoff":
             raise ValueError("--weights: only used with --cost tradeoff")
         require_numbers("--weights", args.weights, lo=0.0)
+    if getattr(args, "chain_lookup", "vertex") == "successor" and getattr(
+            args, "interpolation", "nearest") == "nearest":
+        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
+                         "nearest weights it is the vertex chain)")
     if args.json:
         check_output_path(args.json, "--json")
     _table_path(args.table)
@@ -116,6 +120,11 @@ def register(sub) -> None:
                    help="successor rule: the table's nearest bins, or Kuhn-simplex weights of "
                         "the continuous successors (re-simulated once and cached beside the "
                         "table as <stem>.successors.npz) (default %(default)s)")
+    p.add_argument("--chain-lookup", choices=("vertex", "successor"), default="vertex",
+                   help="with --interpolation simplex, also report the MFPT of the chain with "
+                        "the closed loop's policy lookup (greedy interpolated-Q action at "
+                        "each continuous successor, from the ch. 6 walk start) beside the "
+                        "vertex chain's (default %(default)s: the vertex chain only)")
     p.set_defaults(func=run_solve)
 
     p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)")
@@ -174,26 +183,47 @@ def run_solve(args) -> int:
 
     _check_solve_args(args)
     tab = load_table(_table_path(args.table))
+    if getattr(args, "chain_lookup", "vertex") == "successor":
+        from compassgait import thesis
+
+        if int(tab.grid.bin(thesis.state_si(thesis.WALK_START_STATE))) == 0:
+            raise ValueError(f"--chain-lookup successor: the ch. 6 walk start "
+                             f"{thesis.WALK_START_STATE} lies outside --table's grid")
     probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
     cost = (robustness_cost(tab) if args.cost == "robustness"
             else tradeoff_cost(tab, *(args.weights or ())))
     if getattr(args, "interpolation", "nearest") != "nearest":
         from compassgait.mdp.interpolation import solve_interpolated
 
-        r, m = solve_interpolated(_table_path(args.table), tab, probs, cost, args.interpolation,
-                                  gamma=args.gamma, tol=args.tol)
+        r, m, idx, w = solve_interpolated(_table_path(args.table), tab, probs, cost,
+                                          args.interpolation, gamma=args.gamma, tol=args.tol,
+                                          return_weights=True)
     else:
         r = value_iteration(tab, probs, cost, gamma=args.gamma, tol=args.tol)
         m = mfpt(tab, probs, r.policy)
     print(f"VI: {int(r.iterations)} iterations, residual {float(r.residual):.3g}; "
           f"MFPT {float(m.mfpt):.6g} steps (1 - lambda2 = {float(m.one_minus_lambda2):.4g})")
+    succ_out = None
+    if getattr(args, "chain_lookup", "vertex") == "successor":
+        from compassgait import thesis
+        from compassgait.mdp.successor_chain import successor_chain, successor_chain_mfpt
+
+        sc = successor_chain(tab.grid, idx, w, tab, np.asarray(r.q), probs,
+                             thesis.state_si(thesis.WALK_START_STATE), args.interpolation)
+        sm = successor_chain_mfpt(sc, probs)
+        succ_out = {"pairs": int(sc.n_pairs), "mfpt_qsd": float(sm["mfpt"]),
+                    "mfpt_from_start": float(sm["mfpt_from_start"])}
+        print(f"successor-lookup chain: {sc.n_pairs} (state, action) pairs from the walk "
+              f"start; MFPT {succ_out['mfpt_qsd']:.6g} steps (QSD), "
+              f"{succ_out['mfpt_from_start']:.6g} from the start")
     if args.json:
         write_json(args.json, dict(sigma=args.sigma, cost=args.cost, weights=args.weights,
                                    gamma=args.gamma, iterations=r.iterations,
                                    residual=r.residual, mfpt=m.mfpt, lambda2=m.lambda2,
                                    one_minus_lambda2=m.one_minus_lambda2, values=r.values,
                                    policy=r.policy, per_state_steps=m.per_state,
-                                   interpolation=getattr(args, "interpolation", "nearest")))
+                                   interpolation=getattr(args, "interpolation", "nearest"),
+                                   successor_chain=succ_out))
         print(f"wrote {args.json}")
     return 0
 

@@ -290,12 +290,13 @@ def weighted_chain_walks(key, index, weight, table, probs, policy, starts, *,
 
 
 def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *, gamma=0.9,
-                       tol=1e-10, off_grid: str = "fall"):
+                       tol=1e-10, off_grid: str = "fall", return_weights: bool = False):
     """VI + MFPT of a saved table with interpolated successors (the CLI's ``solve
     --interpolation``): cost [S, A, K] (e.g. ``robustness_cost(table)``). The continuous
     successors come from :func:`compassgait.mdp.grid_fit.successors_for_table`.
 
-    Returns (OperatorVIResult with B = 1 squeezed, MFPTResult).
+    Returns (OperatorVIResult with B = 1 squeezed, MFPTResult), and with ``return_weights``
+    also the successors' (index, weight) [S, A, K, V].
     """
     from compassgait.mdp.costs import expected_cost
     from compassgait.mdp.grid_fit import successors_for_table
@@ -312,9 +313,10 @@ def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *,
                                  gamma=gamma, tol=tol)
     r = jax.tree_util.tree_map(lambda v: v[0] if np.ndim(v) > 0 else v, r)
     m = operator_mfpt(op, probs, np.asarray(r.policy), np.asarray(fall_mass(idx, w, probs)))
-    return r, MFPTResult(mfpt=m["mfpt"], lambda2=m["lambda2"],
-                         one_minus_lambda2=m["one_minus_lambda2"], per_state=m["per_state"],
-                         qsd=m["qsd"], iterations=m["iterations"])
+    res = MFPTResult(mfpt=m["mfpt"], lambda2=m["lambda2"],
+                     one_minus_lambda2=m["one_minus_lambda2"], per_state=m["per_state"],
+                     qsd=m["qsd"], iterations=m["iterations"])
+    return (r, res, idx, w) if return_weights else (r, res)
 
 
 def solve_tradeoff_interpolated(table_path, table, probs, weights, rule: str = "simplex", *,
