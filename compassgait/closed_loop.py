@@ -347,7 +347,8 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     looks the policy up at the nearest edge bin and walks on (see :func:`lookup_state`).
     Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``; then, if
     ``final_x``, each walker's last true state [W, 4] (SI): for a walker that ``left_grid``,
-    the off-grid state it stopped at, e.g. for :func:`exit_sides`).
+    the off-grid state it stopped at, e.g. for
+    :func:`compassgait.analysis.walks.exit_side_counts`).
     ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
     and each step takes the greedy action of Q interpolated at the true state.
 
