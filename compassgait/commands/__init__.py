@@ -1,0 +1,12 @@
+"""CLI subcommands (one module per group); helpers shared by more than one of them."""
+
+
+def check_chain_lookup(args) -> str:
+    """The ``--chain-lookup`` choice of ``walk`` and ``solve``, refused where it has no
+    meaning: ``successor`` needs an interpolated operator (with nearest weights it is the
+    vertex chain)."""
+    rule = getattr(args, "chain_lookup", "vertex")
+    if rule == "successor" and getattr(args, "interpolation", "nearest") == "nearest":
+        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
+                         "nearest weights it is the vertex chain)")
+    return rule

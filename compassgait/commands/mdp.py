@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+from compassgait.commands import check_chain_lookup
+
 TABLE_CHUNK_SIZE = 65536
 """``--chunk-size`` default: compassgait.mdp.build.DEFAULT_CHUNK_SIZE, spelled out so that the
 parser does not import jax before the devices are set up (a test checks they agree)."""
@@ -54,10 +56,7 @@ def _check_solve_args(args) -> None:
         if args.cost != "tradeoff":
             raise ValueError("--weights: only used with --cost tradeoff")
         require_numbers("--weights", args.weights, lo=0.0)
-    if getattr(args, "chain_lookup", "vertex") == "successor" and getattr(
-            args, "interpolation", "nearest") == "nearest":
-        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
-                         "nearest weights it is the vertex chain)")
+    check_chain_lookup(args)
     if args.json:
         check_output_path(args.json, "--json")
     _table_path(args.table)
@@ -185,8 +184,9 @@ def run_solve(args) -> int:
     tab = load_table(_table_path(args.table))
     if getattr(args, "chain_lookup", "vertex") == "successor":
         from compassgait import thesis
+        from compassgait.mdp.grid import FALL_STATE
 
-        if int(tab.grid.bin(thesis.state_si(thesis.WALK_START_STATE))) == 0:
+        if int(tab.grid.bin(thesis.state_si(thesis.WALK_START_STATE))) == FALL_STATE:
             raise ValueError(f"--chain-lookup successor: the ch. 6 walk start "
                              f"{thesis.WALK_START_STATE} lies outside --table's grid")
     probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from compassgait.commands import check_chain_lookup
+
 
 def _add_common(p) -> None:
     p.add_argument("--table", default="results/walk/table.npz",
@@ -198,10 +200,7 @@ def run_walk(args) -> int:
     for opt in ("json", "figure"):
         if getattr(args, opt):
             check_output_path(getattr(args, opt), f"--{opt}")
-    lookup_rule = getattr(args, "chain_lookup", "vertex")
-    if lookup_rule == "successor" and getattr(args, "interpolation", "nearest") == "nearest":
-        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
-                         "nearest weights it is the vertex chain)")
+    lookup_rule = check_chain_lookup(args)
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)

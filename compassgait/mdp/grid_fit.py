@@ -515,7 +515,7 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
     if mg.shape != (3, 2) or not np.all(np.isfinite(mg)) or np.any(mg < 0) or np.any(
             mg != np.round(mg)):
         raise ValueError(f"margin={np.asarray(margin).tolist()}: expected [3, 2] integers >= 0 "
-                         f"(base cells below, above X2, X3, X4)")
+                         f"(cells below, above X2, X3, X4)")
     if margin_spacing not in MARGIN_SPACINGS:
         raise ValueError(f"margin_spacing={margin_spacing!r}: must be one of {MARGIN_SPACINGS}")
     tail = (1.0 - coverage) / 2.0
