@@ -51,8 +51,11 @@ CONFIG = {
     # is infinite: then walk without a distance target, to measure the MFPT instead of
     # bounding it (n_walkers x max_steps steps; 0 walkers: off)
     # (grids: the grid labels to run them on; None = every grid; exit_sides: also return
-    # each walker's last true state and count the grid exits per axis side)
-    "long_walk": {"n_walkers": 128, "max_steps": 20000, "grids": None, "exit_sides": False},
+    # each walker's last true state and count the grid exits per axis side; end_rate: also
+    # record the walks and estimate their end rate from each step's end probability, the
+    # conditional Monte Carlo of compassgait.analysis.end_rate)
+    "long_walk": {"n_walkers": 128, "max_steps": 20000, "grids": None, "exit_sides": False,
+                  "end_rate": False},
     # also evaluate the interpolated chains with the closed loop's policy lookup (the greedy
     # action of interpolated Q at each continuous successor; compassgait.mdp.successor_chain)
     "successor_chain": True,
@@ -83,7 +86,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "low_sigmas": [0.005], "km_m": 5.0,
     "chain_walk": {"n_walkers": 8, "max_steps": 30},
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
-    "long_walk": {"n_walkers": 2, "max_steps": 40, "exit_sides": True},
+    "long_walk": {"n_walkers": 2, "max_steps": 40, "exit_sides": True, "end_rate": True},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
                  "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2],
                  "final_margin": [[0, 0], [0, 0], [0, 1]], "final_margin_spacing": "fine"},
@@ -133,9 +136,10 @@ def _check(cfg):
         if a.shape not in ((), (4,)) or np.any(a < 1):
             raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
                              f"got {s!r}")
-    if not isinstance(cfg["long_walk"]["exit_sides"], bool):
-        raise ValueError(f"--set long_walk.exit_sides={cfg['long_walk']['exit_sides']!r}: "
-                         f"expected true or false")
+    for name in ("exit_sides", "end_rate"):
+        if not isinstance(cfg["long_walk"][name], bool):
+            raise ValueError(f"--set long_walk.{name}={cfg['long_walk'][name]!r}: "
+                             f"expected true or false")
     lg = cfg["long_walk"]["grids"]
     if lg is not None and (not isinstance(lg, list) or not all(isinstance(g, str) for g in lg)):
         raise ValueError(f"--set long_walk.grids={lg!r}: expected a list of grid labels "
@@ -228,12 +232,14 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
 
     lw = cfg["long_walk"]
     sides = bool(lw["exit_sides"])
+    rate = bool(lw["end_rate"])
     t0 = time.perf_counter()
     out = closed_loop_walks(key, params, grid, actions, policy_arg, x0, probs,
                             lw["n_walkers"], heights=heights, target_m=float("inf"),
                             max_steps=lw["max_steps"], off_grid="stop", interpolation=rule,
-                            final_x=sides)
-    st = out[0] if sides else out
+                            final_x=sides, record=rate)
+    out = out if isinstance(out, tuple) else (out,)
+    st = out[0]
     s = walk_summary(st, params, float("inf"))
     steps = int(np.sum(np.asarray(st.steps)))
     ended = s["falls"] + s["left_grid"]
@@ -243,9 +249,30 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
            "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
            "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"]}
     if sides:
-        res["exits_per_step"] = exit_sides_per_step(grid, out[1], st.left_grid, steps)
+        res["exits_per_step"] = exit_sides_per_step(grid, out[-1], st.left_grid, steps)
+    if rate:
+        from compassgait.analysis.end_rate import closed_loop_end_rate
+
+        t1 = time.perf_counter()
+        res["end_rate"] = closed_loop_end_rate(params, grid, actions, out[1], probs, heights,
+                                               rule=rule, stats=st)
+        res["end_rate"]["s"] = time.perf_counter() - t1
     res["wall_s"] = time.perf_counter() - t0
     return res
+
+
+def end_rate_ratio(mfpt_chain: float, long: dict | None) -> dict | None:
+    """Chain MFPT / the long walks' conditional Monte Carlo MFPT (``long["end_rate"]``), with
+    the 95 % interval of the walks' estimate carried over (None where it did not run)."""
+    if long is None or long.get("end_rate") is None:
+        return None
+    e = long["end_rate"]
+    lo, hi = e["mfpt_95"]
+
+    def div(b):
+        return float(mfpt_chain) / b if b > 0 and np.isfinite(b) else float("nan")
+
+    return {"ratio": div(e["mfpt"]), "ratio_95": [div(hi), div(lo)]}
 
 
 def exit_sides_per_step(grid, final_x, left_grid, steps: int) -> dict:
@@ -322,6 +349,7 @@ def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0
         "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], closed),
         "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
         "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
+        "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
         "s": time.perf_counter() - t0}
 
 
@@ -427,6 +455,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 # no fall in the long walks either: the closed loop's MFPT is at least its
                 # 95 % bound, so the ratio is at most this (95 %)
                 "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
+                "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
                 "chain": a, "closed_loop": bb, "successor_chain": succ_row,
                 "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),

@@ -85,6 +85,17 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             e = long["exits_per_step"]
             assert set(e) == {f"x{d}_{sd}" for d in (1, 2, 3, 4) for sd in ("below", "above")}
             assert sum(e.values()) * long["steps"] >= long["left_grid"] - 1e-9
+            # TINY asks for the end rate too: on the walks' own on-grid steps (each successful
+            # step or the one that fell), with their counted ends beside it
+            er = long["end_rate"]
+            assert er["steps_on_grid"] == long["steps"] + long["falls"]
+            assert er["ends_counted"] == ended and er["n_walkers"] == lw["n_walkers"]
+            assert 0.0 <= er["rate_95"][0] <= er["rate_per_step"] <= er["rate_95"][1]
+            assert er["mfpt"] == (er["steps_on_grid"] / er["end_sum"] if er["end_sum"] > 0
+                                  else float("inf"))
+            rr = c["mfpt_ratio_chain_over_long_end_rate"]
+            if np.isfinite(er["mfpt"]):
+                assert rr["ratio"] == c["mfpt_chain_qsd"] / er["mfpt"]
 
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
@@ -104,7 +115,8 @@ def test_config_errors_name_the_field(capsys):
                        ("walk_fit.final_refine=[1,2]", "walk_fit.final_refine"),
                        ("walk_fit.final_margin_spacing=coarse",
                         "walk_fit.final_margin_spacing"),
-                       ("long_walk.exit_sides=3", "long_walk.exit_sides")):
+                       ("long_walk.exit_sides=3", "long_walk.exit_sides"),
+                       ("long_walk.end_rate=1", "long_walk.end_rate")):
         with pytest.raises(SystemExit):
             discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
         assert field in capsys.readouterr().err
