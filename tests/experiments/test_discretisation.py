@@ -81,21 +81,8 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             # the MLE is finite exactly when a walk ended; else only the 95 % bound is given
             assert np.isfinite(long["mfpt_censored_mle"]) == (ended > 0)
             assert (long["mfpt_lower_95"] is None) == (ended > 0)
-            # TINY asks for the exit sides: every exit lies outside on at least one side
-            e = long["exits_per_step"]
-            assert set(e) == {f"x{d}_{sd}" for d in (1, 2, 3, 4) for sd in ("below", "above")}
-            assert sum(e.values()) * long["steps"] >= long["left_grid"] - 1e-9
-            # TINY asks for the end rate too: on the walks' own on-grid steps (each successful
-            # step or the one that fell), with their counted ends beside it
-            er = long["end_rate"]
-            assert er["steps_on_grid"] == long["steps"] + long["falls"]
-            assert er["ends_counted"] == ended and er["n_walkers"] == lw["n_walkers"]
-            assert 0.0 <= er["rate_95"][0] <= er["rate_per_step"] <= er["rate_95"][1]
-            assert er["mfpt"] == (er["steps_on_grid"] / er["end_sum"] if er["end_sum"] > 0
-                                  else float("inf"))
-            rr = c["mfpt_ratio_chain_over_long_end_rate"]
-            if np.isfinite(er["mfpt"]):
-                assert rr["ratio"] == c["mfpt_chain_qsd"] / er["mfpt"]
+            # (TINY's 1 km walks end, so this block does not run there; long_walk's exit
+            # sides and end rate are tested directly below)
 
     # the simplex operator stores more entries than the nearest one on the same grid
     ent = {c["rule"]: c["operator_entries"] for c in cases if c["cost"] == "tradeoff"}
@@ -142,3 +129,38 @@ def test_long_ratio_bound_by_hand():
     assert bound == 0.2
     assert np.isnan(discretisation.long_ratio_bound(2000.0, None))
     assert np.isnan(discretisation.long_ratio_bound(2000.0, {"mfpt_lower_95": None}))
+
+
+def test_long_walk_records_exit_sides_and_end_rate():
+    """long_walk with exit_sides and end_rate on walks that end (the TINY study's 1 km walks
+    end, so its long walks never run): the counts, the sides and the end rate agree."""
+    import jax
+
+    from compassgait import terrain, thesis
+    from compassgait.control.heuristic import heuristic_actions
+    from compassgait.model.params import ModelParams
+
+    g = discretisation._strided([6, 3, 4, 4])
+    params = ModelParams(max_step_time=1.5)
+    actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, [0.0, 1.0], np.deg2rad([25.0, 30.0]))
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    probs = np.asarray(terrain.gaussian(0.01, heights))
+    q = np.asarray(jax.random.uniform(jax.random.PRNGKey(0), (g.n_states, 4)))
+    cfg = {"long_walk": {"n_walkers": 16, "max_steps": 50, "exit_sides": True,
+                         "end_rate": True}}
+    long = discretisation.long_walk(cfg, jax.random.PRNGKey(3), params, g, actions, q,
+                                    thesis.state_si(thesis.WALK_START_STATE), probs, heights,
+                                    "simplex")
+    ended = long["falls"] + long["left_grid"]
+    assert long["left_grid"] > 0  # random-Q walks leave the coarse grid
+    # every exit lies outside on at least one side
+    assert sum(long["exits_per_step"].values()) * long["steps"] >= long["left_grid"] - 1e-9
+    er = long["end_rate"]
+    assert er["steps_on_grid"] == long["steps"] + long["falls"]
+    assert er["ends_counted"] == ended and er["n_walkers"] == 16
+    # the compensator: E[ends - sum h] = 0, variance <= E[sum h] (4 sigma)
+    assert abs(ended - er["end_sum"]) <= 4.0 * np.sqrt(er["end_sum"])
+    r = discretisation.end_rate_ratio(2.0 * er["mfpt"], long)
+    assert r["ratio"] == 2.0
+    assert r["ratio_95"][0] <= 2.0 <= r["ratio_95"][1]
+    assert discretisation.end_rate_ratio(1.0, None) is None
