@@ -129,7 +129,7 @@ def _check(cfg):
     for r in cfg["rules"]:
         if check_rule(r) == "multilinear":
             raise ValueError("--set rules: 'multilinear' is not part of this study "
-                             "(nearest, simplex)")
+                             "(nearest, simplex, simplex_x1_nearest)")
     for s in list(cfg["strides"]) + [cfg["fitted"]["base_stride"],
                                      cfg["walk_fit"]["base_stride"]]:
         a = np.asarray(s)
@@ -473,6 +473,9 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                   + ("" if succ_row is None else
                      f" | successor lookup v={succ_row['walks']['speed_mps']:.3f} MFPT "
                      f"{succ_row['mfpt_qsd']:.4g} ({succ_row['pairs']} pairs)"))
+        # this rule's weights and operator go before the next rule's are built (two
+        # interpolated operators of a 46,240-state grid do not fit beside each other in 23 GB)
+        del idx, w, op, vi
     return rows, walked
 
 
@@ -570,6 +573,7 @@ def _targets(row, gaps) -> dict:
     ratio_max = (gaps["mfpt_ratio_chain_over_long_max_95"]  # bounded from longer walks
                  if row.get("closed_loop_long") is not None else float("nan"))
     done = row["closed_loop"]["completed_fraction"]
+    er = gaps.get("mfpt_ratio_chain_over_long_end_rate")
     return {
         "grid": row["grid"], "closed_loop_completed": done,
         "completed_ge_95pct": done >= 0.95,
@@ -579,6 +583,12 @@ def _targets(row, gaps) -> dict:
         "mfpt_within_factor_2": bool(np.isfinite(ratio) and 0.5 <= ratio <= 2.0),
         # < 0.5: the chain's MFPT is below half the closed loop's at 95 % (missed, measured)
         "mfpt_ratio_max_95": ratio_max,
+        # against the long walks' conditional Monte Carlo MFPT (long_walk.end_rate), with its
+        # 95 % interval: within a factor of 2 at 95 % when the whole interval is
+        "mfpt_ratio_end_rate": None if er is None else er["ratio"],
+        "mfpt_ratio_end_rate_95": None if er is None else er["ratio_95"],
+        "mfpt_within_factor_2_at_95": None if er is None else bool(
+            0.5 <= er["ratio_95"][0] and er["ratio_95"][1] <= 2.0),
     }
 
 
@@ -597,7 +607,7 @@ def _figure(path: Path, rows):
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-    for rule, mk in (("nearest", "o-"), ("simplex", "s-")):
+    for rule, mk in (("nearest", "o-"), ("simplex", "s-"), ("simplex_x1_nearest", "^-")):
         sel = sorted((r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                       and r["grid"].startswith("stride")), key=lambda r: r["n_grid"])
         walk = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
@@ -621,13 +631,15 @@ def _figure(path: Path, rows):
     # the simplex chains with the closed loop's policy lookup (successor_chain rows)
     succ = sorted((r for r in rows if r["cost"] == "tradeoff"
                    and r.get("successor_chain") is not None), key=lambda r: r["n_grid"])
-    if succ:
-        axs[0].plot([r["n_grid"] for r in succ],
-                    [100 * r["successor_chain"]["speed_gap_rel"] for r in succ], "v",
-                    ms=9, mfc="none", color="k", label="simplex, successor lookup chain")
-        axs[2].plot([r["n_grid"] for r in succ], [_mfpt_ratio_row(r["successor_chain"], r)
-                                                  for r in succ], "v", ms=9, mfc="none",
-                    color="k")
+    for rule, mk in (("simplex", "v"), ("simplex_x1_nearest", "^")):
+        sr = [r for r in succ if r["rule"] == rule]
+        if not sr:
+            continue
+        axs[0].plot([r["n_grid"] for r in sr],
+                    [100 * r["successor_chain"]["speed_gap_rel"] for r in sr], mk,
+                    ms=9, mfc="none", color="k", label=f"{rule}, successor lookup chain")
+        axs[2].plot([r["n_grid"] for r in sr], [_mfpt_ratio_row(r["successor_chain"], r)
+                                                for r in sr], mk, ms=9, mfc="none", color="k")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
     axs[2].set_ylabel("MFPT chain (QSD) / closed loop (MLE)")

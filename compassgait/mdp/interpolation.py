@@ -19,10 +19,18 @@ Rules (``V`` = vertices per state):
   differences of the sorted fractions). Piecewise-linear, exact for affine functions.
 - ``multilinear`` (V = 16 = 2^d): the cell's corners with weights prod_d (f_d or 1 - f_d).
   Exact for functions that are affine in each coordinate separately.
+- ``simplex_x1_nearest`` (V = 4): X1 to its nearest axis value (the upper one on a tie), the
+  Kuhn simplex of the remaining 3-D cell over X2, X3, X4. For grids whose X1 axis is the
+  terrain lattice (:func:`compassgait.mdp.grid_fit.fit_walk_axes`: after a step onto height
+  h, X1 is -h plus about a millimetre): the walker's X1 then sits a few per cent of a cell
+  from one lattice value, and ``simplex`` gives those per cent to the state after a step
+  onto the *neighbouring* height, a different step. Exact for affine functions of X2..X4 at
+  each X1 value.
 
-For ``simplex`` and ``multilinear`` a state is inside when every coordinate lies in the closed
-``[first, last]`` of its axis. A state outside the grid (or with a NaN) gets index 0 with
-weight 1 in the first slot (and index 0, weight 0 in the others). Inside, every index is a
+For ``simplex``, ``multilinear`` and ``simplex_x1_nearest`` a state is inside when every
+coordinate lies in the closed ``[first, last]`` of its axis. A state outside the grid (or
+with a NaN) gets index 0 with weight 1 in the first slot (and index 0, weight 0 in the
+others). Inside, every index is a
 grid state (1..N); vertices with weight 0 keep their (valid) grid index.
 
 Everything is pure ``jax.numpy`` on one state (:func:`state_weights`) and vmapped over states
@@ -41,9 +49,9 @@ import numpy as np
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.value_iteration import VIResult
 
-RULES = ("nearest", "simplex", "multilinear")
+RULES = ("nearest", "simplex", "multilinear", "simplex_x1_nearest")
 """Interpolation rules, see the module docstring."""
-N_VERTICES = {"nearest": 1, "simplex": 5, "multilinear": 16}
+N_VERTICES = {"nearest": 1, "simplex": 5, "multilinear": 16, "simplex_x1_nearest": 4}
 """V per rule (4-D grid)."""
 _CORNERS = np.array(list(itertools.product((0, 1), repeat=4)), dtype=np.int32)  # [16, 4]
 
@@ -88,7 +96,10 @@ def state_weights(grid: Grid, x, rule: str = "simplex"):
     f = f.astype(dtype)
     strides = jnp.asarray(_strides(grid.shape))
     base = 1 + jnp.sum(i * strides)
-    if rule == "simplex":
+    if rule in ("simplex", "simplex_x1_nearest"):
+        if rule == "simplex_x1_nearest":  # X1 to its nearest value; the simplex of X2..X4
+            base = base + jnp.where(f[0] >= 0.5, strides[0], 0)
+            f, strides = f[1:], strides[1:]
         order = jnp.argsort(-f, stable=True)  # axes by descending fraction, ties by axis
         fs = f[order]
         offsets = jnp.concatenate([jnp.zeros((1,), jnp.int32),
@@ -109,9 +120,9 @@ def state_weights(grid: Grid, x, rule: str = "simplex"):
 def interpolation_weights(grid: Grid, states, rule: str = "simplex"):
     """States [N, 4] (SI; any leading shape [..., 4]) -> (index [N, V] int32, weight [N, V]).
 
-    V = 1 (``nearest``), 5 (``simplex``) or 16 (``multilinear``). Weights are >= 0 and sum to
-    1 per state; a state outside the grid gets index 0 (the fall state) with weight 1. Pure
-    ``jnp``: jit it or vmap it (``rule`` static).
+    V = 1 (``nearest``), 5 (``simplex``), 16 (``multilinear``) or 4 (``simplex_x1_nearest``).
+    Weights are >= 0 and sum to 1 per state; a state outside the grid gets index 0 (the fall
+    state) with weight 1. Pure ``jnp``: jit it or vmap it (``rule`` static).
     """
     check_rule(rule)
     if not isinstance(grid, Grid):

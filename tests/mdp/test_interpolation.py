@@ -24,6 +24,7 @@ from compassgait.mdp.interpolation import (
 GRID = Grid(x1=[-0.1, -0.03, 0.0, 0.01, 0.1], x2=[0.16, 0.34, 0.52, 0.7],
             x3=np.deg2rad([-140.0, -100.0, -60.0, -20.0, 0.0]), x4=np.deg2rad([-20.0, 0.0, 20.0]))
 RULES_INTERP = ("simplex", "multilinear")
+ALL_INTERP = RULES_INTERP + ("simplex_x1_nearest",)
 
 
 def _random_inside(seed, n):
@@ -33,7 +34,7 @@ def _random_inside(seed, n):
     return lo + (hi - lo) * rng.random((n, 4))
 
 
-@pytest.mark.parametrize("rule", ("nearest", "simplex", "multilinear"))
+@pytest.mark.parametrize("rule", ("nearest", "simplex", "multilinear", "simplex_x1_nearest"))
 def test_weights_nonnegative_sum_to_one_and_shapes(rule):
     x = _random_inside(0, 500)
     idx, w = jax.jit(interpolation_weights, static_argnums=2)(GRID, x, rule)
@@ -45,7 +46,7 @@ def test_weights_nonnegative_sum_to_one_and_shapes(rule):
     assert np.all((np.asarray(idx) >= 1) & (np.asarray(idx) < GRID.n_states))
 
 
-@pytest.mark.parametrize("rule", RULES_INTERP)
+@pytest.mark.parametrize("rule", ALL_INTERP)
 def test_vertex_maps_to_itself_alone(rule):
     st = GRID.states()  # includes the upper edges (closed box for these rules)
     idx, w = interpolation_weights(GRID, st, rule)
@@ -101,7 +102,7 @@ def test_simplex_closed_form_one_cell():
     np.testing.assert_allclose(np.asarray(w)[0], [0.3, 0.2, 0.3, 0.1, 0.1], atol=1e-15)
 
 
-@pytest.mark.parametrize("rule", ("nearest", "simplex", "multilinear"))
+@pytest.mark.parametrize("rule", ("nearest", "simplex", "multilinear", "simplex_x1_nearest"))
 def test_outside_and_nan_go_to_fall(rule):
     x = np.array([[0.2, 0.4, -1.0, 0.0],     # x1 above the last value
                   [0.0, 0.1, -1.0, 0.0],     # x2 below the first
@@ -111,6 +112,30 @@ def test_outside_and_nan_go_to_fall(rule):
     np.testing.assert_array_equal(np.asarray(idx), FALL_STATE)
     np.testing.assert_array_equal(np.asarray(w)[:, 0], 1.0)
     np.testing.assert_array_equal(np.asarray(w)[:, 1:], 0.0)
+
+
+def test_simplex_x1_nearest_snaps_x1_and_interpolates_the_rest():
+    x = _random_inside(4, 400)
+    idx, w = interpolation_weights(GRID, x, "simplex_x1_nearest")
+    idx, w = np.asarray(idx), np.asarray(w)
+    verts = np.concatenate([np.zeros((1, 4)), GRID.states()])[idx]  # [N, 4, 4]
+    # every vertex carries X1's nearest axis value (by distance, computed here directly)
+    a1 = np.asarray(GRID.x1)
+    near = a1[np.argmin(np.abs(x[:, :1] - a1[None, :]), axis=1)]
+    np.testing.assert_array_equal(verts[:, :, 0], np.broadcast_to(near[:, None], (400, 4)))
+    # X2..X4: the 3-D Kuhn simplex reproduces the state (barycentric), hence affine functions
+    # of X2..X4 (float64 rounding of sums of 4 terms)
+    np.testing.assert_allclose(np.einsum("nv,nvd->nd", w, verts)[:, 1:], x[:, 1:], atol=1e-12)
+    # and it is simplex's 3-D closed form: on a unit grid at X1 fraction 0.3 (nearest: the
+    # lower value), fractions (0.7, 0.1, 0.5) -> axes 2, 4, 3; weights .3, .2, .4, .1
+    g = Grid(*(np.arange(3.0) for _ in range(4)))
+    i1, w1 = interpolation_weights(g, np.array([[1.3, 0.7, 1.1, 0.5]]), "simplex_x1_nearest")
+    corners = [(1, 0, 1, 0), (1, 1, 1, 0), (1, 1, 1, 1), (1, 1, 2, 1)]
+    np.testing.assert_array_equal(np.asarray(i1)[0], [g.index_of(*c) for c in corners])
+    np.testing.assert_allclose(np.asarray(w1)[0], [0.3, 0.2, 0.4, 0.1], atol=1e-15)
+    # a tie goes to the upper value
+    i2, _ = interpolation_weights(g, np.array([[0.5, 0.0, 0.0, 0.0]]), "simplex_x1_nearest")
+    assert int(np.asarray(i2)[0, 0]) == g.index_of(1, 0, 0, 0)
 
 
 def test_bad_rule_and_shape():
