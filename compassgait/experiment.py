@@ -107,6 +107,10 @@ def _coerce(key: str, default, text: str):
             raise bad
         if default:
             proto = default[0]
+            if isinstance(proto, str):  # items are parsed already: a str item is itself
+                if not all(isinstance(v, str) for v in value):
+                    raise bad
+                return list(value)
             return [_coerce(f"{key}[{i}]", proto, repr(v)) for i, v in enumerate(value)]
         return list(value)
     if isinstance(default, dict):

@@ -330,7 +330,7 @@ def test_table_overwrite_clears_a_stale_parts_folder(tmp_path, capsys, monkeypat
 
 CFG = {"grid_stride": 1, "tol": 1e-10, "name": "x", "flag": False, "path": None,
        "sigmas": {"start": 0.00375, "stop": 0.0125, "num": 12}, "weights": [1.0, 1.25],
-       "strides": [1, 1]}
+       "strides": [1, 1], "rules": ["nearest", "simplex"]}
 
 
 @pytest.mark.parametrize(("override", "match"), [
@@ -343,6 +343,7 @@ CFG = {"grid_stride": 1, "tol": 1e-10, "name": "x", "flag": False, "path": None,
     ("weights=1.0", "expected a list"),
     ("weights=[1.0, 'a']", r"weights\[1\]"),
     ("strides=[1, 2.5]", r"strides\[1\].*integer"),
+    ("rules=['simplex', 3]", "expected a list"),
     ("nokey=1", "unknown key"),
     ("sigmas.nokey=1", "unknown key"),
     ("nosection.start=1", "unknown section"),
@@ -360,6 +361,9 @@ def test_set_values_that_are_accepted():
     assert cfg["tol"] == 1.0 and isinstance(cfg["tol"], float)
     assert cfg["name"] == "1e3" and cfg["path"] == "a/b.json"  # strings stay strings
     assert cfg["weights"] == [0.0, 2.0] and cfg["sigmas"]["num"] == 3
+    # a list of strings is the strings themselves (was: each item's repr, quotes and all)
+    assert apply_overrides(CFG, ['rules=["simplex", "nearest"]'])["rules"] == [
+        "simplex", "nearest"]
     assert CFG["grid_stride"] == 1  # the default dict is not modified
 
 
