@@ -7,6 +7,6 @@ def check_chain_lookup(args) -> str:
     vertex chain)."""
     rule = getattr(args, "chain_lookup", "vertex")
     if rule == "successor" and getattr(args, "interpolation", "nearest") == "nearest":
-        raise ValueError("--chain-lookup successor: needs --interpolation simplex (with "
-                         "nearest weights it is the vertex chain)")
+        raise ValueError("--chain-lookup successor: needs --interpolation simplex or "
+                         "simplex_x1_nearest (with nearest weights it is the vertex chain)")
     return rule

@@ -115,10 +115,12 @@ def register(sub) -> None:
                    help="VI stopping tolerance > 0 on the value change (default %(default)s)")
     p.add_argument("--json", default=None,
                    help="write values, policy and MFPT to this file (default: none)")
-    p.add_argument("--interpolation", choices=("nearest", "simplex"), default="nearest",
+    p.add_argument("--interpolation", choices=("nearest", "simplex", "simplex_x1_nearest"),
+                   default="nearest",
                    help="successor rule: the table's nearest bins, or Kuhn-simplex weights of "
                         "the continuous successors (re-simulated once and cached beside the "
-                        "table as <stem>.successors.npz) (default %(default)s)")
+                        "table as <stem>.successors.npz; simplex_x1_nearest: X1 to its "
+                        "nearest value, the simplex over X2..X4) (default %(default)s)")
     p.add_argument("--chain-lookup", choices=("vertex", "successor"), default="vertex",
                    help="with --interpolation simplex, also report the MFPT of the chain with "
                         "the closed loop's policy lookup (greedy interpolated-Q action at "

@@ -33,10 +33,12 @@ def _add_common(p) -> None:
     p.add_argument("--off-grid", choices=("stop", "nearest"), default="stop",
                    help="closed loop: stop a walker whose state leaves the grid, or use the "
                         "nearest edge bin's action (default %(default)s)")
-    p.add_argument("--interpolation", choices=("nearest", "simplex"), default="nearest",
+    p.add_argument("--interpolation", choices=("nearest", "simplex", "simplex_x1_nearest"),
+                   default="nearest",
                    help="successor rule of the chain and policy lookup of the closed loop: "
-                        "nearest bin, or Kuhn-simplex weights / interpolated Q (walk only; "
-                        "default %(default)s)")
+                        "nearest bin, or Kuhn-simplex weights / interpolated Q "
+                        "(simplex_x1_nearest: X1 to its nearest value, the simplex over "
+                        "X2..X4) (walk only; default %(default)s)")
 
 
 def register(sub) -> None:
