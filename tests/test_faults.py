@@ -112,6 +112,8 @@ BAD_VALUES = [
     (["walk", "--chain-walkers", "0"], "--chain-walkers"),
     (["walk", "--max-steps", "0"], "--max-steps"),
     (["walk", "--chain-lookup", "successor"], "--chain-lookup"),
+    (["walk", "--end-rate", "--off-grid", "nearest"], "--end-rate"),
+    (["walk", "--end-rate", "--walkers", "1"], "--end-rate"),
     (["walk", "--sigma", "-0.01"], "--sigma"),
     (["walk", "--weights", "nan", "1", "1"], "--weights"),
     (["walk", "--stride", "0"], "--stride"),

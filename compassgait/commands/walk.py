@@ -64,6 +64,10 @@ def register(sub) -> None:
                         "--interpolation simplex; default %(default)s)")
     p.add_argument("--learn", action="store_true",
                    help="use the thesis's on-trajectory learning loop instead of sync VI")
+    p.add_argument("--end-rate", action="store_true",
+                   help="also estimate the closed loop's MFPT from each recorded step's end "
+                        "probability over every height (compassgait.analysis.end_rate; "
+                        "needs --off-grid stop and --walkers >= 2)")
     p.add_argument("--json", default=None, help="write the results to this file (default: none)")
     p.add_argument("--figure", default=None,
                    help="PNG file of the closed-loop state trajectory (default: none)")
@@ -203,6 +207,12 @@ def run_walk(args) -> int:
         if getattr(args, opt):
             check_output_path(getattr(args, opt), f"--{opt}")
     lookup_rule = check_chain_lookup(args)
+    end_rate = bool(getattr(args, "end_rate", False))
+    if end_rate and args.off_grid != "stop":
+        raise ValueError("--end-rate: needs --off-grid stop (its ends are falls and grid exits)")
+    if end_rate and args.walkers < 2:
+        raise ValueError(f"--end-rate: needs --walkers >= 2 (its interval comes from the "
+                         f"walkers), got {args.walkers}")
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
@@ -236,11 +246,19 @@ def run_walk(args) -> int:
                                   args.chain_walkers, interp),
                 target_m=target, max_steps=max(args.max_steps, 10))
     a = walk_summary(ch, params, target)
-    st, x_end = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
-                                  lookup, x0, probs, args.walkers, heights=table.heights,
-                                  target_m=target, max_steps=args.max_steps,
-                                  off_grid=args.off_grid, interpolation=interp, final_x=True)
+    out = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
+                            lookup, x0, probs, args.walkers, heights=table.heights,
+                            target_m=target, max_steps=args.max_steps,
+                            off_grid=args.off_grid, interpolation=interp, final_x=True,
+                            record=end_rate)
+    st, x_end = out[0], out[-1]
     b = walk_summary(st, params, target)
+    rate = None
+    if end_rate:
+        from compassgait.analysis.end_rate import closed_loop_end_rate
+
+        rate = closed_loop_end_rate(params, table.grid, acts, out[1], probs, table.heights,
+                                    rule=interp, stats=st)
     exits = _exit_sides(table.grid, x_end, st.left_grid)
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
@@ -250,10 +268,16 @@ def run_walk(args) -> int:
         print(f"{k:<22}{a[k]:>14.4g}{b[k]:>18.4g}")
     if exits:
         print("closed loop left the grid: " + ", ".join(f"{k} {v}" for k, v in exits.items()))
+    if rate is not None:
+        lo, hi = rate["mfpt_95"]
+        print(f"closed loop end rate: MFPT {rate['mfpt']:.4g} steps (95 % {lo:.4g}-{hi:.4g}) "
+              f"from {rate['end_sum']:.4g} expected ends in {rate['steps_on_grid']} on-grid "
+              f"steps ({rate['ends_counted']} counted)")
     print(f"walks: {wall:.1f} s")
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
                                "closed_loop": b, "closed_loop_exit_sides": exits,
+                               "closed_loop_end_rate": rate,
                                "off_grid": args.off_grid,
                                "interpolation": interp, "chain_lookup": lookup_rule})
     if args.figure:
