@@ -42,8 +42,8 @@ Z_95 = 1.959963984540054
 """Two-sided 95 % normal quantile."""
 
 
-def _sides(grid: Grid) -> list[str]:
-    return [f"x{d + 1}_{s}" for d in range(4) for s in ("below", "above")]
+SIDES = tuple(f"x{d + 1}_{s}" for d in range(4) for s in ("below", "above"))
+"""The per-side keys (those of :func:`compassgait.mdp.successor_chain.exit_mass`)."""
 
 
 @functools.partial(jax.jit, static_argnames=("rule", "devices"))
@@ -86,7 +86,7 @@ def step_end_probabilities(params, grid: Grid, actions, states, action_idx, prob
         raise ValueError(f"probs: expected [K] = [{h.size}] like heights, got {p.shape}")
     devices = tuple(jax.devices() if devices is None else devices)
     m = x.shape[0]
-    out = {name: np.zeros(m) for name in ["end", "fall"] + _sides(grid)}
+    out = {name: np.zeros(m) for name in ("end", "fall") + SIDES}
     block = -(-min(END_BLOCK, max(m, 1)) // len(devices)) * len(devices)
     axes = [np.asarray(ax, np.float64) for ax in grid.axes]
     h_dev = jnp.asarray(h)
@@ -190,5 +190,5 @@ def closed_loop_end_rate(params, grid: Grid, actions, record, probs, heights, *,
     }
 
 
-__all__ = ["END_BLOCK", "closed_loop_end_rate", "poisson_mfpt_interval", "ratio_interval",
+__all__ = ["END_BLOCK", "SIDES", "closed_loop_end_rate", "poisson_mfpt_interval", "ratio_interval",
            "step_end_probabilities"]
