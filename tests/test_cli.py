@@ -93,3 +93,11 @@ def test_user_errors_are_one_line_without_traceback(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--json" in err and "Traceback" not in err
     assert blocker.read_text() == "x"
+
+
+def test_cli_interpolation_choices_are_the_library_rules_without_multilinear():
+    # the parser spells them out (it must not import jax); they must not drift apart
+    from compassgait.commands import INTERPOLATIONS
+    from compassgait.mdp.interpolation import RULES
+
+    assert set(INTERPOLATIONS) == set(RULES) - {"multilinear"}

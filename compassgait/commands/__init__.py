@@ -1,5 +1,9 @@
 """CLI subcommands (one module per group); helpers shared by more than one of them."""
 
+INTERPOLATIONS = ("nearest", "simplex", "simplex_x1_nearest")
+"""``--interpolation`` choices of ``solve`` and ``walk``: compassgait.mdp.interpolation.RULES
+without multilinear, spelled out so that the parser does not import jax."""
+
 
 def check_chain_lookup(args) -> str:
     """The ``--chain-lookup`` choice of ``walk`` and ``solve``, refused where it has no

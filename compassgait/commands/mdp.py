@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from compassgait.commands import check_chain_lookup
+from compassgait.commands import INTERPOLATIONS, check_chain_lookup
 
 TABLE_CHUNK_SIZE = 65536
 """``--chunk-size`` default: compassgait.mdp.build.DEFAULT_CHUNK_SIZE, spelled out so that the
@@ -115,8 +115,7 @@ def register(sub) -> None:
                    help="VI stopping tolerance > 0 on the value change (default %(default)s)")
     p.add_argument("--json", default=None,
                    help="write values, policy and MFPT to this file (default: none)")
-    p.add_argument("--interpolation", choices=("nearest", "simplex", "simplex_x1_nearest"),
-                   default="nearest",
+    p.add_argument("--interpolation", choices=INTERPOLATIONS, default="nearest",
                    help="successor rule: the table's nearest bins, or Kuhn-simplex weights of "
                         "the continuous successors (re-simulated once and cached beside the "
                         "table as <stem>.successors.npz; simplex_x1_nearest: X1 to its "

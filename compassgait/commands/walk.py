@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from compassgait.commands import check_chain_lookup
+from compassgait.commands import INTERPOLATIONS, check_chain_lookup
 
 
 def _add_common(p) -> None:
@@ -33,8 +33,7 @@ def _add_common(p) -> None:
     p.add_argument("--off-grid", choices=("stop", "nearest"), default="stop",
                    help="closed loop: stop a walker whose state leaves the grid, or use the "
                         "nearest edge bin's action (default %(default)s)")
-    p.add_argument("--interpolation", choices=("nearest", "simplex", "simplex_x1_nearest"),
-                   default="nearest",
+    p.add_argument("--interpolation", choices=INTERPOLATIONS, default="nearest",
                    help="successor rule of the chain and policy lookup of the closed loop: "
                         "nearest bin, or Kuhn-simplex weights / interpolated Q "
                         "(simplex_x1_nearest: X1 to its nearest value, the simplex over "
