@@ -4,7 +4,7 @@
 table (``TransitionTable``, its spec/hash, save/load) and its builder; :mod:`.costs` Eq. 5.3 and
 Eq. 6.1; :mod:`.value_iteration` synchronous VI (one core, batched); :mod:`.learning` the
 on-trajectory VI and the learning loop; :mod:`.mfpt` mean first-passage time; :mod:`.walk`
-walks on the chain.
+walks on the chain; :mod:`.mesh` a policy's chain on a mesh of the states it reaches.
 """
 
 from compassgait.mdp.build import build_table

@@ -1,0 +1,326 @@
+"""A policy's chain on a mesh of the states it reaches (Saglam & Byl's meshing, 2014).
+
+The tensor-grid chains (:mod:`compassgait.mdp.interpolation`,
+:mod:`compassgait.mdp.successor_chain`) replace each continuous successor x' by grid vertices
+around it. Simplex weights keep the mean (E[vertex] = x') but add variance at every step, of
+the order of the cell width squared; the chain's stationary spread is wider than the walker's,
+and a rare end (a grid exit 4 standard deviations out) becomes several times likelier. That
+spread is numerical diffusion, and refining one axis of a tensor grid does not remove it.
+
+The mesh chain does not interpolate. Its states are continuous states the walker reaches:
+
+1. the mesh starts as {x0};
+2. every new mesh point p takes the closed loop's action a(p) (the greedy action of Q
+   interpolated at p under ``rule``,
+   :func:`~compassgait.mdp.interpolation.interpolated_policy_lookup`) and its step is
+   simulated at every height: x'_k = step(p, a(p), h_k);
+3. a successor that falls, or leaves the grid (where the closed loop with the strict rule
+   stops), ends the walk; every other successor of positive probability that lies farther than
+   ``radius`` from every mesh point becomes a mesh point (Saglam & Byl's rule; within one round
+   the candidates are added greedily in order, each suppressing those within ``radius``);
+4. repeat until a round adds nothing.
+
+Distances are Euclidean in scaled coordinates x / scale (default: each axis's median grid
+spacing, so ``radius`` is in grid cells). The chain moves from p to the mesh point nearest to
+x'_k with probability p_k; the snap is at most ``radius`` by construction, and it is a fixed
+displacement, not a random spread. The mesh covers the policy's reachable set only, so its
+size follows that set, not the grid's volume (for the tradeoff policy of the 41,616-state
+walk-fitted grid: 2,014 points at a quarter cell, 9,418 at an eighth).
+
+What it is for: the MFPT (quasi-stationary distribution,
+:func:`compassgait.mdp.mfpt.mfpt_matrices`), per-side end rates and walks of one policy,
+without Monte Carlo and without the tensor chain's diffusion. The policy itself comes from
+value iteration on a grid (any rule); the mesh only evaluates it.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from compassgait.mdp.grid import FALL_STATE, Grid
+
+MESH_BLOCK = 8192
+"""Mesh points simulated per compiled block (x K heights each; one compile, bounded memory)."""
+DEFAULT_MAX_POINTS = 200_000
+"""Default size limit of a mesh (a mesh larger than this is refused, not truncated)."""
+END_INDEX = FALL_STATE
+"""Index of the absorbing end state (fall, or successor off the grid) in a mesh chain."""
+
+
+class Mesh(eqx.Module):
+    """A chain on M mesh points; row 0 is the absorbing end state.
+
+    points [M + 1, D] (row 0 zeros); index [M + 1, K] int32 (the mesh point each successor
+    snaps to; END_INDEX where it ends); snap [M + 1, K] (scaled distance from the successor to
+    that point: <= radius at every height of positive probability, unbounded at the others,
+    which the chain never takes; 0 where it ends); end [M + 1, K] bool; extra: dict of [M + 1, ...]
+    per-point arrays from the successor function (row 0 zeros); scale [D]; radius (scaled).
+    Point 1 is the start state.
+    """
+
+    points: np.ndarray
+    index: np.ndarray
+    snap: np.ndarray
+    end: np.ndarray
+    extra: dict
+    scale: np.ndarray
+    radius: float = eqx.field(static=True)
+
+    @property
+    def n_points(self) -> int:
+        return int(np.shape(self.points)[0]) - 1
+
+
+def _greedy_cover(cands: np.ndarray, radius: float) -> np.ndarray:
+    """Candidates [C, D] (scaled) -> the subset kept by the greedy rule: in order, keep a
+    candidate unless an earlier kept one lies within ``radius``."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(cands)
+    keep = np.zeros(len(cands), bool)
+    dead = np.zeros(len(cands), bool)
+    for i in range(len(cands)):
+        if dead[i]:
+            continue
+        keep[i] = True
+        dead[tree.query_ball_point(cands[i], radius)] = True
+    return cands[keep]
+
+
+def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius: float,
+               scale=None, max_points: int = DEFAULT_MAX_POINTS, progress: bool = False,
+               label: str = "mesh") -> Mesh:
+    """Mesh the reachable set of a closed-loop map (module docstring, steps 1-4).
+
+    successor_fn: points [B, D] (unscaled) -> dict with ``end`` [B, K] bool (the successor
+    ends the walk), ``next_state`` [B, K, D] and any other [B, ...] arrays (kept in
+    ``Mesh.extra``); x0 [D]: the start state; probs [K] (successors of zero probability are
+    never meshed); radius > 0 in scaled units; scale [D] > 0 (default ones).
+    """
+    from scipy.spatial import cKDTree
+
+    x0 = np.asarray(x0, np.float64)
+    if x0.ndim != 1 or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0: expected a finite state vector [D], got {x0!r}")
+    d = x0.shape[0]
+    scale = np.ones(d) if scale is None else np.asarray(scale, np.float64)
+    if scale.shape != (d,) or not np.all(np.isfinite(scale) & (scale > 0)):
+        raise ValueError(f"scale: expected [{d}] finite values > 0, got {scale!r}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius={radius!r}: must be finite and > 0 (scaled units)")
+    if not (isinstance(max_points, int | np.integer) and max_points >= 1):
+        raise ValueError(f"max_points={max_points!r}: must be an integer >= 1")
+    probs = np.asarray(probs, np.float64)
+    if probs.ndim != 1 or probs.size == 0 or np.any(probs < 0) or not np.all(np.isfinite(probs)):
+        raise ValueError(f"probs: expected [K] finite probabilities >= 0, got shape "
+                         f"{probs.shape}")
+    live = probs > 0
+    t0 = time.perf_counter()
+    pts = (x0 / scale)[None]
+    new = pts
+    outs: list[dict] = []
+    rounds = 0
+    while new.shape[0]:
+        o = successor_fn(new * scale)
+        end = np.asarray(o["end"], bool)
+        xn = np.asarray(o["next_state"], np.float64)
+        if end.shape != (new.shape[0], probs.size) or xn.shape != (*end.shape, d):
+            raise ValueError(f"successor_fn: expected end [{new.shape[0]}, {probs.size}] and "
+                             f"next_state [{new.shape[0]}, {probs.size}, {d}], got "
+                             f"{end.shape} and {xn.shape}")
+        outs.append({k: np.asarray(v) for k, v in o.items()})
+        cand = (xn / scale)[~end & live[None]]
+        if cand.shape[0]:
+            dist, _ = cKDTree(pts).query(cand)
+            cand = cand[dist > radius]
+        new = _greedy_cover(cand, radius) if cand.shape[0] else cand[:0]
+        pts = np.concatenate([pts, new])
+        rounds += 1
+        if progress:
+            print(f"[{label}] round {rounds}: {pts.shape[0]} points (+{new.shape[0]}), "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+        if pts.shape[0] > max_points:
+            raise RuntimeError(f"{label}: more than max_points={max_points} mesh points after "
+                               f"{rounds} rounds (radius {radius}); use a larger radius or "
+                               f"raise max_points")
+    cat = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    m = pts.shape[0]
+    end = cat.pop("end").astype(bool)
+    xn = cat["next_state"]
+    dist, j = cKDTree(pts).query((xn / scale).reshape(-1, d))
+    j = j.reshape(m, -1).astype(np.int64) + 1
+    dist = dist.reshape(m, -1)
+    index = np.where(end, END_INDEX, j).astype(np.int32)
+    snap = np.where(end, 0.0, dist)
+
+    def pad(a):
+        return np.concatenate([np.zeros((1, *a.shape[1:]), a.dtype), a])
+
+    return Mesh(points=pad(pts * scale), index=pad(index), snap=pad(snap),
+                end=np.concatenate([np.ones((1, probs.size), bool), end]),
+                extra={k: pad(v) for k, v in cat.items()}, scale=scale, radius=float(radius))
+
+
+def mesh_matrices(mesh: Mesh, probs):
+    """(Q [M, M] CSR without the end state, f [M] one-step end probabilities) (NumPy/SciPy)."""
+    import scipy.sparse as sp
+
+    p = np.asarray(probs, np.float64)
+    idx = np.asarray(mesh.index)[1:].astype(np.int64)
+    end = np.asarray(mesh.end)[1:]
+    m, k = idx.shape
+    if p.shape != (k,):
+        raise ValueError(f"probs: expected [K] = [{k}] like the mesh, got {p.shape}")
+    rows = np.broadcast_to(np.arange(m)[:, None], idx.shape)
+    mass = np.broadcast_to(p, idx.shape)
+    sel = ~end & (mass > 0)
+    q = sp.csr_matrix((mass[sel], (rows[sel], idx[sel] - 1)), shape=(m, m))
+    q.sum_duplicates()
+    return q, (end * p[None]).sum(axis=1)
+
+
+def mesh_mfpt(mesh: Mesh, probs) -> dict:
+    """MFPT of the mesh chain: :func:`compassgait.mdp.mfpt.mfpt_matrices`'s dict (mfpt from the
+    quasi-stationary distribution; per_state [M + 1], qsd [M + 1], ...) plus ``mfpt_from_start``
+    (expected steps from point 1, the start state)."""
+    from compassgait.mdp.mfpt import mfpt_matrices
+
+    out = mfpt_matrices(*mesh_matrices(mesh, probs))
+    out["mfpt_from_start"] = float(np.asarray(out["per_state"])[1])
+    return out
+
+
+# --- the walker's mesh --------------------------------------------------------------------
+
+
+def grid_scale(grid: Grid) -> np.ndarray:
+    """Each axis's median spacing [4] (1 on an axis with one value): ``radius`` in grid cells."""
+    out = []
+    for ax in grid.axes:
+        dif = np.diff(np.asarray(ax, np.float64))
+        out.append(float(np.median(dif)) if dif.size else 1.0)
+    return np.asarray(out)
+
+
+@functools.partial(jax.jit, static_argnames=("rule", "devices"))
+def _policy_block(params, heights, actions, grid, q, states, rule, devices):
+    """[B, 4] -> the closed loop's action [B] and on-grid flag [B] at each state, and its step's
+    outcomes [B, K] (next_state [B, K, 4]) with on_grid [B, K] of each successor."""
+    from compassgait.mdp.build import simulate_chunk
+    from compassgait.mdp.interpolation import interpolated_policy_lookup, state_weights
+
+    a, on = jax.vmap(lambda x: interpolated_policy_lookup(grid, q, x, rule)[:2])(states)
+    out = simulate_chunk(params, heights, actions, states, a, devices=devices)
+    idx = jax.vmap(jax.vmap(lambda x: state_weights(grid, x, rule)[0][0]))(out["next_state"])
+    out["on_grid"] = idx != FALL_STATE
+    return a, on, out
+
+
+def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: float = 0.25,
+                rule: str = "simplex", scale=None, max_points: int = DEFAULT_MAX_POINTS,
+                devices=None, progress: bool = False) -> Mesh:
+    """The mesh chain (module docstring) of the closed loop that acts greedily on ``q``.
+
+    grid: the policy's grid; q [S, A] (costs, minimised, e.g. ``VIResult.q``) looked up with
+    ``rule`` exactly as :func:`compassgait.closed_loop.closed_loop_walks` does; x0 [4] (SI) on
+    the grid; probs [K] over ``heights`` [K] (m); radius in units of ``scale`` (default
+    :func:`grid_scale`: grid cells). A successor ends the walk when it falls or leaves the grid
+    (the closed loop's strict rule). ``Mesh.extra`` holds action [M + 1] and the steps'
+    next_state [M + 1, K, 4], distance [m], duration [s], energy [J] and fallen [M + 1, K].
+    """
+    from compassgait.mdp.interpolation import check_rule, interpolated_policy_lookup
+
+    check_rule(rule)
+    q = np.asarray(q)
+    n_act = int(np.shape(actions.alpha_des)[0])
+    if q.shape != (grid.n_states, n_act):
+        raise ValueError(f"q: expected [S, A] = [{grid.n_states}, {n_act}], got {q.shape}")
+    h = np.asarray(heights, np.float64)
+    p = np.asarray(probs, np.float64)
+    if h.ndim != 1 or h.size == 0 or p.shape != h.shape:
+        raise ValueError(f"probs: expected [K] = [{h.size}] like heights, got {p.shape}")
+    x0 = np.asarray(x0, np.float64)
+    if x0.shape != (4,):
+        raise ValueError(f"x0: expected [4] (SI), got shape {x0.shape}")
+    qj = jnp.asarray(q)
+    if not bool(interpolated_policy_lookup(grid, qj, jnp.asarray(x0), rule)[1]):
+        raise ValueError(f"x0={x0.tolist()}: outside the grid (the closed loop has no policy "
+                         f"there)")
+    scale = grid_scale(grid) if scale is None else scale
+    devices = tuple(jax.devices() if devices is None else devices)
+    h_dev = jnp.asarray(h)
+
+    def successors(xs):
+        n = xs.shape[0]
+        block = -(-MESH_BLOCK // len(devices)) * len(devices)  # one shape: one compile
+        parts = []
+        for lo in range(0, n, block):
+            hi = min(lo + block, n)
+            xb = np.repeat(xs[lo:lo + 1], block, axis=0)  # padding: a real state, dropped
+            xb[: hi - lo] = xs[lo:hi]
+            a, _, out = _policy_block(params, h_dev, actions, grid, qj, jnp.asarray(xb), rule,
+                                      devices)
+            parts.append({"action": np.asarray(a)[: hi - lo],
+                          **{k: np.asarray(out[k])[: hi - lo] for k in
+                             ("next_state", "distance", "duration", "energy", "fallen",
+                              "on_grid")}})
+        o = {k: np.concatenate([pt[k] for pt in parts]) for k in parts[0]}
+        o["end"] = o["fallen"] | ~o.pop("on_grid")
+        return o
+
+    return build_mesh(successors, x0, p, radius=radius, scale=scale, max_points=max_points,
+                      progress=progress, label=f"mesh r={radius:g}")
+
+
+def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights) -> dict:
+    """Where the mesh chain ends its walks, per step under ``weights`` [M + 1] (e.g. the QSD;
+    normalised): {"fall": ..., "x1_below": ..., ..., "x4_above": ...} with the sides of
+    :func:`compassgait.analysis.end_rate.step_end_probabilities` (a successor not fallen
+    below an axis's first value, or at or beyond its last). Needs a :func:`policy_mesh`."""
+    wt = np.asarray(weights, np.float64)[1:]
+    tot = wt.sum()
+    wt = wt / tot if tot > 0 else wt
+    mass = wt[:, None] * np.asarray(probs, np.float64)[None, :]
+    fl = np.asarray(mesh.extra["fallen"])[1:]
+    xn = np.asarray(mesh.extra["next_state"])[1:]
+    out = {"fall": float(np.sum(mass[fl]))}
+    for d, ax in enumerate(grid.axes):
+        ax = np.asarray(ax)
+        out[f"x{d + 1}_below"] = float(np.sum(mass[~fl & (xn[..., d] < ax[0])]))
+        out[f"x{d + 1}_above"] = float(np.sum(mass[~fl & (xn[..., d] >= ax[-1])]))
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("n_walkers", "max_steps"))
+def _walks_jit(key, index, distance, duration, energy, probs, target_m, n_walkers, max_steps):
+    from compassgait.mdp.walk import chain_walker
+
+    keys = jax.random.split(key, n_walkers)
+    start = jnp.int32(1)
+    return jax.vmap(lambda k: chain_walker(k, index, distance, duration, energy,
+                                           jnp.log(probs), start, target_m, max_steps))(keys)
+
+
+def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000.0,
+               max_steps: int = 10_000):
+    """``n_walkers`` walks on a :func:`policy_mesh` chain from its start point (heights drawn
+    with ``fold_in(key_w, t)`` as on every chain). Returns WalkStats [W]; a walk that ends
+    (fall, or off the grid) counts as ``fell``, as on the tensor chains."""
+    from compassgait.mdp.walk import check_walk_args
+
+    check_walk_args(n_walkers, max_steps, target_m)
+    ex = mesh.extra
+    return _walks_jit(key, jnp.asarray(mesh.index), jnp.asarray(ex["distance"]),
+                      jnp.asarray(ex["duration"]), jnp.asarray(ex["energy"]),
+                      jnp.asarray(probs), float(target_m), int(n_walkers), int(max_steps))
+
+
+__all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "build_mesh", "grid_scale",
+           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_walks", "policy_mesh"]
