@@ -67,6 +67,11 @@ def register(sub) -> None:
                    help="also estimate the closed loop's MFPT from each recorded step's end "
                         "probability over every height (compassgait.analysis.end_rate; "
                         "needs --off-grid stop and --walkers >= 2)")
+    p.add_argument("--mesh-radius", type=float, nargs="+", default=None,
+                   help="also evaluate the closed loop's policy on Saglam & Byl meshes of the "
+                        "states it reaches, snapping within each radius > 0 in grid cells: "
+                        "its MFPT without Monte Carlo (compassgait.mdp.mesh; give two or more "
+                        "to see it converge; needs --off-grid stop; default: off)")
     p.add_argument("--json", default=None, help="write the results to this file (default: none)")
     p.add_argument("--figure", default=None,
                    help="PNG file of the closed-loop state trajectory (default: none)")
@@ -212,6 +217,13 @@ def run_walk(args) -> int:
     if end_rate and args.walkers < 2:
         raise ValueError(f"--end-rate: needs --walkers >= 2 (its interval comes from the "
                          f"walkers), got {args.walkers}")
+    mesh_r = getattr(args, "mesh_radius", None)
+    if mesh_r is not None:
+        for r in mesh_r:
+            require_number("--mesh-radius", r, lo=0.0, lo_open=True, unit="grid cells")
+        if args.off_grid != "stop":
+            raise ValueError("--mesh-radius: needs --off-grid stop (the mesh chain ends where "
+                             "the closed loop leaves the grid)")
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
@@ -259,6 +271,10 @@ def run_walk(args) -> int:
         rate = closed_loop_end_rate(params, table.grid, acts, out[1], probs, table.heights,
                                     rule=interp, stats=st)
     exits = _exit_sides(table.grid, x_end, st.left_grid)
+    meshes = None
+    if mesh_r is not None:
+        meshes = [_mesh_chain(params, table, acts, lookup, x0, probs, float(r), interp)
+                  for r in mesh_r]
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
             "mean_steps", "falls_per_km", "energy_per_step_j", "mfpt_censored_mle")
@@ -272,16 +288,44 @@ def run_walk(args) -> int:
         print(f"closed loop end rate: MFPT {rate['mfpt']:.4g} steps (95 % {lo:.4g}-{hi:.4g}) "
               f"from {rate['end_sum']:.4g} expected ends in {rate['steps_on_grid']} on-grid "
               f"steps ({rate['ends_counted']} counted)")
+    for mesh in meshes or []:
+        print(f"mesh chain (radius {mesh['radius']:g} cells, {mesh['points']} points): MFPT "
+              f"{mesh['mfpt_qsd']:.4g} steps (from the start {mesh['mfpt_from_start']:.4g}); "
+              f"snap / move {mesh['snap_over_move_qsd']:.2f}")
     print(f"walks: {wall:.1f} s")
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
                                "closed_loop": b, "closed_loop_exit_sides": exits,
-                               "closed_loop_end_rate": rate,
+                               "closed_loop_end_rate": rate, "mesh_chains": meshes,
                                "off_grid": args.off_grid,
                                "interpolation": interp, "chain_lookup": lookup_rule})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
     return 0
+
+
+def _mesh_chain(params, table, acts, lookup, x0, probs, radius: float, rule: str) -> dict:
+    """The closed loop's policy on a mesh of the states it reaches (compassgait.mdp.mesh):
+    ``lookup`` is Q [S, A] (interpolated rules) or the policy [S] (nearest; turned into the
+    costs 0 for the policy's action, 1 otherwise, whose greedy action is the policy's)."""
+    import numpy as np
+
+    from compassgait.mdp.mesh import mesh_exit_mass, mesh_mfpt, mesh_snap_ratio, policy_mesh
+
+    q = np.asarray(lookup)
+    if q.ndim == 1:
+        n_act = int(np.shape(acts.alpha_des)[0])
+        q = (np.arange(n_act)[None, :] != q[:, None]).astype(np.float64)
+    mesh = policy_mesh(params, table.grid, acts, q, x0, probs, table.heights, radius=radius,
+                       rule=rule, progress=True)
+    m = mesh_mfpt(mesh, probs)
+    qsd = np.asarray(m["qsd"])
+    return {"radius": radius, "points": mesh.n_points, "mfpt_qsd": float(m["mfpt"]),
+            "mfpt_from_start": float(m["mfpt_from_start"]),
+            "snap_over_move_qsd": mesh_snap_ratio(mesh, probs, qsd) if qsd.sum() > 0
+            else float("nan"),
+            "end_mass_per_step_qsd": (mesh_exit_mass(table.grid, mesh, probs, qsd)
+                                      if qsd.sum() > 0 else None)}
 
 
 def _exit_sides(grid, x_end, left_grid) -> dict:

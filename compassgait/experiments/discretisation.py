@@ -59,6 +59,11 @@ CONFIG = {
     # also evaluate the interpolated chains with the closed loop's policy lookup (the greedy
     # action of interpolated Q at each continuous successor; compassgait.mdp.successor_chain)
     "successor_chain": True,
+    # also evaluate each row's closed-loop policy on Saglam & Byl meshes of the states it
+    # reaches (compassgait.mdp.mesh; radii in grid cells, finest last; [] = off; grids: the
+    # grid labels to run it on, None = every grid; max_points: a larger mesh is recorded as
+    # refused)
+    "mesh_chain": {"radii": [], "grids": ["walkfit"], "max_points": 200_000},
     # a grid meshed where the closed-loop walker goes (Grid.fit's Saglam & Byl anchor, on
     # walked states): walk the simplex `cost` policy of the `base_stride` grid, record its
     # states, and fit_walk_axes to them (refine: Table 5.1 spacing divisors on X2..X4)
@@ -87,6 +92,7 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "chain_walk": {"n_walkers": 8, "max_steps": 30},
     "closed_loop": {"n_walkers": 2, "max_steps": 20},
     "long_walk": {"n_walkers": 2, "max_steps": 40, "exit_sides": True, "end_rate": True},
+    "mesh_chain": {"radii": [2.0], "grids": ["walkfit"]},
     "walk_fit": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20,
                  "refine": [1, 1, 1], "iterations": 2, "final_refine": [1, 1, 2],
                  "final_margin": [[0, 0], [0, 0], [0, 1]], "final_margin_spacing": "fine"},
@@ -116,6 +122,8 @@ RULES = {
     "walk_fit.max_steps": {"lo": 1, "integer": True},
     "walk_fit.refine": {"lo": 1.0}, "walk_fit.final_refine": {"lo": 1.0},
     "walk_fit.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True, "hi_open": True},
+    "mesh_chain.radii": {"lo": 0.0, "lo_open": True},
+    "mesh_chain.max_points": {"lo": 1, "integer": True},
 }
 """Allowed ranges of the config entries (checked before any work)."""
 
@@ -140,10 +148,15 @@ def _check(cfg):
         if not isinstance(cfg["long_walk"][name], bool):
             raise ValueError(f"--set long_walk.{name}={cfg['long_walk'][name]!r}: "
                              f"expected true or false")
-    lg = cfg["long_walk"]["grids"]
-    if lg is not None and (not isinstance(lg, list) or not all(isinstance(g, str) for g in lg)):
-        raise ValueError(f"--set long_walk.grids={lg!r}: expected a list of grid labels "
-                         f"(e.g. [\"walkfit\"]) or None")
+    for name in ("long_walk", "mesh_chain"):
+        lg = cfg[name]["grids"]
+        if lg is not None and (not isinstance(lg, list)
+                               or not all(isinstance(g, str) for g in lg)):
+            raise ValueError(f"--set {name}.grids={lg!r}: expected a list of grid labels "
+                             f"(e.g. [\"walkfit\"]) or None")
+    if not isinstance(cfg["mesh_chain"]["radii"], list):
+        raise ValueError(f"--set mesh_chain.radii={cfg['mesh_chain']['radii']!r}: expected a "
+                         f"list of radii > 0 (grid cells), e.g. [0.5, 0.25]")
     wf = cfg["walk_fit"]
     if wf["enabled"]:
         if "simplex" not in cfg["rules"]:
@@ -353,6 +366,69 @@ def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0
         "s": time.perf_counter() - t0}
 
 
+MESH_WALK_KEY = 11
+"""``fold_in`` of a row's chain-walk key for the mesh chains' walks."""
+
+
+def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, closed, long):
+    """The row's closed-loop policy (greedy on ``q`` [S, A] under ``rule``) on a Saglam & Byl
+    mesh of the states it reaches, for each of ``mesh_chain.radii``
+    (:mod:`compassgait.mdp.mesh`): its MFPT, its 1 km walks and their gaps to the closed
+    loop ``closed`` (and ``long``). A mesh over ``max_points`` is recorded as refused."""
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.mdp.mesh import (
+        MESH_BLOCK,
+        mesh_exit_mass,
+        mesh_mfpt,
+        mesh_snap_ratio,
+        mesh_walks,
+        policy_mesh,
+    )
+
+    mc = cfg["mesh_chain"]
+    target = float(cfg["km_m"])
+    out = []
+    for r in mc["radii"]:
+        t0 = time.perf_counter()
+        try:
+            mesh = policy_mesh(params, grid, actions, np.asarray(q), x0, probs, heights,
+                               radius=float(r), rule=rule, max_points=int(mc["max_points"]),
+                               block=min(MESH_BLOCK, int(cfg["chunk_size"])), progress=True)
+        except RuntimeError as e:
+            out.append({"radius": float(r), "refused": str(e)})
+            continue
+        t_b = time.perf_counter() - t0
+        m = mesh_mfpt(mesh, probs)
+        st = mesh_walks(key, mesh, probs, cfg["chain_walk"]["n_walkers"], target_m=target,
+                        max_steps=cfg["chain_walk"]["max_steps"])
+        a = walk_summary(st, params, target)
+        qsd = np.asarray(m["qsd"])
+        live = np.asarray(probs) > 0
+        out.append({
+            "radius": float(r), "points": mesh.n_points, "build_s": t_b,
+            "snap_max": float(np.max(np.asarray(mesh.snap)[:, live])),
+            # E[snap] / E[step's move] under the QSD: near 1, drifts are erased (mdp.mesh)
+            "snap_over_move_qsd": (mesh_snap_ratio(mesh, probs, qsd) if qsd.sum() > 0
+                                   else float("nan")),
+            "mfpt_qsd": float(m["mfpt"]), "mfpt_from_start": float(m["mfpt_from_start"]),
+            "end_mass_per_step_qsd": (mesh_exit_mass(grid, mesh, probs, qsd)
+                                      if qsd.sum() > 0 else None),
+            "walks": a,
+            "speed_gap_rel": _rel(a["speed_mps"], closed["speed_mps"]),
+            "sct_gap_rel": _rel(a["sct_total_mass"], closed["sct_total_mass"]),
+            "completed_gap": float(closed["completed_fraction"] - a["completed_fraction"]),
+            "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], closed),
+            "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
+            "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
+            "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
+            "s": time.perf_counter() - t0})
+        e = out[-1]
+        print(f"[discretisation] mesh r={r:g}: {e['points']} points, MFPT {e['mfpt_qsd']:.4g}"
+              f", v={a['speed_mps']:.3f} ({e['s']:.0f} s)")
+        del mesh
+    return out
+
+
 def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     """Every rule x cost on one simulated grid -> list of result dicts."""
     import jax
@@ -441,6 +517,12 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 succ_row = successor_lookup(cfg, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY),
                                             params, succ, idx, w, table, probs, vi.q[b], pol,
                                             x0, rule, bb, long, m["qsd"])
+            mesh_rows = None
+            mg = cfg["mesh_chain"]["grids"]
+            if cfg["mesh_chain"]["radii"] and (mg is None or label in mg):
+                mesh_rows = mesh_lookup(cfg, jax.random.fold_in(k_a, MESH_WALK_KEY), params,
+                                        grid, actions, heights, probs, vi.q[b], x0, rule, bb,
+                                        long)
             row = {
                 "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
                 "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
@@ -458,6 +540,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
                 "chain": a, "closed_loop": bb, "successor_chain": succ_row,
+                "mesh_chain": mesh_rows,
                 "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
                 "sct_gap_rel": _rel(a["sct_total_mass"], bb["sct_total_mass"]),
                 "completed_gap": float(bb["completed_fraction"] - a["completed_fraction"]),
@@ -561,10 +644,22 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
     return info, rows
 
 
+LOOKUPS = ("vertex", "successor", "mesh")
+"""The chains a row's targets are read from: the operator's own (vertex) chain, the
+successor-lookup chain, and the finest mesh chain that was not refused."""
+
+
+def _finest_mesh(row):
+    ms = [m for m in (row.get("mesh_chain") or []) if "refused" not in m]
+    return min(ms, key=lambda m: m["radius"]) if ms else None
+
+
 def _chain_gaps(row, lookup: str) -> dict:
-    """The row's chain-vs-closed-loop gaps of the vertex chain or of the successor-lookup
-    chain (``row["successor_chain"]``)."""
-    return row if lookup == "vertex" else row["successor_chain"]
+    """The row's chain-vs-closed-loop gaps of the vertex chain, of the successor-lookup
+    chain (``row["successor_chain"]``) or of its finest mesh chain."""
+    if lookup == "vertex":
+        return row
+    return row["successor_chain"] if lookup == "successor" else _finest_mesh(row)
 
 
 def _targets(row, gaps) -> dict:
@@ -640,6 +735,13 @@ def _figure(path: Path, rows):
                     ms=9, mfc="none", color="k", label=f"{rule}, successor lookup chain")
         axs[2].plot([r["n_grid"] for r in sr], [_mfpt_ratio_row(r["successor_chain"], r)
                                                 for r in sr], mk, ms=9, mfc="none", color="k")
+    # the mesh chains of the same policies, at their own number of states (mesh points)
+    for rule, mk in (("nearest", "P"), ("simplex", "X"), ("simplex_x1_nearest", "h")):
+        ms = [(m, r) for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
+              for m in (r.get("mesh_chain") or []) if "refused" not in m]
+        if ms:
+            axs[2].plot([m["points"] for m, _ in ms], [_mfpt_ratio_row(m, r) for m, r in ms],
+                        mk, ms=9, color="C3", label=f"{rule} policy, mesh chain")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
     axs[2].set_ylabel("MFPT chain (QSD) / closed loop (MLE)")
@@ -652,6 +754,8 @@ def _figure(path: Path, rows):
         ax.set_xlabel("grid states N")
         ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8)
+    if axs[2].get_legend_handles_labels()[0]:
+        axs[2].legend(fontsize=8)
     fig.suptitle("Chain (a) vs closed loop (b), thesis weights, sigma = 0.01 m", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -758,17 +862,20 @@ def main(argv=None) -> dict:
 
     def best(rule, lookup):  # most closed-loop 1 km walks completed, then the smallest gap
         sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
-               and (lookup == "vertex" or r.get("successor_chain") is not None)]
+               and (lookup == "vertex" or _chain_gaps(r, lookup) is not None)]
         return min(sel, key=lambda r: (-r["closed_loop"]["completed_fraction"],
                                        _chain_gaps(r, lookup)["speed_gap_rel"])) if sel else None
 
     targets = {}
     for rule in cfg["rules"]:
-        for lookup in ("vertex", "successor"):
+        for lookup in LOOKUPS:
             r = best(rule, lookup)
             if r is not None:
-                targets[rule if lookup == "vertex" else f"{rule}_successor_lookup"] = \
-                    _targets(r, _chain_gaps(r, lookup))
+                name = {"vertex": rule, "successor": f"{rule}_successor_lookup",
+                        "mesh": f"{rule}_mesh_chain"}[lookup]
+                targets[name] = {**_targets(r, _chain_gaps(r, lookup)),
+                                 **({"mesh_radius": _finest_mesh(r)["radius"]}
+                                    if lookup == "mesh" else {})}
     summary = {
         "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],
         "weights": cfg["weights"], "off_grid_rule": "fall (chain) / stop (closed loop)",

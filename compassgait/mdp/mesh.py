@@ -23,9 +23,13 @@ The mesh chain does not interpolate. Its states are continuous states the walker
 Distances are Euclidean in scaled coordinates x / scale (default: each axis's median grid
 spacing, so ``radius`` is in grid cells). The chain moves from p to the mesh point nearest to
 x'_k with probability p_k; the snap is at most ``radius`` by construction, and it is a fixed
-displacement, not a random spread. The mesh covers the policy's reachable set only, so its
-size follows that set, not the grid's volume (for the tradeoff policy of the 41,616-state
-walk-fitted grid: 2,014 points at a quarter cell, 9,418 at an eighth).
+displacement, not a random spread. It has a failure of its own: a drift slower than ``radius``
+per step is snapped back onto the points it came from, so a radius comparable to the walker's
+per-step motion erases its transient or its slow escape (:func:`mesh_snap_ratio` measures it).
+Use a decreasing sequence of radii and read the MFPT where it has stopped changing.
+The mesh covers the policy's reachable set only, so its size follows that set, not the grid's
+volume (for the tradeoff policy of the 41,616-state walk-fitted grid: 2,014 points at a quarter
+cell, 9,418 at an eighth).
 
 What it is for: the MFPT (quasi-stationary distribution,
 :func:`compassgait.mdp.mfpt.mfpt_matrices`), per-side end rates and walks of one policy,
@@ -225,7 +229,7 @@ def _policy_block(params, heights, actions, grid, q, states, rule, devices):
 
 def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: float = 0.25,
                 rule: str = "simplex", scale=None, max_points: int = DEFAULT_MAX_POINTS,
-                devices=None, progress: bool = False) -> Mesh:
+                block: int = MESH_BLOCK, devices=None, progress: bool = False) -> Mesh:
     """The mesh chain (module docstring) of the closed loop that acts greedily on ``q``.
 
     grid: the policy's grid; q [S, A] (costs, minimised, e.g. ``VIResult.q``) looked up with
@@ -234,6 +238,7 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
     :func:`grid_scale`: grid cells). A successor ends the walk when it falls or leaves the grid
     (the closed loop's strict rule). ``Mesh.extra`` holds action [M + 1] and the steps'
     next_state [M + 1, K, 4], distance [m], duration [s], energy [J] and fallen [M + 1, K].
+    ``block``: points simulated per compiled call (a fixed shape: one compile).
     """
     from compassgait.mdp.interpolation import check_rule, interpolated_policy_lookup
 
@@ -246,6 +251,8 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
     p = np.asarray(probs, np.float64)
     if h.ndim != 1 or h.size == 0 or p.shape != h.shape:
         raise ValueError(f"probs: expected [K] = [{h.size}] like heights, got {p.shape}")
+    if not (isinstance(block, int | np.integer) and block >= 1):
+        raise ValueError(f"block={block!r}: must be an integer >= 1")
     x0 = np.asarray(x0, np.float64)
     if x0.shape != (4,):
         raise ValueError(f"x0: expected [4] (SI), got shape {x0.shape}")
@@ -259,11 +266,11 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
 
     def successors(xs):
         n = xs.shape[0]
-        block = -(-MESH_BLOCK // len(devices)) * len(devices)  # one shape: one compile
+        blk = -(-int(block) // len(devices)) * len(devices)  # one shape: one compile
         parts = []
-        for lo in range(0, n, block):
-            hi = min(lo + block, n)
-            xb = np.repeat(xs[lo:lo + 1], block, axis=0)  # padding: a real state, dropped
+        for lo in range(0, n, blk):
+            hi = min(lo + blk, n)
+            xb = np.repeat(xs[lo:lo + 1], blk, axis=0)  # padding: a real state, dropped
             xb[: hi - lo] = xs[lo:hi]
             a, _, out = _policy_block(params, h_dev, actions, grid, qj, jnp.asarray(xb), rule,
                                       devices)
@@ -298,6 +305,26 @@ def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights) -> dict:
     return out
 
 
+def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
+    """How much of each step the snap undoes: E[snap] / E[|x' - p|] (scaled distances, over
+    heights with ``probs`` and points with ``weights`` [M + 1], e.g. the QSD; ends left out).
+
+    Near 0 the chain follows the map; where it approaches 1 the snap is as large as the move
+    itself, and a drift slower than ``radius`` per step is erased (the walker's transient, or
+    its slow escape, is snapped back onto the points it came from). Then the mesh's MFPT
+    is not to be trusted; halve the radius until it stops changing.
+    """
+    p = np.asarray(probs, np.float64)
+    wt = np.asarray(weights, np.float64)[1:]
+    live = ~np.asarray(mesh.end)[1:]
+    pts = np.asarray(mesh.points)[1:] / mesh.scale
+    xn = np.asarray(mesh.extra["next_state"])[1:] / mesh.scale
+    move = np.linalg.norm(xn - pts[:, None, :], axis=-1)
+    mass = wt[:, None] * p[None, :] * live
+    den = float(np.sum(mass * move))
+    return float(np.sum(mass * np.asarray(mesh.snap)[1:]) / den) if den > 0 else float("nan")
+
+
 @functools.partial(jax.jit, static_argnames=("n_walkers", "max_steps"))
 def _walks_jit(key, index, distance, duration, energy, probs, target_m, n_walkers, max_steps):
     from compassgait.mdp.walk import chain_walker
@@ -323,4 +350,5 @@ def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000
 
 
 __all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "build_mesh", "grid_scale",
-           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_walks", "policy_mesh"]
+           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_snap_ratio", "mesh_walks",
+           "policy_mesh"]

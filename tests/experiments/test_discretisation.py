@@ -28,6 +28,25 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
             (r, c) for r in ("nearest", "simplex") for c in ("tradeoff", "robustness")}
         assert all(c["n_grid"] == wf["history"][it]["n_grid"] for c in walk_cases)
     assert wf["n_grid"] == wf["history"][-1]["n_grid"]
+    # the mesh chains run on the walkfit grid's rows only (TINY's mesh_chain.grids), one per
+    # radius, each with a mesh of reached states and its walks; a snap never exceeds the radius
+    radii = discretisation.TINY["mesh_chain"]["radii"]
+    for c in s["cases"]:
+        mc = c["mesh_chain"]
+        assert (mc is not None) == (c["grid"] == "walkfit")
+        for m, r in zip(mc if mc is not None else radii[:0], radii if mc is not None else [],
+                        strict=True):
+            assert m["radius"] == r
+            if "refused" in m:
+                continue
+            assert m["points"] >= 1 and m["mfpt_qsd"] >= 1.0 and m["mfpt_from_start"] >= 1.0
+            assert 0.0 <= m["snap_max"] <= r
+            assert m["walks"]["n_walkers"] == discretisation.TINY["chain_walk"]["n_walkers"]
+            e = m["end_mass_per_step_qsd"]
+            if e is not None and np.isfinite(m["mfpt_qsd"]):  # ends per step are 1 / MFPT
+                assert sum(e.values()) >= (1.0 / m["mfpt_qsd"]) * (1 - 1e-9)
+    mt = [t for name, t in s["targets_best_grid"].items() if name.endswith("_mesh_chain")]
+    assert all(t["mesh_radius"] == min(radii) for t in mt)
     # the last iteration's divisors are final_refine, the earlier ones refine
     assert wf["history"][0]["refine"] == lw["refine"]
     assert wf["history"][-1]["refine"] == lw["final_refine"]
@@ -103,7 +122,11 @@ def test_config_errors_name_the_field(capsys):
                        ("walk_fit.final_margin_spacing=coarse",
                         "walk_fit.final_margin_spacing"),
                        ("long_walk.exit_sides=3", "long_walk.exit_sides"),
-                       ("long_walk.end_rate=1", "long_walk.end_rate")):
+                       ("long_walk.end_rate=1", "long_walk.end_rate"),
+                       ("mesh_chain.radii=0.5", "mesh_chain.radii"),
+                       ("mesh_chain.radii=[0.5,-1]", "mesh_chain.radii"),
+                       ("mesh_chain.grids=3", "mesh_chain.grids"),
+                       ("mesh_chain.max_points=0", "mesh_chain.max_points")):
         with pytest.raises(SystemExit):
             discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
         assert field in capsys.readouterr().err

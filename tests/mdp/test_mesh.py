@@ -14,6 +14,7 @@ from compassgait.mdp.mesh import (
     mesh_exit_mass,
     mesh_matrices,
     mesh_mfpt,
+    mesh_snap_ratio,
     mesh_walks,
     policy_mesh,
 )
@@ -56,6 +57,29 @@ def test_lattice_walk_matches_gamblers_ruin():
     mean = float(np.mean(np.asarray(st.steps)))
     se = np.sqrt(2.0 / 3.0) * (n + 1) ** 2 / (2.0 * p) / np.sqrt(w)
     assert abs(mean - ((n + 1) ** 2 / (2.0 * p) - 1.0)) < 4.0 * se
+
+
+def test_a_drift_slower_than_the_radius_is_erased_and_the_snap_ratio_says_so():
+    """x' = x + 1/8 (one height), ending past 1: the walk ends at step 9 (1/8 is exact in
+    binary). A radius of 1/2 snaps every successor back to the start (a chain that never
+    ends, snap / move = 1); a radius below the drift reproduces the 9 steps exactly."""
+
+    def fn(x):
+        xn = x[:, None, :] + 0.125
+        return {"end": xn[..., 0] > 1.0, "next_state": xn}
+
+    coarse = build_mesh(fn, [0.0], [1.0], radius=0.5)
+    assert coarse.n_points == 1
+    m = mesh_mfpt(coarse, [1.0])
+    assert np.isinf(m["mfpt"])
+    assert mesh_snap_ratio(coarse, [1.0], [0.0, 1.0]) == pytest.approx(1.0, rel=1e-12)
+    fine = build_mesh(fn, [0.0], [1.0], radius=0.1)
+    assert fine.n_points == 9  # 0, 1/8, ..., 1
+    assert mesh_mfpt(fine, [1.0])["mfpt_from_start"] == pytest.approx(9.0, rel=1e-12)
+    assert mesh_snap_ratio(fine, [1.0], np.ones(10)) == 0.0
+    fn_l, probs = _lattice()
+    lat = build_mesh(fn_l, [0.0], probs, radius=0.4)
+    assert mesh_snap_ratio(lat, probs, mesh_mfpt(lat, probs)["qsd"]) == 0.0
 
 
 A_MAP = np.array([[0.7, -0.3], [0.25, 0.8]])  # a contracting rotation (|eig| ~ 0.77)
@@ -190,7 +214,7 @@ def test_policy_mesh_uses_the_closed_loops_lookup_and_end_probabilities():
     from compassgait.mdp.interpolation import interpolated_policy_lookup
 
     params, grid, acts, q, probs, heights, x0 = _model_setup()
-    mesh = policy_mesh(params, grid, acts, q, x0, probs, heights, radius=0.5)
+    mesh = policy_mesh(params, grid, acts, q, x0, probs, heights, radius=0.5, block=64)
     pts = mesh.points[1:]
     assert mesh.n_points >= 1 and np.allclose(pts[0], x0)
     np.testing.assert_allclose(grid_scale(grid), [0.02, 0.12, np.deg2rad(30.0),
@@ -221,3 +245,5 @@ def test_policy_mesh_refuses_bad_input():
         policy_mesh(params, grid, acts, q, x0, probs[:3], heights)
     with pytest.raises(ValueError, match="rule"):
         policy_mesh(params, grid, acts, q, x0, probs, heights, rule="cubic")
+    with pytest.raises(ValueError, match="block"):
+        policy_mesh(params, grid, acts, q, x0, probs, heights, block=0)
