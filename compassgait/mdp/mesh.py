@@ -20,6 +20,11 @@ The mesh chain does not interpolate. Its states are continuous states the walker
    the candidates are added greedily in order, each suppressing those within ``radius``);
 4. repeat until a round adds nothing.
 
+With ``match_action`` (the default) a successor snaps only to points that take the action the
+closed loop takes at the successor itself, and becomes a point when none of them lies within
+``radius``. The chain's actions are then the walker's: no snap crosses a switching surface of
+the policy, which plain nearest snapping does on a share of steps of the order of the radius.
+
 Distances are Euclidean in scaled coordinates x / scale (default: each axis's median grid
 spacing, so ``radius`` is in grid cells). The chain moves from p to the mesh point nearest to
 x'_k with probability p_k; the snap is at most ``radius`` by construction, and it is a fixed
@@ -83,8 +88,8 @@ class Mesh(eqx.Module):
 
 
 def _greedy_cover(cands: np.ndarray, radius: float) -> np.ndarray:
-    """Candidates [C, D] (scaled) -> the subset kept by the greedy rule: in order, keep a
-    candidate unless an earlier kept one lies within ``radius``."""
+    """Candidates [C, D] (scaled) -> indices of those kept by the greedy rule: in order, keep
+    a candidate unless an earlier kept one lies within ``radius``."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(cands)
@@ -95,7 +100,28 @@ def _greedy_cover(cands: np.ndarray, radius: float) -> np.ndarray:
             continue
         keep[i] = True
         dead[tree.query_ball_point(cands[i], radius)] = True
-    return cands[keep]
+    return np.flatnonzero(keep)
+
+
+def _nearest(pts, pt_labels, x, x_labels):
+    """Nearest point [N] and its distance for each x [N, D] (scaled), among the points of the
+    same label when labels are given (inf distance where a label has no point)."""
+    from scipy.spatial import cKDTree
+
+    dist = np.full(x.shape[0], np.inf)
+    j = np.zeros(x.shape[0], np.int64)
+    if x.shape[0] == 0:
+        return dist, j
+    if x_labels is None:
+        dist, j = cKDTree(pts).query(x)
+        return dist, j.astype(np.int64)
+    for lab in np.unique(x_labels):
+        sel = x_labels == lab
+        own = np.flatnonzero(pt_labels == lab)
+        if own.size:
+            dd, jj = cKDTree(pts[own]).query(x[sel])
+            dist[sel], j[sel] = dd, own[jj]
+    return dist, j
 
 
 def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius: float,
@@ -103,13 +129,18 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
                label: str = "mesh") -> Mesh:
     """Mesh the reachable set of a closed-loop map (module docstring, steps 1-4).
 
-    successor_fn: points [B, D] (unscaled) -> dict with ``end`` [B, K] bool (the successor
-    ends the walk), ``next_state`` [B, K, D] and any other [B, ...] arrays (kept in
-    ``Mesh.extra``); x0 [D]: the start state; probs [K] (successors of zero probability are
-    never meshed); radius > 0 in scaled units; scale [D] > 0 (default ones).
-    """
-    from scipy.spatial import cKDTree
+    successor_fn: points [B, D] -> dict with ``end`` [B, K] bool (the successor ends the
+    walk), ``next_state`` [B, K, D] and any other [B, ...] arrays (kept in ``Mesh.extra``);
+    x0 [D]: the start state; probs [K] (successors of zero probability are never meshed);
+    radius > 0 in scaled units; scale [D] > 0 (default ones).
 
+    Labels (e.g. the action taken): when successor_fn also returns ``label`` [B] (int, each
+    point's) and ``next_label`` [B, K] (the label the map would give each successor), a
+    successor snaps only to points of its own label, and becomes a point when none lies
+    within ``radius``. The chain then takes the labels the map takes: no snap crosses a
+    switching surface of the labels. (A successor identical to a point of another label,
+    which only a map that labels one state two ways can make, snaps to that point.)
+    """
     x0 = np.asarray(x0, np.float64)
     if x0.ndim != 1 or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0: expected a finite state vector [D], got {x0!r}")
@@ -127,25 +158,49 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
                          f"{probs.shape}")
     live = probs > 0
     t0 = time.perf_counter()
-    pts = (x0 / scale)[None]
-    new = pts
+    raw = x0[None]  # the points as the map gave them (unscaled, exact)
+    pts = raw / scale
+    labels = np.zeros(0, np.int64)
+    new = raw
     outs: list[dict] = []
     rounds = 0
+    labelled = None
     while new.shape[0]:
-        o = successor_fn(new * scale)
-        end = np.asarray(o["end"], bool)
-        xn = np.asarray(o["next_state"], np.float64)
+        o = {k: np.asarray(v) for k, v in successor_fn(new).items()}
+        end = o["end"].astype(bool)
+        xn = o["next_state"].astype(np.float64)
         if end.shape != (new.shape[0], probs.size) or xn.shape != (*end.shape, d):
             raise ValueError(f"successor_fn: expected end [{new.shape[0]}, {probs.size}] and "
                              f"next_state [{new.shape[0]}, {probs.size}, {d}], got "
                              f"{end.shape} and {xn.shape}")
-        outs.append({k: np.asarray(v) for k, v in o.items()})
-        cand = (xn / scale)[~end & live[None]]
-        if cand.shape[0]:
-            dist, _ = cKDTree(pts).query(cand)
-            cand = cand[dist > radius]
-        new = _greedy_cover(cand, radius) if cand.shape[0] else cand[:0]
-        pts = np.concatenate([pts, new])
+        if labelled is None:
+            labelled = "next_label" in o
+        if labelled:
+            if o["label"].shape != (new.shape[0],) or o["next_label"].shape != end.shape:
+                raise ValueError(f"successor_fn: expected label [{new.shape[0]}] and "
+                                 f"next_label {list(end.shape)}, got {o['label'].shape} and "
+                                 f"{o['next_label'].shape}")
+            labels = np.concatenate([labels, o["label"].astype(np.int64)])
+        outs.append(o)
+        mask = ~end & live[None]
+        c_raw = xn[mask]
+        c = c_raw / scale
+        c_lab = o["next_label"][mask].astype(np.int64) if labelled else None
+        dist, _ = _nearest(pts, labels, c, c_lab)
+        far = dist > radius
+        if labelled and far.any():  # never a second copy of an existing point
+            far[far] = _nearest(pts, None, c[far], None)[0] > 0
+        c_raw, c = c_raw[far], c[far]
+        keep = []
+        if c.shape[0]:
+            groups = [np.arange(c.shape[0])] if not labelled else [
+                np.flatnonzero(c_lab[far] == lab) for lab in np.unique(c_lab[far])]
+            for g in groups:
+                keep.append(g[_greedy_cover(c[g], radius)])
+        keep = np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
+        new = c_raw[keep]
+        raw = np.concatenate([raw, new])
+        pts = np.concatenate([pts, c[keep]])
         rounds += 1
         if progress:
             print(f"[{label}] round {rounds}: {pts.shape[0]} points (+{new.shape[0]}), "
@@ -157,9 +212,14 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
     cat = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
     m = pts.shape[0]
     end = cat.pop("end").astype(bool)
-    xn = cat["next_state"]
-    dist, j = cKDTree(pts).query((xn / scale).reshape(-1, d))
-    j = j.reshape(m, -1).astype(np.int64) + 1
+    xs = (cat["next_state"] / scale).reshape(-1, d)
+    xl = cat["next_label"].reshape(-1).astype(np.int64) if labelled else None
+    dist, j = _nearest(pts, labels, xs, xl)
+    if labelled:  # no point of its label within the radius (a height of zero probability,
+        # never meshed, or the identical-point case above): the nearest point of any label
+        bad = dist > radius
+        dist[bad], j[bad] = _nearest(pts, None, xs[bad], None)
+    j = j.reshape(m, -1) + 1
     dist = dist.reshape(m, -1)
     index = np.where(end, END_INDEX, j).astype(np.int32)
     snap = np.where(end, 0.0, dist)
@@ -167,7 +227,7 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
     def pad(a):
         return np.concatenate([np.zeros((1, *a.shape[1:]), a.dtype), a])
 
-    return Mesh(points=pad(pts * scale), index=pad(index), snap=pad(snap),
+    return Mesh(points=pad(raw), index=pad(index), snap=pad(snap),
                 end=np.concatenate([np.ones((1, probs.size), bool), end]),
                 extra={k: pad(v) for k, v in cat.items()}, scale=scale, radius=float(radius))
 
@@ -216,20 +276,26 @@ def grid_scale(grid: Grid) -> np.ndarray:
 @functools.partial(jax.jit, static_argnames=("rule", "devices"))
 def _policy_block(params, heights, actions, grid, q, states, rule, devices):
     """[B, 4] -> the closed loop's action [B] and on-grid flag [B] at each state, and its step's
-    outcomes [B, K] (next_state [B, K, 4]) with on_grid [B, K] of each successor."""
+    outcomes [B, K] (next_state [B, K, 4]) with on_grid [B, K] and the closed loop's next
+    action next_action [B, K] (0 off the grid) at each successor."""
     from compassgait.mdp.build import simulate_chunk
-    from compassgait.mdp.interpolation import interpolated_policy_lookup, state_weights
+    from compassgait.mdp.interpolation import interpolated_policy_lookup
 
-    a, on = jax.vmap(lambda x: interpolated_policy_lookup(grid, q, x, rule)[:2])(states)
+    def look(x):
+        return interpolated_policy_lookup(grid, q, x, rule)[:2]
+
+    a, on = jax.vmap(look)(states)
     out = simulate_chunk(params, heights, actions, states, a, devices=devices)
-    idx = jax.vmap(jax.vmap(lambda x: state_weights(grid, x, rule)[0][0]))(out["next_state"])
-    out["on_grid"] = idx != FALL_STATE
+    a_next, on_next = jax.vmap(jax.vmap(look))(out["next_state"])
+    out["on_grid"] = on_next
+    out["next_action"] = a_next
     return a, on, out
 
 
 def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: float = 0.25,
                 rule: str = "simplex", scale=None, max_points: int = DEFAULT_MAX_POINTS,
-                block: int = MESH_BLOCK, devices=None, progress: bool = False) -> Mesh:
+                match_action: bool = True, block: int = MESH_BLOCK, devices=None,
+                progress: bool = False) -> Mesh:
     """The mesh chain (module docstring) of the closed loop that acts greedily on ``q``.
 
     grid: the policy's grid; q [S, A] (costs, minimised, e.g. ``VIResult.q``) looked up with
@@ -238,6 +304,9 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
     :func:`grid_scale`: grid cells). A successor ends the walk when it falls or leaves the grid
     (the closed loop's strict rule). ``Mesh.extra`` holds action [M + 1] and the steps'
     next_state [M + 1, K, 4], distance [m], duration [s], energy [J] and fallen [M + 1, K].
+    ``match_action`` (default): a successor snaps only to points that take the action the
+    closed loop takes at the successor itself (``build_mesh``'s labels), so the chain's
+    action sequence is the walker's; otherwise to the nearest point of any action.
     ``block``: points simulated per compiled call (a fixed shape: one compile).
     """
     from compassgait.mdp.interpolation import check_rule, interpolated_policy_lookup
@@ -277,9 +346,11 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
             parts.append({"action": np.asarray(a)[: hi - lo],
                           **{k: np.asarray(out[k])[: hi - lo] for k in
                              ("next_state", "distance", "duration", "energy", "fallen",
-                              "on_grid")}})
+                              "on_grid", "next_action")}})
         o = {k: np.concatenate([pt[k] for pt in parts]) for k in parts[0]}
         o["end"] = o["fallen"] | ~o.pop("on_grid")
+        if match_action:
+            o["label"], o["next_label"] = o["action"], o["next_action"]
         return o
 
     return build_mesh(successors, x0, p, radius=radius, scale=scale, max_points=max_points,

@@ -173,6 +173,51 @@ def test_mesh_mfpt_converges_to_the_monte_carlo_of_a_continuous_map():
     assert abs(mesh_t - mc) < 4.0 * se + 0.01 * mc
 
 
+def _switching_ar1(x):
+    """x' = a(x) x + h_k with a = 0.6 right of 0.1 and 0.85 left of it: the label is the
+    branch taken, and the map jumps in slope across the switching point."""
+    heights = np.linspace(-0.4, 0.4, 9)
+    lab = (x[:, 0] > 0.1).astype(np.int64)
+    a_coef = np.where(lab == 1, 0.6, 0.85)[:, None, None]
+    xn = a_coef * x[:, None, :] + heights[None, :, None]
+    return {"end": np.abs(xn[..., 0]) > 0.7, "next_state": xn, "label": lab,
+            "next_label": (xn[..., 0] > 0.1).astype(np.int64)}
+
+
+def _switching_probs():
+    heights = np.linspace(-0.4, 0.4, 9)
+    p = np.exp(-0.5 * (heights / 0.2) ** 2)
+    return p / p.sum()
+
+
+def test_labelled_mesh_snaps_within_its_label_and_matches_the_monte_carlo():
+    probs = _switching_probs()
+    r = 1e-3
+    mesh = build_mesh(_switching_ar1, [0.0], probs, radius=r)
+    lab = mesh.extra["label"]
+    idx, end = mesh.index[1:], mesh.end[1:]
+    live = ~end & (probs > 0)[None]
+    # every successor that goes on snaps to a point of the label the map gives it, within r
+    assert np.array_equal(lab[idx[live]], mesh.extra["next_label"][1:][live])
+    assert np.all(mesh.snap[1:][live] <= r)
+    # each point's label is the map's at that point
+    assert np.array_equal(lab[1:], (mesh.points[1:, 0] > 0.1).astype(np.int64))
+    t = mesh_mfpt(mesh, probs)["mfpt_from_start"]
+    rng = np.random.default_rng(1)
+    heights = np.linspace(-0.4, 0.4, 9)
+    w = 40_000
+    x, n, alive = np.zeros(w), np.zeros(w), np.ones(w, bool)
+    while alive.any():
+        a_coef = np.where(x > 0.1, 0.6, 0.85)
+        x = np.where(alive, a_coef * x + rng.choice(heights, size=w, p=probs), x)
+        n += alive
+        alive &= np.abs(x) <= 0.7
+    mc, se = n.mean(), n.std() / np.sqrt(w)
+    assert 5.0 < mc < 500.0
+    # 4 Monte Carlo standard errors plus a 1 % allowance for the snap error at 1e-3
+    assert abs(t - mc) < 4.0 * se + 0.01 * mc
+
+
 def test_build_mesh_refuses_bad_input():
     fn, probs = _lattice()
     for kw, field in ((dict(radius=0.0), "radius"), (dict(radius=np.nan), "radius"),
@@ -223,6 +268,14 @@ def test_policy_mesh_uses_the_closed_loops_lookup_and_end_probabilities():
     want = [int(interpolated_policy_lookup(grid, jnp.asarray(q), jnp.asarray(x), "simplex")[0])
             for x in pts]
     assert act.tolist() == want
+    # match_action (the default): each successor that goes on snaps to a point taking the
+    # closed loop's action at the successor itself (looked up here one by one)
+    live = ~mesh.end[1:] & (probs > 0)[None]
+    xn = mesh.extra["next_state"][1:]
+    nxt = np.array([[int(interpolated_policy_lookup(grid, jnp.asarray(q), jnp.asarray(x),
+                                                    "simplex")[0]) for x in row] for row in xn])
+    assert np.array_equal(mesh.extra["action"][mesh.index[1:]][live], nxt[live])
+    assert np.all(mesh.snap[1:][live] <= 0.5)
     # the one-step end mass of each point is that of the closed loop's own end-probability
     # function (compassgait.analysis.end_rate, tested against the closed loop's jitted step);
     # the same compiled step: 1e-12
