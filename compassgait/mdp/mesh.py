@@ -33,8 +33,8 @@ per step is snapped back onto the points it came from, so a radius comparable to
 per-step motion erases its transient or its slow escape (:func:`mesh_snap_ratio` measures it).
 Use a decreasing sequence of radii and read the MFPT where it has stopped changing.
 The mesh covers the policy's reachable set only, so its size follows that set, not the grid's
-volume (for the tradeoff policy of the 41,616-state walk-fitted grid: 2,014 points at a quarter
-cell, 9,418 at an eighth).
+volume (for the tradeoff policy of the 41,616-state walk-fitted grid, with matched actions:
+2,142 points at a quarter cell, 9,889 at an eighth).
 
 What it is for: the MFPT (quasi-stationary distribution,
 :func:`compassgait.mdp.mfpt.mfpt_matrices`), per-side end rates and walks of one policy,
