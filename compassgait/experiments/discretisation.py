@@ -62,8 +62,9 @@ CONFIG = {
     # also evaluate each row's closed-loop policy on Saglam & Byl meshes of the states it
     # reaches (compassgait.mdp.mesh; radii in grid cells, finest last; [] = off; grids: the
     # grid labels to run it on, None = every grid; max_points: a larger mesh is recorded as
-    # refused)
-    "mesh_chain": {"radii": [], "grids": ["walkfit"], "max_points": 200_000},
+    # refused; match_action: snap each successor only to points taking its own action)
+    "mesh_chain": {"radii": [], "grids": ["walkfit"], "max_points": 200_000,
+                   "match_action": True},
     # a grid meshed where the closed-loop walker goes (Grid.fit's Saglam & Byl anchor, on
     # walked states): walk the simplex `cost` policy of the `base_stride` grid, record its
     # states, and fit_walk_axes to them (refine: Table 5.1 spacing divisors on X2..X4)
@@ -144,10 +145,10 @@ def _check(cfg):
         if a.shape not in ((), (4,)) or np.any(a < 1):
             raise ValueError(f"--set strides: each stride must be an int >= 1 or 4 of them, "
                              f"got {s!r}")
-    for name in ("exit_sides", "end_rate"):
-        if not isinstance(cfg["long_walk"][name], bool):
-            raise ValueError(f"--set long_walk.{name}={cfg['long_walk'][name]!r}: "
-                             f"expected true or false")
+    for sec, name in (("long_walk", "exit_sides"), ("long_walk", "end_rate"),
+                      ("mesh_chain", "match_action")):
+        if not isinstance(cfg[sec][name], bool):
+            raise ValueError(f"--set {sec}.{name}={cfg[sec][name]!r}: expected true or false")
     for name in ("long_walk", "mesh_chain"):
         lg = cfg[name]["grids"]
         if lg is not None and (not isinstance(lg, list)
@@ -393,6 +394,7 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
         try:
             mesh = policy_mesh(params, grid, actions, np.asarray(q), x0, probs, heights,
                                radius=float(r), rule=rule, max_points=int(mc["max_points"]),
+                               match_action=bool(mc["match_action"]),
                                block=min(MESH_BLOCK, int(cfg["chunk_size"])), progress=True)
         except RuntimeError as e:
             out.append({"radius": float(r), "refused": str(e)})
@@ -405,7 +407,8 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
         qsd = np.asarray(m["qsd"])
         live = np.asarray(probs) > 0
         out.append({
-            "radius": float(r), "points": mesh.n_points, "build_s": t_b,
+            "radius": float(r), "match_action": bool(mc["match_action"]),
+            "points": mesh.n_points, "build_s": t_b,
             "snap_max": float(np.max(np.asarray(mesh.snap)[:, live])),
             # E[snap] / E[step's move] under the QSD: near 1, drifts are erased (mdp.mesh)
             "snap_over_move_qsd": (mesh_snap_ratio(mesh, probs, qsd) if qsd.sum() > 0

@@ -36,7 +36,7 @@ def test_tiny_run_writes_a_consistent_summary(tmp_path):
         assert (mc is not None) == (c["grid"] == "walkfit")
         for m, r in zip(mc if mc is not None else radii[:0], radii if mc is not None else [],
                         strict=True):
-            assert m["radius"] == r
+            assert m["radius"] == r and m["match_action"] is True
             if "refused" in m:
                 continue
             assert m["points"] >= 1 and m["mfpt_qsd"] >= 1.0 and m["mfpt_from_start"] >= 1.0
@@ -126,7 +126,8 @@ def test_config_errors_name_the_field(capsys):
                        ("mesh_chain.radii=0.5", "mesh_chain.radii"),
                        ("mesh_chain.radii=[0.5,-1]", "mesh_chain.radii"),
                        ("mesh_chain.grids=3", "mesh_chain.grids"),
-                       ("mesh_chain.max_points=0", "mesh_chain.max_points")):
+                       ("mesh_chain.max_points=0", "mesh_chain.max_points"),
+                       ("mesh_chain.match_action=1", "mesh_chain.match_action")):
         with pytest.raises(SystemExit):
             discretisation.main(["--tiny", "--set", arg, "--out", "/nonexistent/never"])
         assert field in capsys.readouterr().err
