@@ -357,14 +357,20 @@ def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0
         "vertex_disagreement_qsd": (vertex_disagreement(ch, policy, qsd)
                                     if qsd.sum() > 0 else float("nan")),
         "walks": a, "end_mass_per_step_qsd": exits,
-        "speed_gap_rel": _rel(a["speed_mps"], closed["speed_mps"]),
-        "sct_gap_rel": _rel(a["sct_total_mass"], closed["sct_total_mass"]),
-        "completed_gap": float(closed["completed_fraction"] - a["completed_fraction"]),
-        "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], closed),
-        "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
-        "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
-        "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
-        "s": time.perf_counter() - t0}
+        **_walk_gaps(a, float(m["mfpt"]), closed, long), "s": time.perf_counter() - t0}
+
+
+def _walk_gaps(walks: dict, mfpt: float, closed: dict, long: dict | None) -> dict:
+    """A chain's gaps to the closed loop: its walks' speed, SCT and completion against
+    ``closed`` (the 1 km walks), and its MFPT against those and the long walks ``long``."""
+    return {
+        "speed_gap_rel": _rel(walks["speed_mps"], closed["speed_mps"]),
+        "sct_gap_rel": _rel(walks["sct_total_mass"], closed["sct_total_mass"]),
+        "completed_gap": float(closed["completed_fraction"] - walks["completed_fraction"]),
+        "mfpt_ratio_chain_over_closed": _mfpt_ratio(mfpt, closed),
+        "mfpt_ratio_chain_over_long": _mfpt_ratio(mfpt, long),
+        "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(mfpt, long),
+        "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(mfpt, long)}
 
 
 MESH_WALK_KEY = 11
@@ -416,14 +422,7 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
             "mfpt_qsd": float(m["mfpt"]), "mfpt_from_start": float(m["mfpt_from_start"]),
             "end_mass_per_step_qsd": (mesh_exit_mass(grid, mesh, probs, qsd)
                                       if qsd.sum() > 0 else None),
-            "walks": a,
-            "speed_gap_rel": _rel(a["speed_mps"], closed["speed_mps"]),
-            "sct_gap_rel": _rel(a["sct_total_mass"], closed["sct_total_mass"]),
-            "completed_gap": float(closed["completed_fraction"] - a["completed_fraction"]),
-            "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], closed),
-            "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
-            "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
-            "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
+            "walks": a, **_walk_gaps(a, float(m["mfpt"]), closed, long),
             "s": time.perf_counter() - t0})
         e = out[-1]
         print(f"[discretisation] mesh r={r:g}: {e['points']} points, MFPT {e['mfpt_qsd']:.4g}"
