@@ -104,8 +104,8 @@ def _greedy_cover(cands: np.ndarray, radius: float) -> np.ndarray:
 
 
 def _nearest(pts, pt_labels, x, x_labels):
-    """Nearest point [N] and its distance for each x [N, D] (scaled), among the points of the
-    same label when labels are given (inf distance where a label has no point)."""
+    """(distance [N], index [N]) of the nearest point to each x [N, D] (scaled), among the
+    points of its own label when labels are given (distance inf where a label has none)."""
     from scipy.spatial import cKDTree
 
     dist = np.full(x.shape[0], np.inf)
