@@ -310,7 +310,7 @@ def _mesh_chain(params, table, acts, lookup, x0, probs, radius: float, rule: str
     costs 0 for the policy's action, 1 otherwise, whose greedy action is the policy's)."""
     import numpy as np
 
-    from compassgait.mdp.mesh import mesh_exit_mass, mesh_mfpt, mesh_snap_ratio, policy_mesh
+    from compassgait.mdp.mesh import mesh_summary, policy_mesh
 
     q = np.asarray(lookup)
     if q.ndim == 1:
@@ -318,14 +318,7 @@ def _mesh_chain(params, table, acts, lookup, x0, probs, radius: float, rule: str
         q = (np.arange(n_act)[None, :] != q[:, None]).astype(np.float64)
     mesh = policy_mesh(params, table.grid, acts, q, x0, probs, table.heights, radius=radius,
                        rule=rule, progress=True)
-    m = mesh_mfpt(mesh, probs)
-    qsd = np.asarray(m["qsd"])
-    return {"radius": radius, "points": mesh.n_points, "mfpt_qsd": float(m["mfpt"]),
-            "mfpt_from_start": float(m["mfpt_from_start"]),
-            "snap_over_move_qsd": mesh_snap_ratio(mesh, probs, qsd) if qsd.sum() > 0
-            else float("nan"),
-            "end_mass_per_step_qsd": (mesh_exit_mass(table.grid, mesh, probs, qsd)
-                                      if qsd.sum() > 0 else None)}
+    return {"radius": radius, **mesh_summary(table.grid, mesh, probs)}
 
 
 def _exit_sides(grid, x_end, left_grid) -> dict:

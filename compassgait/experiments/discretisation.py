@@ -383,14 +383,7 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
     (:mod:`compassgait.mdp.mesh`): its MFPT, its 1 km walks and their gaps to the closed
     loop ``closed`` (and ``long``). A mesh over ``max_points`` is recorded as refused."""
     from compassgait.analysis.walks import walk_summary
-    from compassgait.mdp.mesh import (
-        MESH_BLOCK,
-        mesh_exit_mass,
-        mesh_mfpt,
-        mesh_snap_ratio,
-        mesh_walks,
-        policy_mesh,
-    )
+    from compassgait.mdp.mesh import MESH_BLOCK, mesh_summary, mesh_walks, policy_mesh
 
     mc = cfg["mesh_chain"]
     target = float(cfg["km_m"])
@@ -406,23 +399,15 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
             out.append({"radius": float(r), "refused": str(e)})
             continue
         t_b = time.perf_counter() - t0
-        m = mesh_mfpt(mesh, probs)
+        summ = mesh_summary(grid, mesh, probs)
         st = mesh_walks(key, mesh, probs, cfg["chain_walk"]["n_walkers"], target_m=target,
                         max_steps=cfg["chain_walk"]["max_steps"])
         a = walk_summary(st, params, target)
-        qsd = np.asarray(m["qsd"])
-        live = np.asarray(probs) > 0
         out.append({
-            "radius": float(r), "match_action": bool(mc["match_action"]),
-            "points": mesh.n_points, "build_s": t_b,
-            "snap_max": float(np.max(np.asarray(mesh.snap)[:, live])),
-            # E[snap] / E[step's move] under the QSD: near 1, drifts are erased (mdp.mesh)
-            "snap_over_move_qsd": (mesh_snap_ratio(mesh, probs, qsd) if qsd.sum() > 0
-                                   else float("nan")),
-            "mfpt_qsd": float(m["mfpt"]), "mfpt_from_start": float(m["mfpt_from_start"]),
-            "end_mass_per_step_qsd": (mesh_exit_mass(grid, mesh, probs, qsd)
-                                      if qsd.sum() > 0 else None),
-            "walks": a, **_walk_gaps(a, float(m["mfpt"]), closed, long),
+            "radius": float(r), "match_action": bool(mc["match_action"]), "build_s": t_b,
+            # snap_over_move_qsd: E[snap] / E[step's move]; near 1, drifts are erased
+            **summ,
+            "walks": a, **_walk_gaps(a, summ["mfpt_qsd"], closed, long),
             "s": time.perf_counter() - t0})
         e = out[-1]
         print(f"[discretisation] mesh r={r:g}: {e['points']} points, MFPT {e['mfpt_qsd']:.4g}"

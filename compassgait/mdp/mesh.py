@@ -396,6 +396,22 @@ def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
     return float(np.sum(mass * np.asarray(mesh.snap)[1:]) / den) if den > 0 else float("nan")
 
 
+def mesh_summary(grid: Grid, mesh: Mesh, probs) -> dict:
+    """A :func:`policy_mesh` chain in numbers: points, mfpt_qsd, mfpt_from_start, snap_max
+    (largest snap at heights of positive probability), snap_over_move_qsd
+    (:func:`mesh_snap_ratio` under the QSD) and end_mass_per_step_qsd
+    (:func:`mesh_exit_mass`); the last two nan / None where the QSD is empty (MFPT = inf)."""
+    p = np.asarray(probs, np.float64)
+    m = mesh_mfpt(mesh, p)
+    qsd = np.asarray(m["qsd"])
+    has_qsd = qsd.sum() > 0
+    return {"points": mesh.n_points, "mfpt_qsd": float(m["mfpt"]),
+            "mfpt_from_start": float(m["mfpt_from_start"]),
+            "snap_max": float(np.max(np.asarray(mesh.snap)[:, p > 0])),
+            "snap_over_move_qsd": mesh_snap_ratio(mesh, p, qsd) if has_qsd else float("nan"),
+            "end_mass_per_step_qsd": mesh_exit_mass(grid, mesh, p, qsd) if has_qsd else None}
+
+
 @functools.partial(jax.jit, static_argnames=("n_walkers", "max_steps"))
 def _walks_jit(key, index, distance, duration, energy, probs, target_m, n_walkers, max_steps):
     from compassgait.mdp.walk import chain_walker
@@ -421,5 +437,5 @@ def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000
 
 
 __all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "build_mesh", "grid_scale",
-           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_snap_ratio", "mesh_walks",
-           "policy_mesh"]
+           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_snap_ratio", "mesh_summary",
+           "mesh_walks", "policy_mesh"]

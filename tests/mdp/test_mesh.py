@@ -15,6 +15,7 @@ from compassgait.mdp.mesh import (
     mesh_matrices,
     mesh_mfpt,
     mesh_snap_ratio,
+    mesh_summary,
     mesh_walks,
     policy_mesh,
 )
@@ -286,6 +287,14 @@ def test_policy_mesh_uses_the_closed_loops_lookup_and_end_probabilities():
     sides = mesh_exit_mass(grid, mesh, probs, uni)
     for name in ("fall",) + SIDES:
         assert sides[name] == pytest.approx(float(np.mean(e[name])), abs=1e-12)
+    # the summary is those functions' numbers under the QSD
+    summ = mesh_summary(grid, mesh, probs)
+    m = mesh_mfpt(mesh, probs)
+    assert summ["points"] == mesh.n_points and summ["mfpt_qsd"] == m["mfpt"]
+    assert summ["mfpt_from_start"] == m["mfpt_from_start"]
+    assert summ["snap_over_move_qsd"] == mesh_snap_ratio(mesh, probs, m["qsd"])
+    assert summ["end_mass_per_step_qsd"] == mesh_exit_mass(grid, mesh, probs, m["qsd"])
+    assert 0.0 <= summ["snap_max"] <= 0.5
 
 
 def test_policy_mesh_refuses_bad_input():
