@@ -2,10 +2,17 @@
 
 Builds the wheel from a copy of the source tree (offline: ``--no-build-isolation``, so the
 build backend ``setuptools`` + ``wheel`` of the test environment is used), installs it into a
-fresh virtual environment (``--system-site-packages`` for JAX & co., ``--no-deps``, no index),
-and runs, from a folder outside the source tree, ``compassgait reproduce --help`` and one
-experiment on its tiny configuration. Real processes are the point here: the
-editable install of the test session must not be what gets imported.
+fresh virtual environment (``--no-deps``, no index), and runs, from a folder outside the source
+tree, ``compassgait reproduce --help`` and one experiment on its tiny configuration. Real
+processes are the point here: the editable install of the test session must not be what gets
+imported.
+
+The fresh venv sees JAX & co. through a ``.pth`` file listing the running interpreter's package
+folders (:func:`_package_dirs`), so it works whether the tests run from a venv (where
+``--system-site-packages`` would expose the *base* interpreter's packages, without JAX) or from
+a system install. A ``.pth`` line only adds its folder to ``sys.path``: the ``.pth`` files
+inside that folder (the test session's editable-install finder among them) are not run, and
+the fresh venv's own site-packages, holding the wheel, comes first on ``sys.path``.
 """
 
 import json
@@ -13,6 +20,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -21,6 +29,25 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXCLUDE = {".git", "results", "build", "dist", ".venv", "cache", "__pycache__",
            ".pytest_cache", ".ruff_cache", ".hypothesis"}
+
+
+def _package_dirs() -> list[str]:
+    """The running interpreter's package folders: every ``sys.path`` folder except the
+    standard library and the source tree (a venv's or the system's site-packages, the user
+    site, ``PYTHONPATH`` entries). A folder inside the source tree counts only below a
+    ``site-packages`` / ``dist-packages`` folder (a venv kept in the checkout, ``.venv/``)."""
+    stdlib = {Path(sysconfig.get_path(k)).resolve() for k in ("stdlib", "platstdlib")}
+    stdlib |= {d / "lib-dynload" for d in stdlib}
+    out = []
+    for entry in sys.path:
+        p = Path(entry or os.getcwd()).resolve()
+        if not p.is_dir() or p in stdlib or str(p) in out:
+            continue
+        if p.is_relative_to(ROOT) and not {"site-packages", "dist-packages"} & set(
+                p.relative_to(ROOT).parts):
+            continue
+        out.append(str(p))
+    return out
 
 
 def _run(cmd, cwd, env=None, timeout=600):
@@ -42,11 +69,14 @@ def installed(tmp_path_factory):
          cwd=tmp)
     (wheel,) = dist.glob("compassgait-*.whl")
     venv = tmp / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
-         cwd=tmp)
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp)
     bindir = venv / ("Scripts" if os.name == "nt" else "bin")
     py = bindir / "python"
-    # The system pip is visible through --system-site-packages; it installs into the venv.
+    site_dir = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                         cwd=tmp).stdout.strip())
+    dirs = _package_dirs()
+    (site_dir / "_test_session_packages.pth").write_text("".join(f"{d}\n" for d in dirs))
+    # The test session's pip is visible through that .pth; it installs into the fresh venv.
     _run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "--ignore-installed",
           "--disable-pip-version-check", "-q", str(wheel)], cwd=tmp)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
