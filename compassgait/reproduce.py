@@ -362,8 +362,7 @@ DOCS = {
                                         "heuristic"),
     "results_ch5": ("docs/results.md", "Chapter 5: robustness value iteration and MFPT vs "
                                        "roughness"),
-    "results_ch6": ("docs/results.md", "Chapter 6: the hierarchical walking experiment (quick "
-                                       "run)"),
+    "results_ch6": ("docs/results.md", "Chapter 6: the hierarchical walking experiment"),
     "fidelity_ch34": ("docs/fidelity.md", "Chapters 3–4: GA and heuristic tuner vs the appendix "
                                           "code (`genopt3m1.m`, `GetFitnessTestSchedule.m`, "
                                           "`GradientDescentHeuristic.m`, `GetHeuristicFitness.m`)"),
