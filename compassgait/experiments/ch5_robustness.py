@@ -106,7 +106,10 @@ def main(argv=None) -> dict:
     ax.set_yscale("log")
     ax.set_ylim(ylo, yhi)
     ax.plot(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
-    ax.axhline(1e3, color="gray", ls="--", lw=1, label="thesis: ~1e3 steps at sigma = 0.01 m")
+    # the thesis states one value (~1e3 steps at sigma = 0.01 m, Fig. 5.6 text): one point,
+    # not a line across every sigma
+    ax.plot([0.01], [1e3], marker="D", ms=8, mfc="none", mec="k", ls="",
+            label="thesis: ~1e3 steps at sigma = 0.01 m (statement)")
     ax.set_ylim(ylo, yhi)
     pad = 0.04 * (sigmas.max() - sigmas.min() + 1e-12)
     ax.set_xlim(sigmas.min() - pad, sigmas.max() + pad)  # arrows do not widen the limits
