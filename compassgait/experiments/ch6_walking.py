@@ -376,10 +376,14 @@ def main(argv=None) -> dict:
         ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct_thesis_3g"])[ok], style,
                 marker=".", label=f"single step at Table 6.1, {name} bounds")
     markers = {"printed": "o", "tuned": "s", "fine": "^"}
+    no_walks = []
     for name, res in results.items():
         sp = np.array([c["speed_mps"] for c in res["chain"]])
         sc = np.array([c["sct_thesis_3g"] for c in res["chain"]])
         ok = np.array([c["completed_fraction"] > 0 for c in res["chain"]])
+        if not ok.any():  # no legend entry without markers: say so in a note instead
+            no_walks.append(f"{name} actions (A={res['n_actions']})")
+            continue
         ax.scatter(sp[ok], sc[ok], marker=markers[name], s=22, alpha=0.6,
                    label=f"1 km chain walks (a), {name} actions (A={res['n_actions']}), "
                          f"{res['operating_points']['n']} distinct points")
@@ -398,6 +402,9 @@ def main(argv=None) -> dict:
     ax.set_title(f"Fig. 6.1: energy-speed results of {triples.shape[0]} weight triples, "
                  f"sigma = {cfg['sigma']} m{label}", fontsize=9)
     ax.legend(fontsize=7)
+    if no_walks:
+        ax.text(0.01, 0.99, "no chain walk completed 1 km: " + ", ".join(no_walks),
+                transform=ax.transAxes, ha="left", va="top", fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "fig6_1_energy_speed.png", dpi=120)
     plt.close(fig)
