@@ -388,12 +388,21 @@ def plot_figures(summary: dict, out_dir) -> list:
         ratio, dsct = (float(from_jsonable(t[k]))
                        for k in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct"))
         why = t.get("not_measurable", {}).get("ramped_vs_flat_speed_range")
-        ax.text(0.02, 0.97, f"speed range ramped/flat = {ratio:.3g}x\nthesis: about 4x; flat "
-                f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: {dsct:+.2f}"
+        # no raw 'inf'/'nan' on a figure: say what the value means instead
+        r_txt = (f"{ratio:.3g}x" if np.isfinite(ratio) else
+                 "not finite (the flat curve has at most one point)")
+        d_txt = (f"{dsct:+.2f}" if np.isfinite(dsct) else "not measurable (no flat curve)")
+        ax.text(0.02, 0.97, f"speed range ramped/flat = {r_txt}\nthesis: about 4x; flat "
+                f"min SCT +{THESIS['flat_minus_ramped_min_sct']}\nhere: {d_txt}"
                 + (f"\n({why})" if why else ""), transform=ax.transAxes, va="top",
                 fontsize=8, bbox={"facecolor": "white", "alpha": 0.8})
         ax.set_title(f"Fig. 4.20 -- {title}{tag}", fontsize=9)
     for ax in axes.ravel():
+        data = [ln for ln in ax.get_lines()
+                if not str(ln.get_label()).startswith("thesis") and len(ln.get_xdata())]
+        if not data:  # an empty panel says why
+            ax.text(0.5, 0.5, "no non-failing point in this column", transform=ax.transAxes,
+                    ha="center", va="center", fontsize=8, color="C3")
         ax.set_xlabel("speed [m/s]")
         ax.set_ylabel("SCT = E / (3 g D)")
         ax.grid(True)
@@ -403,7 +412,7 @@ def plot_figures(summary: dict, out_dir) -> list:
     fig.savefig(paths[0], dpi=100)
     plt.close(fig)
 
-    names = ("bI1 [N s]", "bI2 [N s]", "bP1", "bP2", "bD1", "bD2")
+    names = ("bI1 [N·s]", "bI2 [N·s]", "bP1 [-]", "bP2 [-]", "bD1 [-]", "bD2 [-]")
     fig, ax = plt.subplots(figsize=(9, 4))
     series = [("thesis (Table 6.2)", THESIS["table_6_2_bounds"])] + [
         (col, summary["tuner"][col]["table_6_2_bounds"]) for col in COLUMNS]
@@ -417,7 +426,7 @@ def plot_figures(summary: dict, out_dir) -> list:
                label=label, color="k" if i == 0 else None, hatch="//" if i == 0 else None,
                alpha=0.9)
     ax.set_xticks(np.arange(6), names)
-    ax.set_ylabel("tuned bound")
+    ax.set_ylabel("bound (bI: impulse [N·s]; bP, bD: gain scalings [-])")
     ax.set_title(f"Descent at Table 6.1 vs the thesis's Table 6.2 bounds{tag}")
     ax.legend(fontsize=8)
     fig.tight_layout()
