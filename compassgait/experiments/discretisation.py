@@ -689,6 +689,26 @@ def _figure(path: Path, rows):
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(1, 3, figsize=(13, 4))
+    unbounded = set()  # axes that got an edge arrow (one legend entry each)
+
+    def pts(ax, xs, ys, mk, **kw):
+        """Plot (xs, ys); a value that is None, nan or inf (e.g. the closed loop never ended,
+        so its MFPT and the ratio have no finite value) is not dropped: it is drawn as an
+        arrow at the bottom (None/nan: the ratio has no finite value, it is below any bound
+        the walks give) or at the top (inf) of the axes, in the series' colour."""
+        ys = [np.nan if y is None else float(y) for y in ys]
+        fin = [np.isfinite(y) for y in ys]
+        line, = ax.plot([x for x, f in zip(xs, fin) if f], [y for y, f in zip(ys, fin) if f],
+                        mk, **kw)
+        for x, y, f in zip(xs, ys, fin):
+            if f:
+                continue
+            top = y == np.inf
+            ax.annotate("", xy=(x, 1.0 if top else 0.0), xycoords=("data", "axes fraction"),
+                        xytext=(x, 0.88 if top else 0.12), textcoords=("data", "axes fraction"),
+                        arrowprops={"arrowstyle": "-|>", "color": line.get_color(), "lw": 1.2})
+            unbounded.add(ax)
+        return line
     for rule, mk in (("nearest", "o-"), ("simplex", "s-"), ("simplex_x1_nearest", "^-")):
         sel = sorted((r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                       and r["grid"].startswith("stride")), key=lambda r: r["n_grid"])
@@ -701,15 +721,15 @@ def _figure(path: Path, rows):
                                 "completed_fraction"] * 100),
                             (axs[2], "mfpt", lambda r: _mfpt_ratio_row(r, r))):
             if sel:
-                line, = ax.plot([r["n_grid"] for r in sel], [fn(r) for r in sel], mk,
-                                label=f"{rule} (Table 5.1 strides)")
+                line = pts(ax, [r["n_grid"] for r in sel], [fn(r) for r in sel], mk,
+                           label=f"{rule} (Table 5.1 strides)")
                 if fit:
-                    ax.plot([r["n_grid"] for r in fit], [fn(r) for r in fit], "*",
-                            ms=12, color=line.get_color(), label=f"{rule} (fitted grid)")
+                    pts(ax, [r["n_grid"] for r in fit], [fn(r) for r in fit], "*",
+                        ms=12, color=line.get_color(), label=f"{rule} (fitted grid)")
                 if walk:
-                    ax.plot([r["n_grid"] for r in walk], [fn(r) for r in walk], "D",
-                            ms=8, color=line.get_color(),
-                            label=f"{rule} (grid fitted to closed-loop walks)")
+                    pts(ax, [r["n_grid"] for r in walk], [fn(r) for r in walk], "D",
+                        ms=8, color=line.get_color(),
+                        label=f"{rule} (grid fitted to closed-loop walks)")
     # the simplex chains with the closed loop's policy lookup (successor_chain rows)
     succ = sorted((r for r in rows if r["cost"] == "tradeoff"
                    and r.get("successor_chain") is not None), key=lambda r: r["n_grid"])
@@ -717,33 +737,43 @@ def _figure(path: Path, rows):
         sr = [r for r in succ if r["rule"] == rule]
         if not sr:
             continue
-        axs[0].plot([r["n_grid"] for r in sr],
-                    [100 * r["successor_chain"]["speed_gap_rel"] for r in sr], mk,
-                    ms=9, mfc="none", color="k", label=f"{rule}, successor lookup chain")
-        axs[2].plot([r["n_grid"] for r in sr], [_mfpt_ratio_row(r["successor_chain"], r)
+        pts(axs[0], [r["n_grid"] for r in sr],
+            [100 * r["successor_chain"]["speed_gap_rel"] for r in sr], mk,
+            ms=9, mfc="none", color="k", label=f"{rule}, successor lookup chain")
+        pts(axs[2], [r["n_grid"] for r in sr], [_mfpt_ratio_row(r["successor_chain"], r)
                                                 for r in sr], mk, ms=9, mfc="none", color="k")
     # the mesh chains of the same policies, at their own number of states (mesh points)
     for rule, mk in (("nearest", "P"), ("simplex", "X"), ("simplex_x1_nearest", "h")):
         ms = [(m, r) for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
               for m in (r.get("mesh_chain") or []) if "refused" not in m]
         if ms:
-            axs[2].plot([m["points"] for m, _ in ms], [_mfpt_ratio_row(m, r) for m, r in ms],
-                        mk, ms=9, color="C3", label=f"{rule} policy, mesh chain")
+            pts(axs[2], [m["points"] for m, _ in ms], [_mfpt_ratio_row(m, r) for m, r in ms],
+                mk, ms=9, color="C3", label=f"{rule} policy, mesh chain")
     axs[0].set_ylabel("|speed (b) - (a)| / (a)  [%]")
     axs[1].set_ylabel("closed loop (b): 1 km walks completed [%]")
     axs[2].set_ylabel("MFPT chain (QSD) / closed loop (MLE)")
-    # the issue's targets: speed within 2 %, MFPT within a factor of 2
-    axs[0].axhline(2.0, color="0.5", lw=0.8, ls="--")
-    axs[2].axhspan(0.5, 2.0, color="0.85", zorder=0)
+    # the study's targets, labelled: speed within 2 %, >= 95 % completed, MFPT within 2x
+    axs[0].axhline(2.0, color="0.5", lw=0.8, ls="--", label="target: gap <= 2 %")
+    axs[1].axhline(95.0, color="0.5", lw=0.8, ls="--", label="target: >= 95 %")
+    axs[2].axhspan(0.5, 2.0, color="0.85", zorder=0, label="target: ratio within 0.5-2")
     axs[2].set_yscale("log")
     for ax in axs:
         ax.set_xscale("log")
         ax.set_xlabel("grid states N")
         ax.grid(alpha=0.3)
-    axs[0].legend(fontsize=8)
-    if axs[2].get_legend_handles_labels()[0]:
-        axs[2].legend(fontsize=8)
-    fig.suptitle("Chain (a) vs closed loop (b), thesis weights, sigma = 0.01 m", fontsize=10)
+    from matplotlib.lines import Line2D
+
+    for ax in axs:
+        handles, _ = ax.get_legend_handles_labels()
+        if ax in unbounded:
+            handles.append(Line2D([], [], color="0.3", marker=r"$\downarrow$", ls="",
+                                  markersize=9, label="no finite value (closed loop never "
+                                                      "ended, or not measured): arrow at the edge"))
+        if handles:
+            ax.legend(handles=handles, fontsize=7)
+    grids = sorted({(int(r["n_grid"]), r["grid"]) for r in rows})
+    fig.suptitle("Chain (a) vs closed loop (b), thesis weights, sigma = 0.01 m; grids: "
+                 + ", ".join(f"{g} ({n:,} states)" for n, g in grids), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
