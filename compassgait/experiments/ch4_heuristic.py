@@ -338,7 +338,7 @@ def main(argv=None) -> int:
     ylab = "SCT = E/(3 g D) (thesis normalisation)" if norm == "thesis_3g" else \
         "SCT = E/(M g D), M = 6 kg"
 
-    def curve_plot(fname, title, series, pts=None, pts_key="sct"):
+    def curve_plot(fname, title, series, pts=None, pts_key="sct", extra=None):
         fig, ax = plt.subplots(figsize=(6, 4.5))
         if pts is not None and len(pts["speed"]):
             ax.plot(pts["speed"], pts[pts_key], "b.", alpha=0.6, label="GA points")
@@ -346,6 +346,8 @@ def main(argv=None) -> int:
             ok = ~np.asarray(cur["fallen"], bool)
             s, c = np.asarray(cur["speeds"]), np.asarray(cur["scts"])
             ax.plot(s[ok], c[ok], style, label=label)
+        if extra is not None:  # the thesis's reference for this figure
+            extra(ax)
         ax.set_xlabel("step speed [m/s]")
         ax.set_ylabel(ylab)
         ax.set_title(title + (" [quick]" if cfg["quick"] else ""))
@@ -355,16 +357,30 @@ def main(argv=None) -> int:
         fig.savefig(out_dir / fname, dpi=120)
         plt.close(fig)
 
+    def thesis_frontier(ax):
+        # the thesis's GA frontier (its Fig. 3.3 fit, E/(3 g D)), which Fig. 4.18's tuned curve
+        # "closely approximates"; halved for the M = 6 kg normalisation
+        c = np.asarray([0.9247, -0.1634, 0.2335]) * (1.0 if norm == "thesis_3g" else 0.5)
+        sx = np.linspace(0.33, 1.25, 50)
+        ax.plot(sx, np.polyval(c, sx), "k--", lw=1.5, label="thesis: GA frontier (Fig. 3.3 fit)")
+
+    def thesis_ratio(ax):
+        ax.text(0.02, 0.97, f"thesis: ramped speed range about "
+                f"{THESIS['ramped_vs_flat_speed_range_ratio']:g}x the flat one's, flat lowest "
+                f"SCT +{THESIS['flat_extra_min_sct']:g} (3 g)", transform=ax.transAxes,
+                va="top", fontsize=7, bbox={"facecolor": "white", "alpha": 0.8})
+
     curve_plot("fig4_18_tuned_vs_ga.png", "Fig. 4.18: tuned heuristic vs GA (Table 4.1)",
                [("tuned heuristic (descent)", d41["curve"], "r.-"),
                 ("tuned heuristic (gradient)", summary["gradient_tuner"]["curve"], "m.--")],
-               ga_pts)
+               ga_pts, extra=thesis_frontier)
     if second is not None:
         key = "sct_thesis_3g" if norm == "thesis_3g" else "sct"
         curve_plot("fig4_19_second_state.png", "Fig. 4.19: tuned heuristic vs GA (Table 4.3)",
                    [("tuned heuristic", tuned["table_4_3"]["curve"], "r.-")], second, key)
     curve_plot("fig4_20_ramped_vs_flat.png", "Fig. 4.20: ramped vs flat profile (Table 4.1)",
-               [("ramped", d41["curve"], "r.-"), ("flat", summary["flat_curve"], "k.-")])
+               [("ramped", d41["curve"], "r.-"), ("flat", summary["flat_curve"], "k.-")],
+               extra=thesis_ratio)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ax.plot(np.arange(len(d41["history_metric"])) * 640, d41["history_metric"], "r.-",
             label="64-probe descent")
