@@ -360,7 +360,9 @@ def main(argv=None) -> int:
     def thesis_frontier(ax):
         # the thesis's GA frontier (its Fig. 3.3 fit, E/(3 g D)), which Fig. 4.18's tuned curve
         # "closely approximates"; halved for the M = 6 kg normalisation
-        c = np.asarray([0.9247, -0.1634, 0.2335]) * (1.0 if norm == "thesis_3g" else 0.5)
+        from compassgait.experiments.ch3_genetic import THESIS as CH3
+
+        c = np.asarray(CH3["fig3_3_fit_coefficients"]) * (1.0 if norm == "thesis_3g" else 0.5)
         sx = np.linspace(0.33, 1.25, 50)
         ax.plot(sx, np.polyval(c, sx), "k--", lw=1.5, label="thesis: GA frontier (Fig. 3.3 fit)")
 
