@@ -195,21 +195,29 @@ def main(argv=None) -> dict:
                    "converged": bool(conv[i])} for i in range(N)]
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    axes[0].boxplot([bounds[:, i] for i in range(6)], tick_labels=list(BOUND_NAMES))
+    units = ["[N·s]" if n.startswith("bI") else "[-]" for n in BOUND_NAMES]
+    axes[0].boxplot([bounds[:, i] for i in range(6)],
+                    tick_labels=[f"{n} {u}" for n, u in zip(BOUND_NAMES, units, strict=True)])
     axes[0].plot(range(1, 7), bounds[0], "r*", label="Table 6.1 state")
-    axes[0].set_ylabel("tuned bound (impulse N·s; gains: scaling)")
+    axes[0].set_ylabel("tuned bound (bI: impulse [N·s]; bP, bD: gain scaling [-])")
+    axes[0].set_title(f"Heuristic bounds tuned at {N} states", fontsize=9)
     axes[0].legend()
     sc = axes[1].scatter(thesis.state_thesis_units(states)[:, 2], loss_61,
                          c=states[:, 1], cmap="viridis")
     fig.colorbar(sc, ax=axes[1], label="X2 [m]")
     axes[1].set_xlabel("X3 [deg/s]")
-    axes[1].set_ylabel("loss of Table-6.1 bounds (P - P_local)")
+    axes[1].set_ylabel("P(Table 6.1 bounds) - P(local bounds)")
+    axes[1].set_title("Loss of the Table-6.1 bounds at each state\n(tuner metric P, lower is "
+                      "better)", fontsize=9)
     ks = [0] + [s["k"] for s in sets]
     losses = [float(loss_61.mean())] + [s["mean_loss_vs_local"] for s in sets]
     axes[2].plot(ks, losses, "o-")
     axes[2].set_xticks(ks, ["6.1"] + [str(k) for k in ks[1:]])
     axes[2].set_xlabel("bound sets used as actions (6.1 = Table 6.1 bounds only)")
-    axes[2].set_ylabel("mean loss vs local tuning")
+    axes[2].set_ylabel("mean P(best of the sets) - P(local bounds)")
+    axes[2].set_title("A few bound sets as actions", fontsize=9)
+    fig.suptitle("Initial-state sensitivity of the Table 6.2 heuristic bounds (64-probe "
+                 "descent)" + (" [quick]" if cfg["quick"] else ""), fontsize=10)
     fig.tight_layout()
     fig.savefig(out_dir / "state_sensitivity.png", dpi=110)
     plt.close(fig)
