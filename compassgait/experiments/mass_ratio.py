@@ -186,14 +186,20 @@ def main(argv=None) -> dict:
                              label=lab)
         axes[fi, 1].plot(thesis.RAMPED_KP_PER_DEG, "k--", label="thesis")
         axes[fi, 2].plot(thesis.RAMPED_KD_PER_DEG, "k--", label="thesis")
-        for a, (xl, yl) in zip(axes[fi], [("speed [m/s]", "SCT (own total mass)"),
-                                          ("sector", "KP [N·m/deg]"),
-                                          ("sector", "KD [N·m·s/deg]"),
-                                          ("speed [m/s]", "impulse [N·s]")], strict=True):
-            a.set_xlabel(xl)
-            a.set_ylabel(yl)
-        axes[fi, 0].set_title(fam.replace("_", " "))
+        sector = "controller sector (1-8: alpha / alpha_des in [-1, 1); 9: past the target)"
+        for a, (xl, yl, tl) in zip(axes[fi], [
+                ("speed [m/s]", "SCT = E / (M g D), M = the model's total mass [-]",
+                 "validated GA gaits and their quadratic fit"),
+                (sector, "mean KP [N·m/deg]", "mean KP profile (thesis: Fig. 4.12)"),
+                (sector, "mean KD [N·m·s/deg]", "mean KD profile (thesis: Fig. 4.12)"),
+                ("speed [m/s]", "impulse P [N·s]", "impulse vs speed (thesis: Fig. 4.1)")],
+                strict=True):
+            a.set_xlabel(xl, fontsize=8)
+            a.set_ylabel(yl, fontsize=8)
+            a.set_title(f"{fam.replace('_', ' ')}: {tl}", fontsize=8)
         axes[fi, 1].legend(fontsize=7)
+    fig.suptitle("Chapter-3 GA sweep at leg-to-hip mass ratios r = m / m_h"
+                 + (" [quick]" if cfg["quick"] else ""), fontsize=10)
     fig.tight_layout()
     fig.savefig(out_dir / "mass_ratio.png", dpi=110)
     plt.close(fig)
