@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-import jax
+import sys
+
 import numpy as np
 
 
 def concrete(x):
     """Return ``x`` as a NumPy array if it is concrete, ``None`` if it is a tracer."""
-    if isinstance(x, jax.core.Tracer):
+    jax = sys.modules.get("jax")  # no tracer exists before jax is imported (keeps the CLI's
+    if jax is not None and isinstance(x, jax.core.Tracer):  # argument checks free of JAX)
         return None
     try:
         return np.asarray(x)

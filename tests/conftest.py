@@ -1,10 +1,17 @@
-"""Test configuration: float64 everywhere (the library's default precision policy), and a
-derandomised hypothesis profile so every run draws the same examples (no unseeded RNG in CI).
+"""Test configuration: float64 everywhere (the library's default precision policy), a
+derandomised hypothesis profile so every run draws the same examples (no unseeded RNG in CI),
+and JAX's persistent compilation cache in one folder shared by the xdist workers.
 
 ``HYPOTHESIS_PROFILE=dev`` selects the ordinary randomised search for local bug hunting.
+The compilation cache lives in pytest's cache folder (``.pytest_cache/d/jax-compile-cache``;
+with ``-p no:cacheprovider`` a temporary folder keyed by the xdist run), so a program
+compiled by one worker or one module is loaded by the others and by the next run;
+``COMPASSGAIT_JAX_CACHE=<dir>`` or ``=off`` overrides it (compassgait.compile_cache).
 """
 
 import os
+import tempfile
+from pathlib import Path
 
 import jax
 import pytest
@@ -15,6 +22,25 @@ jax.config.update("jax_enable_x64", True)
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 settings.register_profile("dev", derandomize=False, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def _test_cache_dir(config) -> str:
+    """The suite's compilation-cache folder (see the module docstring)."""
+    from compassgait.compile_cache import ENV_VAR
+
+    if os.environ.get(ENV_VAR):
+        return os.environ[ENV_VAR]
+    cache = getattr(config, "cache", None)
+    if cache is not None:
+        return str(cache.mkdir("jax-compile-cache"))
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID", f"pid{os.getpid()}")
+    return str(Path(tempfile.gettempdir()) / f"compassgait-pytest-jax-{run}")
+
+
+def pytest_configure(config):
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache(_test_cache_dir(config))
 
 
 @pytest.fixture(autouse=True, scope="module")

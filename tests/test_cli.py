@@ -101,3 +101,112 @@ def test_cli_interpolation_choices_are_the_library_rules_without_multilinear():
     from compassgait.mdp.interpolation import RULES
 
     assert set(INTERPOLATIONS) == set(RULES) - {"multilinear"}
+
+
+# --- answering at once: no JAX before the arguments are checked ------------------------------
+
+_NO_JAX_CHILD = r"""
+import json, sys
+from compassgait.cli import main
+cases = json.loads(sys.argv[1])
+out = []
+for argv in cases:
+    sys.argv = ["compassgait", *argv]
+    try:
+        rc = main()
+    except SystemExit as exc:
+        rc = exc.code
+    out.append(rc)
+print(json.dumps({"rc": out, "jax": "jax" in sys.modules,
+                  "jaxlib": any(m.startswith("jaxlib") for m in sys.modules)}))
+"""
+
+NO_JAX_CASES = [
+    (["--help"], 0),
+    (["--version"], 0),
+    (["step", "--help"], 0),
+    (["step", "--w", "1.5"], 2),                      # a value error (the command's check)
+    (["step", "--w", "abc"], 2),                      # an argparse type error
+    (["table", "--out", "t.npz", "--stride", "0"], 2),
+    (["table", "--out", "t.npz", "--stride", "1", "2"], 2),
+    (["solve", "--table", "missing.npz"], 2),
+    (["sweep-roughness", "--table", "t.npz", "--sigmas", "-1"], 2),
+    (["walk", "--km", "0"], 2),
+    (["animate", "--fps", "0"], 2),
+    (["reproduce", "--quick", "--budget-minutes", "5"], 2),
+    (["no-such-command"], 2),
+]
+
+
+def test_help_version_and_argument_errors_do_not_import_jax(tmp_path):
+    """The real command line (``main()`` reading sys.argv) answers --help, --version and
+    refused arguments before JAX is imported (a behaviour check; the time is measured in
+    benchmarks/latency.py)."""
+    import subprocess
+    import sys
+
+    cases = [argv for argv, _ in NO_JAX_CASES]
+    out = subprocess.run([sys.executable, "-c", _NO_JAX_CHILD, json.dumps(cases)],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=300, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["rc"] == [rc for _, rc in NO_JAX_CASES]
+    assert res["jax"] is False and res["jaxlib"] is False
+    errors = [ln for ln in out.stderr.splitlines() if "error:" in ln]
+    assert len(errors) == sum(rc == 2 for _, rc in NO_JAX_CASES)  # one line per refusal
+    assert "Traceback" not in out.stderr
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_version_prints_the_package_version(capsys):
+    from compassgait import __version__
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"compassgait {__version__}"
+
+
+def test_every_subcommand_has_a_description_and_the_docs_epilog(capsys):
+    for name, p in _subcommand_parsers().items():
+        assert p.description and len(p.description) > 40, f"{name}: no description"
+        assert "docs/" in (p.epilog or ""), f"{name}: no epilog pointing to the docs"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "docs/" in capsys.readouterr().out
+
+
+def test_a_bug_shows_its_traceback_a_user_error_one_line(monkeypatch, capsys):
+    """A KeyError (or any non-user exception) from inside a command is a bug: it propagates
+    (Python prints the traceback, exit code 1); a ValueError stays one line, exit code 2."""
+    import compassgait.commands.step as step_cmd
+
+    def buggy(args):
+        return {}["missing"]
+
+    monkeypatch.setattr(step_cmd, "run", buggy)
+    with pytest.raises(KeyError, match="missing"):
+        main(["step"])
+
+    def refused(args):
+        raise ValueError("--w: a user error\nspread over lines")
+
+    monkeypatch.setattr(step_cmd, "run", refused)
+    assert main(["step"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == ["compassgait step: error: --w: a user error spread "
+                                        "over lines"]
+
+
+def test_stride_takes_one_or_four_integers_in_table_and_walk(tmp_path):
+    from compassgait.commands import check_stride
+
+    assert check_stride([2]) == [2, 2, 2, 2]
+    assert check_stride([3, 3, 3, 2]) == [3, 3, 3, 2]
+    with pytest.raises(ValueError, match="1 or 4"):
+        check_stride([1, 2])
+    with pytest.raises(ValueError, match=r"--stride\[X4\].*\[1, 8\]"):  # Table 5.1: 9 X4 values
+        check_stride([1, 1, 1, 9])
+    for cmd in (["table", "--out", str(tmp_path / "t.npz")], ["walk"]):
+        args = build_parser().parse_args([*cmd, "--stride", "2", "2", "2", "1"])
+        assert args.stride == [2, 2, 2, 1]
+        args.check(args)  # accepted by the command's own check

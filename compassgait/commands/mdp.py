@@ -4,26 +4,18 @@ from __future__ import annotations
 
 import time
 
-from compassgait.commands import INTERPOLATIONS, check_chain_lookup
+from compassgait.commands import INTERPOLATIONS, add_stride, check_chain_lookup, check_stride
 
 TABLE_CHUNK_SIZE = 65536
 """``--chunk-size`` default: compassgait.mdp.build.DEFAULT_CHUNK_SIZE, spelled out so that the
 parser does not import jax before the devices are set up (a test checks they agree)."""
 
 
-def _grid(name: str, stride: int):
+def _grid(name: str, stride: list[int]):
+    """The ``--grid`` / ``--stride`` grid (arguments checked by :func:`check_table`)."""
     from compassgait.mdp import Grid
 
-    if name != "thesis":
-        raise ValueError(f"--grid={name!r}: only 'thesis' (Table 5.1) is built in")
-    g = Grid.thesis()
-    if stride < 1:
-        raise ValueError(f"--stride={stride}: must be >= 1")
-    smallest = min(g.shape)
-    if -(-smallest // stride) < 2:
-        raise ValueError(f"--stride={stride}: must be <= {smallest - 1} (every grid axis needs "
-                         "two values)")
-    return Grid.strided(stride)
+    return Grid.strided(check_stride(stride))
 
 
 def _table_path(path: str):
@@ -51,7 +43,7 @@ def _check_solve_args(args) -> None:
 
     require_number("--sigma", args.sigma, lo=0.0, lo_open=True, unit="m")
     _check_gamma(args.gamma)
-    require_number("--tol", args.tol, lo=0.0, lo_open=True)
+    require_number("--tol", args.tol, lo=0.0, lo_open=True, unit="cost units")
     if args.weights is not None:
         if args.cost != "tradeoff":
             raise ValueError("--weights: only used with --cost tradeoff")
@@ -73,12 +65,11 @@ def register(sub) -> None:
     p.add_argument("--actions", choices=("robustness", "walking"), default="robustness",
                    help="ch. 5 PD controller x 9 step sizes, or ch. 6 9 x 6 heuristic actions "
                         "(default %(default)s)")
-    p.add_argument("--grid", choices=("thesis",), default="thesis",
-                   help="state grid: 'thesis' = Table 5.1, 19 x 10 x 15 x 9 states "
-                        "(default %(default)s)")
-    p.add_argument("--stride", type=int, default=1,
-                   help="keep every n-th value of each grid axis, integer >= 1 (coarse tables; "
-                        "default %(default)s = the full grid)")
+    p.add_argument("--grid", choices=("thesis",), default="thesis", metavar="NAME",
+                   help="state grid: 'thesis' = Table 5.1, 19 x 10 x 15 x 9 states, the one "
+                        "built-in grid (others: compassgait.mdp.Grid and build_table in "
+                        "Python; default %(default)s)")
+    add_stride(p, [1], "coarser grids build faster")
     p.add_argument("--max-step-time", type=float, default=5.0,
                    help="swing time limit > 0 [s] (default %(default)s)")
     p.add_argument("--chunk-size", type=int, default=TABLE_CHUNK_SIZE,
@@ -97,9 +88,15 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="rebuild even if --out exists with other inputs, discarding its "
                         "partial-build folder")
-    p.set_defaults(func=run_table)
+    p.set_defaults(func=run_table, check=check_table)
 
-    p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)")
+    p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)",
+                       description="Solve value iteration (Eq. 5.1) on a saved transition table "
+                                   "for one terrain roughness, with the Eq. 5.3 robustness or "
+                                   "the Eq. 6.1 tradeoff cost, then the mean first-passage "
+                                   "time (MFPT, steps before a fall) of the greedy policy's "
+                                   "chain; print them and optionally write values, policy and "
+                                   "MFPT as JSON.")
     p.add_argument("--table", required=True, help="a saved transition table (.npz)")
     p.add_argument("--sigma", type=float, default=0.01,
                    help="Gaussian terrain roughness > 0 [m] (default %(default)s)")
@@ -107,12 +104,15 @@ def register(sub) -> None:
                    help="Eq. 5.3 robustness (fall = 1) or Eq. 6.1 tradeoff cost "
                         "(default %(default)s)")
     p.add_argument("--weights", type=float, nargs=3, metavar=("W_R", "W_E", "W_S"),
-                   default=None, help="Eq. 6.1 tradeoff weights, finite and >= 0 (default "
-                                      "the thesis's 1 1.25 0.0325)")
+                   default=None, help="Eq. 6.1 tradeoff weights of the per-step cost -(W_R D + "
+                                      "W_E D/E + W_S D/t), D [m], E [J], t [s]: W_R [1/m], "
+                                      "W_E [J/m], W_S [s/m], finite and >= 0 (default: the "
+                                      "thesis's 1 1.25 0.0325)")
     p.add_argument("--gamma", type=float, default=0.9,
                    help="discount factor in (0, 1) (default %(default)s)")
     p.add_argument("--tol", type=float, default=1e-10,
-                   help="VI stopping tolerance > 0 on the value change (default %(default)s)")
+                   help="VI stops when max_s |V_new(s) - V(s)| < tol > 0, in cost units (with "
+                        "--cost robustness: discounted steps; default %(default)s)")
     p.add_argument("--json", default=None,
                    help="write values, policy and MFPT to this file (default: none)")
     p.add_argument("--interpolation", choices=INTERPOLATIONS, default="nearest",
@@ -125,9 +125,14 @@ def register(sub) -> None:
                         "the closed loop's policy lookup (greedy interpolated-Q action at "
                         "each continuous successor, from the ch. 6 walk start) beside the "
                         "vertex chain's (default %(default)s: the vertex chain only)")
-    p.set_defaults(func=run_solve)
+    p.set_defaults(func=run_solve, check=_check_solve_args)
 
-    p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)")
+    p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)",
+                       description="For each terrain roughness sigma, solve the Eq. 5.3 "
+                                   "robustness value iteration on a saved table and the MFPT "
+                                   "of its greedy policy (all sigmas in one vmapped call); "
+                                   "print the MFPT [steps] per sigma [m], optionally as JSON "
+                                   "and a semi-log figure (ch. 5, Fig. 5.6).")
     p.add_argument("--table", required=True, help="a saved transition table (.npz)")
     p.add_argument("--sigmas", type=float, nargs="+",
                    default=[0.00375, 0.005, 0.0075, 0.01, 0.0125],
@@ -139,20 +144,27 @@ def register(sub) -> None:
                    help="write sigmas [m] and MFPTs [steps] to this file (default: none)")
     p.add_argument("--figure", default=None,
                    help="PNG file for the semi-log MFPT plot (default: none)")
-    p.set_defaults(func=run_sweep)
+    p.set_defaults(func=run_sweep, check=check_sweep)
 
 
-def run_table(args) -> int:
+def check_table(args) -> None:
+    """``table``'s options and output path, before JAX is imported."""
     from compassgait._validate import require_number
-    from compassgait.control.heuristic import heuristic_actions, robustness_actions
     from compassgait.io import check_output_path
-    from compassgait.mdp import build_table
-    from compassgait.model.params import ModelParams
 
-    require_number("--stride", args.stride, lo=1, integer=True)
+    check_stride(args.stride)
     require_number("--chunk-size", args.chunk_size, lo=1, integer=True)
     require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
     check_output_path(args.out, "--out", suffix=".npz")
+    if not args.coordinator and (args.num_processes != 1 or args.process_id != 0):
+        raise ValueError("--num-processes/--process-id: need --coordinator HOST:PORT")
+
+
+def run_table(args) -> int:
+    from compassgait.control.heuristic import heuristic_actions, robustness_actions
+    from compassgait.mdp import build_table
+    from compassgait.model.params import ModelParams
+
     if args.coordinator:  # join the other processes before any JAX computation
         from compassgait.devices import device_header
         from compassgait.sharding import init_distributed
@@ -160,8 +172,6 @@ def run_table(args) -> int:
         init_distributed(args.coordinator, args.num_processes, args.process_id)
         print(f"compassgait table: process {args.process_id} of {args.num_processes}; "
               f"{device_header()}")
-    elif args.num_processes != 1 or args.process_id != 0:
-        raise ValueError("--num-processes/--process-id: need --coordinator HOST:PORT")
     grid = _grid(args.grid, args.stride)
     actions = robustness_actions() if args.actions == "robustness" else heuristic_actions()
     t0 = time.perf_counter()
@@ -181,7 +191,6 @@ def run_solve(args) -> int:
     from compassgait.mdp.mfpt import mfpt
     from compassgait.mdp.value_iteration import robustness_cost, tradeoff_cost, value_iteration
 
-    _check_solve_args(args)
     tab = load_table(_table_path(args.table))
     if getattr(args, "chain_lookup", "vertex") == "successor":
         from compassgait import thesis
@@ -229,23 +238,30 @@ def run_solve(args) -> int:
     return 0
 
 
-def run_sweep(args) -> int:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from compassgait import terrain
+def check_sweep(args) -> None:
+    """``sweep-roughness``'s options and paths, before JAX is imported."""
     from compassgait._validate import require_numbers
-    from compassgait.io import check_output_path, write_json
-    from compassgait.mdp import load_table
-    from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+    from compassgait.io import check_output_path
 
     require_numbers("--sigmas", args.sigmas, lo=0.0, lo_open=True, unit="m")
     _check_gamma(args.gamma)
     for opt in ("json", "figure"):
         if getattr(args, opt):
             check_output_path(getattr(args, opt), f"--{opt}")
+    _table_path(args.table)
+
+
+def run_sweep(args) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from compassgait import terrain
+    from compassgait.io import write_json
+    from compassgait.mdp import load_table
+    from compassgait.mdp.mfpt import mfpt
+    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+
     sig = np.asarray(args.sigmas, dtype=np.float64)
     tab = load_table(_table_path(args.table))
     cost = robustness_cost(tab)
@@ -284,4 +300,4 @@ def run_sweep(args) -> int:
     return 0
 
 
-__all__ = ["register", "run_solve", "run_sweep", "run_table"]
+__all__ = ["check_sweep", "check_table", "register", "run_solve", "run_sweep", "run_table"]

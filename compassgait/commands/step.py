@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 
 def register(sub) -> None:
     p = sub.add_parser("step", help="simulate one step for every terrain height and print a table",
@@ -26,21 +24,14 @@ def register(sub) -> None:
                    default="semi_implicit_euler", help="swing integrator (default %(default)s)")
     p.add_argument("--json", default=None,
                    help="also write the outcome as JSON to this file (default: none)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, check=check)
 
 
-def run(args) -> int:
-    import jax.numpy as jnp
-
-    from compassgait import thesis
+def check(args) -> None:
+    """Every option and the output path, before JAX is imported."""
     from compassgait._validate import require_number
-    from compassgait.control.action import Action
-    from compassgait.control.heuristic import heuristic_action
-    from compassgait.io import check_output_path, write_json
-    from compassgait.model.params import ModelParams
-    from compassgait.step import step
+    from compassgait.io import check_output_path
 
-    # Validate every option (and the output path) before simulating anything.
     require_number("--w", args.w, lo=0.0, hi=1.0)
     require_number("--alpha-des-deg", args.alpha_des_deg, lo=0.0, hi=180.0, lo_open=True,
                    hi_open=True, unit="deg")
@@ -50,6 +41,19 @@ def run(args) -> int:
         require_number(f"--state {name}", v)
     if args.json:
         check_output_path(args.json, "--json")
+
+
+def run(args) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+
+    from compassgait import thesis
+    from compassgait.control.action import Action
+    from compassgait.control.heuristic import heuristic_action
+    from compassgait.io import write_json
+    from compassgait.model.params import ModelParams
+    from compassgait.step import step
+
     action = heuristic_action(thesis.TABLE_6_2_BOUNDS, args.w, args.alpha_des_deg * thesis.DEG)
     if args.impulse is not None:  # through Action's constructor, so its checks apply
         action = Action(alpha_des=action.alpha_des, impulse=jnp.asarray(args.impulse),
@@ -99,4 +103,4 @@ def run(args) -> int:
     return 0
 
 
-__all__ = ["register", "run"]
+__all__ = ["check", "register", "run"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from compassgait.commands import INTERPOLATIONS, check_chain_lookup
+from compassgait.commands import INTERPOLATIONS, add_stride, check_chain_lookup, check_stride
 
 
 def _add_common(p) -> None:
@@ -14,10 +14,8 @@ def _add_common(p) -> None:
                         "(default %(default)s)")
     p.add_argument("--overwrite", action="store_true",
                    help="rebuild --table if it exists but was built from other inputs")
-    p.add_argument("--stride", type=int, nargs="+", default=[3, 3, 3, 2],
-                   help="grid stride per axis X1..X4 when building, 1 or 4 integers >= 1 "
-                        "(1 1 1 1 = Table 5.1; default %(default)s, a coarse grid, minutes to "
-                        "build)")
+    add_stride(p, [3, 3, 3, 2], "used when --table is built; the default is a coarse grid, "
+                                "minutes to build")
     p.add_argument("--fine-weights", type=int, default=0,
                    help="use linspace(0, 1, n) heuristic weights, n >= 2, instead of the "
                         "thesis's 6 (default %(default)s = the thesis's)")
@@ -75,9 +73,14 @@ def register(sub) -> None:
     p.add_argument("--json", default=None, help="write the results to this file (default: none)")
     p.add_argument("--figure", default=None,
                    help="PNG file of the closed-loop state trajectory (default: none)")
-    p.set_defaults(func=run_walk)
+    p.set_defaults(func=run_walk, check=check_walk)
 
-    p = sub.add_parser("animate", help="stick-figure GIF of a closed-loop walk")
+    p = sub.add_parser("animate", help="stick-figure GIF of a closed-loop walk",
+                       description="Build/reuse the transition table, solve Eq. 6.1 value "
+                                   "iteration for the weights, walk closed loop on the "
+                                   "continuous model from the ch. 6 start state and write a "
+                                   "stick-figure GIF of the steps (optionally the state "
+                                   "trajectory as PNG).")
     _add_common(p)
     p.add_argument("--steps", type=int, default=10,
                    help="steps to animate, >= 1 (default %(default)s)")
@@ -87,7 +90,7 @@ def register(sub) -> None:
                    help="GIF file (default %(default)s)")
     p.add_argument("--plot", default=None,
                    help="also save the state-trajectory PNG to this file (default: none)")
-    p.set_defaults(func=run_animate)
+    p.set_defaults(func=run_animate, check=check_animate)
 
     p = sub.add_parser("reproduce", help="run every experiment (ch. 3-6) and write summary.md",
                        description="Runs the experiments ch3..ch6 in order (reusing complete "
@@ -97,7 +100,7 @@ def register(sub) -> None:
     from compassgait.reproduce import EXPERIMENTS
 
     p.add_argument("--quick", action="store_true",
-                   help="coarse grids / few runs (about 10 minutes on 2 cores)")
+                   help="coarse grids / few runs (its measured run time: docs/reproduce.md)")
     p.add_argument("--out", default=None,
                    help="output folder (default results/reproduce/quick or "
                         "results/reproduce/full; quick and full never share a folder)")
@@ -106,14 +109,16 @@ def register(sub) -> None:
                         " (default: all, in that order)")
     p.add_argument("--force", action="store_true", help="rerun complete experiments")
     p.add_argument("--budget-minutes", type=float, default=None, metavar="N",
-                   help="pick the largest settings predicted to fit in N minutes (cost model "
-                        "in compassgait/costmodel.py; prints what it chose and why)")
+                   help="pick the largest settings predicted to fit in N > 0 minutes [min] (cost "
+                        "model in compassgait/costmodel.py; prints what it chose and why; "
+                        "default: none, the --quick or full settings as asked)")
     p.add_argument("--record", default=None, metavar="PATH",
-                   help="also copy <out>/record.json here, e.g. docs/results/full.json")
+                   help="also copy <out>/record.json here, e.g. docs/results/full.json "
+                        "(default: none)")
     p.add_argument("--publish-figures", default=None, metavar="DIR",
-                   help="copy the figures issue 10 publishes (Fig. 3.3, 4.12, 4.18, 4.20, "
-                        "5.6, 6.1) to DIR as <name>_<mode>.png, e.g. docs/img")
-    p.set_defaults(func=run_reproduce)
+                   help="copy the published figures (Fig. 3.3, 4.12, 4.18, 4.20, 5.6, 6.1) "
+                        "to DIR as <name>_<mode>.png, e.g. docs/img (default: none)")
+    p.set_defaults(func=run_reproduce, check=check_reproduce)
 
 
 def _check_common(args) -> None:
@@ -121,14 +126,7 @@ def _check_common(args) -> None:
     from compassgait._validate import require_number, require_numbers
     from compassgait.io import check_output_path
 
-    if len(args.stride) not in (1, 4):
-        raise ValueError(f"--stride {args.stride}: give 1 or 4 integers")
-    from compassgait import thesis
-
-    lengths = [len(a) for a in thesis.grid_axes_si()]  # Table 5.1 axis lengths
-    per_axis = args.stride * 4 if len(args.stride) == 1 else args.stride
-    for i, (s, n) in enumerate(zip(per_axis, lengths, strict=True)):
-        require_number(f"--stride[{i}]", s, lo=1, hi=n - 1, integer=True)
+    check_stride(args.stride)
     if args.fine_weights != 0:
         require_number("--fine-weights", args.fine_weights, lo=2, integer=True)
     require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
@@ -193,16 +191,12 @@ def _policy(args, table, probs, params):
     return solve_weights(table, probs, args.weights).policy[0]
 
 
-def run_walk(args) -> int:
-    import jax
-
-    from compassgait import thesis
+def check_walk(args) -> None:
+    """``walk``'s options and output paths, before JAX is imported."""
     from compassgait._validate import require_number
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.closed_loop import closed_loop_walks
-    from compassgait.io import check_output_path, write_json
-    from compassgait.mdp.walk import chain_walks
+    from compassgait.io import check_output_path
 
+    _check_common(args)
     require_number("--km", args.km, lo=0.0, lo_open=True, unit="km")
     require_number("--walkers", args.walkers, lo=1, integer=True)
     require_number("--chain-walkers", args.chain_walkers, lo=1, integer=True)
@@ -210,7 +204,7 @@ def run_walk(args) -> int:
     for opt in ("json", "figure"):
         if getattr(args, opt):
             check_output_path(getattr(args, opt), f"--{opt}")
-    lookup_rule = check_chain_lookup(args)
+    check_chain_lookup(args)
     end_rate = bool(getattr(args, "end_rate", False))
     if end_rate and args.off_grid != "stop":
         raise ValueError("--end-rate: needs --off-grid stop (its ends are falls and grid exits)")
@@ -224,6 +218,20 @@ def run_walk(args) -> int:
         if args.off_grid != "stop":
             raise ValueError("--mesh-radius: needs --off-grid stop (the mesh chain ends where "
                              "the closed loop leaves the grid)")
+
+
+def run_walk(args) -> int:
+    import jax
+
+    from compassgait import thesis
+    from compassgait.analysis.walks import walk_summary
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.io import write_json
+    from compassgait.mdp.walk import chain_walks
+
+    lookup_rule = check_chain_lookup(args)
+    end_rate = bool(getattr(args, "end_rate", False))
+    mesh_r = getattr(args, "mesh_radius", None)
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
@@ -352,20 +360,42 @@ def _animate(args, params, acts, table, probs, pol, *, steps, gif, plot, fps=20)
         print(f"wrote {plot}")
 
 
-def run_animate(args) -> int:
+def check_animate(args) -> None:
+    """``animate``'s options and output paths, before JAX is imported."""
     from compassgait._validate import require_number
     from compassgait.io import check_output_path
 
+    _check_common(args)
     require_number("--steps", args.steps, lo=1, integer=True)
     require_number("--fps", args.fps, lo=1, integer=True)
     check_output_path(args.out, "--out")
     if args.plot:
         check_output_path(args.plot, "--plot")
+
+
+def run_animate(args) -> int:
     params, acts, table, probs = _setup(args)
     pol = _policy(args, table, probs, params)
     _animate(args, params, acts, table, probs, pol, steps=args.steps, gif=args.out,
              plot=args.plot, fps=args.fps)
     return 0
+
+
+def check_reproduce(args) -> None:
+    """``reproduce``'s options and output folder, before JAX is imported."""
+    from compassgait._validate import require_number
+    from compassgait.io import check_output_path
+    from compassgait.reproduce import default_out
+
+    if args.budget_minutes is not None:
+        if args.quick:
+            raise ValueError("--budget-minutes: picks the settings itself; drop --quick")
+        require_number("--budget-minutes", args.budget_minutes, lo=0.0, lo_open=True,
+                       unit="min")
+    if args.out is not None:
+        check_output_path(args.out, "--out", directory=True)
+    elif args.budget_minutes is None:
+        check_output_path(default_out(args.quick), "--out", directory=True)
 
 
 def run_reproduce(args) -> int:
@@ -377,8 +407,6 @@ def run_reproduce(args) -> int:
         from compassgait.costmodel import choose, explain
         from compassgait.reproduce import EXPERIMENTS
 
-        if args.quick:
-            raise ValueError("--budget-minutes: picks the settings itself; drop --quick")
         choice = choose(60.0 * args.budget_minutes, args.only or EXPERIMENTS)
         print(explain(choice))
         quick, overrides = choice["quick"], choice["overrides"]

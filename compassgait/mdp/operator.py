@@ -57,9 +57,20 @@ tried that gathers [B]-rows ([S, B] values) lost more in the final permutation o
 [S * A, B] results (a random gather from 133 MB at B = 12) than it saved on the indices.
 
 Everything after the build is traceable and runs on any JAX backend (CPU or GPU).
+
+Built once per table: :func:`table_operator` returns the operator of a table's successors from
+a small in-memory cache (the last :data:`OPERATOR_CACHE_SIZE` operators, keyed by the content
+digest of ``next_index``, the support and the layout, so a changed table never meets a stale
+operator); :func:`compassgait.mdp.value_iteration.value_iteration` without ``operator=`` uses
+it, so repeated solves on one table build its operator once.
 """
 
 from __future__ import annotations
+
+import collections
+import hashlib
+import threading
+import weakref
 
 import equinox as eqx
 import jax
@@ -149,7 +160,72 @@ class TransitionOperator(eqx.Module):
         idx = np.asarray(table.next_index)
         if idx.ndim != 3:
             raise ValueError(f"table.next_index: expected [S, A, K], got shape {idx.shape}")
+        if layout in ("auto", "slots"):
+            sup = _check_index(idx[..., None], support)
+            op = cls._from_nearest(idx, sup, check_pad=layout == "auto")
+            if op is not None:
+                return op
         return cls.from_successors(idx[..., None], None, support=support, layout=layout)
+
+    @classmethod
+    def _from_nearest(cls, idx, sup, check_pad: bool) -> TransitionOperator | None:
+        """The ``"slots"`` operator of nearest-bin successors idx [S, A, K] (checked), built
+        straight from the [S, A, K] array: the same arrays as :meth:`_build` gives (a test
+        compares them), without sorting the entries (the real table: 8.2 M entries, 3.7 s
+        CPU in ``_build``, ~0.3 s here). None when the slots layout does not apply: two kept
+        heights of one (s, a) share a successor, no entries, or (``check_pad``) the slots
+        would hold more than ``SLOTS_MAX_PAD`` x the entries."""
+        n_s, n_a, n_k = idx.shape
+        sup_h = np.flatnonzero(sup)  # the heights kept, in order
+        n_kept = int(sup_h.size)
+        sub = idx.reshape(n_s * n_a, n_k)
+        if n_kept != n_k:
+            sub = sub[:, sup_h]
+        keep = sub != FALL_STATE  # [S * A, K']
+        keep[:n_a] = False  # the fall state's own rows
+        width = np.count_nonzero(keep, axis=1)
+        rows = np.flatnonzero(width)  # rows with entries, in (s, a) order
+        nr = int(rows.size)
+        nnz = int(width.sum())
+        if nnz == 0 or (check_pad and n_kept * nr > SLOTS_MAX_PAD * nnz):
+            return None
+        kept = keep[rows].T  # [K', R]
+        cols = np.where(kept, sub[rows].T, n_s)  # a missing height reads state S (zero row)
+        # one height per entry: within a row, no two kept heights name the same successor
+        mark = np.where(kept, cols, n_s + 1 + np.arange(n_kept)[:, None])
+        mark = np.sort(mark.astype(np.uint16 if n_s + 1 + n_kept < 2**16 else np.int64).T,
+                       axis=1)  # [R, K'] rows sorted: a shared successor is two equal neighbours
+        if np.any(mark[:, 1:] == mark[:, :-1]):
+            return None
+        del mark
+        out_pos = np.full(n_s * n_a, -1, np.int64)
+        out_pos[rows] = np.arange(nr)
+        row_empty = out_pos < 0
+        result_row, min_pad, min_valid = _min_stage(row_empty, out_pos, n_s, n_a, nr,
+                                                    slots=True)
+        out_pos[row_empty] = nr
+        flat = kept.ravel()
+        entry_row = np.where(kept, rows[None, :].astype(np.int32), np.int32(-1)).ravel()
+        entry_col = np.where(kept, cols, 0).astype(np.int32, copy=False).ravel()
+        c_entry = np.flatnonzero(flat)  # slot-major positions of the entries, sorted
+        c_height = sup_h[c_entry // nr]
+        bucket = Bucket(cols=_put(cols.astype(col_dtype(n_s + 1))), heights=None,
+                        weights=None, offset=0, n_rows=nr, width=n_kept,
+                        slot_heights=tuple(int(x) for x in sup_h))
+        fdt = np.dtype(_float())
+        return cls(buckets=(bucket,), out_order=_put(out_pos.astype(INDEX_DTYPE)),
+                   contrib_entry=_put(c_entry.astype(np.int32)),
+                   contrib_height=_put(c_height.astype(INDEX_DTYPE)),
+                   contrib_weight=_put(np.ones(c_entry.size, fdt)),
+                   entry_row=_put(entry_row), entry_col=_put(entry_col),
+                   seg_perm=None, seg_cols=None, seg_ids=None, seg_heights=None,
+                   seg_weights=None, result_row=_put(result_row.astype(INDEX_DTYPE)),
+                   row_empty=_put(row_empty),
+                   min_pad=_put(min_pad.astype(INDEX_DTYPE)),
+                   min_valid=None if min_valid is None else _put(np.asarray(min_valid)),
+                   n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
+                   n_entries=int(n_kept * nr), single_height=True,
+                   support=tuple(bool(x) for x in sup), n_results=nr, layout="slots")
 
     @classmethod
     def from_successors(cls, index, weight=None, *, support=None,
@@ -174,16 +250,8 @@ class TransitionOperator(eqx.Module):
         if layout not in LAYOUTS:
             raise ValueError(f"layout={layout!r}: expected one of {LAYOUTS}")
         idx = np.asarray(index)
-        if idx.ndim != 4 or idx.shape[0] < 1:
-            raise ValueError(f"index: expected shape [S, A, K, V], got {idx.shape}")
-        if not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError(f"index: expected integer state indices, got dtype {idx.dtype}")
+        sup = _check_index(idx, support)
         n_s, n_a, n_k, n_v = idx.shape
-        if n_k > 127:
-            raise ValueError(f"index: at most 127 heights (K), got {n_k}")
-        if idx.size and (idx.min() < 0 or idx.max() >= n_s):
-            raise ValueError(f"index: state indices must lie in [0, {n_s}) (0 = fall), got "
-                             f"{idx.min()}..{idx.max()}")
         w = None
         if weight is not None:
             w = np.asarray(weight, dtype=np.float64)
@@ -191,9 +259,6 @@ class TransitionOperator(eqx.Module):
                 raise ValueError(f"weight: expected shape {idx.shape} (as index), got {w.shape}")
             if not np.all(np.isfinite(w)) or np.any(w < 0):
                 raise ValueError("weight: must be finite and >= 0")
-        sup = np.ones(n_k, bool) if support is None else np.asarray(support, bool)
-        if sup.shape != (n_k,):
-            raise ValueError(f"support: expected bool [K] = [{n_k}], got {sup.shape}")
         keep = idx != FALL_STATE
         if w is not None:
             keep &= w != 0
@@ -309,27 +374,8 @@ class TransitionOperator(eqx.Module):
             offset += nr * wb
             done_rows += nr
         row_empty = out_pos < 0
-        result_row = np.empty(done_rows, np.int64)
-        result_row[out_pos[~row_empty]] = np.flatnonzero(~row_empty)
-        # min stage: row j of min_pad [M, S] holds the result position of each state's j-th
-        # non-empty row, padded with done_rows (the sweep's +inf element past the results)
-        counts = (~row_empty).reshape(n_s, n_a).sum(axis=1)
-        ne_s, ne_a = np.nonzero(~row_empty.reshape(n_s, n_a))  # sorted by state, then action
-        j_of = np.arange(ne_s.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[ne_s]
-        n_max = int(counts.max()) if counts.size else 0
-        min_pad = np.full((n_max, n_s), done_rows, np.int64)
-        min_valid = None
-        if layout == "slots":
-            # no +inf row past the results (it would cost a copy of them every sweep): a
-            # state's padding repeats its first row (neutral for the min), and states
-            # without rows are masked (min_valid)
-            has = counts > 0
-            first = np.zeros(n_s, np.int64)
-            u_s, u_i = np.unique(ne_s, return_index=True)
-            first[u_s] = out_pos[ne_s[u_i] * n_a + ne_a[u_i]]
-            min_pad[:] = np.where(has, first, 0)[None, :]
-            min_valid = jnp.asarray(has)
-        min_pad[j_of, ne_s] = out_pos[ne_s * n_a + ne_a]
+        result_row, min_pad, min_valid = _min_stage(row_empty, out_pos, n_s, n_a, done_rows,
+                                                    slots=layout == "slots")
         seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
         if layout == "segments":  # flat entries sorted by their row's result position
             f_row = np.concatenate([np.tile(np.flatnonzero(width == b.width), b.width)
@@ -530,6 +576,58 @@ class TransitionOperator(eqx.Module):
         return cost_bar + gamma * ev
 
 
+def _put(x: np.ndarray):
+    """A host array on the default device as is (``jax.device_put``: no conversion program
+    is compiled, unlike ``jnp.asarray``)."""
+    return jax.device_put(np.asarray(x))
+
+
+def _check_index(idx, support) -> np.ndarray:
+    """Successor indices [S, A, K, V] and ``support`` checked (ValueError); returns the
+    support as bool [K]."""
+    if idx.ndim != 4 or idx.shape[0] < 1:
+        raise ValueError(f"index: expected shape [S, A, K, V], got {idx.shape}")
+    if not np.issubdtype(idx.dtype, np.integer):
+        raise ValueError(f"index: expected integer state indices, got dtype {idx.dtype}")
+    n_s, _, n_k, _ = idx.shape
+    if n_k > 127:
+        raise ValueError(f"index: at most 127 heights (K), got {n_k}")
+    if idx.size and (idx.min() < 0 or idx.max() >= n_s):
+        raise ValueError(f"index: state indices must lie in [0, {n_s}) (0 = fall), got "
+                         f"{idx.min()}..{idx.max()}")
+    sup = np.ones(n_k, bool) if support is None else np.asarray(support, bool)
+    if sup.shape != (n_k,):
+        raise ValueError(f"support: expected bool [K] = [{n_k}], got {sup.shape}")
+    return sup
+
+
+def _min_stage(row_empty, out_pos, n_s: int, n_a: int, done_rows: int, slots: bool):
+    """The sweep's min stage: ``(result_row [R], min_pad [M, S], min_valid [S] or None)``
+    (int64 / bool NumPy; see :class:`TransitionOperator`). Row j of min_pad holds the result
+    position of each state's j-th non-empty row, padded with ``done_rows`` (the sweep's +inf
+    element past the results) or, in the slots layout, with the state's first row."""
+    result_row = np.empty(done_rows, np.int64)
+    result_row[out_pos[~row_empty]] = np.flatnonzero(~row_empty)
+    counts = (~row_empty).reshape(n_s, n_a).sum(axis=1)
+    ne_s, ne_a = np.nonzero(~row_empty.reshape(n_s, n_a))  # sorted by state, then action
+    j_of = np.arange(ne_s.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[ne_s]
+    n_max = int(counts.max()) if counts.size else 0
+    min_pad = np.full((n_max, n_s), done_rows, np.int64)
+    min_valid = None
+    if slots:
+        # no +inf row past the results (it would cost a copy of them every sweep): a
+        # state's padding repeats its first row (neutral for the min), and states
+        # without rows are masked (min_valid)
+        has = counts > 0
+        first = np.zeros(n_s, np.int64)
+        u_s, u_i = np.unique(ne_s, return_index=True)
+        first[u_s] = out_pos[ne_s[u_i] * n_a + ne_a[u_i]]
+        min_pad[:] = np.where(has, first, 0)[None, :]
+        min_valid = jnp.asarray(has)
+    min_pad[j_of, ne_s] = out_pos[ne_s * n_a + ne_a]
+    return result_row, min_pad, min_valid
+
+
 def _as_columns(values, mass, probs):
     """One problem's values [S], mass [nnz] / probs [K] as the [.., 1] columns of a batch."""
     return (jnp.asarray(values)[:, None], None if mass is None else jnp.asarray(mass)[:, None],
@@ -596,4 +694,67 @@ def _float():
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
-__all__ = ["Bucket", "LAYOUTS", "TransitionOperator", "width_classes"]
+# --- one operator per table (in-memory cache) -----------------------------------------------
+
+OPERATOR_CACHE_SIZE = 2
+"""Operators :func:`table_operator` keeps (least recently used dropped first): about 0.2 GB
+each on the 25,651 x 54 x 17 walking table."""
+_OPERATORS: collections.OrderedDict = collections.OrderedDict()
+_DIGESTS: dict = {}  # id(jax array) -> (weakref to it, digest): jax arrays are immutable
+_LOCK = threading.Lock()
+
+
+def successor_digest(next_index) -> str:
+    """Content digest (BLAKE2b of dtype, shape and bytes) of a successor array
+    ``next_index [S, A, K]``. A JAX array's digest is computed once per array object (JAX
+    arrays are immutable); a NumPy array's on every call (it may have been modified)."""
+    if isinstance(next_index, jax.Array):
+        hit = _DIGESTS.get(id(next_index))
+        if hit is not None and hit[0]() is next_index:
+            return hit[1]
+    a = np.ascontiguousarray(np.asarray(next_index))
+    h = hashlib.blake2b(f"{a.dtype.str}:{a.shape}".encode(), digest_size=20)
+    h.update(memoryview(a).cast("B"))
+    digest = h.hexdigest()
+    if isinstance(next_index, jax.Array):
+        key = id(next_index)
+        _DIGESTS[key] = (weakref.ref(next_index, lambda _r, k=key: _DIGESTS.pop(k, None)),
+                         digest)
+    return digest
+
+
+def table_operator(table, support=None, layout: str = "auto") -> TransitionOperator:
+    """:meth:`TransitionOperator.from_table` of ``table``, built once: the last
+    :data:`OPERATOR_CACHE_SIZE` operators are kept, keyed by :func:`successor_digest` of
+    ``table.next_index``, ``support`` (bool [K]; None = every height) and ``layout``. The
+    operator returned is the one ``from_table`` builds (identical arrays), so results do not
+    depend on whether it came from the cache."""
+    if isinstance(table.next_index, jax.core.Tracer):
+        raise ValueError("table: must be concrete (build the TransitionOperator outside "
+                         "jit/vmap and pass operator=)")
+    n_k = int(np.shape(table.next_index)[-1])
+    sup = (True,) * n_k if support is None else tuple(bool(x) for x in np.asarray(support))
+    key = (successor_digest(table.next_index), sup, layout)
+    with _LOCK:
+        op = _OPERATORS.get(key)
+        if op is not None:
+            _OPERATORS.move_to_end(key)
+            return op
+    op = TransitionOperator.from_table(table, support=None if support is None else sup,
+                                       layout=layout)
+    with _LOCK:
+        _OPERATORS[key] = op
+        _OPERATORS.move_to_end(key)
+        while len(_OPERATORS) > OPERATOR_CACHE_SIZE:
+            _OPERATORS.popitem(last=False)
+    return op
+
+
+def clear_operator_cache() -> None:
+    """Drop every operator :func:`table_operator` keeps."""
+    with _LOCK:
+        _OPERATORS.clear()
+
+
+__all__ = ["Bucket", "LAYOUTS", "OPERATOR_CACHE_SIZE", "TransitionOperator",
+           "clear_operator_cache", "successor_digest", "table_operator", "width_classes"]

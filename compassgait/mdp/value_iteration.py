@@ -35,7 +35,7 @@ from compassgait.mdp.costs import (
     robustness_cost,
     tradeoff_cost,
 )
-from compassgait.mdp.operator import TransitionOperator
+from compassgait.mdp.operator import TransitionOperator, table_operator
 from compassgait.mdp.table import TransitionTable
 
 GAMMA = thesis.GAMMA
@@ -174,7 +174,9 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
     shared by all problems). ``operator``: the table's
     :class:`~compassgait.mdp.operator.TransitionOperator` (build it once with
     ``TransitionOperator.from_table(table)`` and pass it to every solve of a sweep; without
-    it, each call builds one, restricted to the heights with positive probability).
+    it, the operator restricted to the heights with positive probability is built on the
+    first call and reused by later calls on the same table,
+    :func:`~compassgait.mdp.operator.table_operator`).
     ``dtype``: float dtype of values and costs (default float64 when x64 is enabled; float32
     halves the memory traffic, see docs/mdp.md for its policy error; tol must then be
     >= ~1e-6 |V|). ``batch_size``: solve at most this many problems per jitted call (bounds
@@ -244,7 +246,7 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
             raise ValueError("table: must be concrete (build the TransitionOperator outside "
                              "jit/vmap and pass operator=)")
         support = None if p is None else np.any(p > 0, axis=0)
-        operator = TransitionOperator.from_table(table, support=support)
+        operator = table_operator(table, support=support)  # built once per table
     else:
         if not isinstance(operator, TransitionOperator):
             raise ValueError("operator: expected a compassgait.mdp.operator.TransitionOperator")
