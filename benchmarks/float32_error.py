@@ -53,6 +53,9 @@ def main(argv=None):
     from compassgait.devices import n_devices, use_all_cores
 
     use_all_cores()  # before jax initialises (children inherit XLA_FLAGS)
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache()  # kept between runs (COMPASSGAIT_JAX_CACHE=off: not)
     if args._child:
         run(args._child, args.states, args._out)
         return None

@@ -27,6 +27,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from compassgait.devices import use_all_cores  # noqa: E402
 
 use_all_cores()
+from compassgait.compile_cache import enable_compile_cache  # noqa: E402
+
+enable_compile_cache()  # kept between runs (COMPASSGAIT_JAX_CACHE=off: not)
 
 import jax  # noqa: E402
 

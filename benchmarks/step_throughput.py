@@ -28,6 +28,9 @@ def _early_devices() -> None:
         from compassgait.devices import use_all_cores
 
         use_all_cores()
+        from compassgait.compile_cache import enable_compile_cache
+
+        enable_compile_cache()  # kept between runs (COMPASSGAIT_JAX_CACHE=off: not)
 
 
 _early_devices()

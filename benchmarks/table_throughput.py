@@ -39,6 +39,9 @@ def main(argv=None) -> dict:
     from compassgait.devices import use_all_cores
 
     use_all_cores()
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache()  # kept between runs (COMPASSGAIT_JAX_CACHE=off: not)
     import jax
 
     jax.config.update("jax_enable_x64", True)

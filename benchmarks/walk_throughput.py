@@ -42,6 +42,9 @@ def main(argv=None) -> dict:
     from compassgait.devices import use_all_cores
 
     use_all_cores()
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache()  # kept between runs (COMPASSGAIT_JAX_CACHE=off: not)
     from compassgait.experiment import enable_x64
 
     enable_x64()

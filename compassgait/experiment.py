@@ -325,6 +325,10 @@ def parse_config(name: str, description: str, config: dict, quick: dict,
         use_all_cores()
     ap = build_parser(name, description)
     args = ap.parse_args(argv)
+    if argv is None:  # and compiled programs kept between runs (compassgait.compile_cache)
+        from compassgait.compile_cache import enable_compile_cache
+
+        enable_compile_cache()
     try:
         if args.tiny:
             quick = deep_update(quick, tiny or {})
