@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from compassgait.control.action import Action
+from compassgait.control.base import Controller, check_controller
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
@@ -70,7 +70,7 @@ def _take(tree, idx):
     return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
-def pool_steps(params: ModelParams, xs, actions: Action, heights, *, pool: int = DEFAULT_POOL,
+def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: int = DEFAULT_POOL,
                refill_every: int = DEFAULT_REFILL_EVERY,
                track_convergence: bool = False, n_valid=None,
                refill_divisor: int = DEFAULT_REFILL_DIVISOR) -> StepOutcome:
@@ -225,8 +225,8 @@ def _step_batch_jit(params, xs, actions, heights, pool, refill_every, track_conv
                          check_vma=False)(xs, actions, heights)
 
 
-def broadcast_actions(actions: Action, n: int) -> Action:
-    """A single Action -> stacked [n]; a stacked Action [n] is returned unchanged."""
+def broadcast_actions(actions: Controller, n: int) -> Controller:
+    """A single controller -> stacked [n]; a stacked set [n] is returned unchanged."""
     if actions.alpha_des.ndim == 0:
         return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), actions)
     if actions.alpha_des.shape[0] != n:
@@ -235,7 +235,7 @@ def broadcast_actions(actions: Action, n: int) -> Action:
     return actions
 
 
-def step_batch(params: ModelParams, xs, actions: Action, heights, *,
+def step_batch(params: ModelParams, xs, actions: Controller, heights, *,
                track_convergence: bool = False, pool: int = DEFAULT_POOL,
                refill_every: int = DEFAULT_REFILL_EVERY, devices: int | None = None,
                refill_divisor: int = DEFAULT_REFILL_DIVISOR) -> StepOutcome:
@@ -243,7 +243,9 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
 
     Args:
         xs: Poincaré states [N, 4] (SI). Non-physical states come back fallen.
-        actions: one Action (shared) or a stacked Action [N] (one per state).
+        actions: one controller (shared; an :class:`~compassgait.control.action.Action` or
+            any :class:`~compassgait.control.base.Controller`) or a stacked set [N] of one
+            controller type (one per state).
         heights: terrain heights [K] [m].
         track_convergence: also search the convergence height (GA); off by default.
         pool: lanes per device; refill_every: updates between refills.
@@ -256,6 +258,7 @@ def step_batch(params: ModelParams, xs, actions: Action, heights, *,
     if xs.ndim != 2 or xs.shape[-1] != 4 or xs.shape[0] == 0:
         raise ValueError(f"xs: expected a non-empty batch of Poincaré states [N, 4], got "
                          f"shape {xs.shape}")
+    check_controller(actions, "actions")
     check_heights(heights)
     heights = jnp.asarray(heights, dtype=xs.dtype)
     n = xs.shape[0]
@@ -301,7 +304,7 @@ def _balanced_layout(valid, n_devices: int):
     return layout, counts, position
 
 
-def pooled_steps(params: ModelParams, xs, actions: Action, heights, valid=None, *,
+def pooled_steps(params: ModelParams, xs, actions: Controller, heights, valid=None, *,
                  n_devices: int = 1, pool: int = DEFAULT_POOL,
                  refill_every: int = DEFAULT_REFILL_EVERY,
                  track_convergence: bool = False,

@@ -17,7 +17,7 @@ import numpy as np
 
 from compassgait import status as st
 from compassgait._validate import concrete, require_finite
-from compassgait.control.action import Action, control_torque
+from compassgait.control.base import Controller, check_controller
 from compassgait.model.appendix import GOA_VARIANTS, energy_window_samples, octave_ke, octave_pe
 from compassgait.model.dynamics import Trig, dynamics_from_trig, trig
 from compassgait.model.impact import impact
@@ -288,7 +288,7 @@ class VariantCarry(eqx.Module):
     y_min: jnp.ndarray | None = None
 
 
-def _goa_converged(action: Action, q):
+def _goa_converged(action: Controller, q):
     """``StepToStepGOA.m``'s meet_threshold_vec at joint state q, in its degrees:
     |angle_des + interleg_angle| < 1 and |interleg_velocity| < 5."""
     deg = 180 / jnp.pi
@@ -296,7 +296,7 @@ def _goa_converged(action: Action, q):
             & (jnp.abs(q[3] * deg) < 5.0))
 
 
-def _variant_init(params: ModelParams, q_post, t0: Trig, action: Action, foot_y, k: int):
+def _variant_init(params: ModelParams, q_post, t0: Trig, action: Controller, foot_y, k: int):
     w = energy_window_samples(params)
     dtype = q_post.dtype
     pe1 = octave_pe(params, t0)
@@ -316,7 +316,7 @@ def _variant_init(params: ModelParams, q_post, t0: Trig, action: Action, foot_y,
         is_leaf=lambda x: x is None)
 
 
-def _variant_update(params: ModelParams, action: Action, v: VariantCarry, active, j, q_new,
+def _variant_update(params: ModelParams, action: Controller, v: VariantCarry, active, j, q_new,
                     t_new: Trig, foot_y, cross, vmax_prev, write):
     """Advance the variant records to sample j (= updates + 1) at joint state q_new; ``write``:
     the event slot this update writes (K + 1: none)."""
@@ -405,7 +405,7 @@ def stance_normal_force(params: ModelParams, q, t: Trig, acc):
     return (2 * m + mh) * params.gravity * jnp.cos(params.slope) + may
 
 
-def _probes(params: ModelParams, action: Action, q, t: Trig):
+def _probes(params: ModelParams, action: Controller, q, t: Trig):
     """(foot x, foot y, hip height, controller converged) of joint state q."""
     L = params.leg_length
     foot_x = L * (t.c1 + t.c12)
@@ -417,7 +417,7 @@ def _probes(params: ModelParams, action: Action, q, t: Trig):
     return foot_x, foot_y, hip_y, converged
 
 
-def swing_init(params: ModelParams, q_post, action: Action, heights, valid=True) -> SwingCarry:
+def swing_init(params: ModelParams, q_post, action: Controller, heights, valid=True) -> SwingCarry:
     """Initial swing carry for one example (post-impact joint state q_post [4], heights [K])."""
     heights = jnp.asarray(heights)
     valid = jnp.asarray(valid, dtype=bool)
@@ -464,13 +464,15 @@ def swing_pending(params: ModelParams, c: SwingCarry, track_convergence: bool = 
     return pending & (c.n < params.max_updates)
 
 
-def swing_update(params: ModelParams, action: Action, heights, c: SwingCarry,
+def swing_update(params: ModelParams, action: Controller, heights, c: SwingCarry,
                  active=True) -> SwingCarry:
     """One integration update of one example's swing; ``active=False`` leaves it unchanged."""
     heights = jnp.asarray(heights)
     active = jnp.asarray(active, dtype=bool)
     q = c.q
-    tau = control_torque(action, q[1] - jnp.pi, q[3])
+    # the controller's torque at the update's start (zero-order hold over dt); t = the time
+    # since the swing began (unused by Action, whose torque is control_torque's)
+    tau = action.torque(q[1] - jnp.pi, q[3], c.n.astype(q.dtype) * params.dt)
     q_adv, acc = _advance_acc(params, q, c.trig, tau)
     q_new = jnp.where(active, q_adv, q)
     t_new = trig(q_new)
@@ -760,7 +762,7 @@ def updates_needed(c: SwingCarry, track_convergence: bool = True):
     return needed
 
 
-def swing_unchecked(params: ModelParams, q_post, action: Action, heights, *,
+def swing_unchecked(params: ModelParams, q_post, action: Controller, heights, *,
                     valid=True, track_convergence: bool = True,
                     early_stop: bool = True) -> SwingOutcome:
     """Traced core of :func:`swing` (no input checks). ``valid=False`` marks all fallen."""
@@ -776,7 +778,7 @@ def swing_unchecked(params: ModelParams, q_post, action: Action, heights, *,
     return swing_finalize(params, c, track_convergence)
 
 
-def step_unchecked(params: ModelParams, x, action: Action, heights, *,
+def step_unchecked(params: ModelParams, x, action: Controller, heights, *,
                    track_convergence: bool = True, early_stop: bool = True) -> StepOutcome:
     """Traced core of :func:`step`: joint_state -> impact -> swing, no Python-level checks.
 
@@ -810,15 +812,18 @@ def _swing_jit(params, q_post, action, heights, track_convergence=True, early_st
                            track_convergence=track_convergence, early_stop=early_stop)
 
 
-def step(params: ModelParams, x, action: Action, heights, *, track_convergence: bool = True,
+def step(params: ModelParams, x, action: Controller, heights, *, track_convergence: bool = True,
          early_stop: bool = True) -> StepOutcome:
     """One step from Poincaré state ``x`` [4] (SI) with ``action`` for each of ``heights`` [K].
 
     Push-off along the trailing leg, plastic heel strike, leg swap, then the swing with the
-    gain-scheduled PD torque until each height's crossing. Pure and jitted; ``jax.vmap`` it
-    over states, stacked actions or stacked params. Concrete inputs are validated (a
-    non-physical state, empty heights, a mismatched shape raise ``ValueError``); traced inputs
-    are not, and non-physical traced states come back fallen with ``physical=False``.
+    controller's torque (``action.torque``; the thesis's gain-scheduled PD for an
+    :class:`~compassgait.control.action.Action`, or any
+    :class:`~compassgait.control.base.Controller`) until each height's crossing. Pure and
+    jitted; ``jax.vmap`` it over states, stacked actions or stacked params. Concrete inputs
+    are validated (a non-physical state, empty heights, a mismatched shape, a controller that
+    is not one raise ``ValueError``); traced inputs are not, and non-physical traced states
+    come back fallen with ``physical=False``.
 
     ``track_convergence=False`` skips the convergence-height search (faster; the field is
     ``None``). ``early_stop=False`` integrates every swing to ``max_step_time`` (same results).
@@ -829,12 +834,13 @@ def step(params: ModelParams, x, action: Action, heights, *, track_convergence: 
             raise ValueError(f"x: expected one Poincaré state of shape [4], got {xa.shape}; "
                              "use jax.vmap over step for batches")
         check_states(params, xa)
+    check_controller(action, "action", stacked=False)
     check_heights(heights)
     return _step_jit(params, x, action, heights, track_convergence=track_convergence,
                      early_stop=early_stop)
 
 
-def swing(params: ModelParams, q_post, action: Action, heights, *,
+def swing(params: ModelParams, q_post, action: Controller, heights, *,
           track_convergence: bool = True, early_stop: bool = True) -> SwingOutcome:
     """The continuous phase from post-impact joint state ``q_post`` [4] for ``heights`` [K].
 
@@ -845,6 +851,7 @@ def swing(params: ModelParams, q_post, action: Action, heights, *,
         if qa.shape != (4,):
             raise ValueError(f"q_post: expected shape [4], got {qa.shape}")
         require_finite("q_post", qa)
+    check_controller(action, "action", stacked=False)
     check_heights(heights)
     return _swing_jit(params, jnp.asarray(q_post), action, heights,
                       track_convergence=track_convergence, early_stop=early_stop)

@@ -4,8 +4,11 @@ A terrain distribution is a probability vector ``probs [K]`` over heights ``heig
 relative to the stance foot, constant over one stride; digest §5). The Gaussian roughness of
 chapter 5 is binned exactly with the normal CDF (bin edges at midpoints between sorted heights,
 outer bins open), probabilities below :data:`PROB_CUTOFF` are dropped and the rest
-renormalised. Any other discrete distribution (stairs, hurdles, measured terrain) is accepted
-through :func:`discrete` after validation.
+renormalised; :func:`uniform` and the heavy-tailed :func:`laplace` are binned the same way
+(:func:`binned_probs`). Measured terrain enters through :func:`from_samples` (each sample
+counted at its nearest height; :func:`read_samples` reads one height per line from a file).
+Any other discrete distribution (stairs, hurdles) is accepted through :func:`discrete` after
+validation.
 
 ``gaussian_probs`` is traceable (``jax.vmap`` it over sigma); ``gaussian`` validates concrete
 input first. Sampling takes an explicit PRNG key.
@@ -111,6 +114,140 @@ def gaussian(sigma, heights=None, mean: float = 0.0, cutoff: float = PROB_CUTOFF
     return jax.vmap(f)(sig) if sig.ndim == 1 else f(sig)
 
 
+def _check_family(name: str, value, heights, mean: float, cutoff: float) -> np.ndarray:
+    """The shared checks of the parametric families: heights [K], ``name`` > 0 finite (a
+    scalar), finite mean, cutoff in [0, 1/K). Returns the heights (float64)."""
+    h = thesis_heights() if heights is None else check_heights(heights)
+    v = np.asarray(value, dtype=np.float64)
+    if v.ndim != 0 or not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name}={value}: must be one finite number > 0 m")
+    if not np.isfinite(mean):
+        raise ValueError(f"mean={mean}: must be finite (m)")
+    if not (0.0 <= cutoff < 1.0 / h.size):
+        raise ValueError(f"cutoff={cutoff}: must lie in [0, 1/K={1.0 / h.size:.4g})")
+    return h
+
+
+def binned_probs(cdf, heights, cutoff: float = PROB_CUTOFF):
+    """Traceable: the masses [K] of a distribution with CDF ``cdf`` (a function of m) in the
+    bins of ``heights`` [K] (edges at the midpoints of the sorted heights, outer bins open, as
+    :func:`gaussian_probs`), masses below ``cutoff`` dropped and the rest renormalised; in
+    the order of ``heights``."""
+    heights = jnp.asarray(heights)
+    order = jnp.argsort(heights)
+    hs = heights[order]
+    mids = 0.5 * (hs[1:] + hs[:-1])
+    c = jnp.concatenate([jnp.zeros(1, hs.dtype), cdf(mids), jnp.ones(1, hs.dtype)])
+    mass = jnp.diff(c)
+    mass = jnp.where(mass < cutoff, 0.0, mass)
+    mass = mass / jnp.sum(mass)
+    return jnp.zeros_like(hs).at[order].set(mass)
+
+
+def uniform(half_width_m, heights=None, mean: float = 0.0,
+            cutoff: float = PROB_CUTOFF) -> np.ndarray:
+    """Uniform terrain on [mean - half_width_m, mean + half_width_m] (m), binned on
+    ``heights`` [K] (default the thesis's 17) as :func:`gaussian` bins: bin masses below
+    ``cutoff`` dropped, the rest renormalised. Returns probs [K] (float64, order of heights).
+    """
+    h = _check_family("half_width_m", half_width_m, heights, mean, cutoff)
+    w = float(half_width_m)
+    cdf = lambda x: jnp.clip((x - mean + w) / (2.0 * w), 0.0, 1.0)
+    return np.asarray(binned_probs(cdf, jnp.asarray(h), cutoff), np.float64)
+
+
+def laplace(scale_m, heights=None, mean: float = 0.0,
+            cutoff: float = PROB_CUTOFF) -> np.ndarray:
+    """Heavy-tailed (Laplace) terrain: density exp(-|h - mean| / scale_m) / (2 scale_m), so
+    the standard deviation is sqrt(2) scale_m; binned on ``heights`` [K] as :func:`gaussian`
+    bins (``cutoff`` as there). Returns probs [K] (float64, order of heights)."""
+    h = _check_family("scale_m", scale_m, heights, mean, cutoff)
+    b = float(scale_m)
+
+    def cdf(x):
+        z = (x - mean) / b
+        return jnp.where(z < 0, 0.5 * jnp.exp(jnp.minimum(z, 0.0)),
+                         1.0 - 0.5 * jnp.exp(-jnp.maximum(z, 0.0)))
+
+    return np.asarray(binned_probs(cdf, jnp.asarray(h), cutoff), np.float64)
+
+
+def bin_edges(heights=None) -> tuple[np.ndarray, float, float]:
+    """(midpoints [K - 1] of the sorted heights, lower outer edge, upper outer edge) [m]: the
+    bins :func:`from_samples` counts in. The outer edges lie half the outermost spacing beyond
+    the extreme heights, so every bin is the set of values nearest to its height."""
+    h = thesis_heights() if heights is None else check_heights(heights)
+    if h.size < 2:
+        raise ValueError(f"heights: need at least 2 terrain heights to bin samples, got "
+                         f"{h.size}")
+    hs = np.sort(h)
+    mids = 0.5 * (hs[1:] + hs[:-1])
+    return mids, hs[0] - 0.5 * (hs[1] - hs[0]), hs[-1] + 0.5 * (hs[-1] - hs[-2])
+
+
+def from_samples(samples_m, heights=None, clip: bool = False) -> np.ndarray:
+    """Terrain you bring: the fraction of ``samples_m`` [N] (measured heights, m) nearest to
+    each of ``heights`` [K] (default the thesis's 17). A sample belongs to the height nearest
+    to it: bin edges at the midpoints of the sorted heights (as :func:`gaussian` bins; a sample
+    on a midpoint goes to the upper bin), and the outer bins end half the outermost spacing
+    beyond the extreme heights (:func:`bin_edges`). Samples beyond those edges are refused
+    (``ValueError`` saying how many and where) unless ``clip=True`` counts them in the outer
+    bins. No cutoff is applied: the result is the empirical distribution. Returns probs [K]
+    (float64, in the order of ``heights``).
+    """
+    h = thesis_heights() if heights is None else check_heights(heights)
+    x = np.asarray(samples_m, dtype=np.float64)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"samples_m: expected a non-empty 1-D vector of heights [N] (m), got "
+                         f"shape {x.shape}")
+    bad = ~np.isfinite(x)
+    if bad.any():
+        raise ValueError(f"samples_m: {int(bad.sum())} of {x.size} samples are NaN or inf "
+                         f"(first at index {int(np.argmax(bad))})")
+    mids, lo, hi = bin_edges(h)
+    below, above = x < lo, x > hi
+    if not clip and (below.any() or above.any()):
+        parts = []
+        if below.any():
+            parts.append(f"{int(below.sum())} below {lo:.6g} m (min {x.min():.6g})")
+        if above.any():
+            parts.append(f"{int(above.sum())} above {hi:.6g} m (max {x.max():.6g})")
+        raise ValueError(f"samples_m: {int(below.sum() + above.sum())} of {x.size} samples "
+                         f"lie outside the outer bin edges [{lo:.6g}, {hi:.6g}] m of the "
+                         f"heights: {'; '.join(parts)}; pass clip=True to count them in the "
+                         "outer bins, or give heights that span them")
+    idx_sorted = np.searchsorted(mids, x, side="right")
+    counts = np.bincount(idx_sorted, minlength=h.size).astype(np.float64)
+    order = np.argsort(h)
+    p = np.empty_like(counts)
+    p[order] = counts / x.size
+    return p
+
+
+def read_samples(path) -> np.ndarray:
+    """Heights [N] (m) from a text file with one height in metres per line (blank lines and
+    lines starting with ``#`` are skipped); ``ValueError`` naming the first bad line."""
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"terrain samples file {p} not found")
+    values = []
+    for i, line in enumerate(p.read_text().splitlines(), start=1):
+        t = line.strip()
+        if not t or t.startswith("#"):
+            continue
+        try:
+            values.append(float(t))
+        except ValueError:
+            raise ValueError(f"terrain samples file {p}, line {i}: {t[:40]!r} is not a number "
+                             "(one height in metres per line)") from None
+    if not values:
+        raise ValueError(f"terrain samples file {p}: no heights in it (one height in metres "
+                         "per line)")
+    return np.asarray(values, np.float64)
+
+
 def discrete(probs, heights=None) -> np.ndarray:
     """Validate an arbitrary discrete distribution ``probs [K]`` over ``heights [K]``.
 
@@ -184,7 +321,8 @@ def sample_heights(key, probs, heights=None, shape=()):
 
 
 __all__ = [
-    "HEIGHT_MATCH_TOL_M", "PROB_CUTOFF", "SUM_TOL", "check_heights", "discrete", "gaussian",
-    "gaussian_probs", "hurdles", "sample_heights", "sample_indices", "stairs", "thesis_heights",
-    "valid_sigma",
+    "HEIGHT_MATCH_TOL_M", "PROB_CUTOFF", "SUM_TOL", "bin_edges", "binned_probs",
+    "check_heights", "discrete", "from_samples", "gaussian", "gaussian_probs", "hurdles",
+    "laplace", "read_samples", "sample_heights", "sample_indices", "stairs", "thesis_heights",
+    "uniform", "valid_sigma",
 ]

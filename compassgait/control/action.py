@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from compassgait import thesis
 from compassgait._validate import concrete
+from compassgait.control.base import Controller
 
 
-class Action(eqx.Module):
-    """One control action (SI units).
+class Action(Controller):
+    """One control action (SI units): the thesis's gain-scheduled PD implementation of the
+    :class:`~compassgait.control.base.Controller` protocol, and the default controller.
 
     Fields:
         alpha_des: desired interleg angle alpha_des [rad] (> 0), the step size.
@@ -99,9 +100,14 @@ class Action(eqx.Module):
     def num_sectors(self) -> int:
         return int(self.kp.shape[-1])
 
+    def torque(self, alpha, alpha_dot, t=None):
+        """The gain-scheduled PD torque [N·m] (:func:`control_torque`); ``t`` is unused."""
+        return control_torque(self, alpha, alpha_dot)
+
 
 def stack_actions(actions) -> Action:
-    """Stack a sequence of actions with equal sector counts into one batched Action [A]."""
+    """Stack a sequence of actions with equal sector counts into one batched Action [A]
+    (:func:`compassgait.control.base.stack_controllers` stacks any one controller type)."""
     import jax
 
     actions = list(actions)
@@ -122,3 +128,6 @@ def control_torque(action: Action, alpha, alpha_dot):
         kp = jnp.where(above, action.kp[..., i + 1], kp)
         kd = jnp.where(above, action.kd[..., i + 1], kd)
     return kp * (action.alpha_des - alpha) - kd * alpha_dot
+
+
+__all__ = ["Action", "control_torque", "stack_actions"]

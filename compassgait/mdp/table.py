@@ -37,6 +37,7 @@ import numpy as np
 from compassgait import status as step_status
 from compassgait.cache import code_version
 from compassgait.control.action import Action
+from compassgait.control.base import controller_identity
 from compassgait.io import atomic_savez, write_json
 from compassgait.mdp.grid import Grid
 from compassgait.model.params import ModelParams
@@ -122,6 +123,7 @@ def table_spec(params: ModelParams, grid: Grid, actions: Action, heights) -> dic
         "grid": grid.to_dict(),
         "heights": np.asarray(heights, dtype=np.float64).tolist(),
         "actions": _leaves_dict(actions),
+        "controller": controller_identity(actions),  # the controller's type (and user code)
     }
 
 
