@@ -143,6 +143,11 @@ class EnvParams(eqx.Module):
         """A, the size of the discrete action set."""
         return int(np.shape(self.action_alpha)[-1])
 
+    @property
+    def max_steps_in_episode(self) -> int:
+        """``max_steps`` under gymnax's name (read by gymnax-based trainers' evaluation)."""
+        return self.max_steps
+
     @classmethod
     def default(cls, *, model: ModelParams | None = None, grid: Grid | None = None,
                 sigma: float | None = thesis.WALK_SIGMA_M, terrain_probs=None,
@@ -171,7 +176,9 @@ class EnvParams(eqx.Module):
             step_sizes_rad, np.float64)
         hw = np.asarray(heuristic_weights, np.float64)
         x0 = thesis.state_si(thesis.WALK_START_STATE) if x0 is None else np.asarray(x0)
-        f = lambda v: jnp.asarray(v, jnp.float64)
+        # the active default float (float64 where the entry point enabled x64, else float32):
+        # the library never changes the global precision and asks for no unavailable dtype
+        f = lambda v: jnp.asarray(v, jnp.result_type(float))
         return cls(model=model, grid=grid, heights=f(h), terrain_probs=f(probs),
                    bounds=f(bounds), action_alpha=f(np.repeat(sizes, hw.size)),
                    action_w=f(np.tile(hw, sizes.size)), alpha_low=f(alpha_low),

@@ -17,6 +17,11 @@ X3 rad/s, X4 rad/s); action ``Discrete(A)`` or ``Box([alpha_low, 0], [alpha_high
 float64)`` = (alpha_des [rad], heuristic weight w). ``terminated`` = a fall (or leaving the
 grid); ``truncated`` = the distance or step cap. The JAX key of an episode is drawn from
 ``self.np_random`` at reset, so ``reset(seed=s)`` makes the episode reproducible.
+
+Precision: the adapter never changes JAX's global configuration. The params are built in the
+default float at construction: float64 where the program (its entry point: a script, the
+CLI, the tests' conftest) has called ``jax.config.update("jax_enable_x64", True)`` first (the
+reference precision), float32 otherwise. Observations and actions are float64 NumPy either way.
 """
 
 from __future__ import annotations
@@ -27,7 +32,6 @@ import numpy as np
 
 from compassgait.env import ENV_ID
 from compassgait.env.core import EnvParams, reset, step_env
-from compassgait.experiment import enable_x64
 
 _reset_jit = jax.jit(reset)
 _step_jit = jax.jit(step_env)
@@ -48,7 +52,6 @@ class CompassGaitEnv(gym.Env):
 
     def __init__(self, params: EnvParams | None = None, render_mode: str | None = None,
                  **kwargs):
-        enable_x64()
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: only None is supported")
         if params is not None and kwargs:

@@ -20,6 +20,11 @@ Each policy is evaluated on ``eval_episodes`` episodes (one ``vmap`` of
 :func:`compassgait.env.rollout`): MFPT (censored geometric MLE: steps / falls), speed, SCT
 (E / (M g D), M = 6 kg), mean return. Writes ``summary.json``, ``es_training.png``.
 
+The pieces are public so that other trainers are scored on the same episodes
+(``examples/rl_ppo_gymnax.py``): :func:`make_env` (the setting), :func:`eval_keys`,
+:func:`evaluate`, :func:`random_baseline`, :func:`vi_baseline`. ``table_cache``: an ``.npz``
+path where the VI table is kept between runs (keyed by its spec hash; None: not kept).
+
     python experiments/env_baselines.py [--quick] [--out DIR]
 """
 
@@ -42,6 +47,7 @@ CONFIG = {
     "train_episodes": 8,
     "train_steps": 100,
     "table_path": None,
+    "table_cache": None,
 }
 QUICK = {"grid_stride": [3, 3, 3, 2], "eval_episodes": 64, "eval_steps": 200,
          "train_generations": 15, "train_episodes": 4, "train_steps": 60}
@@ -65,6 +71,104 @@ def linear_policy(theta, key, obs, index, params):
     return jnp.stack([alpha, u[1]])
 
 
+def make_env(cfg: dict):
+    """The setting of ``cfg`` (CONFIG keys): (env EnvParams [discrete, robustness reward],
+    grid, model, table or None). With ``table_path`` the saved table's grid and swing limit
+    are used (and the table is returned); otherwise the Table 5.1 grid strided by
+    ``grid_stride``."""
+    from compassgait import thesis
+    from compassgait.control.heuristic import heuristic_actions
+    from compassgait.env import EnvParams
+    from compassgait.mdp import Grid
+    from compassgait.model.params import ModelParams
+
+    table = None
+    max_step_time = cfg["max_step_time_s"]
+    if cfg.get("table_path"):
+        from compassgait.mdp import load_table, read_metadata
+
+        table = load_table(cfg["table_path"])
+        meta = read_metadata(cfg["table_path"])
+        spec = meta.get("spec", meta)
+        max_step_time = float(spec["params"]["max_step_time"])
+        grid = table.grid
+        if not np.allclose(np.asarray(table.heights), np.asarray(thesis.TERRAIN_HEIGHTS_M)):
+            raise ValueError(f"table_path={cfg['table_path']}: heights differ from Table 5.1's")
+        if not np.allclose(np.asarray(spec["actions"]["impulse"]),
+                           np.asarray(heuristic_actions().impulse)):
+            raise ValueError(f"table_path={cfg['table_path']}: its actions are not the 54 "
+                             "chapter-6 actions (Table 6.2 bounds)")
+    else:
+        stride = np.broadcast_to(np.asarray(cfg["grid_stride"], int), (4,))
+        grid = Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, stride,
+                                                              strict=True)))
+    model = ModelParams(max_step_time=max_step_time)
+    env = EnvParams.default(model=model, grid=grid, sigma=cfg["sigma"],
+                            x0_spread=cfg["x0_spread"], max_steps=int(cfg["eval_steps"]),
+                            max_distance=1e6)
+    return env, grid, model, table
+
+
+def eval_keys(cfg: dict):
+    """The ``eval_episodes`` episode keys [E] every policy is scored on (from ``seed``)."""
+    import jax
+
+    k_eval, _ = jax.random.split(jax.random.PRNGKey(cfg["seed"]))
+    return jax.random.split(k_eval, int(cfg["eval_episodes"]))
+
+
+def evaluate(params, policy, policy_params, keys, n_steps: int) -> dict:
+    """Episodes [E] of ``policy(policy_params, key, obs [4], index) -> action`` (one jitted
+    ``vmap`` of :func:`compassgait.env.rollout` over ``keys``), reduced by
+    :func:`compassgait.env.episode_summary`, plus ``wall_s``."""
+    import jax
+
+    from compassgait.env import episode_summary, rollout
+
+    run = jax.jit(jax.vmap(lambda k: rollout(k, params, policy, n_steps, policy_params)))
+    t0 = time.perf_counter()
+    tot = run(keys)
+    jax.block_until_ready(tot)
+    return dict(episode_summary(tot, params), wall_s=time.perf_counter() - t0)
+
+
+def random_baseline(env, keys, n_steps: int) -> dict:
+    """A uniform action index each step, scored by :func:`evaluate`."""
+    import jax
+    import jax.numpy as jnp
+
+    n_a = env.n_actions
+    return evaluate(env, lambda _, k, obs, idx: jax.random.randint(k, (), 0, n_a, jnp.int32),
+                    None, keys, n_steps)
+
+
+def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
+    """Value iteration on the robustness cost of the table of the same grid and actions
+    (built unless given; kept at ``table_cache`` if set), looked up in the env at the grid
+    bin of the true state, scored by :func:`evaluate`; the chain's own MFPT prediction beside
+    it. Returns (result dict, policy [S])."""
+    import jax.numpy as jnp
+
+    from compassgait import mfpt, robustness_cost, value_iteration
+    from compassgait.control.heuristic import heuristic_actions
+    from compassgait.mdp import build_table
+
+    t0 = time.perf_counter()
+    if table is None:
+        table = build_table(model, grid, heuristic_actions(), np.asarray(env.heights),
+                            path=table_cache, progress=False)
+    vi = value_iteration(table, env.terrain_probs, robustness_cost(table))
+    policy = np.asarray(vi.policy)
+    t_vi = time.perf_counter() - t0
+    start = int(grid.bin(env.x0))
+    chain = mfpt(table, env.terrain_probs, policy)
+    res = evaluate(env, lambda pol, k, obs, idx: pol[idx], jnp.asarray(policy), keys, n_steps)
+    res.update(table_and_vi_wall_s=t_vi, n_states=int(table.n_states),
+               chain_mfpt_from_start=float(np.asarray(chain.per_state)[start]),
+               chain_mfpt=float(chain.mfpt))
+    return res, policy
+
+
 def main(argv=None) -> dict:
     from compassgait.experiments._beyond import parse
 
@@ -79,70 +183,21 @@ def main(argv=None) -> dict:
     import matplotlib.pyplot as plt
     from evosax.algorithms import CMA_ES
 
-    from compassgait import mfpt, robustness_cost, thesis, value_iteration
-    from compassgait.control.heuristic import heuristic_actions
-    from compassgait.env import EnvParams, episode_summary, rollout
+    from compassgait import thesis
+    from compassgait.env import rollout
     from compassgait.io import write_json
-    from compassgait.mdp import Grid, build_table
-    from compassgait.model.params import ModelParams
 
     t_all = time.perf_counter()
-    table = None
-    if cfg["table_path"]:
-        from compassgait.mdp import load_table, read_metadata
-
-        table = load_table(cfg["table_path"])
-        meta = read_metadata(cfg["table_path"])
-        spec = meta.get("spec", meta)
-        cfg["max_step_time_s"] = float(spec["params"]["max_step_time"])
-        grid = table.grid
-        if not np.allclose(np.asarray(table.heights), np.asarray(thesis.TERRAIN_HEIGHTS_M)):
-            raise ValueError(f"table_path={cfg['table_path']}: heights differ from Table 5.1's")
-        if not np.allclose(np.asarray(spec["actions"]["impulse"]),
-                           np.asarray(heuristic_actions().impulse)):
-            raise ValueError(f"table_path={cfg['table_path']}: its actions are not the 54 "
-                             "chapter-6 actions (Table 6.2 bounds)")
-    else:
-        stride = np.broadcast_to(np.asarray(cfg["grid_stride"], int), (4,))
-        grid = Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, stride,
-                                                              strict=True)))
-    model = ModelParams(max_step_time=cfg["max_step_time_s"])
-    env = EnvParams.default(model=model, grid=grid, sigma=cfg["sigma"],
-                            x0_spread=cfg["x0_spread"], max_steps=int(cfg["eval_steps"]),
-                            max_distance=1e6)
+    env, grid, model, table = make_env(cfg)
     env_c = dataclasses.replace(env, action_mode="continuous")
     key = jax.random.PRNGKey(cfg["seed"])
-    k_eval, k_train = jax.random.split(key)
-    eval_keys = jax.random.split(k_eval, int(cfg["eval_episodes"]))
+    _, k_train = jax.random.split(key)
+    keys = eval_keys(cfg)
     T = int(cfg["eval_steps"])
 
-    def evaluate(p, policy, pp):
-        run = jax.jit(jax.vmap(lambda k: rollout(k, p, policy, T, pp)))
-        t0 = time.perf_counter()
-        tot = run(eval_keys)
-        jax.block_until_ready(tot)
-        return dict(episode_summary(tot, p), wall_s=time.perf_counter() - t0)
-
     results = {}
-    # --- random policy
-    n_a = env.n_actions
-    results["random"] = evaluate(
-        env, lambda _, k, obs, idx: jax.random.randint(k, (), 0, n_a, jnp.int32), None)
-
-    # --- VI policy on the table of the same grid and actions
-    t0 = time.perf_counter()
-    if table is None:
-        table = build_table(model, grid, heuristic_actions(), np.asarray(env.heights),
-                            progress=False)
-    vi = value_iteration(table, env.terrain_probs, robustness_cost(table))
-    policy = np.asarray(vi.policy)
-    t_vi = time.perf_counter() - t0
-    start = int(grid.bin(env.x0))
-    chain = mfpt(table, env.terrain_probs, policy)
-    results["vi"] = evaluate(env, lambda pol, k, obs, idx: pol[idx], jnp.asarray(policy))
-    results["vi"].update(table_and_vi_wall_s=t_vi, n_states=int(table.n_states),
-                         chain_mfpt_from_start=float(np.asarray(chain.per_state)[start]),
-                         chain_mfpt=float(chain.mfpt))
+    results["random"] = random_baseline(env, keys, T)
+    results["vi"], _ = vi_baseline(env, grid, model, table, keys, T, cfg["table_cache"])
 
     # --- evosax CMA-ES on a linear continuous policy
     Tt, E = int(cfg["train_steps"]), int(cfg["train_episodes"])
@@ -179,7 +234,7 @@ def main(argv=None) -> dict:
     t_train = time.perf_counter() - t0
     theta = st.mean
     pol_eval = lambda th, k, obs, idx: linear_policy(th, k, obs, idx, env_c)
-    results["es_cma"] = evaluate(env_c, pol_eval, theta)
+    results["es_cma"] = evaluate(env_c, pol_eval, theta, keys, T)
     results["es_cma"].update(train_wall_s=t_train,
                              train_env_steps=int(cfg["train_generations"])
                              * int(cfg["train_population"]) * E * Tt,
@@ -210,4 +265,5 @@ def main(argv=None) -> dict:
     return summary
 
 
-__all__ = ["CONFIG", "QUICK", "TINY", "linear_policy", "main"]
+__all__ = ["CONFIG", "QUICK", "TINY", "eval_keys", "evaluate", "linear_policy", "main",
+           "make_env", "random_baseline", "vi_baseline"]
