@@ -40,7 +40,7 @@ def main(argv=None) -> dict:
     from compassgait.io import write_json
     from compassgait.mdp.grid import Grid
     from compassgait.mdp.grid_fit import Successors
-    from compassgait.mdp.interpolation import operator_value_iteration
+    from compassgait.mdp.value_iteration import operator_value_iteration
     from compassgait.terrain import gaussian, thesis_heights
 
     g = Grid.thesis()

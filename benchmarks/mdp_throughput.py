@@ -151,9 +151,9 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) 
 
     from compassgait.mdp.costs import expected_cost
     from compassgait.mdp.grid_fit import successors_for_table, successors_path
-    from compassgait.mdp.interpolation import N_VERTICES, operator_value_iteration
+    from compassgait.mdp.interpolation import N_VERTICES
     from compassgait.mdp.operator import TransitionOperator
-    from compassgait.mdp.value_iteration import value_iteration
+    from compassgait.mdp.value_iteration import operator_value_iteration, value_iteration
 
     rss0 = _peak_rss_mb()
     t0 = time.perf_counter()

@@ -11,9 +11,9 @@ from compassgait.analysis.walks import kmeans_points, operating_points, walk_sum
 from compassgait.closed_loop import closed_loop_walks, lookup_state
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.mdp import Grid, TransitionTable, build_table
-from compassgait.mdp.costs import cost_terms, expected_cost_terms, weighted_cost_bar
+from compassgait.mdp.costs import cost_terms, expected_cost_terms, tradeoff_cost, weighted_cost_bar
 from compassgait.mdp.learning import KM_WALKS_REQUIRED, km_rule_first_stop, learn_on_trajectory
-from compassgait.mdp.value_iteration import solve_weights, tradeoff_cost, value_iteration
+from compassgait.mdp.value_iteration import solve_weights, value_iteration
 from compassgait.mdp.walk import chain_walks
 from compassgait.model.params import ModelParams
 from compassgait.step import step

@@ -177,6 +177,8 @@ def _setup(args):
 
 
 def _policy(args, table, probs, params):
+    """(policy [S], values [S]) of ``--weights`` on the table: Eq. 6.1 VI, or the learning
+    loop with ``--learn``."""
     import jax
 
     from compassgait.mdp.learning import learn_on_trajectory
@@ -187,8 +189,9 @@ def _policy(args, table, probs, params):
                                         args.weights, params=params)
         print(f"learning loop: {int(r.steps)} steps, {int(r.falls)} falls, stopping rule "
               f"{'met' if bool(r.converged) else 'NOT met'}")
-        return r.policy
-    return solve_weights(table, probs, args.weights).policy[0]
+        return r.policy, r.values
+    r = solve_weights(table, probs, args.weights)
+    return r.policy[0], r.values[0]
 
 
 def check_walk(args) -> None:
@@ -222,73 +225,70 @@ def check_walk(args) -> None:
 
 def run_walk(args) -> int:
     import jax
+    import jax.numpy as jnp
+    import numpy as np
 
     from compassgait import thesis
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
     from compassgait.io import write_json
-    from compassgait.mdp.walk import chain_walks
+    from compassgait.mdp.interpolated import solve_tradeoff_interpolated
+    from compassgait.mdp.successors import successors_for_table
+    from compassgait.policy import Policy
 
     lookup_rule = check_chain_lookup(args)
     end_rate = bool(getattr(args, "end_rate", False))
     mesh_r = getattr(args, "mesh_radius", None)
     params, acts, table, probs = _setup(args)
-    pol = _policy(args, table, probs, params)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
-    s0 = int(table.grid.bin(x0))
     target = 1000.0 * args.km
     t0 = time.perf_counter()
     interp = getattr(args, "interpolation", "nearest")
+    chain_key = jax.random.PRNGKey(args.seed + 1)
+    chain_steps = max(args.max_steps, 10)
+    successors = None
     if interp == "nearest":
-        ch = chain_walks(jax.random.PRNGKey(args.seed + 1), table, probs, pol, s0,
-                         args.chain_walkers, target_m=target, max_steps=max(args.max_steps, 10))
-        lookup = pol
-    else:  # issue 11: simplex successors on the chain, interpolated-Q lookup in the loop
-        from compassgait.mdp import interpolation as itp
-
+        pol, values = _policy(args, table, probs, params)
+        q = None
+        kind = "tensor"
+    else:  # simplex successors on the chain, interpolated-Q lookup in the loop
         if getattr(args, "learn", False):
             raise ValueError("--learn: only with --interpolation nearest")
-        pol, lookup, idx, w = itp.solve_tradeoff_interpolated(args.table, table, probs,
-                                                              args.weights, interp)
-        k = jax.random.PRNGKey(args.seed + 1)
-        if lookup_rule == "successor":
-            from compassgait.mdp.successor_chain import successor_chain, successor_chain_walks
-
-            sc = successor_chain(table.grid, idx, w, table, lookup, probs, x0, interp)
-            print(f"successor-lookup chain: {sc.n_pairs} reachable (state, action) pairs")
-            ch = successor_chain_walks(k, sc, probs, args.chain_walkers, target_m=target,
-                                       max_steps=max(args.max_steps, 10))
-        else:
-            ch = itp.weighted_chain_walks(
-                k, idx, w, table, probs, pol,
-                itp.sample_starts(jax.random.fold_in(k, 1), table.grid, x0,
-                                  args.chain_walkers, interp),
-                target_m=target, max_steps=max(args.max_steps, 10))
-    a = walk_summary(ch, params, target)
-    out = closed_loop_walks(jax.random.PRNGKey(args.seed + 2), params, table.grid, acts,
-                            lookup, x0, probs, args.walkers, heights=table.heights,
-                            target_m=target, max_steps=args.max_steps,
-                            off_grid=args.off_grid, interpolation=interp, final_x=True,
-                            record=end_rate)
-    st, x_end = out[0], out[-1]
-    b = walk_summary(st, params, target)
-    rate = None
-    if end_rate:
-        from compassgait.analysis.end_rate import closed_loop_end_rate
-
-        rate = closed_loop_end_rate(params, table.grid, acts, out[1], probs, table.heights,
-                                    rule=interp, stats=st)
-    exits = _exit_sides(table.grid, x_end, st.left_grid)
-    meshes = None
-    if mesh_r is not None:
-        meshes = [_mesh_chain(params, table, acts, lookup, x0, probs, float(r), interp)
-                  for r in mesh_r]
+        pol, q, _, _ = solve_tradeoff_interpolated(args.table, table, probs, args.weights,
+                                                   interp)
+        values = np.min(q, axis=1)
+        successors = successors_for_table(args.table)
+        kind = "successor_lookup" if lookup_rule == "successor" else "interpolated"
+    policy = Policy(policy=jnp.asarray(pol, jnp.int32), values=jnp.asarray(values),
+                    q=None if q is None else jnp.asarray(q), grid=table.grid, actions=acts,
+                    heights=table.heights, probs=jnp.asarray(probs), interpolation=interp,
+                    table_spec_hash=table.spec_hash)
+    evaluators = [Chain(kind=kind, n_walkers=args.chain_walkers, max_steps=chain_steps,
+                        key=chain_key),
+                  ClosedLoop(n_walkers=args.walkers, max_steps=args.max_steps,
+                             off_grid=args.off_grid, end_rate=end_rate,
+                             key=jax.random.PRNGKey(args.seed + 2))]
+    evaluators += [Chain(kind="mesh", radius=float(r), n_walkers=args.chain_walkers,
+                         max_steps=chain_steps, key=jax.random.fold_in(chain_key, 11))
+                   for r in mesh_r or []]
+    ev = evaluate_policy(jax.random.PRNGKey(args.seed), policy, evaluators, params=params,
+                         x0=x0, table=table, successors=successors, target_m=target)
+    if kind == "successor_lookup":
+        print(f"successor-lookup chain: {ev[kind].extra['pairs']} reachable (state, action) "
+              "pairs")
+    a, b = ev[kind].summary, ev["closed_loop"].summary
+    cl = ev["closed_loop"]
+    rate = cl.extra.get("end_rate")
+    exits = _exit_sides(table.grid, cl.extra["final_x"], cl.stats.left_grid)
+    meshes = [{k: v for k, v in ev[e.name].extra.items() if k != "lambda2"}
+              for e in evaluators[2:]] or None
     wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
             "mean_steps", "falls_per_km", "energy_per_step_j", "mfpt_censored_mle")
     print(f"{'quantity':<22}{'chain (a)':>14}{'closed loop (b)':>18}")
     for k in keys:
         print(f"{k:<22}{a[k]:>14.4g}{b[k]:>18.4g}")
+    print(f"{'falls / grid exits':<22}{ev[kind].falls:>8} / {ev[kind].grid_exits:<5}"
+          f"{cl.falls:>12} / {cl.grid_exits}")
     if exits:
         print("closed loop left the grid: " + ", ".join(f"{k} {v}" for k, v in exits.items()))
     if rate is not None:
@@ -306,27 +306,11 @@ def run_walk(args) -> int:
                                "closed_loop": b, "closed_loop_exit_sides": exits,
                                "closed_loop_end_rate": rate, "mesh_chains": meshes,
                                "off_grid": args.off_grid,
-                               "interpolation": interp, "chain_lookup": lookup_rule})
+                               "interpolation": interp, "chain_lookup": lookup_rule,
+                               "evaluation": ev.to_record()})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
     return 0
-
-
-def _mesh_chain(params, table, acts, lookup, x0, probs, radius: float, rule: str) -> dict:
-    """The closed loop's policy on a mesh of the states it reaches (compassgait.mdp.mesh):
-    ``lookup`` is Q [S, A] (interpolated rules) or the policy [S] (nearest; turned into the
-    costs 0 for the policy's action, 1 otherwise, whose greedy action is the policy's)."""
-    import numpy as np
-
-    from compassgait.mdp.mesh import mesh_summary, policy_mesh
-
-    q = np.asarray(lookup)
-    if q.ndim == 1:
-        n_act = int(np.shape(acts.alpha_des)[0])
-        q = (np.arange(n_act)[None, :] != q[:, None]).astype(np.float64)
-    mesh = policy_mesh(params, table.grid, acts, q, x0, probs, table.heights, radius=radius,
-                       rule=rule, progress=True)
-    return {"radius": radius, **mesh_summary(table.grid, mesh, probs)}
 
 
 def _exit_sides(grid, x_end, left_grid) -> dict:
@@ -375,7 +359,7 @@ def check_animate(args) -> None:
 
 def run_animate(args) -> int:
     params, acts, table, probs = _setup(args)
-    pol = _policy(args, table, probs, params)
+    pol, _ = _policy(args, table, probs, params)
     _animate(args, params, acts, table, probs, pol, steps=args.steps, gif=args.out,
              plot=args.plot, fps=args.fps)
     return 0

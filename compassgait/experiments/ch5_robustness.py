@@ -61,10 +61,11 @@ def main(argv=None) -> dict:
     from compassgait.control.heuristic import robustness_actions
     from compassgait.io import write_json
     from compassgait.mdp import Grid, build_table
+    from compassgait.mdp.costs import robustness_cost
     from compassgait.mdp.learning import async_value_iteration
     from compassgait.mdp.mfpt import mfpt, mfpt_batch
     from compassgait.mdp.operator import TransitionOperator
-    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+    from compassgait.mdp.value_iteration import value_iteration
     from compassgait.mdp.walk import walk
     from compassgait.model.params import ModelParams
 

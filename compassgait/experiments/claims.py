@@ -330,8 +330,9 @@ def build(params, cfg):
 def mfpt_claim(table, probs) -> float:
     """Robustness VI (gamma 0.9) then the MFPT of its policy (ch5_robustness)."""
     from compassgait import thesis
+    from compassgait.mdp.costs import robustness_cost
     from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+    from compassgait.mdp.value_iteration import value_iteration
 
     r = value_iteration(table, probs, robustness_cost(table), gamma=thesis.GAMMA, tol=1e-10)
     return float(mfpt(table, probs, r.policy).mfpt)

@@ -424,20 +424,27 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     from compassgait import terrain
     from compassgait.analysis.walks import walk_summary
     from compassgait.closed_loop import closed_loop_walks
+    from compassgait.mdp.chain import operator_chain
     from compassgait.mdp.costs import (
         expected_cost,
         expected_cost_terms,
         robustness_cost,
         weighted_cost_bar,
     )
+    from compassgait.mdp.interpolated import weighted_chain_walks
     from compassgait.mdp.interpolation import (
         fall_mass,
         interpolate,
-        operator_mfpt,
-        operator_value_iteration,
         sample_starts,
         state_weights,
     )
+    from compassgait.mdp.mfpt import chain_mfpt
+    from compassgait.mdp.value_iteration import operator_value_iteration
+
+    def operator_mfpt(idx, w, rule, p, pol, fall):
+        # the MFPT of the operator's chain of ``pol`` (every vertex taking its own action)
+        return chain_mfpt(operator_chain(grid, idx, w, table, np.asarray(p), pol, rule=rule,
+                                         fall=fall))
 
     table = succ.table("fall")
     grid = table.grid
@@ -464,19 +471,17 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             r_low = operator_value_iteration(op, p_low, expected_cost(robustness_cost(table),
                                                                       p_low),
                                              gamma=cfg["gamma"], tol=cfg["tol"])
-            m_low = operator_mfpt(op, p_low, np.asarray(r_low.policy[0]),
+            m_low = operator_mfpt(idx, w, rule, p_low, np.asarray(r_low.policy[0]),
                                   np.asarray(fall_mass(idx, w, p_low)))
-            low[f"{s_low:g}"] = float(m_low["mfpt"])
+            low[f"{s_low:g}"] = float(m_low.mfpt)
         for b, cost in enumerate(COSTS):
             pol = np.asarray(vi.policy[b])
-            m = operator_mfpt(op, probs, pol, fall)
-            walked[(rule, cost)] = (pol, np.asarray(m["qsd"]), np.asarray(vi.q[b]))
-            m_start = float(interpolate(jnp.asarray(m["per_state"]), xi, xw))
+            m = operator_mfpt(idx, w, rule, probs, pol, fall)
+            walked[(rule, cost)] = (pol, np.asarray(m.qsd), np.asarray(vi.q[b]))
+            m_start = float(interpolate(jnp.asarray(m.per_state), xi, xw))
             k_a, k_b, key = jax.random.split(key, 3)
             starts = sample_starts(jax.random.fold_in(k_a, 1), grid, x0,
                                    cfg["chain_walk"]["n_walkers"], rule)
-            from compassgait.mdp.interpolation import weighted_chain_walks
-
             t0 = time.perf_counter()
             st_a = weighted_chain_walks(k_a, idx, w, table, probs, pol, starts, target_m=target,
                                         max_steps=cfg["chain_walk"]["max_steps"])
@@ -503,7 +508,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             if rule != "nearest" and cfg["successor_chain"]:
                 succ_row = successor_lookup(cfg, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY),
                                             params, succ, idx, w, table, probs, vi.q[b], pol,
-                                            x0, rule, bb, long, m["qsd"])
+                                            x0, rule, bb, long, m.qsd)
             mesh_rows = None
             mg = cfg["mesh_chain"]["grids"]
             if cfg["mesh_chain"]["radii"] and (mg is None or label in mg):
@@ -516,15 +521,15 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
                 "operator_entries": int(np.sum(np.asarray(op.entry_row) >= 0)),
                 "operator_build_s": t_op,
                 "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,
-                "mfpt_chain_qsd": float(m["mfpt"]), "mfpt_chain_from_start": m_start,
+                "mfpt_chain_qsd": float(m.mfpt), "mfpt_chain_from_start": m_start,
                 "mfpt_closed_loop_mle": mc,
-                "mfpt_ratio_chain_over_closed": _mfpt_ratio(m["mfpt"], bb),
+                "mfpt_ratio_chain_over_closed": _mfpt_ratio(m.mfpt, bb),
                 "closed_loop_long": long,
-                "mfpt_ratio_chain_over_long": _mfpt_ratio(m["mfpt"], long),
+                "mfpt_ratio_chain_over_long": _mfpt_ratio(m.mfpt, long),
                 # no fall in the long walks either: the closed loop's MFPT is at least its
                 # 95 % bound, so the ratio is at most this (95 %)
-                "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m["mfpt"]), long),
-                "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m["mfpt"]), long),
+                "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m.mfpt), long),
+                "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m.mfpt), long),
                 "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
                 "chain": a, "closed_loop": bb, "successor_chain": succ_row,
                 "mesh_chain": mesh_rows,
@@ -536,7 +541,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             print(f"[discretisation] {label:>14} {rule:>8} {cost:>10}: chain v="
                   f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
                   f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
-                  f"{bb['left_grid']} | MFPT chain {float(m['mfpt']):.4g} closed {mc:.4g}"
+                  f"{bb['left_grid']} | MFPT chain {float(m.mfpt):.4g} closed {mc:.4g}"
                   + ("" if long is None else
                      f" long {long['mfpt_censored_mle']:.4g} ({long['falls']} falls, "
                      f"{long['left_grid']} exits in {long['steps']} steps)")

@@ -146,11 +146,106 @@ class Grid(eqx.Module):
     @classmethod
     def fit(cls, states, weights=None, **kwargs) -> Grid:
         """A grid fitted to (successor) states [M, 4] (SI) with weights [M]: ranges holding
-        ``coverage`` of the mass, finer where dense. See
-        :func:`compassgait.mdp.grid_fit.fit_axes` (keywords) and ``fit_grid`` (iterated)."""
-        from compassgait.mdp.grid_fit import fit_axes
-
+        ``coverage`` of the mass, finer where dense. See :func:`fit_axes` (keywords) and
+        :func:`compassgait.mdp.grid_fit.fit_grid` (iterated)."""
         return fit_axes(states, weights, **kwargs)
 
 
-__all__ = ["AXIS_NAMES", "FALL_STATE", "Grid"]
+def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    cw /= cw[-1]
+    return float(x[order][min(np.searchsorted(cw, q, side="left"), x.size - 1)])
+
+
+def fit_axis(base, samples, weights, *, tail: float, max_gap_mass: float,
+             min_spacing: float, max_added: int) -> np.ndarray:
+    """One axis (:mod:`compassgait.mdp.grid_fit`'s rule, steps 1-3). base [n] increasing;
+    samples [M]."""
+    base = np.asarray(base, np.float64)
+    x = np.asarray(samples, np.float64)
+    w = np.asarray(weights, np.float64)
+    lo, hi = _weighted_quantile(x, w, tail), _weighted_quantile(x, w, 1.0 - tail)
+    if not hi > lo:  # a degenerate cloud: keep a small interval around it
+        lo, hi = lo - min_spacing, hi + min_spacing
+    h0, h1 = base[1] - base[0], base[-1] - base[-2]
+    vals = list(base[(base > lo) & (base < hi)])
+    v = base[0] - h0
+    while v > lo:
+        vals.append(v)
+        v -= h0
+    v = base[-1] + h1
+    while v < hi:
+        vals.append(v)
+        v += h1
+    # interior values (rounded, to merge the float noise of the extension) at least
+    # min_spacing / 2 from the range ends (no tiny edge cells); the ends themselves exact
+    mid = np.unique(np.round(np.asarray(vals, np.float64), 12))
+    mid = mid[(mid - lo >= 0.5 * min_spacing) & (hi - mid >= 0.5 * min_spacing)]
+    vals = np.concatenate([[lo], mid, [hi]])
+    inside = (x >= lo) & (x <= hi)
+    xs, ws = x[inside], w[inside] / max(w[inside].sum(), 1e-300)
+    for _ in range(int(max_added)):
+        cell = np.clip(np.searchsorted(vals, xs, side="right") - 1, 0, vals.size - 2)
+        mass = np.bincount(cell, weights=ws, minlength=vals.size - 1)
+        width = np.diff(vals)
+        mass = np.where(width > 2.0 * min_spacing, mass, 0.0)
+        j = int(np.argmax(mass))
+        if mass[j] <= max_gap_mass:
+            break
+        vals = np.insert(vals, j + 1, 0.5 * (vals[j] + vals[j + 1]))
+    return vals
+
+
+def fit_axes(states, weights=None, *, base: Grid | None = None, coverage: float = 0.999,
+             max_gap_mass: float = 0.15, min_spacing=None, max_added: int = 6) -> Grid:
+    """``Grid.fit``: a grid whose box holds ``coverage`` of the (weighted) states [M, 4] (SI).
+
+    base: the grid whose values and spacing are kept and extended (default Table 5.1);
+    min_spacing [4]: the finest spacing refinement may create (default half of each base
+    axis's smallest spacing); max_added: refinement points per axis. The rule is
+    :mod:`compassgait.mdp.grid_fit`'s module docstring.
+    """
+    base = Grid.thesis() if base is None else base
+    x = np.asarray(states, np.float64).reshape(-1, 4)
+    w = np.ones(x.shape[0]) if weights is None else np.asarray(weights, np.float64).ravel()
+    if x.shape[0] == 0 or w.shape != (x.shape[0],):
+        raise ValueError(f"states, weights: expected [M, 4] and [M] with M >= 1, got "
+                         f"{x.shape}, {w.shape}")
+    ok = np.all(np.isfinite(x), axis=1) & (w > 0)
+    if not ok.any():
+        raise ValueError("states: no finite state with positive weight to fit to")
+    if not 0.5 < coverage < 1.0:
+        raise ValueError(f"coverage={coverage}: must lie in (0.5, 1)")
+    if not 0.0 < max_gap_mass <= 1.0:
+        raise ValueError(f"max_gap_mass={max_gap_mass}: must lie in (0, 1]")
+    ms = (np.array([0.5 * np.min(np.diff(np.asarray(a))) for a in base.axes])
+          if min_spacing is None else np.broadcast_to(np.asarray(min_spacing, float), (4,)))
+    tail = (1.0 - coverage) / 8.0
+    axes = [fit_axis(np.asarray(base.axes[d]), x[ok, d], w[ok], tail=tail,
+                     max_gap_mass=max_gap_mass, min_spacing=float(ms[d]),
+                     max_added=max_added) for d in range(4)]
+    return Grid(*axes)
+
+
+def box_sides(grid: Grid, x, *, closed: bool = True):
+    """Which sides of the grid's box each state x [..., 4] (SI) lies beyond: (below [..., 4],
+    above [..., 4]) bool, NumPy.
+
+    The one edge convention of the package, the closed-loop lookup's: a state is inside when
+    every coordinate lies in ``[first, last]`` of its axis (``closed``, the interpolating
+    rules of :mod:`compassgait.mdp.interpolation`) or in ``[first, last)`` (``closed=False``,
+    :meth:`Grid.bin`, the nearest rule). So ``below`` is ``x < first`` and ``above`` is
+    ``x > last`` (closed) or ``x >= last`` (half-open). NaN lies on no side.
+    """
+    x = np.asarray(x, np.float64)
+    if x.ndim == 0 or x.shape[-1] != 4:
+        raise ValueError(f"x: expected shape [..., 4] (SI Poincaré states), got {x.shape}")
+    lo = np.array([float(np.asarray(a)[0]) for a in grid.axes])
+    hi = np.array([float(np.asarray(a)[-1]) for a in grid.axes])
+    below = x < lo
+    above = x > hi if closed else x >= hi
+    return below, above
+
+
+__all__ = ["AXIS_NAMES", "FALL_STATE", "Grid", "box_sides", "fit_axes", "fit_axis"]

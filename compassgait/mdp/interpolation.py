@@ -47,7 +47,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait.mdp.grid import FALL_STATE, Grid
-from compassgait.mdp.value_iteration import VIResult
 
 RULES = ("nearest", "simplex", "multilinear", "simplex_x1_nearest")
 """Interpolation rules, see the module docstring."""
@@ -179,174 +178,11 @@ def interpolated_policy_lookup(grid: Grid, q, x, rule: str = "simplex", clamp: b
     return a, on_grid, q_x
 
 
-# --- Value iteration, MFPT and chain walks on an interpolated operator ---------------------
-#
-# The operator is :class:`compassgait.mdp.operator.TransitionOperator` built from the weights
-# (``TransitionOperator.from_successors(index, weight)``, or ``Successors.operator``); the
-# functions below solve, evaluate and walk the chain it defines for any V (V = 1 is the
-# nearest-bin chain of the table).
-
-
-OperatorVIResult = VIResult
-"""VI on an operator for B costs returns the synchronous VI's result type, with a leading [B]
-axis: values [B, S], policy [B, S] (int32, argmin Q, lowest index on ties), q [B, S, A],
-iterations [B], residual [B], converged [B]."""
-
-
-def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
-                             max_iters: int = 10_000) -> OperatorVIResult:
-    """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
-    [B, S, A] (all B problems share ``probs`` [K]).
-
-    The same core as :func:`compassgait.mdp.value_iteration.value_iteration` (the B problems
-    swept together, each frozen at its own convergence,
-    :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs already
-    averaged over the heights. An interpolated operator (rows of up to 5 K entries)
-    gets the padded bucket layout from ``TransitionOperator.from_successors``
-    (``layout="auto"``), whose unrolled terms stay bounded whatever the row widths.
-    """
-    from compassgait.mdp.value_iteration import _vi_jit
-
-    c = jnp.asarray(cost_bar)
-    if c.ndim == 2:
-        c = c[None]
-    if c.ndim != 3 or c.shape[1:] != (op.n_states, op.n_actions):
-        raise ValueError(f"cost_bar: expected [B, S, A] with S, A = {op.n_states}, "
-                         f"{op.n_actions}, got {tuple(np.shape(cost_bar))}")
-    if not 0.0 <= float(gamma) < 1.0:
-        raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
-    p = jnp.asarray(probs, c.dtype)
-    if p.shape != (op.n_heights,):
-        raise ValueError(f"probs: expected [K] = [{op.n_heights}], got {tuple(p.shape)}")
-    op.check_probs_support(np.asarray(p))
-    mass = None if op.single_height else op.entry_probs(p, c.dtype)
-    return _vi_jit(op, c, p[None], mass, jnp.asarray(gamma, c.dtype), jnp.asarray(tol, c.dtype),
-                   jnp.asarray(max_iters, jnp.int32),
-                   jnp.zeros((c.shape[0], op.n_states), c.dtype))
-
-
 def fall_mass(index, weight, probs):
     """Probability that (s, a) ends in the fall state (a fall, or off the grid under the
     'fall' rule): sum_k p_k sum_v weight [index == 0]; index, weight [S, A, K, V] -> [S, A]."""
     w0 = jnp.where(jnp.asarray(index) == FALL_STATE, jnp.asarray(weight), 0.0)
     return jnp.einsum("sakv,k->sa", w0, jnp.asarray(probs, w0.dtype))
-
-
-def policy_chain_matrices(op, probs, policy, fall):
-    """The policy's chain without the fall state: (Q [N, N] CSR, f [N]) in NumPy.
-
-    op: the operator; probs [K]; policy [S]; fall [S, A] (:func:`fall_mass`)."""
-    import scipy.sparse as sp
-
-    pol = np.asarray(policy)
-    er = np.asarray(op.entry_row)
-    ec = np.asarray(op.entry_col)
-    mass = np.asarray(op.entry_probs(jnp.asarray(probs)))[:, 0]
-    a_n = op.n_actions
-    s = np.where(er >= 0, er // a_n, 0)
-    sel = (er >= 0) & (s >= 1) & (er % a_n == pol[s]) & (mass > 0)
-    n = op.n_states - 1
-    q = sp.csr_matrix((mass[sel], (s[sel] - 1, ec[sel].astype(np.int64) - 1)), shape=(n, n))
-    f = np.asarray(fall)[np.arange(1, op.n_states), pol[1:]]
-    return q, np.clip(f, 0.0, 1.0)
-
-
-def operator_mfpt(op, probs, policy, fall) -> dict:
-    """MFPT (quasi-stationary distribution, per-state steps) of ``policy`` on the operator's
-    chain (see :func:`compassgait.mdp.mfpt.mfpt_matrices`): dict with mfpt, lambda2,
-    one_minus_lambda2, per_state [S], qsd [S]."""
-    from compassgait.mdp.mfpt import mfpt_matrices
-
-    return mfpt_matrices(*policy_chain_matrices(op, probs, policy, fall))
-
-
-def weighted_chain_walker(key, idx_pi, w_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
-                          max_steps: int):
-    """One walker on a weighted chain: idx_pi, w_pi [S, K, V]; dist/dur/en_pi [S, K].
-
-    :func:`compassgait.mdp.walk.chain_walker` with vertex weights (V = 1 gives the plain
-    chain's walks exactly). Returns WalkStats.
-    """
-    from compassgait.mdp.walk import chain_walker
-
-    return chain_walker(key, idx_pi, dist_pi, dur_pi, en_pi, logp, start, target_m, max_steps,
-                        w_pi=w_pi)
-
-
-@functools.partial(jax.jit, static_argnames=("max_steps",))
-def _weighted_walks_jit(key, index, weight, distance, duration, energy, probs, policy, starts,
-                        target_m, max_steps):
-    s = jnp.arange(index.shape[0])
-    pi = (index[s, policy], weight[s, policy], distance[s, policy], duration[s, policy],
-          energy[s, policy])
-    keys = jax.random.split(key, starts.shape[0])
-    return jax.vmap(lambda k, st: weighted_chain_walker(k, *pi, jnp.log(probs), st, target_m,
-                                                        max_steps))(keys, starts)
-
-
-def weighted_chain_walks(key, index, weight, table, probs, policy, starts, *,
-                         target_m: float = 1000.0, max_steps: int = 10_000):
-    """Walks on the interpolated chain: index, weight [S, A, K, V]; ``table`` supplies the step
-    outcomes (distance, duration, energy [S, A, K]); policy [S]; starts [W] grid states
-    (e.g. sampled from the start state's interpolation weights). Returns WalkStats [W]."""
-    starts = jnp.asarray(starts, jnp.int32)
-    if starts.ndim != 1 or starts.shape[0] < 1:
-        raise ValueError(f"starts: expected grid state indices [W], got shape {starts.shape}")
-    if int(max_steps) < 1 or not target_m > 0:
-        raise ValueError(f"max_steps={max_steps}, target_m={target_m}: must be >= 1 and > 0")
-    return _weighted_walks_jit(key, jnp.asarray(index), jnp.asarray(weight), table.distance,
-                               table.duration, table.energy, jnp.asarray(probs),
-                               jnp.asarray(policy, jnp.int32), starts, float(target_m),
-                               int(max_steps))
-
-
-def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *, gamma=0.9,
-                       tol=1e-10, off_grid: str = "fall", return_weights: bool = False):
-    """VI + MFPT of a saved table with interpolated successors (the CLI's ``solve
-    --interpolation``): cost [S, A, K] (e.g. ``robustness_cost(table)``). The continuous
-    successors come from :func:`compassgait.mdp.grid_fit.successors_for_table`.
-
-    Returns (OperatorVIResult with B = 1 squeezed, MFPTResult), and with ``return_weights``
-    also the successors' (index, weight) [S, A, K, V].
-    """
-    from compassgait.mdp.costs import expected_cost
-    from compassgait.mdp.grid_fit import successors_for_table
-    from compassgait.mdp.mfpt import MFPTResult
-
-    succ = successors_for_table(table_path)
-    if succ.spec_hash != table.spec_hash:
-        raise ValueError("table and successors were built from different inputs")
-    idx, w = succ.weights(rule, off_grid)
-    from compassgait.mdp.operator import TransitionOperator
-
-    op = TransitionOperator.from_successors(idx, w)
-    r = operator_value_iteration(op, probs, expected_cost(jnp.asarray(cost), jnp.asarray(probs)),
-                                 gamma=gamma, tol=tol)
-    r = jax.tree_util.tree_map(lambda v: v[0] if np.ndim(v) > 0 else v, r)
-    m = operator_mfpt(op, probs, np.asarray(r.policy), np.asarray(fall_mass(idx, w, probs)))
-    res = MFPTResult(mfpt=m["mfpt"], lambda2=m["lambda2"],
-                     one_minus_lambda2=m["one_minus_lambda2"], per_state=m["per_state"],
-                     qsd=m["qsd"], iterations=m["iterations"])
-    return (r, res, idx, w) if return_weights else (r, res)
-
-
-def solve_tradeoff_interpolated(table_path, table, probs, weights, rule: str = "simplex", *,
-                                gamma=0.9, tol=1e-10, off_grid: str = "fall"):
-    """Eq. 6.1 VI for one weight triple with interpolated successors of a saved table (the
-    CLI's ``walk --interpolation``). Returns (policy [S], q [S, A], index, weight [S, A, K, V])."""
-    from compassgait.mdp.costs import expected_cost_terms, weighted_cost_bar
-    from compassgait.mdp.grid_fit import successors_for_table
-    from compassgait.mdp.operator import TransitionOperator
-
-    succ = successors_for_table(table_path)
-    if succ.spec_hash != table.spec_hash:
-        raise ValueError("table and successors were built from different inputs")
-    idx, w = succ.weights(rule, off_grid)
-    op = TransitionOperator.from_successors(idx, w)
-    probs = jnp.asarray(probs)
-    cost = weighted_cost_bar(expected_cost_terms(table, probs), jnp.asarray(weights))
-    r = operator_value_iteration(op, probs, cost, gamma=gamma, tol=tol)
-    return np.asarray(r.policy[0]), np.asarray(r.q[0]), idx, w
 
 
 def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
@@ -359,9 +195,6 @@ def sample_starts(key, grid: Grid, x0, n: int, rule: str = "simplex"):
     return idx[v]
 
 
-__all__ = ["N_VERTICES", "OperatorVIResult", "RULES", "check_rule", "clamp_to_grid",
-           "fall_mass", "interpolate", "interpolated_policy_lookup", "interpolation_weights",
-           "operator_mfpt", "operator_value_iteration", "policy_chain_matrices",
-           "sample_starts", "solve_interpolated", "solve_tradeoff_interpolated",
-           "state_weights", "weighted_chain_walker",
-           "weighted_chain_walks"]
+__all__ = ["N_VERTICES", "RULES", "check_rule", "clamp_to_grid", "fall_mass", "interpolate",
+           "interpolated_policy_lookup", "interpolation_weights", "sample_starts",
+           "state_weights"]

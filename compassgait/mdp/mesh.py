@@ -53,7 +53,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from compassgait.mdp.build import simulate_chunk
+from compassgait.mdp.chain import (
+    END_OFF_GRID,
+    PolicyChain,
+    chain_matrices,
+    end_mass,
+    make_chain,
+    side_bits,
+)
 from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.interpolation import check_rule, interpolated_policy_lookup
+from compassgait.mdp.mfpt import chain_mfpt
+from compassgait.mdp.walk import check_walk_args, walk_chain
 
 MESH_BLOCK = 8192
 """Mesh points simulated per compiled block (x K heights each; one compile, bounded memory)."""
@@ -232,33 +244,48 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
                 extra={k: pad(v) for k, v in cat.items()}, scale=scale, radius=float(radius))
 
 
-def mesh_matrices(mesh: Mesh, probs):
-    """(Q [M, M] CSR without the end state, f [M] one-step end probabilities) (NumPy/SciPy)."""
-    import scipy.sparse as sp
-
+def as_policy_chain(mesh: Mesh, probs, *, grid: Grid | None = None,
+                    rule: str = "simplex") -> PolicyChain:
+    """The mesh chain as a :class:`~compassgait.mdp.chain.PolicyChain` over its points
+    (kind ``mesh``, V = 1, start: point 1). With ``grid`` and a :func:`policy_mesh` (its
+    ``extra`` holds next_state, fallen, distance, duration, energy) the ends are labelled by
+    side (the box of ``rule``); otherwise every non-fall end is
+    :data:`~compassgait.mdp.chain.END_OFF_GRID` and the step outcomes are 0."""
     p = np.asarray(probs, np.float64)
     idx = np.asarray(mesh.index)[1:].astype(np.int64)
     end = np.asarray(mesh.end)[1:]
     m, k = idx.shape
     if p.shape != (k,):
         raise ValueError(f"probs: expected [K] = [{k}] like the mesh, got {p.shape}")
-    rows = np.broadcast_to(np.arange(m)[:, None], idx.shape)
-    mass = np.broadcast_to(p, idx.shape)
-    sel = ~end & (mass > 0)
-    q = sp.csr_matrix((mass[sel], (rows[sel], idx[sel] - 1)), shape=(m, m))
-    q.sum_duplicates()
-    return q, (end * p[None]).sum(axis=1)
+    ex = mesh.extra
+    if grid is not None and "next_state" in ex and "fallen" in ex:
+        bits = side_bits(grid, np.asarray(ex["next_state"])[1:], np.asarray(ex["fallen"])[1:],
+                         closed=rule != "nearest")
+        bits = np.where(bits == 0, END_OFF_GRID, bits)
+    else:
+        bits = np.full(end.shape, END_OFF_GRID, np.int32)
+    zero = np.zeros((m, k))
+    outcome = [np.asarray(ex[n])[1:] if n in ex else zero
+               for n in ("distance", "duration", "energy")]
+    return make_chain(np.where(end, FALL_STATE, idx)[..., None], np.ones((m, k, 1)), *outcome,
+                      np.where(end, bits, 0), p, [1], [1.0], kind="mesh",
+                      end_prob=(end * p[None]).sum(axis=1))
+
+
+def mesh_matrices(mesh: Mesh, probs):
+    """(Q [M, M] CSR without the end state, f [M] one-step end probabilities) (NumPy/SciPy):
+    :func:`compassgait.mdp.chain.chain_matrices` of :func:`as_policy_chain`."""
+    return chain_matrices(as_policy_chain(mesh, probs))
 
 
 def mesh_mfpt(mesh: Mesh, probs) -> dict:
-    """MFPT of the mesh chain: :func:`compassgait.mdp.mfpt.mfpt_matrices`'s dict (mfpt from the
-    quasi-stationary distribution; per_state [M + 1], qsd [M + 1], ...) plus ``mfpt_from_start``
-    (expected steps from point 1, the start state)."""
-    from compassgait.mdp.mfpt import mfpt_matrices
-
-    out = mfpt_matrices(*mesh_matrices(mesh, probs))
-    out["mfpt_from_start"] = float(np.asarray(out["per_state"])[1])
-    return out
+    """MFPT of the mesh chain as a dict (mfpt from the quasi-stationary distribution;
+    per_state [M + 1], qsd [M + 1], ..., ``mfpt_from_start``: from point 1, the start state):
+    :func:`compassgait.mdp.mfpt.chain_mfpt` of :func:`as_policy_chain`."""
+    m = chain_mfpt(as_policy_chain(mesh, probs))
+    return {"mfpt": m.mfpt, "lambda2": m.lambda2, "one_minus_lambda2": m.one_minus_lambda2,
+            "per_state": m.per_state, "qsd": m.qsd, "iterations": m.iterations,
+            "mfpt_from_start": m.mfpt_from_start}
 
 
 # --- the walker's mesh --------------------------------------------------------------------
@@ -278,9 +305,6 @@ def _policy_block(params, heights, actions, grid, q, states, rule, devices):
     """[B, 4] -> the closed loop's action [B] and on-grid flag [B] at each state, and its step's
     outcomes [B, K] (next_state [B, K, 4]) with on_grid [B, K] and the closed loop's next
     action next_action [B, K] (0 off the grid) at each successor."""
-    from compassgait.mdp.build import simulate_chunk
-    from compassgait.mdp.interpolation import interpolated_policy_lookup
-
     def look(x):
         return interpolated_policy_lookup(grid, q, x, rule)[:2]
 
@@ -309,8 +333,6 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
     action sequence is the walker's; otherwise to the nearest point of any action.
     ``block``: points simulated per compiled call (a fixed shape: one compile).
     """
-    from compassgait.mdp.interpolation import check_rule, interpolated_policy_lookup
-
     check_rule(rule)
     q = np.asarray(q)
     n_act = int(np.shape(actions.alpha_des)[0])
@@ -357,23 +379,14 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
                       progress=progress, label=f"mesh r={radius:g}")
 
 
-def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights) -> dict:
+def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights, *, rule: str = "simplex") -> dict:
     """Where the mesh chain ends its walks, per step under ``weights`` [M + 1] (e.g. the QSD;
-    normalised): {"fall": ..., "x1_below": ..., ..., "x4_above": ...} with the sides of
-    :func:`compassgait.analysis.end_rate.step_end_probabilities` (a successor not fallen
-    below an axis's first value, or at or beyond its last). Needs a :func:`policy_mesh`."""
-    wt = np.asarray(weights, np.float64)[1:]
-    tot = wt.sum()
-    wt = wt / tot if tot > 0 else wt
-    mass = wt[:, None] * np.asarray(probs, np.float64)[None, :]
-    fl = np.asarray(mesh.extra["fallen"])[1:]
-    xn = np.asarray(mesh.extra["next_state"])[1:]
-    out = {"fall": float(np.sum(mass[fl]))}
-    for d, ax in enumerate(grid.axes):
-        ax = np.asarray(ax)
-        out[f"x{d + 1}_below"] = float(np.sum(mass[~fl & (xn[..., d] < ax[0])]))
-        out[f"x{d + 1}_above"] = float(np.sum(mass[~fl & (xn[..., d] >= ax[-1])]))
-    return out
+    normalised): {"fall": ..., "x1_below": ..., ..., "x4_above": ...}, the sides of
+    :func:`compassgait.mdp.grid.box_sides` for ``rule`` (the closed loop's lookup). Needs a
+    :func:`policy_mesh`. :func:`compassgait.mdp.chain.end_mass` of :func:`as_policy_chain`."""
+    out = end_mass(as_policy_chain(mesh, probs, grid=grid, rule=rule), weights)
+    return {k: out[k] for k in ("fall", "x1_below", "x1_above", "x2_below", "x2_above",
+                                "x3_below", "x3_above", "x4_below", "x4_above")}
 
 
 def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
@@ -396,7 +409,7 @@ def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
     return float(np.sum(mass * np.asarray(mesh.snap)[1:]) / den) if den > 0 else float("nan")
 
 
-def mesh_summary(grid: Grid, mesh: Mesh, probs) -> dict:
+def mesh_summary(grid: Grid, mesh: Mesh, probs, *, rule: str = "simplex") -> dict:
     """A :func:`policy_mesh` chain in numbers: points, mfpt_qsd, mfpt_from_start, snap_max
     (largest snap at heights of positive probability), snap_over_move_qsd
     (:func:`mesh_snap_ratio` under the QSD) and end_mass_per_step_qsd
@@ -409,33 +422,22 @@ def mesh_summary(grid: Grid, mesh: Mesh, probs) -> dict:
             "mfpt_from_start": float(m["mfpt_from_start"]),
             "snap_max": float(np.max(np.asarray(mesh.snap)[:, p > 0])),
             "snap_over_move_qsd": mesh_snap_ratio(mesh, p, qsd) if has_qsd else float("nan"),
-            "end_mass_per_step_qsd": mesh_exit_mass(grid, mesh, p, qsd) if has_qsd else None}
-
-
-@functools.partial(jax.jit, static_argnames=("n_walkers", "max_steps"))
-def _walks_jit(key, index, distance, duration, energy, probs, target_m, n_walkers, max_steps):
-    from compassgait.mdp.walk import chain_walker
-
-    keys = jax.random.split(key, n_walkers)
-    start = jnp.int32(1)
-    return jax.vmap(lambda k: chain_walker(k, index, distance, duration, energy,
-                                           jnp.log(probs), start, target_m, max_steps))(keys)
+            "end_mass_per_step_qsd": (mesh_exit_mass(grid, mesh, p, qsd, rule=rule)
+                                      if has_qsd else None)}
 
 
 def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000.0,
                max_steps: int = 10_000):
     """``n_walkers`` walks on a :func:`policy_mesh` chain from its start point (heights drawn
     with ``fold_in(key_w, t)`` as on every chain). Returns WalkStats [W]; a walk that ends
-    (fall, or off the grid) counts as ``fell``, as on the tensor chains."""
-    from compassgait.mdp.walk import check_walk_args
-
+    (fall, or off the grid) counts as ``fell``, as on the tensor chains
+    (:func:`compassgait.mdp.walk.walk_chain` of :func:`as_policy_chain`)."""
     check_walk_args(n_walkers, max_steps, target_m)
-    ex = mesh.extra
-    return _walks_jit(key, jnp.asarray(mesh.index), jnp.asarray(ex["distance"]),
-                      jnp.asarray(ex["duration"]), jnp.asarray(ex["energy"]),
-                      jnp.asarray(probs), float(target_m), int(n_walkers), int(max_steps))
+    return walk_chain(key, as_policy_chain(mesh, probs), n_walkers, target_m=target_m,
+                      max_steps=max_steps)
 
 
-__all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "build_mesh", "grid_scale",
+__all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "as_policy_chain",
+           "build_mesh", "grid_scale",
            "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_snap_ratio", "mesh_summary",
            "mesh_walks", "policy_mesh"]

@@ -31,8 +31,11 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from compassgait._validate import concrete
+from compassgait.mdp.chain import PolicyChain
+from compassgait.mdp.chain import chain_matrices as policy_chain_matrices
 from compassgait.mdp.grid import FALL_STATE
 from compassgait.mdp.table import TransitionTable
+from compassgait.terrain import discrete
 
 QSD_TOL = 1e-14
 """Inverse iteration stops when the L1 change of nu is below this."""
@@ -45,7 +48,9 @@ class MFPTResult(eqx.Module):
     """mfpt: 1/(1 - lambda2) [steps] (inf if some class never falls); lambda2; one_minus_lambda2
     (computed directly, accurate to ~1e-15 relative); per_state [S]: expected steps to the fall
     from each state (0 for the fall state, inf where a fall is not certain); qsd [S]: the
-    quasi-stationary distribution (0 on the fall state); iterations: inverse-iteration steps."""
+    quasi-stationary distribution (0 on the fall state); iterations: inverse-iteration steps;
+    mfpt_from_start: expected steps to the end from the chain's start (its start points
+    weighted by their start weights; :func:`chain_mfpt` only, else None)."""
 
     mfpt: jnp.ndarray
     lambda2: jnp.ndarray
@@ -53,6 +58,7 @@ class MFPTResult(eqx.Module):
     per_state: jnp.ndarray
     qsd: jnp.ndarray
     iterations: jnp.ndarray
+    mfpt_from_start: jnp.ndarray | None = None
 
 
 def policy_chain(next_index, probs, policy):
@@ -170,14 +176,41 @@ def mfpt_from_chain(next_pi, probs) -> MFPTResult:
     return MFPTResult(*out)
 
 
-def mfpt(table: TransitionTable, probs, policy) -> MFPTResult:
-    """MFPT, lambda2 and expected steps to fall per state for ``policy [S]`` (see module doc)."""
+def chain_mfpt(chain: PolicyChain) -> MFPTResult:
+    """MFPT of any :class:`~compassgait.mdp.chain.PolicyChain` (host side, NumPy/SciPy):
+    the quasi-stationary MFPT 1 / (1 - lambda2), lambda2, per_state [N + 1] (expected steps
+    to the end from each point, counting the step that ends), qsd [N + 1] and
+    ``mfpt_from_start`` (the start points' per_state weighted by their start weights; nan
+    when the chain has no start). An end is a fall or a grid exit alike: what ended a walk is
+    :func:`compassgait.mdp.chain.end_mass`'s answer."""
+    if not isinstance(chain, PolicyChain):
+        raise ValueError("chain: expected a compassgait.mdp.chain.PolicyChain")
+    m = mfpt_matrices(*policy_chain_matrices(chain))
+    per = np.asarray(m["per_state"])
+    si, sw = np.asarray(chain.start_index), np.asarray(chain.start_weight)
+    ok = sw > 0
+    start = float(np.sum(sw[ok] * per[si[ok]])) if np.any(ok) else float("nan")
+    return MFPTResult(mfpt=m["mfpt"], lambda2=m["lambda2"],
+                      one_minus_lambda2=m["one_minus_lambda2"], per_state=m["per_state"],
+                      qsd=m["qsd"], iterations=m["iterations"], mfpt_from_start=start)
+
+
+def mfpt(table: TransitionTable | PolicyChain, probs=None, policy=None) -> MFPTResult:
+    """MFPT, lambda2 and expected steps to fall per state for ``policy [S]`` (see module doc).
+
+    ``mfpt(chain)`` with a :class:`~compassgait.mdp.chain.PolicyChain` (any evaluator's
+    chain) is :func:`chain_mfpt`; ``mfpt(table, probs, policy)`` is traceable (vmap over
+    probs and policies)."""
+    if isinstance(table, PolicyChain):
+        if probs is not None or policy is not None:
+            raise ValueError("probs, policy: a PolicyChain carries its own; pass mfpt(chain)")
+        return chain_mfpt(table)
     if not isinstance(table, TransitionTable):
-        raise ValueError("table: expected a compassgait.mdp.TransitionTable")
+        raise ValueError("table: expected a compassgait.mdp.TransitionTable or PolicyChain")
+    if probs is None or policy is None:
+        raise ValueError("probs, policy: required with a TransitionTable")
     p = concrete(probs)
     if p is not None:
-        from compassgait.terrain import discrete
-
         discrete(p, np.asarray(table.heights))
     pol = concrete(policy)
     if pol is not None:
@@ -198,8 +231,6 @@ def mfpt_batch(table: TransitionTable, probs, policies) -> MFPTResult:
     """
     if not isinstance(table, TransitionTable):
         raise ValueError("table: expected a compassgait.mdp.TransitionTable")
-    from compassgait.terrain import discrete
-
     p = np.atleast_2d(np.asarray(probs, np.float64))
     pol = np.atleast_2d(np.asarray(policies))
     if p.ndim != 2 or p.shape[1] != table.n_heights:
@@ -231,5 +262,5 @@ def mfpt_batch(table: TransitionTable, probs, policies) -> MFPTResult:
                       iterations=jnp.asarray([r["iterations"] for r in out], jnp.int32))
 
 
-__all__ = ["MFPTResult", "chain_matrices", "mfpt", "mfpt_batch", "mfpt_from_chain",
-           "mfpt_matrices", "mfpt_numpy", "policy_chain"]
+__all__ = ["MFPTResult", "chain_matrices", "chain_mfpt", "mfpt", "mfpt_batch",
+           "mfpt_from_chain", "mfpt_matrices", "mfpt_numpy", "policy_chain"]

@@ -27,14 +27,22 @@ chain on that set.
 
 from __future__ import annotations
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.chain import (
+    END_OFF_GRID,
+    PolicyChain,
+    chain_matrices,
+    make_chain,
+    side_bits,
+)
+from compassgait.mdp.grid import FALL_STATE, Grid, box_sides
+from compassgait.mdp.interpolation import state_weights
+from compassgait.mdp.mfpt import chain_mfpt
+from compassgait.mdp.walk import check_walk_args, walk_chain
 
 LOOKUP_BLOCK = 1 << 15
 """Successors looked up per compiled block (fixed size: one compile, bounded memory)."""
@@ -107,8 +115,6 @@ def successor_chain(grid: Grid, index, weight, table, q, probs, x0, rule: str = 
     energy [S, A, K]); q [S, A] (e.g. ``VIResult.q``); probs [K] (heights of zero probability
     are never taken); x0 [4] (SI) the start state, inside the grid.
     """
-    from compassgait.mdp.interpolation import state_weights
-
     index = np.asarray(index)
     weight = np.asarray(weight)
     q = np.asarray(q)
@@ -180,32 +186,44 @@ def successor_chain(grid: Grid, index, weight, table, q, probs, x0, rule: str = 
         start_index=jnp.asarray(start_index), start_weight=jnp.asarray(xw))
 
 
-def successor_chain_matrices(chain: SuccessorChain, probs):
-    """(Q [P, P] CSR without the fall pair, f [P]) of the chain (NumPy/SciPy)."""
-    import scipy.sparse as sp
+def as_policy_chain(chain: SuccessorChain, probs, *, grid: Grid | None = None,
+                    successors=None, rule: str = "simplex") -> PolicyChain:
+    """The successor-lookup chain as a :class:`~compassgait.mdp.chain.PolicyChain` over its
+    pairs (kind ``successor_lookup``; start: the start state's pairs and weights).
 
+    With ``grid`` and ``successors`` (next_state [S, A, K, 4], fallen [S, A, K], e.g. the
+    ``Successors`` the weights came from) its ends are labelled by side (the box of ``rule``);
+    otherwise every non-fall end is :data:`~compassgait.mdp.chain.END_OFF_GRID`."""
     idx = np.asarray(chain.index)[1:]
-    mass = np.asarray(chain.weight)[1:] * np.asarray(probs, np.float64)[None, :, None]
-    p_n = idx.shape[0]
-    rows = np.broadcast_to(np.arange(p_n)[:, None, None], idx.shape)
-    sel = (idx != FALL_STATE) & (mass > 0)
-    q = sp.csr_matrix((mass[sel], (rows[sel], idx[sel].astype(np.int64) - 1)),
-                      shape=(p_n, p_n))
-    return q, np.asarray(chain.fall)[1:]
+    dead = idx[..., 0] == FALL_STATE
+    st, ac = np.asarray(chain.state)[1:], np.asarray(chain.action)[1:]
+    if grid is not None and successors is not None:
+        xn, fl = successors
+        bits = side_bits(grid, np.asarray(xn)[st, ac], np.asarray(fl)[st, ac],
+                         closed=rule != "nearest")
+        bits = np.where(bits == 0, END_OFF_GRID, bits)
+    else:
+        bits = np.full(dead.shape, END_OFF_GRID, np.int32)
+    return make_chain(idx, np.asarray(chain.weight)[1:], np.asarray(chain.distance)[1:],
+                      np.asarray(chain.duration)[1:], np.asarray(chain.energy)[1:],
+                      np.where(dead, bits, 0), probs, chain.start_index, chain.start_weight,
+                      kind="successor_lookup", end_prob=np.asarray(chain.fall)[1:])
+
+
+def successor_chain_matrices(chain: SuccessorChain, probs):
+    """(Q [P, P] CSR without the fall pair, f [P]) of the chain (NumPy/SciPy):
+    :func:`compassgait.mdp.chain.chain_matrices` of :func:`as_policy_chain`."""
+    return chain_matrices(as_policy_chain(chain, probs))
 
 
 def successor_chain_mfpt(chain: SuccessorChain, probs) -> dict:
-    """MFPT of the successor-lookup chain: dict of :func:`compassgait.mdp.mfpt.mfpt_matrices`
-    (mfpt from the quasi-stationary distribution over the reachable pairs, per_state [P + 1],
-    qsd [P + 1], ...) plus ``mfpt_from_start`` (expected steps from the start state's pairs)."""
-    from compassgait.mdp.mfpt import mfpt_matrices
-
-    m = mfpt_matrices(*successor_chain_matrices(chain, probs))
-    per = np.asarray(m["per_state"])
-    si, sw = np.asarray(chain.start_index), np.asarray(chain.start_weight)
-    ok = sw > 0
-    m["mfpt_from_start"] = float(np.sum(sw[ok] * per[si[ok]]))
-    return m
+    """MFPT of the successor-lookup chain as a dict (mfpt from the quasi-stationary
+    distribution over the reachable pairs, per_state [P + 1], qsd [P + 1], ...,
+    ``mfpt_from_start``): :func:`compassgait.mdp.mfpt.chain_mfpt` of :func:`as_policy_chain`."""
+    m = chain_mfpt(as_policy_chain(chain, probs))
+    return {"mfpt": m.mfpt, "lambda2": m.lambda2, "one_minus_lambda2": m.one_minus_lambda2,
+            "per_state": m.per_state, "qsd": m.qsd, "iterations": m.iterations,
+            "mfpt_from_start": m.mfpt_from_start}
 
 
 def vertex_disagreement(chain: SuccessorChain, policy, weights) -> float:
@@ -237,39 +255,25 @@ def exit_mass(grid: Grid, next_state, fallen, probs, states, actions, weights) -
     xn = np.asarray(next_state)[s, a]  # [P, K, 4]
     fl = np.asarray(fallen)[s, a]
     mass = wt[:, None] * np.asarray(probs, np.float64)[None, :]  # [P, K]
+    below, above = box_sides(grid, xn, closed=True)
     out = {"fall": float(np.sum(mass[fl]))}
-    for d, ax in enumerate(grid.axes):
-        ax = np.asarray(ax)
-        out[f"x{d + 1}_below"] = float(np.sum(mass[~fl & (xn[..., d] < ax[0])]))
-        out[f"x{d + 1}_above"] = float(np.sum(mass[~fl & (xn[..., d] > ax[-1])]))
+    for d in range(4):
+        out[f"x{d + 1}_below"] = float(np.sum(mass[~fl & below[..., d]]))
+        out[f"x{d + 1}_above"] = float(np.sum(mass[~fl & above[..., d]]))
     return out
-
-
-@functools.partial(jax.jit, static_argnames=("max_steps",))
-def _walks_jit(key, chain, probs, starts, target_m, max_steps):
-    from compassgait.mdp.walk import chain_walker
-
-    keys = jax.random.split(key, starts.shape[0])
-    return jax.vmap(lambda k, st: chain_walker(
-        k, chain.index, chain.distance, chain.duration, chain.energy, jnp.log(probs), st,
-        target_m, max_steps, w_pi=chain.weight))(keys, starts)
 
 
 def successor_chain_walks(key, chain: SuccessorChain, probs, n_walkers: int, *,
                           target_m: float = 1000.0, max_steps: int = 10_000):
     """``n_walkers`` walks on the successor-lookup chain from the start state's pairs (drawn
     with its interpolation weights using ``fold_in(key, 1)``; the walks use ``key``): the
-    chain's (a) walks with the closed loop's policy lookup. Returns WalkStats [W]."""
-    from compassgait.mdp.walk import check_walk_args
-
+    chain's walks with the closed loop's policy lookup. Returns WalkStats [W]
+    (:func:`compassgait.mdp.walk.walk_chain` of :func:`as_policy_chain`)."""
     check_walk_args(n_walkers, max_steps, target_m)
-    sw = jnp.asarray(chain.start_weight)
-    j = jax.random.categorical(jax.random.fold_in(key, 1), jnp.log(jnp.where(sw > 0, sw, 0.0)),
-                               shape=(int(n_walkers),))
-    starts = jnp.asarray(chain.start_index)[j]
-    return _walks_jit(key, chain, jnp.asarray(probs), starts, float(target_m), int(max_steps))
+    return walk_chain(key, as_policy_chain(chain, probs), n_walkers, target_m=target_m,
+                      max_steps=max_steps)
 
 
-__all__ = ["SuccessorChain", "exit_mass", "successor_actions", "successor_chain",
+__all__ = ["SuccessorChain", "as_policy_chain", "exit_mass", "successor_actions", "successor_chain",
            "successor_chain_matrices", "successor_chain_mfpt", "successor_chain_walks",
            "vertex_disagreement"]

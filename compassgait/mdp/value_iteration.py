@@ -32,8 +32,6 @@ from compassgait._validate import concrete
 from compassgait.mdp.costs import (
     check_tradeoff_weights,
     expected_cost_terms,
-    robustness_cost,
-    tradeoff_cost,
 )
 from compassgait.mdp.operator import TransitionOperator, table_operator
 from compassgait.mdp.table import TransitionTable
@@ -340,8 +338,46 @@ def solve_weights(table: TransitionTable, probs, weights, *, gamma=GAMMA, tol=DE
                            batch_size=batch_size, return_q=return_q)
 
 
+# --- VI on any operator (an interpolated one included) -------------------------------------
+
+
+OperatorVIResult = VIResult
+"""VI on an operator for B costs returns the synchronous VI's result type, with a leading [B]
+axis: values [B, S], policy [B, S] (int32, argmin Q, lowest index on ties), q [B, S, A],
+iterations [B], residual [B], converged [B]."""
+
+
+def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
+                             max_iters: int = 10_000) -> OperatorVIResult:
+    """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
+    [B, S, A] (all B problems share ``probs`` [K]).
+
+    The same core as :func:`value_iteration` (the B problems
+    swept together, each frozen at its own convergence,
+    :meth:`~compassgait.mdp.operator.TransitionOperator.sweep_min`), for costs already
+    averaged over the heights. An interpolated operator (rows of up to 5 K entries)
+    gets the padded bucket layout from ``TransitionOperator.from_successors``
+    (``layout="auto"``), whose unrolled terms stay bounded whatever the row widths.
+    """
+    c = jnp.asarray(cost_bar)
+    if c.ndim == 2:
+        c = c[None]
+    if c.ndim != 3 or c.shape[1:] != (op.n_states, op.n_actions):
+        raise ValueError(f"cost_bar: expected [B, S, A] with S, A = {op.n_states}, "
+                         f"{op.n_actions}, got {tuple(np.shape(cost_bar))}")
+    if not 0.0 <= float(gamma) < 1.0:
+        raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
+    p = jnp.asarray(probs, c.dtype)
+    if p.shape != (op.n_heights,):
+        raise ValueError(f"probs: expected [K] = [{op.n_heights}], got {tuple(p.shape)}")
+    op.check_probs_support(np.asarray(p))
+    mass = None if op.single_height else op.entry_probs(p, c.dtype)
+    return _vi_jit(op, c, p[None], mass, jnp.asarray(gamma, c.dtype), jnp.asarray(tol, c.dtype),
+                   jnp.asarray(max_iters, jnp.int32),
+                   jnp.zeros((c.shape[0], op.n_states), c.dtype))
+
+
 __all__ = [
-    "DEFAULT_MAX_ITERS", "DEFAULT_TOL", "GAMMA", "TransitionOperator", "VIResult",
-    "bellman_q", "check_vi_inputs", "robustness_cost", "solve_weights", "tradeoff_cost",
-    "value_iteration",
+    "DEFAULT_MAX_ITERS", "DEFAULT_TOL", "GAMMA", "OperatorVIResult", "VIResult", "bellman_q",
+    "check_vi_inputs", "operator_value_iteration", "solve_weights", "value_iteration",
 ]

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait._validate import concrete
+from compassgait.mdp.chain import END_FALL, PolicyChain
 from compassgait.mdp.grid import FALL_STATE
 from compassgait.mdp.table import TransitionTable
 
@@ -85,7 +86,7 @@ def accumulate(st: WalkStats, ok, d, e, t, fell, left, target_m, state) -> WalkS
 
 
 def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
-                 max_steps: int, w_pi=None, record: bool = False):
+                 max_steps: int, w_pi=None, record: bool = False, exit_pi=None):
     """One walker on the policy chain (next_pi, dist_pi, dur_pi, en_pi: [S, K]; logp [K]).
 
     A ``lax.scan`` of ``max_steps`` steps; the walker stops accumulating after a fall or at
@@ -95,13 +96,15 @@ def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
     v ~ w_pi[s, k] with ``fold_in(fold_in(key, t), 1)``, so V = 1 walks equal the plain chain's.
     ``record``: also return each step's successor [max_steps] (int32; -1 where the walker had
     already stopped, FALL_STATE for the falling step): (WalkStats, successors).
+    ``exit_pi`` [S, K] bool: where an end is a grid exit, not a fall; such an end sets
+    ``left_grid`` instead of ``fell`` (default: every end is ``fell``).
     """
 
     def body(c, t):
         s, st = c
         kt = jax.random.fold_in(key, t)
         k = jax.random.categorical(kt, logp)
-        active = ~st.fell & ~st.done
+        active = ~st.fell & ~st.left_grid & ~st.done
         if w_pi is None:
             s_next = next_pi[s, k]
         else:
@@ -110,10 +113,11 @@ def chain_walker(key, next_pi, dist_pi, dur_pi, en_pi, logp, start, target_m,
                                        jnp.log(jnp.where(w > 0, w, 0.0)))
             s_next = next_pi[s, k, v]
         ok = active & (s_next != FALL_STATE)
-        fell = active & ~ok
-        s_new = jnp.where(ok, s_next, jnp.where(fell, FALL_STATE, st.final_state))
-        st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], fell,
-                        jnp.asarray(False), target_m, s_new)
+        ended = active & ~ok
+        left = ended & exit_pi[s, k] if exit_pi is not None else jnp.asarray(False)
+        s_new = jnp.where(ok, s_next, jnp.where(ended, FALL_STATE, st.final_state))
+        st = accumulate(st, ok, dist_pi[s, k], en_pi[s, k], dur_pi[s, k], ended & ~left,
+                        left, target_m, s_new)
         rec = jnp.where(active, s_next, -1).astype(jnp.int32) if record else None
         return (jnp.where(ok, s_next, s), st), rec
 
@@ -195,6 +199,55 @@ def walk(key, table: TransitionTable, probs, policy, start, n_walkers: int,
                       final_state=st.final_state)
 
 
+@functools.partial(jax.jit, static_argnames=("max_steps", "record", "split_exits"))
+def _policy_chain_jit(key, chain, starts, target_m, max_steps, record=False,
+                      split_exits=False):
+    keys = jax.random.split(key, starts.shape[0])
+    exit_pi = (chain.ends & ~END_FALL) != 0 if split_exits else None
+    return jax.vmap(lambda k, st: chain_walker(
+        k, chain.index, chain.distance, chain.duration, chain.energy, jnp.log(chain.probs), st,
+        target_m, max_steps, w_pi=chain.weight, record=record, exit_pi=exit_pi))(keys, starts)
+
+
+def walk_chain(key, chain: PolicyChain, n_walkers: int, *, target_m: float = KM_M,
+               max_steps: int = 10_000, starts=None, record: bool = False,
+               split_exits: bool = False):
+    """``n_walkers`` walks on any :class:`~compassgait.mdp.chain.PolicyChain` (the one
+    chain walker: height k ~ probs with ``fold_in(key_w, t)``, then the vertex v ~
+    weight[s, k] with ``fold_in(fold_in(key_w, t), 1)``; V = 1 gives the plain chain's walks
+    exactly).
+
+    Starts: ``starts`` [W] (points 1..N) if given; else the chain's one start point; else
+    (several start points) drawn from its start weights with ``fold_in(key, 1)``. A walk
+    ends at an end, ``target_m`` or ``max_steps``. An end is ``fell`` (the chains' convention
+    for walks), or with ``split_exits`` ``fell`` for a fall and ``left_grid`` for a grid exit
+    (the chain's ``ends`` labels, as the closed loop reports them).
+    Returns :class:`WalkStats` [W] (with ``record``: also the successors [W, max_steps]).
+    """
+    if not isinstance(chain, PolicyChain):
+        raise ValueError("chain: expected a compassgait.mdp.chain.PolicyChain")
+    check_walk_args(n_walkers, max_steps, target_m)
+    n = int(n_walkers)
+    if starts is not None:
+        st = np.broadcast_to(np.asarray(starts, np.int32), (n,))
+        if np.any(st < 1) or np.any(st > chain.n_points):
+            raise ValueError(f"starts: point indices must lie in [1, {chain.n_points}]")
+        starts = jnp.asarray(st)
+    else:
+        sw = np.asarray(chain.start_weight)
+        if sw.size == 0:
+            raise ValueError("starts: the chain has no start point; pass starts=[W]")
+        if sw.size == 1:
+            starts = jnp.broadcast_to(jnp.asarray(chain.start_index, jnp.int32)[0], (n,))
+        else:
+            swj = jnp.asarray(sw)
+            j = jax.random.categorical(jax.random.fold_in(key, 1),
+                                       jnp.log(jnp.where(swj > 0, swj, 0.0)), shape=(n,))
+            starts = jnp.asarray(chain.start_index, jnp.int32)[j]
+    return _policy_chain_jit(key, chain, starts, float(target_m), int(max_steps),
+                             bool(record), bool(split_exits))
+
+
 def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
     """(mean steps to fall, its standard error) over walkers that fell; ValueError if censored."""
     steps = np.asarray(result.steps)
@@ -207,5 +260,5 @@ def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
 
 __all__ = [
     "KM_M", "WalkResult", "WalkStats", "accumulate", "chain_walker", "chain_walks",
-    "check_walk_args", "init_stats", "monte_carlo_mfpt", "walk",
+    "check_walk_args", "init_stats", "monte_carlo_mfpt", "walk", "walk_chain",
 ]

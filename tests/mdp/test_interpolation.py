@@ -192,29 +192,33 @@ def _toy_line():
 
 
 def test_toy_chain_mfpt_by_hand():
-    from compassgait.mdp.interpolation import fall_mass, operator_mfpt
+    from compassgait.mdp.chain import operator_chain
+    from compassgait.mdp.interpolation import fall_mass
+    from compassgait.mdp.mfpt import chain_mfpt
 
     g, line, ops = _toy_line()
     probs = np.array([1.0])
     pol = np.zeros(g.n_states, np.int32)
     op, idx, w = ops["simplex"]
-    r = operator_mfpt(op, probs, pol, np.asarray(fall_mass(idx, w, probs)))
+    r = chain_mfpt(operator_chain(g, idx, w, None, probs, pol, rule="simplex",
+                                  fall=np.asarray(fall_mass(idx, w, probs))))
     # By hand: Q on the line = [[.5, .5, 0], [0, .75, .25], [0, 0, 0]], state 2 falls surely.
     # m2 = 1; m1 = 1 + .75 m1 + .25 m2 -> 5; m0 = 1 + .5 m0 + .5 m1 -> 7. Perron root of Q is
     # .75 (QSD (0, 3/4, 1/4)), so MFPT = 1 / (1 - .75) = 4.
-    np.testing.assert_allclose(r["per_state"][line], [7.0, 5.0, 1.0], rtol=1e-12)
-    np.testing.assert_allclose(r["mfpt"], 4.0, rtol=1e-10)
-    np.testing.assert_allclose(r["qsd"][line], [0.0, 0.75, 0.25], atol=1e-10)
+    np.testing.assert_allclose(r.per_state[line], [7.0, 5.0, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(r.mfpt, 4.0, rtol=1e-10)
+    np.testing.assert_allclose(r.qsd[line], [0.0, 0.75, 0.25], atol=1e-10)
     # nearest: 0.5 -> x1 = 1 (midpoint to the upper bin), 1.25 -> 1 itself: a closed class
     # that never falls, MFPT = inf (the binning artefact the interpolation removes)
     op_n, idx_n, w_n = ops["nearest"]
-    rn = operator_mfpt(op_n, probs, pol, np.asarray(fall_mass(idx_n, w_n, probs)))
-    assert np.isinf(rn["mfpt"]) and np.isinf(rn["per_state"][line[1]])
+    rn = chain_mfpt(operator_chain(g, idx_n, w_n, None, probs, pol, rule="nearest",
+                                   fall=np.asarray(fall_mass(idx_n, w_n, probs))))
+    assert np.isinf(rn.mfpt) and np.isinf(rn.per_state[line[1]])
 
 
 def test_toy_chain_walks_match_per_state_mfpt():
     from compassgait.mdp import TransitionTable
-    from compassgait.mdp.interpolation import weighted_chain_walks
+    from compassgait.mdp.interpolated import weighted_chain_walks
 
     g, line, ops = _toy_line()
     _, idx, w = ops["simplex"]
@@ -236,7 +240,7 @@ def test_weighted_walks_with_one_vertex_are_the_chain_walks():
     from conftest import synthetic_table
 
     from compassgait import chain_walks
-    from compassgait.mdp.interpolation import weighted_chain_walks
+    from compassgait.mdp.interpolated import weighted_chain_walks
 
     tab = synthetic_table(1)
     rng = np.random.default_rng(0)
@@ -252,8 +256,8 @@ def test_weighted_walks_with_one_vertex_are_the_chain_walks():
 
 
 def test_operator_vi_matches_dense_vi():
-    from compassgait.mdp.interpolation import operator_value_iteration
     from compassgait.mdp.operator import TransitionOperator
+    from compassgait.mdp.value_iteration import operator_value_iteration
 
     rng = np.random.default_rng(7)
     s_n, a_n, k_n, v_n = 30, 3, 4, 5

@@ -8,8 +8,9 @@ from conftest import synthetic_table
 
 from compassgait import terrain
 from compassgait.mdp import Grid, TransitionTable
+from compassgait.mdp.costs import robustness_cost
 from compassgait.mdp.mfpt import chain_matrices, mfpt, policy_chain
-from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+from compassgait.mdp.value_iteration import value_iteration
 
 
 def dense_reference(t, probs, policy):

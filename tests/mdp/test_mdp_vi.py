@@ -8,12 +8,9 @@ import pytest
 from conftest import synthetic_table
 
 from compassgait import terrain
+from compassgait.mdp.costs import robustness_cost, tradeoff_cost
 from compassgait.mdp.learning import async_value_iteration
-from compassgait.mdp.value_iteration import (
-    robustness_cost,
-    tradeoff_cost,
-    value_iteration,
-)
+from compassgait.mdp.value_iteration import value_iteration
 
 # VI stops at max|dV| < 1e-12, so |V - V*| <= 1e-12 * 0.9 / 0.1 ~ 1e-11 for both solvers
 VALUE_ATOL = 1e-9
@@ -266,7 +263,8 @@ def test_batch_split_over_two_devices_equals_single_solves():
         import numpy as np
         from conftest import synthetic_table
         from compassgait import terrain
-        from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+        from compassgait.mdp.costs import robustness_cost
+        from compassgait.mdp.value_iteration import value_iteration
         t = synthetic_table(3, n_heights=5, fall_prob=0.2)
         h = np.asarray(t.heights)
         probs = np.stack([np.asarray(terrain.gaussian(s, h)) for s in (0.004, 0.01, 0.03)])

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from compassgait.mdp import FALL_STATE, Grid
+from compassgait.mdp.chain import operator_chain
 from compassgait.mdp.interpolation import (
     interpolated_policy_lookup,
     interpolation_weights,
-    operator_mfpt,
 )
-from compassgait.mdp.operator import TransitionOperator
+from compassgait.mdp.mfpt import chain_mfpt
 from compassgait.mdp.successor_chain import (
     exit_mass,
     successor_actions,
@@ -150,12 +150,11 @@ def test_nearest_lookup_is_the_vertex_chain():
     ch = successor_chain(GRID, idx, w, table, q, probs, X0, rule="nearest")
     pol = np.argmin(q, axis=1)
     assert vertex_disagreement(ch, pol, np.ones(ch.n_pairs + 1)) == 0.0
-    op = TransitionOperator.from_successors(idx, w)
     fall = np.einsum("sakv,k->sa", np.where(idx == FALL_STATE, w, 0.0), probs)
-    ref = operator_mfpt(op, probs, pol, fall)
+    ref = chain_mfpt(operator_chain(GRID, idx, w, table, probs, pol, rule="nearest", fall=fall))
     m = successor_chain_mfpt(ch, probs)
     s = np.asarray(ch.state)[1:]
-    np.testing.assert_allclose(np.asarray(m["per_state"])[1:], np.asarray(ref["per_state"])[s],
+    np.testing.assert_allclose(np.asarray(m["per_state"])[1:], np.asarray(ref.per_state)[s],
                                rtol=1e-10)
 
 
