@@ -28,7 +28,7 @@ from compassgait.batch import (
     _take,
     _tree_where,
 )
-from compassgait.control.action import Action
+from compassgait.control.base import Controller, check_controller
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.walk import KM_M, WalkStats, accumulate, check_walk_args, init_stats
@@ -52,6 +52,16 @@ def sample_height(key, logp, heights, continuous_sigma):
     if continuous_sigma is None:
         return heights[jax.random.categorical(key, logp)]
     return continuous_sigma * jax.random.normal(key, (), heights.dtype)
+
+
+def step_height(src, t, logp, heights, continuous_sigma, from_profile: bool = False):
+    """The height [m] of a walker's step ``t``: ``src`` is the walker's PRNG key (a height
+    drawn by :func:`sample_height` with ``fold_in(key, t)``), or with ``from_profile`` its
+    height profile [T] (height ``t``; the last one is repeated past the end, where the walk has
+    stopped)."""
+    if from_profile:
+        return src[jnp.minimum(t, src.shape[-1] - 1)]
+    return sample_height(jax.random.fold_in(src, t), logp, heights, continuous_sigma)
 
 
 OFF_GRID_MODES = ("stop", "nearest")
@@ -86,7 +96,7 @@ def policy_action(grid: Grid, policy, x, off_grid: str = "stop",
     return on_grid, a
 
 
-def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x, height,
+def closed_loop_step(params: ModelParams, grid: Grid, actions: Controller, policy, x, height,
                      off_grid: str = "stop", interpolation: str = "nearest"):
     """One closed-loop step of one walker: bin the true state x [4] (see
     :func:`lookup_state`), take ``policy`` there, simulate the true step at ``height``.
@@ -103,11 +113,12 @@ def closed_loop_step(params: ModelParams, grid: Grid, actions: Action, policy, x
 
 
 def _closed_walker(params, grid, actions, policy, logp, heights, key, x0, target_m,
-                   max_steps, continuous_sigma, record, off_grid, interpolation="nearest"):
+                   max_steps, continuous_sigma, record, off_grid, interpolation="nearest",
+                   from_profile=False):
     def body(c, t):
         x, st = c
         active = ~st.fell & ~st.left_grid & ~st.done
-        h = sample_height(jax.random.fold_in(key, t), logp, heights, continuous_sigma)
+        h = step_height(key, t, logp, heights, continuous_sigma, from_profile)
         # finished walkers feed a non-physical state: their swing ends immediately
         on_grid, a, out = closed_loop_step(params, grid, actions, policy,
                                            jnp.where(active, x, 0.0), h, off_grid,
@@ -128,13 +139,15 @@ def _closed_walker(params, grid, actions, policy, logp, heights, key, x0, target
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
-                                             "off_grid", "interpolation", "final_x"))
+                                             "off_grid", "interpolation", "final_x",
+                                             "from_profile"))
 def _closed_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
-                continuous_sigma, record, off_grid, interpolation="nearest", final_x=False):
+                continuous_sigma, record, off_grid, interpolation="nearest", final_x=False,
+                from_profile=False):
     logp = jnp.log(probs)
     st, rec, x_end = jax.vmap(lambda k: _closed_walker(
         params, grid, actions, policy, logp, heights, k, x0, target_m, max_steps,
-        continuous_sigma, record, off_grid, interpolation))(keys)
+        continuous_sigma, record, off_grid, interpolation, from_profile))(keys)
     return (st, rec, x_end) if final_x else (st, rec)
 
 
@@ -163,10 +176,10 @@ class _WalkLane(eqx.Module):
 
 
 def _begin_step(params, grid, actions, policy, logp, heights, continuous_sigma, off_grid,
-                interpolation, key, x, t):
+                interpolation, key, x, t, from_profile=False):
     """Start step ``t`` of one walker at true state x [4]: height, lookup, push-off, impact
     and the swing's initial carry (the same operations as :func:`closed_loop_step`)."""
-    h = sample_height(jax.random.fold_in(key, t), logp, heights, continuous_sigma)
+    h = step_height(key, t, logp, heights, continuous_sigma, from_profile)
     on_grid, a = policy_action(grid, policy, x, off_grid, interpolation)
     act = jax.tree_util.tree_map(lambda v: v[a], actions)
     x_in = jnp.where(on_grid, x, 0.0)
@@ -178,15 +191,16 @@ def _begin_step(params, grid, actions, policy, logp, heights, continuous_sigma, 
 
 def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m, n_valid, *,
                max_steps: int, continuous_sigma, record: bool, off_grid: str,
-               interpolation: str, pool: int, refill_every: int):
-    """Single-device walker pool over walkers 0 .. n_valid - 1 of ``keys`` [W]: (WalkStats [W],
-    final x [W, 4], record arrays [W, T] or None)."""
+               interpolation: str, pool: int, refill_every: int, from_profile: bool = False):
+    """Single-device walker pool over walkers 0 .. n_valid - 1 of ``keys`` [W] (with
+    ``from_profile``, their height profiles [W, T]): (WalkStats [W], final x [W, 4], record
+    arrays [W, T] or None)."""
     n_w = keys.shape[0]
     dtype = x0.dtype
     stats0 = init_stats(dtype, grid.bin(x0))
     begin = jax.vmap(lambda k, x, t: _begin_step(params, grid, actions, policy, logp, heights,
                                                  continuous_sigma, off_grid, interpolation,
-                                                 k, x, t))
+                                                 k, x, t, from_profile))
     update = jax.vmap(lambda act, c, h, on: swing_update(params, act, jnp.reshape(h, (1,)), c,
                                                          on))
     pending = jax.vmap(lambda c: swing_pending(params, c, False))
@@ -288,10 +302,10 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
                                              "off_grid", "interpolation", "n_devices", "pool",
-                                             "refill_every", "final_x"))
+                                             "refill_every", "final_x", "from_profile"))
 def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_m, max_steps,
                 continuous_sigma, record, off_grid, interpolation, n_devices, pool,
-                refill_every, final_x=False):
+                refill_every, final_x=False, from_profile=False):
     logp = jnp.log(probs)
     n_w = keys.shape[0]
     layout, counts, position = _balanced_layout(jnp.ones((n_w,), bool), n_devices)
@@ -299,7 +313,7 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
         _walk_pool, params, grid, actions, policy, logp, heights, max_steps=max_steps,
         continuous_sigma=continuous_sigma, record=record, off_grid=off_grid,
         interpolation=interpolation, pool=min(pool, -(-n_w // n_devices)),
-        refill_every=refill_every)
+        refill_every=refill_every, from_profile=from_profile)
     mesh = Mesh(np.array(jax.devices()[:n_devices]), ("walkers",))
     spec = PartitionSpec("walkers")
     st, x_end, rec = jax.shard_map(
@@ -311,14 +325,46 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
     # Steps not taken (after the walker stopped) are recorded as _closed_walker records them:
     # the frozen state, the sampled height, the action looked up at x = 0, active False.
     t_all = jnp.arange(max_steps)
-    h = jax.vmap(lambda k: jax.vmap(lambda t: sample_height(
-        jax.random.fold_in(k, t), logp, heights, continuous_sigma))(t_all))(keys)
+    h = jax.vmap(lambda k: jax.vmap(lambda t: step_height(
+        k, t, logp, heights, continuous_sigma, from_profile))(t_all))(keys)
     a_idle = policy_action(grid, policy, jnp.zeros_like(x0), off_grid, interpolation)[1]
     rx, rh, ra, active = rec
     rx = jnp.where(active[..., None], rx, x_end[:, None, :])
     rh = jnp.where(active, rh, h)
     ra = jnp.where(active, ra, a_idle)
     return (st, (rx, rh, ra, active), x_end) if final_x else (st, (rx, rh, ra, active))
+
+
+def check_profile(profile, n_walkers: int) -> np.ndarray:
+    """A terrain profile for :func:`closed_loop_walks`: heights [T] (m, every walker) or
+    [W, T] (one per walker), finite, T >= 1. Returns it as float64 [W, T]."""
+    p = np.asarray(profile, np.float64)
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (n_walkers, p.shape[0]))
+    if p.ndim != 2 or p.shape[0] != n_walkers or p.shape[1] == 0:
+        raise ValueError(f"profile: expected heights [T] or [W, T] = [{n_walkers}, T] with "
+                         f"T >= 1 (m), got shape {np.shape(profile)}")
+    if not np.all(np.isfinite(p)):
+        bad = np.argwhere(~np.isfinite(p))[0].tolist()
+        raise ValueError(f"profile: contains NaN or inf (first at index {bad})")
+    return np.ascontiguousarray(p)
+
+
+STOP_REASONS = ("fell", "left_grid", "target", "end_of_profile", "max_steps")
+"""Why a closed-loop walker stopped (:func:`stop_reasons` codes are indices into this)."""
+
+
+def stop_reasons(stats: WalkStats, max_steps: int, profile_steps: int | None = None):
+    """Why each walker stopped, int [W] indexing :data:`STOP_REASONS`: it fell, its state
+    left the grid, it reached the target distance, it walked its whole profile (all
+    ``profile_steps`` steps of it; ``None``: no profile) or it hit ``max_steps``."""
+    steps = np.asarray(stats.steps)
+    r = np.full(steps.shape, STOP_REASONS.index("max_steps"), np.int32)
+    if profile_steps is not None:
+        r = np.where(steps >= profile_steps, STOP_REASONS.index("end_of_profile"), r)
+    r = np.where(np.asarray(stats.done), STOP_REASONS.index("target"), r)
+    r = np.where(np.asarray(stats.left_grid), STOP_REASONS.index("left_grid"), r)
+    return np.where(np.asarray(stats.fell), STOP_REASONS.index("fell"), r).astype(np.int32)
 
 
 class WalkRecord(eqx.Module):
@@ -331,12 +377,12 @@ class WalkRecord(eqx.Module):
     active: jnp.ndarray
 
 
-def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, policy, x0,
-                      probs, n_walkers: int, *, heights, target_m: float = KM_M,
+def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller, policy, x0,
+                      probs, n_walkers: int, *, heights=None, target_m: float = KM_M,
                       max_steps: int = 4000, continuous_sigma: float | None = None,
                       record: bool = False, off_grid: str = "stop",
-                      interpolation: str = "nearest", devices: int | None = None,
-                      pooled: bool = True, final_x: bool = False):
+                      interpolation: str | None = None, devices: int | None = None,
+                      pooled: bool = True, final_x: bool = False, profile=None):
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -350,7 +396,20 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     the off-grid state it stopped at, e.g. for
     :func:`compassgait.analysis.walks.exit_side_counts`).
     ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
-    and each step takes the greedy action of Q interpolated at the true state.
+    and each step takes the greedy action of Q interpolated at the true state (default
+    'nearest').
+
+    ``actions``: the action set, a stacked :class:`~compassgait.control.base.Controller` [A]
+    of any one type (e.g. a stacked :class:`~compassgait.control.action.Action`).
+    ``policy`` may be a loaded :class:`compassgait.policy.Policy`: it is refused (one line
+    naming what differs) unless its grid and action set equal ``grid`` and ``actions``; its
+    own lookup (policy or Q) and interpolation rule are used.
+
+    ``profile``: walk a given terrain instead of drawing heights: heights [T] (m) that every
+    walker steps onto in order (step t onto ``profile[t]``), or [W, T] one profile per walker.
+    ``probs``, ``heights``, ``continuous_sigma`` and ``key`` are then unused (``probs`` and
+    ``heights`` may be None), and a walker also stops at the end of its profile (so at most
+    ``min(max_steps, T)`` steps); :func:`stop_reasons` names why each walker stopped.
 
     Walkers run in a pool of lanes split over ``devices`` local devices (default all): each
     walker takes its next step as soon as its previous one ends, and a stopped walker's lane
@@ -368,6 +427,15 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     if off_grid not in OFF_GRID_MODES:
         raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_MODES}")
     check_walk_args(n_walkers, max_steps, target_m)
+    n_act = check_controller(actions, "actions", stacked=True)
+    if profile is not None:
+        prof = check_profile(profile, int(n_walkers))
+        max_steps = min(int(max_steps), prof.shape[1])
+        heights = np.zeros(1) if heights is None else heights
+        probs = np.ones(np.shape(heights)) / np.size(heights) if probs is None else probs
+    if heights is None:
+        raise ValueError("heights: required (the terrain heights [K] of probs, e.g. a "
+                         "table's heights) unless a profile is given")
     heights = np.asarray(heights, np.float64)
     if heights.ndim != 1 or heights.size == 0:
         raise ValueError(f"heights: expected a non-empty vector [K] (m), got shape "
@@ -381,16 +449,26 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
     if int(grid.bin(x0)) == FALL_STATE:
         raise ValueError(f"x0={np.asarray(x0).tolist()}: bins off the grid (no policy there)")
     from compassgait.mdp.interpolation import check_rule
+    from compassgait.policy import Policy
 
+    if isinstance(policy, Policy):
+        policy.check_matches(grid=grid, actions=actions, interpolation=interpolation)
+        interpolation = policy.interpolation
+        policy = policy.lookup
+    interpolation = "nearest" if interpolation is None else interpolation
     if check_rule(interpolation) == "nearest":
         policy = jnp.asarray(policy, jnp.int32)
         if policy.shape != (grid.n_states,):
             raise ValueError(f"policy: expected [S] = [{grid.n_states}], got {policy.shape}")
+        pmin, pmax = int(jnp.min(policy)), int(jnp.max(policy))
+        if pmin < 0 or pmax >= n_act:
+            raise ValueError(f"policy: action indices must lie in [0, {n_act}) (the action "
+                             f"set's size), got {pmin}..{pmax}")
     else:
         policy = jnp.asarray(policy, jnp.float64)
-        if policy.ndim != 2 or policy.shape[0] != grid.n_states:
+        if policy.ndim != 2 or policy.shape != (grid.n_states, n_act):
             raise ValueError(f"policy: with interpolation={interpolation!r} expected Q values "
-                             f"[S, A] with S = {grid.n_states}, got {policy.shape}")
+                             f"[S, A] = [{grid.n_states}, {n_act}], got {policy.shape}")
     if continuous_sigma is not None and not continuous_sigma > 0:
         raise ValueError(f"continuous_sigma={continuous_sigma}: must be > 0 m or None")
     n_all = len(jax.devices())
@@ -399,17 +477,20 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
         raise ValueError(f"devices={devices}: must lie in [1, {n_all}]")
     keys = jax.random.split(key, int(n_walkers))
     sig = None if continuous_sigma is None else float(continuous_sigma)
+    from_profile = profile is not None
+    if from_profile:  # the walkers' terrain sources are their profiles, not PRNG keys
+        keys, sig = jnp.asarray(prof, jnp.float64), None
     if not pooled:  # the per-walker lax.scan reference (one step for all walkers at a time)
         out = _closed_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
                           int(max_steps), sig, bool(record), off_grid, interpolation,
-                          bool(final_x))
+                          bool(final_x), from_profile)
     else:
         out = _pooled_jit(params, grid, actions, policy, jnp.asarray(probs, jnp.float64),
                           jnp.asarray(heights, jnp.float64), keys, x0, float(target_m),
                           int(max_steps), sig, bool(record), off_grid, interpolation,
                           min(n_dev, int(n_walkers)), DEFAULT_POOL, DEFAULT_REFILL_EVERY,
-                          bool(final_x))
+                          bool(final_x), from_profile)
     st, rec = out[0], out[1]
     res = (st,)
     if record:
@@ -421,6 +502,7 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Action, pol
 
 
 __all__ = [
-    "OFF_GRID_MODES", "WalkRecord", "closed_loop_step", "closed_loop_walks", "lookup_state",
-    "policy_action", "sample_height",
+    "OFF_GRID_MODES", "STOP_REASONS", "WalkRecord", "check_profile", "closed_loop_step",
+    "closed_loop_walks", "lookup_state", "policy_action", "sample_height", "step_height",
+    "stop_reasons",
 ]
