@@ -65,6 +65,7 @@ nav:
   - Results: results.md
   - User guide:
       - Model and step: model.md
+      - Controllers: controllers.md
       - Terrain: terrain.md
       - GA, heuristic, tuners: optimize.md
       - MDP, value iteration, MFPT: mdp.md
