@@ -61,12 +61,14 @@ class _Lane(eqx.Module):
     physical: jnp.ndarray
 
 
-def _tree_where(mask, new, old):
+def tree_where(mask, new, old):
+    """Per lane: ``new`` where ``mask`` [P] else ``old`` (pytrees of [P, ...] arrays)."""
     return jax.tree_util.tree_map(
         lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def _take(tree, idx):
+def take_lanes(tree, idx):
+    """The lanes ``idx`` [Q] of a pytree of [P, ...] arrays -> [Q, ...]."""
     return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
@@ -99,11 +101,11 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
     def impacts(start):
         # The impact of the ``pool`` queue items from ``start`` on: always [pool] lanes.
         idx = jnp.clip(start + jnp.arange(pool, dtype=jnp.int32), 0, n_items - 1)
-        return jax.vmap(pre)(xs[idx], _take(actions, idx))
+        return jax.vmap(pre)(xs[idx], take_lanes(actions, idx))
 
     def init_from(items, imp):
         safe = jnp.clip(items, 0, n_items - 1)
-        acts = _take(actions, safe)
+        acts = take_lanes(actions, safe)
         q_post, physical, e_imp, e_col = imp
         carry = jax.vmap(lambda q, a, v: swing_init(params, q, a, heights, v))(
             q_post, acts, physical)
@@ -148,7 +150,7 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
         sel = jnp.nonzero(service, size=m, fill_value=size)[0]
         ok = sel < size
         sel_c = jnp.minimum(sel, size - 1)
-        sub = _take(carry, sel_c)
+        sub = take_lanes(carry, sel_c)
         sub_items = items[sel_c]
         res = finalize_lanes(sub)
         dest = jnp.where(ok & (sub_items >= 0), sub_items, n_items)
@@ -163,10 +165,10 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
         buf_start, buf = jax.lax.cond(refresh, lambda: (next_item, impacts(next_item)),
                                       lambda: (buf_start, buf))
         pos = jnp.clip(new_sub - buf_start, 0, pool - 1)
-        fresh_carry, fresh_acts = init_from(new_sub, _take(buf, pos))
+        fresh_carry, fresh_acts = init_from(new_sub, take_lanes(buf, pos))
         refill = ok & (new_sub >= 0)
-        new_carry = _tree_where(refill, fresh_carry, sub)
-        new_acts = _tree_where(refill, fresh_acts, _take(acts, sel_c))
+        new_carry = tree_where(refill, fresh_carry, sub)
+        new_acts = tree_where(refill, fresh_acts, take_lanes(acts, sel_c))
         carry = jax.tree_util.tree_map(lambda a, b: a.at[sel].set(b, mode="drop"), carry,
                                        new_carry)
         acts = jax.tree_util.tree_map(lambda a, b: a.at[sel].set(b, mode="drop"), acts,
@@ -179,7 +181,7 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
         # Keep the (at most ``size``) busy lanes: the queue is empty when this is called.
         items, carry, acts, next_item, outputs, buf_start, buf = state
         order = jnp.argsort(items < 0, stable=True)[:size]
-        return (items[order], _take(carry, order), _take(acts, order), next_item, outputs,
+        return (items[order], take_lanes(carry, order), take_lanes(acts, order), next_item, outputs,
                 buf_start, buf)
 
     # Phases with shrinking pools: once the queue is drained, the last long swings would
@@ -283,7 +285,7 @@ def step_batch(params: ModelParams, xs, actions: Controller, heights, *,
     return out
 
 
-def _balanced_layout(valid, n_devices: int):
+def balanced_layout(valid, n_devices: int):
     """Spread the valid items of ``valid`` [M] evenly over ``n_devices`` blocks of P slots.
 
     Returns (layout [D·P]: item index per slot, counts [D]: valid items at the front of each
@@ -328,9 +330,9 @@ def pooled_steps(params: ModelParams, xs, actions: Controller, heights, valid=No
     m = xs.shape[0]
     if valid is None:
         valid = jnp.ones((m,), bool)
-    layout, counts, position = _balanced_layout(valid, n_devices)
+    layout, counts, position = balanced_layout(valid, n_devices)
     xs_l = xs[layout]
-    acts_l = _take(actions, layout)
+    acts_l = take_lanes(actions, layout)
     # At most the items per device: idle lanes cost as much as busy ones. (Results agree across
     # device counts up to the last bits of floats either way: XLA compiles each program apart.)
     run = functools.partial(pool_steps, params, pool=min(pool, layout.shape[0] // n_devices),
@@ -343,4 +345,9 @@ def pooled_steps(params: ModelParams, xs, actions: Controller, heights, valid=No
     out = jax.shard_map(lambda x, a, h, c: run(x, a, h, n_valid=c[0]), mesh=mesh,
                         in_specs=(spec, spec, PartitionSpec(), spec), out_specs=spec,
                         check_vma=False)(xs_l, acts_l, heights, counts)
-    return _take(out, position)
+    return take_lanes(out, position)
+
+
+__all__ = ["DEFAULT_POOL", "DEFAULT_REFILL_DIVISOR", "DEFAULT_REFILL_EVERY", "MIN_POOL",
+           "POOL_SHRINK", "balanced_layout", "broadcast_actions", "pool_steps", "pooled_steps",
+           "step_batch", "take_lanes", "tree_where"]

@@ -17,7 +17,6 @@ Transition tables have their own spec hash (:mod:`compassgait.mdp.table`), which
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import time
@@ -26,28 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from compassgait.code_version import code_version
 from compassgait.io import atomic_savez, to_jsonable, write_json
 
-PACKAGE_DIR = Path(__file__).resolve().parent
 CACHE_FORMAT = 1
 """Bumped when the stored layout of a cache entry changes."""
-
-
-@functools.cache
-def code_version(*parts: str) -> str:
-    """SHA-256 (16 hex digits) of the package's Python sources under ``parts`` (paths relative
-    to the package: ``"model"``, ``"step.py"``; none = the whole package), in sorted order.
-
-    Any change to that code changes the version, so caches built by other code are not reused.
-    """
-    roots = [PACKAGE_DIR / p for p in parts] if parts else [PACKAGE_DIR]
-    h = hashlib.sha256()
-    for root in roots:
-        files = [root] if root.is_file() else sorted(root.rglob("*.py"))
-        for f in files:
-            h.update(str(f.relative_to(PACKAGE_DIR)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def full_key(key: dict) -> dict:

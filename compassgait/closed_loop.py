@@ -24,17 +24,20 @@ from compassgait.batch import (
     DEFAULT_REFILL_EVERY,
     MIN_POOL,
     POOL_SHRINK,
-    _balanced_layout,
-    _take,
-    _tree_where,
+    balanced_layout,
+    take_lanes,
+    tree_where,
 )
 from compassgait.control.base import Controller, check_controller
 from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.interpolation import check_rule
+from compassgait.mdp.lookup import OFF_GRID_MODES, lookup_state, policy_action
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.walk import KM_M, WalkStats, accumulate, check_walk_args, init_stats
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
+from compassgait.policy import Policy
 from compassgait.step import (
     SwingCarry,
     step_energy,
@@ -62,38 +65,6 @@ def step_height(src, t, logp, heights, continuous_sigma, from_profile: bool = Fa
     if from_profile:
         return src[jnp.minimum(t, src.shape[-1] - 1)]
     return sample_height(jax.random.fold_in(src, t), logp, heights, continuous_sigma)
-
-
-OFF_GRID_MODES = ("stop", "nearest")
-"""Closed loop, true state outside the grid: 'stop' the walker (the chain's rule: no policy
-there), or look the policy up at the 'nearest' edge bin (clamp each coordinate) and walk on."""
-
-
-def lookup_state(grid: Grid, x, off_grid: str = "stop"):
-    """Grid state index [..] whose policy the closed loop uses for true state(s) x [..., 4]."""
-    if off_grid == "nearest":
-        lo = jnp.stack([jnp.asarray(a)[0] for a in grid.axes])
-        hi = jnp.stack([jnp.nextafter(jnp.asarray(a)[-1], -jnp.inf) for a in grid.axes])
-        x = jnp.clip(x, lo, hi)
-    elif off_grid != "stop":
-        raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_MODES}")
-    return grid.bin(x)
-
-
-def policy_action(grid: Grid, policy, x, off_grid: str = "stop",
-                  interpolation: str = "nearest"):
-    """(on_grid, action index) the closed loop takes at true state x [4]: ``policy`` [S] at
-    the bin of x (:func:`lookup_state`), or with ``interpolation`` 'simplex'/'multilinear'
-    the greedy action of Q = ``policy`` [S, A] interpolated at x
-    (:func:`compassgait.mdp.interpolation.interpolated_policy_lookup`)."""
-    if interpolation == "nearest":
-        s = lookup_state(grid, x, off_grid)
-        return s != FALL_STATE, policy[s]
-    from compassgait.mdp.interpolation import interpolated_policy_lookup
-
-    a, on_grid, _ = interpolated_policy_lookup(grid, policy, x, interpolation,
-                                               clamp=off_grid == "nearest")
-    return on_grid, a
 
 
 def closed_loop_step(params: ModelParams, grid: Grid, actions: Controller, policy, x, height,
@@ -252,7 +223,7 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
                    rec[1].at[w_rec, lane.t].set(lane.height, mode="drop"),
                    rec[2].at[w_rec, lane.t].set(lane.action, mode="drop"),
                    rec[3].at[w_rec, lane.t].set(True, mode="drop"))
-        stats = _tree_where(finished, st_new, lane.stats)
+        stats = tree_where(finished, st_new, lane.stats)
         x = jnp.where(finished[:, None], x_new, lane.x)
         t = jnp.where(finished, lane.t + 1, lane.t)
         cont = finished & ~stats.fell & ~stats.left_grid & ~stats.done & (t < max_steps)
@@ -270,17 +241,17 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         fresh = free & (walker >= 0)
         x = jnp.where(fresh[:, None], x0, x)
         t = jnp.where(fresh, 0, t)
-        stats = _tree_where(fresh, bcast(stats0, fresh.shape[0]), stats)
+        stats = tree_where(fresh, bcast(stats0, fresh.shape[0]), stats)
         new_lane, new_act = start(walker, x, t, stats)
         restart = cont | fresh
-        lane = _tree_where(restart, new_lane, eqx.tree_at(lambda l: l.walker, lane, walker))
-        act = _tree_where(restart, new_act, act)
+        lane = tree_where(restart, new_lane, eqx.tree_at(lambda l: l.walker, lane, walker))
+        act = tree_where(restart, new_act, act)
         return lane, act, next_w, out_stats, out_x, rec
 
     def compact(state, size):
         lane, act, next_w, out_stats, out_x, rec = state
         order = jnp.argsort(lane.walker < 0, stable=True)[:size]
-        return (_take(lane, order), _take(act, order), next_w, out_stats, out_x, rec)
+        return (take_lanes(lane, order), take_lanes(act, order), next_w, out_stats, out_x, rec)
 
     sizes = [pool]
     while sizes[-1] // POOL_SHRINK >= MIN_POOL:
@@ -308,7 +279,7 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
                 refill_every, final_x=False, from_profile=False):
     logp = jnp.log(probs)
     n_w = keys.shape[0]
-    layout, counts, position = _balanced_layout(jnp.ones((n_w,), bool), n_devices)
+    layout, counts, position = balanced_layout(jnp.ones((n_w,), bool), n_devices)
     run = functools.partial(
         _walk_pool, params, grid, actions, policy, logp, heights, max_steps=max_steps,
         continuous_sigma=continuous_sigma, record=record, off_grid=off_grid,
@@ -319,7 +290,7 @@ def _pooled_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
     st, x_end, rec = jax.shard_map(
         lambda k, c: run(k, x0, target_m, c[0]), mesh=mesh, in_specs=(spec, spec),
         out_specs=spec, check_vma=False)(keys[layout], counts)
-    st, x_end, rec = _take((st, x_end, rec), position)
+    st, x_end, rec = take_lanes((st, x_end, rec), position)
     if not record:
         return (st, None, x_end) if final_x else (st, None)
     # Steps not taken (after the walker stopped) are recorded as _closed_walker records them:
@@ -448,9 +419,6 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller,
         raise ValueError(f"x0: expected one Poincaré state [4], got shape {x0.shape}")
     if int(grid.bin(x0)) == FALL_STATE:
         raise ValueError(f"x0={np.asarray(x0).tolist()}: bins off the grid (no policy there)")
-    from compassgait.mdp.interpolation import check_rule
-    from compassgait.policy import Policy
-
     if isinstance(policy, Policy):
         policy.check_matches(grid=grid, actions=actions, interpolation=interpolation)
         interpolation = policy.interpolation

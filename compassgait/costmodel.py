@@ -26,6 +26,10 @@ from __future__ import annotations
 
 import math
 
+from compassgait._validate import require_number
+from compassgait.experiment import apply_overrides, deep_update
+from compassgait.mdp.grid import Grid
+
 RATES = {
     # GA generation = n_offspring x n_test_states steps; pooled 55-point sweep 389,450 steps
     # in 14.1 s after compilation (optimize_throughput, 2026-12-17, docs/performance.md)
@@ -93,7 +97,6 @@ comes ``--quick``."""
 
 def n_states(stride) -> int:
     """States of the Table 5.1 grid with these strides (+ the fall state)."""
-    from compassgait.mdp.grid import Grid
 
     return int(Grid.strided(stride).n_states)
 
@@ -158,7 +161,6 @@ def resolved_config(name: str, quick: bool, tiny: bool = False,
     """The config experiment ``name`` will run with (CONFIG, + QUICK/TINY, + overrides)."""
     import importlib
 
-    from compassgait.experiment import apply_overrides, deep_update
 
     m = importlib.import_module(f"compassgait.experiments.{name}")
     cfg = m.CONFIG
@@ -182,7 +184,6 @@ def choose(budget_s: float, names) -> dict:
     Returns {"level", "label", "quick", "overrides", "predicted_s", "fits", "ladder"}: the
     ladder lists every level's predicted total, so the choice can be checked.
     """
-    from compassgait._validate import require_number
 
     require_number("--budget-minutes", budget_s / 60.0, lo=0.0, lo_open=True)
     ladder = []

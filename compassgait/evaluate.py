@@ -313,7 +313,8 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     successors: the grid's :class:`~compassgait.mdp.successors.Successors` (``interpolated``
     and ``successor_lookup`` chains; they also label a tensor chain's exits by side);
     probs [K] over heights [K] (m): the terrain (default: the policy's); target_m: the walks'
-    distance (default 1 km; ``inf``: walk until the end or ``max_steps``). Every argument is checked before any work.
+    distance (default 1 km; ``inf``: walk until the end or ``max_steps``). Every argument is
+    checked before any work.
     """
     evaluators = _check(policy, evaluators, params, x0, table, successors, float(target_m))
     probs = np.asarray(policy.probs if probs is None else probs, np.float64)
@@ -361,5 +362,5 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     return PolicyEvaluation(results=results, chains=chains)
 
 
-__all__ = sorted(["Chain", "ClosedLoop", "EvaluationResult", "MFPT_METHODS", "PolicyChain",
-                  "PolicyEvaluation", "evaluate_policy"])
+__all__ = ["MFPT_METHODS", "Chain", "ClosedLoop", "EvaluationResult",
+           "PolicyEvaluation", "evaluate_policy"]

@@ -39,6 +39,7 @@ from compassgait.control.base import (
 from compassgait.io import atomic_savez, check_output_path
 from compassgait.mdp.grid import Grid
 from compassgait.mdp.interpolation import check_rule
+from compassgait.mdp.lookup import policy_action
 from compassgait.mdp.table import TransitionTable
 from compassgait.terrain import check_heights, discrete
 
@@ -189,8 +190,6 @@ class Policy(eqx.Module):
 
     def action_at(self, x):
         """(on_grid, action index) at true state x [4] (traceable), the closed loop's rule."""
-        from compassgait.closed_loop import policy_action
-
         return policy_action(self.grid, self.lookup, x, "stop", self.interpolation)
 
     def env_policy(self, env_params):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from compassgait import Action, ModelParams, stack_actions, thesis
-from compassgait.batch import _balanced_layout, pooled_steps, step_batch
+from compassgait.batch import balanced_layout, pooled_steps, step_batch
 from compassgait.step import step_unchecked
 
 HEIGHTS = jnp.asarray([0.01, 0.0, -0.01])
@@ -32,7 +32,7 @@ def test_balanced_layout_spreads_valid_items_round_robin():
     rng = np.random.default_rng(0)
     for m, d in ((11, 3), (8, 2), (5, 1), (3, 4)):
         valid = rng.random(m) < 0.6
-        layout, counts, position = (np.asarray(a) for a in _balanced_layout(
+        layout, counts, position = (np.asarray(a) for a in balanced_layout(
             jnp.asarray(valid), d))
         p = layout.size // d
         assert layout.size == d * -(-m // d)

@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from compassgait import thesis
 from compassgait.control.action import Action
 from compassgait.model.params import ModelParams
 from compassgait.trajectory import step_trajectory_unchecked
@@ -142,7 +143,6 @@ def plot_state_trajectory(path, params: ModelParams, xs, heights=None, actions: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import thesis
 
     xs = np.asarray(xs, np.float64)
     xt = thesis.state_thesis_units(xs)

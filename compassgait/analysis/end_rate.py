@@ -33,7 +33,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from compassgait.mdp.build import simulate_chunk
 from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.interpolation import check_rule, state_weights
 
 END_BLOCK = 8192
 """Recorded steps simulated per compiled block (x K heights each; one compile, bounded
@@ -49,8 +51,6 @@ SIDES = tuple(f"x{d + 1}_{s}" for d in range(4) for s in ("below", "above"))
 @functools.partial(jax.jit, static_argnames=("rule", "devices"))
 def _block(params, heights, actions, grid, states, action_idx, rule, devices):
     """[B, 4], [B] -> (fallen [B, K], on_grid [B, K], next_state [B, K, 4])."""
-    from compassgait.mdp.build import simulate_chunk
-    from compassgait.mdp.interpolation import state_weights
 
     out = simulate_chunk(params, heights, actions, states, action_idx, devices=devices)
     xn = out["next_state"]
@@ -68,7 +68,6 @@ def step_end_probabilities(params, grid: Grid, actions, states, action_idx, prob
     "x1_below": [M], ..., "x4_above": [M]} (the sides: successors not fallen beyond the axis's
     first value, or at or beyond its last, the binning's half-open box).
     """
-    from compassgait.mdp.interpolation import check_rule
 
     check_rule(rule)
     x = np.asarray(states, np.float64)
@@ -150,7 +149,6 @@ def closed_loop_end_rate(params, grid: Grid, actions, record, probs, heights, *,
     the chain's convention: the step into the fall or off the grid is the last step) and its
     exact Poisson "mfpt_counted_95".
     """
-    from compassgait.mdp.interpolation import state_weights
 
     x = np.asarray(record.x, np.float64)
     act = np.asarray(record.active, bool)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from compassgait.analysis.metrics import sct_mass_kg
+from compassgait.mdp.grid import AXIS_NAMES
 from compassgait.mdp.walk import KM_M, WalkStats
 from compassgait.model.params import ModelParams
 
@@ -129,7 +130,6 @@ def kmeans_points(speed, sct, k: int, seed: int = 0) -> tuple[np.ndarray, np.nda
 
 
 def _axis_names():
-    from compassgait.mdp.grid import AXIS_NAMES
 
     return AXIS_NAMES
 

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import inspect
 
+from compassgait.experiment import deep_update, parse_config
+from compassgait.optimize import ga
+
 
 def parse(name: str, doc: str, config: dict, quick: dict, tiny: dict, argv):
     """:func:`compassgait.experiment.parse_config` with the experiment's TINY overrides
     (``--tiny``: TINY on top of QUICK). Returns (cfg, out_dir)."""
-    from compassgait.experiment import deep_update, parse_config
 
     description = doc.strip().splitlines()[0]
     if "tiny" in inspect.signature(parse_config).parameters:
@@ -29,7 +31,6 @@ def _key_first(fn) -> bool:
 
 def run_ga_core(key, params, config):
     """One traced GA run (:func:`compassgait.optimize.ga.run_ga_unchecked`), key first."""
-    from compassgait.optimize import ga
 
     f = ga.run_ga_unchecked
     return f(key, params, config) if _key_first(f) else f(params, key, config)
@@ -37,7 +38,6 @@ def run_ga_core(key, params, config):
 
 def run_many(keys, params, w_energy, w_speed, config):
     """:func:`compassgait.optimize.ga.run_many` (R runs, one call), keys first."""
-    from compassgait.optimize import ga
 
     f = ga.run_many
     if _key_first(f):

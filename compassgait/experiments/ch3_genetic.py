@@ -20,6 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from compassgait import thesis
+from compassgait.analysis.fits import linear_fit, pareto_front, quadratic_fit
+from compassgait.cache import cached_arrays
+from compassgait.experiment import parse_config
+from compassgait.io import atomic_savez, write_json
+from compassgait.model.params import ModelParams
+from compassgait.optimize import ga
+
 CONFIG = {
     "seed": 0,
     "n_ratios": 11,
@@ -54,9 +62,6 @@ def _run_chunks(cfg, out_dir: Path):
     import jax
     from tqdm import tqdm
 
-    from compassgait.cache import cached_arrays
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize import ga
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     gcfg = ga.GAConfig.thesis(5.0, n_offspring=cfg["n_offspring"],
@@ -93,7 +98,6 @@ def _run_chunks(cfg, out_dir: Path):
 
 
 def main(argv=None) -> int:
-    from compassgait.experiment import parse_config
 
     cfg, out_dir = parse_config("ch3_genetic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY)
@@ -102,10 +106,6 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import thesis
-    from compassgait.analysis.fits import linear_fit, pareto_front, quadratic_fit
-    from compassgait.io import atomic_savez, write_json
-    from compassgait.optimize import ga
 
     t0 = time.perf_counter()
     h, gcfg = _run_chunks(cfg, out_dir)

@@ -18,6 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+from compassgait import thesis
+from compassgait.control.heuristic import base_profile
+from compassgait.experiment import parse_config
+from compassgait.experiments.ch3_genetic import THESIS as CH3
+from compassgait.io import write_json
+from compassgait.model.params import ModelParams
+from compassgait.optimize import ga, selection, tuner
+
 CONFIG = {
     "seed": 0,
     "max_step_time_s": 5.0,
@@ -72,7 +80,6 @@ def _names(names, flags):
 def _selection(cfg, params, out_dir, plt):
     import jax
 
-    from compassgait.optimize import ga, selection
 
     gcfg = ga.GAConfig.thesis(cfg["sel_w_energy"], max_generations=cfg["sel_generations"],
                               window=cfg["sel_generations"])  # run past convergence
@@ -198,8 +205,6 @@ def _second_state_ga(cfg, params, tab):
     import jax
     import jax.numpy as jnp
 
-    from compassgait import thesis
-    from compassgait.optimize import ga
 
     sg = cfg["second_ga"]
     base = ga.GAConfig.thesis(5.0, n_offspring=50, max_generations=sg["max_generations"],
@@ -229,7 +234,6 @@ def _second_state_ga(cfg, params, tab):
 
 
 def main(argv=None) -> int:
-    from compassgait.experiment import parse_config
 
     cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY)
@@ -239,11 +243,6 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from compassgait import thesis
-    from compassgait.control.heuristic import base_profile
-    from compassgait.io import write_json
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize import tuner
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     norm = cfg["metric_normalization"]
@@ -360,7 +359,6 @@ def main(argv=None) -> int:
     def thesis_frontier(ax):
         # the thesis's GA frontier (its Fig. 3.3 fit, E/(3 g D)), which Fig. 4.18's tuned curve
         # "closely approximates"; halved for the M = 6 kg normalisation
-        from compassgait.experiments.ch3_genetic import THESIS as CH3
 
         c = np.asarray(CH3["fig3_3_fit_coefficients"]) * (1.0 if norm == "thesis_3g" else 0.5)
         sx = np.linspace(0.33, 1.25, 50)

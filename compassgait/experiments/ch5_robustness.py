@@ -14,7 +14,18 @@ from __future__ import annotations
 
 import time
 
-from compassgait import thesis
+from compassgait import terrain, thesis
+from compassgait.control.heuristic import robustness_actions
+from compassgait.experiment import parse_config
+from compassgait.io import write_json
+from compassgait.mdp import Grid, build_table
+from compassgait.mdp.costs import robustness_cost
+from compassgait.mdp.learning import async_value_iteration
+from compassgait.mdp.mfpt import mfpt, mfpt_batch
+from compassgait.mdp.operator import TransitionOperator
+from compassgait.mdp.value_iteration import value_iteration
+from compassgait.mdp.walk import walk
+from compassgait.model.params import ModelParams
 
 CONFIG = {
     "grid_stride": 1,  # 1 = the full Table 5.1 grid; 2 = every other value per axis
@@ -45,7 +56,6 @@ THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on th
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiment import parse_config
 
     cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY)
@@ -57,17 +67,6 @@ def main(argv=None) -> dict:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from compassgait import terrain
-    from compassgait.control.heuristic import robustness_actions
-    from compassgait.io import write_json
-    from compassgait.mdp import Grid, build_table
-    from compassgait.mdp.costs import robustness_cost
-    from compassgait.mdp.learning import async_value_iteration
-    from compassgait.mdp.mfpt import mfpt, mfpt_batch
-    from compassgait.mdp.operator import TransitionOperator
-    from compassgait.mdp.value_iteration import value_iteration
-    from compassgait.mdp.walk import walk
-    from compassgait.model.params import ModelParams
 
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
     grid = Grid.strided(cfg["grid_stride"])

@@ -24,8 +24,32 @@ from pathlib import Path
 
 import numpy as np
 
-from compassgait import thesis
-from compassgait.io import JSON_INF
+from compassgait import terrain, thesis
+from compassgait.analysis.animation import animate_walk, plot_state_trajectory
+from compassgait.analysis.walks import (
+    POINT_TOL,
+    edge_fractions,
+    kmeans_points,
+    off_box_fractions,
+    operating_points,
+    representative,
+    successor_counts,
+    walk_summary,
+)
+from compassgait.cache import cached_phase, key_hash
+from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
+from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
+from compassgait.experiment import parse_config
+from compassgait.io import JSON_INF, write_json
+from compassgait.mdp import build_table
+from compassgait.mdp.grid import Grid
+from compassgait.mdp.learning import learn_on_trajectory
+from compassgait.mdp.mfpt import mfpt
+from compassgait.mdp.operator import TransitionOperator
+from compassgait.mdp.value_iteration import solve_weights
+from compassgait.mdp.walk import chain_walks
+from compassgait.model.params import ModelParams
+from compassgait.optimize.tuner import descend, evaluate_bounds
 
 CONFIG = {
     "seed": 0,
@@ -83,8 +107,6 @@ THESIS = {
 
 def main(argv=None) -> dict:
     """Run the experiment (``--tiny``: the TINY settings, for tests)."""
-    from compassgait.cache import cached_phase, key_hash
-    from compassgait.experiment import parse_config
 
     cfg, out = parse_config("ch6_walking", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                             tiny=TINY)
@@ -95,30 +117,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import terrain
-    from compassgait.analysis.animation import animate_walk, plot_state_trajectory
-    from compassgait.analysis.walks import (
-        POINT_TOL,
-        edge_fractions,
-        kmeans_points,
-        off_box_fractions,
-        operating_points,
-        representative,
-        successor_counts,
-        walk_summary,
-    )
-    from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
-    from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
-    from compassgait.io import write_json
-    from compassgait.mdp import build_table
-    from compassgait.mdp.grid import Grid
-    from compassgait.mdp.learning import learn_on_trajectory
-    from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.operator import TransitionOperator
-    from compassgait.mdp.value_iteration import solve_weights
-    from compassgait.mdp.walk import chain_walks
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize.tuner import descend, evaluate_bounds
 
     t_start = time.perf_counter()
     label = " [quick: coarse grid]" if cfg["quick"] else ""

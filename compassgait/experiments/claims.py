@@ -53,7 +53,20 @@ import time
 
 import numpy as np
 
-from compassgait.io import from_jsonable
+from compassgait import terrain, thesis
+from compassgait.analysis.fits import linear_fit, quadratic_fit
+from compassgait.cache import cached_phase
+from compassgait.control.heuristic import base_profile, robustness_actions
+from compassgait.experiment import parse_config, release_compiled
+from compassgait.io import from_jsonable, write_json
+from compassgait.mdp import Grid, build_table
+from compassgait.mdp.costs import robustness_cost
+from compassgait.mdp.mfpt import mfpt
+from compassgait.mdp.value_iteration import value_iteration
+from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs, switch_names
+from compassgait.model.params import ModelParams
+from compassgait.optimize import ga, tuner
+from compassgait.terrain import thesis_heights
 
 CONFIG = {
     "seed": 0,
@@ -132,7 +145,6 @@ EXPLAINED_FRACTION = 0.5
 
 
 def dynamics_mechanics():
-    from compassgait.model.appendix import AppendixMechanics
 
     return AppendixMechanics(**{n: True for n in DYNAMICS})
 
@@ -208,9 +220,6 @@ def _span(curve):
 def tuner_claims(params, settings) -> dict:
     """Ramped/flat descent at Table 4.1 and the ramped descent at Table 6.1 (ch4_heuristic's
     measurement; the probes go through the lane pool, ``descend(pooled=True)``)."""
-    from compassgait import thesis
-    from compassgait.control.heuristic import base_profile
-    from compassgait.optimize import tuner
 
     out = {}
     kw = settings.kwargs()
@@ -256,8 +265,6 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
     one non-failing validation step if fewer than 3 validated, flagged)."""
     import jax
 
-    from compassgait.analysis.fits import quadratic_fit
-    from compassgait.optimize import ga
 
     g = cfg["ga"]
     gcfg = gcfg_fn(n_offspring=g["n_offspring"], max_generations=g["max_generations"],
@@ -293,7 +300,6 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
 def ga_secondary(g: dict) -> dict:
     """The :data:`GA_SECONDARY` values of one GA sweep's record ``g`` (from :func:`ga_claims`),
     with a ``not_measurable`` reason where a value cannot be formed."""
-    from compassgait.analysis.fits import linear_fit, quadratic_fit
 
     s, c = np.asarray(g["speed"], float), np.asarray(g["sct_thesis_3g"], float)
     out, why = {}, {}
@@ -319,8 +325,6 @@ def ga_secondary(g: dict) -> dict:
 
 
 def build(params, cfg):
-    from compassgait.control.heuristic import robustness_actions
-    from compassgait.mdp import Grid, build_table
 
     m = cfg["mfpt"]
     return build_table(params, Grid.strided(m["grid_stride"]), robustness_actions(),
@@ -329,10 +333,6 @@ def build(params, cfg):
 
 def mfpt_claim(table, probs) -> float:
     """Robustness VI (gamma 0.9) then the MFPT of its policy (ch5_robustness)."""
-    from compassgait import thesis
-    from compassgait.mdp.costs import robustness_cost
-    from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import value_iteration
 
     r = value_iteration(table, probs, robustness_cost(table), gamma=thesis.GAMMA, tol=1e-10)
     return float(mfpt(table, probs, r.policy).mfpt)
@@ -438,20 +438,11 @@ def plot_figures(summary: dict, out_dir) -> list:
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiment import parse_config
 
     cfg, out_dir = parse_config("claims", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY, rules=RULES)
     import jax
 
-    from compassgait import terrain
-    from compassgait.cache import cached_phase
-    from compassgait.experiment import release_compiled
-    from compassgait.io import write_json
-    from compassgait.model.appendix import AppendixMechanics, monte_carlo_probs, switch_names
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize import ga, tuner
-    from compassgait.terrain import thesis_heights
 
     t_all = time.perf_counter()
     key = jax.random.PRNGKey(cfg["seed"])

@@ -29,6 +29,50 @@ from pathlib import Path
 
 import numpy as np
 
+from compassgait import terrain, thesis
+from compassgait.analysis.end_rate import closed_loop_end_rate
+from compassgait.analysis.walks import exit_side_counts, walk_summary
+from compassgait.closed_loop import closed_loop_walks
+from compassgait.control.heuristic import heuristic_actions
+from compassgait.experiment import CONFIG_RULES, parse_config
+from compassgait.io import write_json
+from compassgait.mdp.chain import operator_chain
+from compassgait.mdp.costs import (
+    expected_cost,
+    expected_cost_terms,
+    robustness_cost,
+    weighted_cost_bar,
+)
+from compassgait.mdp.grid import Grid
+from compassgait.mdp.grid_fit import (
+    MARGIN_SPACINGS,
+    fit_axes,
+    fit_walk_axes,
+    load_successors,
+    save_successors,
+    simulate_successors,
+)
+from compassgait.mdp.interpolated import weighted_chain_walks
+from compassgait.mdp.interpolation import (
+    check_rule,
+    fall_mass,
+    interpolate,
+    sample_starts,
+    state_weights,
+)
+from compassgait.mdp.mesh import MESH_BLOCK, mesh_summary, mesh_walks, policy_mesh
+from compassgait.mdp.mfpt import chain_mfpt
+from compassgait.mdp.successor_chain import (
+    exit_mass,
+    successor_chain,
+    successor_chain_mfpt,
+    successor_chain_walks,
+    vertex_disagreement,
+)
+from compassgait.mdp.table import spec_hash, table_spec
+from compassgait.mdp.value_iteration import operator_value_iteration
+from compassgait.model.params import ModelParams
+
 CONFIG = {
     "seed": 0,
     "max_step_time_s": 5.0,
@@ -132,8 +176,6 @@ COSTS = ("tradeoff", "robustness")
 
 
 def _check(cfg):
-    from compassgait.mdp.grid_fit import MARGIN_SPACINGS
-    from compassgait.mdp.interpolation import check_rule
 
     for r in cfg["rules"]:
         if check_rule(r) == "multilinear":
@@ -182,7 +224,6 @@ def _check(cfg):
 
 def _strided(stride):
     """Table 5.1 keeping every stride-th value per axis (one int or 4)."""
-    from compassgait.mdp.grid import Grid
 
     s = np.broadcast_to(np.asarray(stride, int), (4,))
     return Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, s, strict=True)))
@@ -195,8 +236,6 @@ def _label(stride) -> str:
 
 def _successors(out: Path, label: str, params, grid, actions, heights, chunk_size):
     """simulate_successors, cached as <out>/successors/<label>.npz keyed by the spec hash."""
-    from compassgait.mdp.grid_fit import load_successors, save_successors, simulate_successors
-    from compassgait.mdp.table import spec_hash, table_spec
 
     d = out / "successors"
     d.mkdir(parents=True, exist_ok=True)
@@ -241,8 +280,6 @@ at least T / 3.0 at 95 % (one-sided)."""
 def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, rule):
     """Closed-loop walks with no distance target (see CONFIG["long_walk"]) -> summary dict
     with the censored MLE of the MFPT, or its 95 % lower bound where nothing ended."""
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.closed_loop import closed_loop_walks
 
     lw = cfg["long_walk"]
     sides = bool(lw["exit_sides"])
@@ -265,7 +302,6 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
     if sides:
         res["exits_per_step"] = exit_sides_per_step(grid, out[-1], st.left_grid, steps)
     if rate:
-        from compassgait.analysis.end_rate import closed_loop_end_rate
 
         t1 = time.perf_counter()
         res["end_rate"] = closed_loop_end_rate(params, grid, actions, out[1], probs, heights,
@@ -292,7 +328,6 @@ def end_rate_ratio(mfpt_chain: float, long: dict | None) -> dict | None:
 def exit_sides_per_step(grid, final_x, left_grid, steps: int) -> dict:
     """Grid exits of closed-loop walks per step and axis side (final_x [W, 4]: each walker's
     last true state; left_grid [W]): :func:`analysis.walks.exit_side_counts` / steps."""
-    from compassgait.analysis.walks import exit_side_counts
 
     c = exit_side_counts(grid, final_x, left_grid)
     return {k: (v / steps if steps > 0 else float("nan")) for k, v in c.items()}
@@ -323,14 +358,6 @@ def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0
     """The successor-lookup chain of the greedy policy of ``q`` [S, A]
     (:mod:`compassgait.mdp.successor_chain`: the closed loop's lookup inside the chain):
     its MFPT, its 1 km walks and their gaps to the closed loop ``closed`` (and ``long``)."""
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.mdp.successor_chain import (
-        exit_mass,
-        successor_chain,
-        successor_chain_mfpt,
-        successor_chain_walks,
-        vertex_disagreement,
-    )
 
     t0 = time.perf_counter()
     grid = succ.grid
@@ -382,8 +409,6 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
     mesh of the states it reaches, for each of ``mesh_chain.radii``
     (:mod:`compassgait.mdp.mesh`): its MFPT, its 1 km walks and their gaps to the closed
     loop ``closed`` (and ``long``). A mesh over ``max_points`` is recorded as refused."""
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.mdp.mesh import MESH_BLOCK, mesh_summary, mesh_walks, policy_mesh
 
     mc = cfg["mesh_chain"]
     target = float(cfg["km_m"])
@@ -421,25 +446,6 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     import jax
     import jax.numpy as jnp
 
-    from compassgait import terrain
-    from compassgait.analysis.walks import walk_summary
-    from compassgait.closed_loop import closed_loop_walks
-    from compassgait.mdp.chain import operator_chain
-    from compassgait.mdp.costs import (
-        expected_cost,
-        expected_cost_terms,
-        robustness_cost,
-        weighted_cost_bar,
-    )
-    from compassgait.mdp.interpolated import weighted_chain_walks
-    from compassgait.mdp.interpolation import (
-        fall_mass,
-        interpolate,
-        sample_starts,
-        state_weights,
-    )
-    from compassgait.mdp.mfpt import chain_mfpt
-    from compassgait.mdp.value_iteration import operator_value_iteration
 
     def operator_mfpt(idx, w, rule, p, pol, fall):
         # the MFPT of the operator's chain of ``pol`` (every vertex taking its own action)
@@ -580,8 +586,6 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
     labelled walkfit1, walkfit2, ..., the last one walkfit."""
     import jax
 
-    from compassgait.closed_loop import closed_loop_walks
-    from compassgait.mdp.grid_fit import fit_walk_axes
 
     wf = cfg["walk_fit"]
     n_it = int(wf["iterations"])
@@ -785,7 +789,6 @@ def _figure(path: Path, rows):
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiment import CONFIG_RULES, parse_config
 
     CONFIG_RULES.setdefault("discretisation", {**RULES, "__check__": _check})
     cfg, out = parse_config("discretisation", __doc__.splitlines()[0], CONFIG, QUICK, argv,
@@ -793,12 +796,6 @@ def main(argv=None) -> dict:
 
     import jax
 
-    from compassgait import terrain, thesis
-    from compassgait.control.heuristic import heuristic_actions
-    from compassgait.io import write_json
-    from compassgait.mdp.grid import Grid
-    from compassgait.mdp.grid_fit import fit_axes
-    from compassgait.model.params import ModelParams
 
     t_start = time.perf_counter()
     params = ModelParams(max_step_time=cfg["max_step_time_s"])

@@ -34,6 +34,17 @@ import time
 
 import numpy as np
 
+from compassgait import thesis
+from compassgait.control.heuristic import heuristic_actions
+from compassgait.env import EnvParams, episode_summary, rollout
+from compassgait.experiments._beyond import parse
+from compassgait.io import write_json
+from compassgait.mdp import Grid, build_table, load_table, read_metadata
+from compassgait.mdp.costs import robustness_cost
+from compassgait.mdp.mfpt import mfpt
+from compassgait.mdp.value_iteration import value_iteration
+from compassgait.model.params import ModelParams
+
 CONFIG = {
     "seed": 0,
     "grid_stride": [2, 2, 2, 2],
@@ -76,16 +87,10 @@ def make_env(cfg: dict):
     grid, model, table or None). With ``table_path`` the saved table's grid and swing limit
     are used (and the table is returned); otherwise the Table 5.1 grid strided by
     ``grid_stride``."""
-    from compassgait import thesis
-    from compassgait.control.heuristic import heuristic_actions
-    from compassgait.env import EnvParams
-    from compassgait.mdp import Grid
-    from compassgait.model.params import ModelParams
 
     table = None
     max_step_time = cfg["max_step_time_s"]
     if cfg.get("table_path"):
-        from compassgait.mdp import load_table, read_metadata
 
         table = load_table(cfg["table_path"])
         meta = read_metadata(cfg["table_path"])
@@ -123,7 +128,6 @@ def evaluate(params, policy, policy_params, keys, n_steps: int) -> dict:
     :func:`compassgait.env.episode_summary`, plus ``wall_s``."""
     import jax
 
-    from compassgait.env import episode_summary, rollout
 
     run = jax.jit(jax.vmap(lambda k: rollout(k, params, policy, n_steps, policy_params)))
     t0 = time.perf_counter()
@@ -149,9 +153,6 @@ def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
     it. Returns (result dict, policy [S])."""
     import jax.numpy as jnp
 
-    from compassgait import mfpt, robustness_cost, value_iteration
-    from compassgait.control.heuristic import heuristic_actions
-    from compassgait.mdp import build_table
 
     t0 = time.perf_counter()
     if table is None:
@@ -170,7 +171,6 @@ def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiments._beyond import parse
 
     cfg, out_dir = parse("env_baselines", __doc__, CONFIG, QUICK, TINY, argv)
     import dataclasses
@@ -183,9 +183,6 @@ def main(argv=None) -> dict:
     import matplotlib.pyplot as plt
     from evosax.algorithms import CMA_ES
 
-    from compassgait import thesis
-    from compassgait.env import rollout
-    from compassgait.io import write_json
 
     t_all = time.perf_counter()
     env, grid, model, table = make_env(cfg)

@@ -29,6 +29,12 @@ import time
 
 import numpy as np
 
+from compassgait.experiments._beyond import parse, run_many
+from compassgait.io import write_json
+from compassgait.model.params import ModelParams
+from compassgait.optimize import fitness as fit
+from compassgait.optimize import ga
+
 CONFIG = {
     "seed": 0,
     "ratios": [10.0, 1.0, 1.0 / 43.0],
@@ -57,7 +63,6 @@ def _cma_runs(params, keys, configs, population: int, generations: int, std_init
     import jax.numpy as jnp
     from evosax.algorithms import CMA_ES
 
-    from compassgait.optimize import fitness as fit
 
     dummy = jnp.zeros(configs.initial.shape[-1])
     es = CMA_ES(population_size=population, solution=dummy)
@@ -85,7 +90,6 @@ def _cma_runs(params, keys, configs, population: int, generations: int, std_init
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiments._beyond import parse, run_many
 
     cfg, out_dir = parse("evosax_compare", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
@@ -94,10 +98,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait.io import write_json
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize import fitness as fit
-    from compassgait.optimize import ga
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     P, G = int(cfg["population"]), int(cfg["max_generations"])

@@ -31,6 +31,13 @@ import time
 
 import numpy as np
 
+from compassgait import thesis
+from compassgait.analysis.fits import linear_fit, pareto_front, quadratic_fit
+from compassgait.experiments._beyond import parse
+from compassgait.io import write_json
+from compassgait.model.params import ModelParams, stack_params
+from compassgait.optimize import ga
+
 CONFIG = {
     "seed": 0,
     "n_mass_ratios": 6,
@@ -59,7 +66,6 @@ RAMP_SECTORS = slice(1, 9)
 
 def mass_models(cfg) -> tuple[list, list]:
     """(list of ModelParams, list of {family, ratio, leg_mass, hip_mass}) for both families."""
-    from compassgait.model.params import ModelParams
 
     ratios = np.geomspace(cfg["ratio_min"], cfg["ratio_max"], int(cfg["n_mass_ratios"]))
     models, meta = [], []
@@ -91,7 +97,6 @@ def ramp_slopes(kp, kd) -> tuple[float, float]:
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiments._beyond import parse
 
     cfg, out_dir = parse("mass_ratio", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
@@ -100,11 +105,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import thesis
-    from compassgait.analysis.fits import linear_fit, pareto_front, quadratic_fit
-    from compassgait.io import write_json
-    from compassgait.model.params import stack_params
-    from compassgait.optimize import ga
 
     models, meta = mass_models(cfg)
     stacked = stack_params(models)

@@ -37,6 +37,14 @@ import time
 
 import numpy as np
 
+from compassgait import thesis
+from compassgait.experiments._beyond import parse
+from compassgait.io import write_json
+from compassgait.mdp.grid import Grid
+from compassgait.model.kinematics import check_states
+from compassgait.model.params import ModelParams
+from compassgait.optimize import tuner
+
 CONFIG = {
     "seed": 0,
     "n_states": 48,
@@ -59,7 +67,6 @@ def _metric_fn(params, alpha_des, terrain, weights):
     cropped [N, B, 6], run length [N, B]): every state x bound set x weight step in one
     pooled evaluation (:func:`compassgait.optimize.tuner.evaluate_bounds_at_states`); the
     states with ``active`` False are not stepped (their rows are garbage; mask them)."""
-    from compassgait.optimize import tuner
 
     def metric(bounds, states, active=None):
         _, m = tuner.evaluate_bounds_at_states(params, bounds, states, alpha_des, terrain,
@@ -74,7 +81,6 @@ def batched_descent(metric, states, start, deltas, max_iterations: int):
 
     Returns (bounds [N, 6], metric [N], iterations [N], converged [N]).
     """
-    from compassgait.optimize import tuner
 
     signs = tuner.probe_signs()
     n = states.shape[0]
@@ -120,7 +126,6 @@ def greedy_sets(matrix, max_sets: int) -> list[dict]:
 
 
 def main(argv=None) -> dict:
-    from compassgait.experiments._beyond import parse
 
     cfg, out_dir = parse("state_sensitivity", __doc__, CONFIG, QUICK, TINY, argv)
     import matplotlib
@@ -128,12 +133,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compassgait import thesis
-    from compassgait.io import write_json
-    from compassgait.mdp.grid import Grid
-    from compassgait.model.kinematics import check_states
-    from compassgait.model.params import ModelParams
-    from compassgait.optimize import tuner
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     t61 = thesis.TABLE_6_1

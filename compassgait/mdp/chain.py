@@ -281,7 +281,7 @@ def end_mass(chain: PolicyChain, weights) -> dict:
     return out
 
 
-__all__ = sorted([
+__all__ = [
     "CHAIN_KINDS", "END_FALL", "END_LABELS", "END_OFF_GRID", "EXIT_LABELS", "PolicyChain",
     "chain_matrices", "end_mass", "make_chain", "operator_chain", "side_bits", "tensor_chain",
-])
+]

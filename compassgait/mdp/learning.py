@@ -17,7 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait import thesis
-from compassgait.analysis.metrics import sct_mass_kg
 from compassgait.mdp.costs import (
     check_tradeoff_weights,
     expected_cost,
@@ -28,6 +27,7 @@ from compassgait.mdp.grid import FALL_STATE
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.value_iteration import GAMMA, bellman_q, check_vi_inputs
 from compassgait.mdp.walk import KM_M
+from compassgait.metrics import sct_mass_kg
 from compassgait.model.params import ModelParams
 
 KM_WALKS_REQUIRED = 10

@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait import status as step_status
-from compassgait.cache import code_version
+from compassgait._version import __version__
+from compassgait.code_version import code_version
 from compassgait.control.action import Action
 from compassgait.control.base import controller_identity
 from compassgait.io import atomic_savez, write_json
@@ -113,7 +114,6 @@ def _leaves_dict(module) -> dict:
 
 def table_spec(params: ModelParams, grid: Grid, actions: Action, heights) -> dict:
     """JSON-able description of everything the table depends on (hashed into ``spec_hash``)."""
-    from compassgait._version import __version__
 
     return {
         "format": TABLE_FORMAT_VERSION,

@@ -35,6 +35,8 @@ from compassgait.mdp.costs import (
 )
 from compassgait.mdp.operator import TransitionOperator, table_operator
 from compassgait.mdp.table import TransitionTable
+from compassgait.sharding import AXIS, mesh_1d
+from compassgait.terrain import discrete
 
 GAMMA = thesis.GAMMA
 """Discount factor of chapters 5-6."""
@@ -71,7 +73,6 @@ def check_vi_inputs(table, probs, cost, gamma) -> None:
         raise ValueError("table: expected a compassgait.mdp.TransitionTable")
     p = concrete(probs)
     if p is not None:
-        from compassgait.terrain import discrete
 
         discrete(p, np.asarray(table.heights))
     shp = np.shape(cost)
@@ -133,7 +134,6 @@ def _vi_sharded(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_i
     too (else shared, B' = 1)."""
     from jax.sharding import PartitionSpec as P
 
-    from compassgait.sharding import AXIS, mesh_1d
 
     mesh = mesh_1d(devices)
     p_spec = P(AXIS) if shard_probs else P()
@@ -202,7 +202,6 @@ def value_iteration(table: TransitionTable, probs, cost=None, gamma=GAMMA, tol=D
                          f"{np.shape(probs)}")
     p = concrete(probs)
     if p is not None:
-        from compassgait.terrain import discrete
 
         p = np.stack([discrete(row, np.asarray(table.heights)) for row in np.atleast_2d(p)])
     if cost is not None:

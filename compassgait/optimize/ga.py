@@ -34,10 +34,10 @@ import numpy as np
 
 from compassgait import thesis
 from compassgait._validate import concrete
-from compassgait.analysis.metrics import sct as sct_fn
-from compassgait.analysis.metrics import speed as speed_fn
 from compassgait.batch import DEFAULT_POOL, DEFAULT_REFILL_EVERY, pooled_steps
 from compassgait.control.action import Action
+from compassgait.metrics import sct as sct_fn
+from compassgait.metrics import speed as speed_fn
 from compassgait.model.params import ModelParams
 from compassgait.step import StepOutcome, step_unchecked
 

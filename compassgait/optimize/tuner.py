@@ -38,7 +38,6 @@ import numpy as np
 import optax
 
 from compassgait import thesis
-from compassgait.analysis.metrics import sct_mass_kg
 from compassgait.batch import pooled_steps
 from compassgait.control.heuristic import (
     NUM_BOUNDS,
@@ -47,6 +46,7 @@ from compassgait.control.heuristic import (
     check_bounds,
     heuristic_action,
 )
+from compassgait.metrics import sct_mass_kg
 from compassgait.model.kinematics import joint_state_unchecked, swing_foot_position
 from compassgait.model.params import ModelParams
 from compassgait.step import step_unchecked
