@@ -15,9 +15,11 @@ Where the cache lives, first match wins:
 3. ``${XDG_CACHE_HOME:-~/.cache}/compassgait/jax``.
 
 Every program is cached, however short its compile (JAX's default skips those under 1 s,
-which is most of this package's programs). The folder is bounded: past
-:data:`MAX_SIZE_BYTES` the least recently used entries are deleted. Deleting the folder
-clears it; nothing else refers to it.
+which is most of this package's programs). The folder is bounded: when a process enables the
+cache and finds the folder above :data:`MAX_SIZE_BYTES`, it deletes the oldest entries until
+the folder is under :data:`PRUNE_TO_FRACTION` of it (:func:`prune`; once per process, so a
+compile does not pay for a scan of the folder, as JAX's own size limit does on every write).
+Deleting the folder clears it; nothing else refers to it.
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ ENV_VAR = "COMPASSGAIT_JAX_CACHE"
 OFF_VALUES = ("off", "0", "none", "false", "no")
 """Values of ``--jax-cache`` / :data:`ENV_VAR` that disable the cache (case-insensitive)."""
 MAX_SIZE_BYTES = 2 * 1024**3
-"""Size bound of the cache folder [bytes] (2 GiB): JAX deletes the least recently used
-entries past it."""
+"""Size bound of the cache folder [bytes] (2 GiB), checked when the cache is enabled."""
+PRUNE_TO_FRACTION = 0.75
+"""A folder above :data:`MAX_SIZE_BYTES` is pruned to this fraction of it, oldest first."""
 
 
 def default_cache_dir(environ=None) -> Path:
@@ -68,9 +71,36 @@ def enable_compile_cache(choice: str | None = None, environ=None) -> Path | None
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)  # -1: no minimum
-    jax.config.update("jax_compilation_cache_max_size", MAX_SIZE_BYTES)
+    jax.config.update("jax_compilation_cache_max_size", -1)  # bounded by prune() instead
+    prune(path)
     return path
 
 
-__all__ = ["ENV_VAR", "MAX_SIZE_BYTES", "OFF_VALUES", "default_cache_dir",
-           "enable_compile_cache", "resolve_cache_dir"]
+def prune(path, max_bytes: int = MAX_SIZE_BYTES) -> int:
+    """Delete the oldest files (by modification time) of the cache folder ``path`` until it
+    holds at most ``PRUNE_TO_FRACTION * max_bytes``, if it holds more than ``max_bytes``;
+    returns the number of files deleted (0 for a missing folder). Files another process
+    deletes meanwhile are skipped; a deleted entry is only compiled again."""
+    try:
+        entries = [(e.stat().st_mtime, e.stat().st_size, e.path)
+                   for e in os.scandir(path) if e.is_file()]
+    except (FileNotFoundError, NotADirectoryError):
+        return 0
+    total = sum(size for _, size, _ in entries)
+    if total <= max_bytes:
+        return 0
+    removed = 0
+    for _, size, name in sorted(entries):
+        if total <= PRUNE_TO_FRACTION * max_bytes:
+            break
+        try:
+            os.remove(name)
+        except FileNotFoundError:
+            continue
+        total -= size
+        removed += 1
+    return removed
+
+
+__all__ = ["ENV_VAR", "MAX_SIZE_BYTES", "OFF_VALUES", "PRUNE_TO_FRACTION", "default_cache_dir",
+           "enable_compile_cache", "prune", "resolve_cache_dir"]

@@ -10,8 +10,9 @@ from pathlib import Path
 
 from compassgait.compile_cache import (
     ENV_VAR,
-    MAX_SIZE_BYTES,
+    PRUNE_TO_FRACTION,
     default_cache_dir,
+    prune,
     resolve_cache_dir,
 )
 
@@ -63,7 +64,7 @@ def test_entry_point_caches_small_programs_and_a_second_process_loads_them(tmp_p
     first = _child(str(folder))
     assert first["before"] is None  # importing compassgait left the cache off
     assert first["y"] == 70.0 and first["hits"] == 0 and first["min_time"] == 0.0
-    assert first["max_size"] == MAX_SIZE_BYTES and str(folder) in first["note"]
+    assert first["max_size"] == -1 and str(folder) in first["note"]  # bounded by prune()
     entries = sorted(p.name for p in folder.iterdir() if p.name.endswith("-cache"))
     assert entries  # the sub-second program was written
     second = _child(str(folder))
@@ -83,3 +84,15 @@ def test_off_disables_the_cache():
     finally:
         enable_compile_cache(keep)
     assert jax.config.jax_enable_compilation_cache is True
+
+
+def test_prune_deletes_the_oldest_files_of_an_oversized_folder(tmp_path):
+    for i in range(10):  # 10 files of 100 bytes, file i written at time 1000 + i
+        f = tmp_path / f"e{i}-cache"
+        f.write_bytes(b"x" * 100)
+        os.utime(f, (1000 + i, 1000 + i))
+    assert prune(tmp_path, max_bytes=1000) == 0  # at the bound: nothing deleted
+    assert prune(tmp_path, max_bytes=800) == 4  # 1000 B > 800 B: down to 0.75 * 800 = 600 B
+    assert PRUNE_TO_FRACTION == 0.75
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"e{i}-cache" for i in range(4, 10)]
+    assert prune(tmp_path / "missing", max_bytes=1) == 0
