@@ -10,7 +10,7 @@ import pytest
 
 import compassgait as cg
 from compassgait import terrain, thesis
-from compassgait.control import LinearFeedback, stack_controllers
+from compassgait.control import Controller, LinearFeedback, stack_controllers
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.mdp import Grid
 from compassgait.policy import Policy, load_policy, policy_from_result, save_policy
@@ -25,14 +25,15 @@ X0 = thesis.state_si(thesis.WALK_START_STATE)
 
 
 @pytest.fixture(scope="module")
-def solved():
-    table = cg.build_table(PARAMS, GRID, ACTS, HEIGHTS, progress=False)
+def solved(tmp_path_factory):
+    path = tmp_path_factory.mktemp("table") / "t.npz"
+    table = cg.build_table(PARAMS, GRID, ACTS, HEIGHTS, path=path, progress=False)
     vi = cg.value_iteration(table, PROBS, cg.robustness_cost(table))
-    return table, vi
+    return table, vi, path
 
 
 def test_round_trip_and_closed_loop_without_resolving(solved, tmp_path):
-    table, vi = solved
+    table, vi, _ = solved
     path = save_policy(tmp_path / "p.npz", vi, table, ACTS, PROBS,
                        info={"cost": "robustness", "gamma": 0.9})
     pol = load_policy(path)
@@ -64,6 +65,17 @@ def test_round_trip_and_closed_loop_without_resolving(solved, tmp_path):
     np.testing.assert_array_equal(c.distance, d.distance)
 
 
+class ScriptPD(Controller):
+    """A controller defined outside the package (as in a user's script)."""
+
+    alpha_des: jnp.ndarray
+    impulse: jnp.ndarray
+    gain: jnp.ndarray
+
+    def torque(self, alpha, alpha_dot, t):
+        return self.gain * (self.alpha_des - alpha)
+
+
 def test_other_controller_types_round_trip(tmp_path):
     acts = stack_controllers([LinearFeedback(a, 2.0, 500.0, 50.0, bias=0.5)
                               for a in np.deg2rad([25.0, 30.0])])
@@ -73,10 +85,29 @@ def test_other_controller_types_round_trip(tmp_path):
     back = load_policy(save_policy(tmp_path / "lf.npz", pol))
     assert type(back.actions) is LinearFeedback and back.q is None
     assert back.mismatch(actions=acts, grid=GRID) is None
+    # a user's class: imported by name, or given; its recorded source hash must match
+    mine = stack_controllers([ScriptPD(jnp.asarray(a), jnp.asarray(2.0), jnp.asarray(300.0))
+                              for a in (0.4, 0.5)])
+    path = save_policy(tmp_path / "mine.npz", Policy(
+        policy=jnp.ones(n, jnp.int32), values=jnp.zeros(n), q=None, grid=GRID, actions=mine,
+        heights=jnp.asarray(HEIGHTS), probs=jnp.asarray(PROBS)))
+    for kw in ({}, {"controller_cls": ScriptPD}):
+        back = load_policy(path, **kw)
+        assert type(back.actions) is ScriptPD and back.mismatch(actions=mine) is None
+    with pytest.raises(ValueError, match="controller_cls=.*LinearFeedback: the policy's "
+                                         "controller type is .*ScriptPD"):
+        load_policy(path, controller_cls=LinearFeedback)
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    meta = json.loads(str(data["meta"]))
+    meta["controller"]["source_sha256"] = "0" * 64
+    np.savez(tmp_path / "changed.npz", **{**data, "meta": json.dumps(meta)})
+    with pytest.raises(ValueError, match="source changed since the policy was saved"):
+        load_policy(tmp_path / "changed.npz")
 
 
 def test_mismatched_policy_is_refused(solved, tmp_path):
-    table, vi = solved
+    table, vi, _ = solved
     pol = load_policy(save_policy(tmp_path / "p.npz", vi, table, ACTS, PROBS))
     key = jax.random.PRNGKey(0)
     other_grid = Grid(GRID.axes[0], [0.34, 0.52, 0.7], GRID.axes[2], GRID.axes[3])
@@ -107,7 +138,7 @@ def test_mismatched_policy_is_refused(solved, tmp_path):
 
 
 def test_bad_policy_files_are_refused(solved, tmp_path):
-    table, vi = solved
+    table, vi, _ = solved
     path = save_policy(tmp_path / "p.npz", vi, table, ACTS, PROBS)
     with pytest.raises(ValueError, match="not found"):
         load_policy(tmp_path / "none.npz")
@@ -136,10 +167,24 @@ def test_bad_policy_files_are_refused(solved, tmp_path):
 def test_env_rollout_with_a_loaded_policy(solved, tmp_path):
     from compassgait import env
 
-    table, vi = solved
+    table, vi, _ = solved
     pol = load_policy(save_policy(tmp_path / "p.npz", vi, table, ACTS, PROBS))
     ep = env.EnvParams.default(model=PARAMS, grid=GRID)
     tot = env.rollout(jax.random.PRNGKey(0), ep, pol.env_policy(ep), 4)
     assert int(tot["steps"]) >= 1 and float(tot["distance"]) > 0
     with pytest.raises(ValueError, match="grid axis"):
         pol.env_policy(env.EnvParams.default(model=PARAMS))
+
+
+def test_a_saved_tables_action_set_is_rebuilt_from_its_metadata(solved):
+    from compassgait.mdp.table import read_metadata
+    from compassgait.policy import actions_from_table_metadata
+
+    _, _, path = solved
+    acts = actions_from_table_metadata(read_metadata(path))
+    assert type(acts) is type(ACTS)
+    for f in ("alpha_des", "impulse", "kp", "kd", "sector_bounds"):
+        np.testing.assert_array_equal(getattr(acts, f), getattr(ACTS, f))
+    with pytest.raises(ValueError, match="no action set"):
+        actions_from_table_metadata({"spec": {}})
+
