@@ -96,8 +96,10 @@ def check_controller(controller, name: str = "action", *,
     Every array field of a stacked set must have the leading axis [A]. Traced values pass.
     Returns A (``None`` for a single controller)."""
     if not isinstance(controller, Controller):
-        raise ValueError(f"{name}: expected a compassgait.control.Controller (e.g. an Action), "
-                         f"got {type(controller).__name__}")
+        what = ("a stacked Action or another stacked compassgait.control.Controller set "
+                "(compassgait.stack_controllers)" if stacked else
+                "a compassgait.control.Controller (e.g. an Action)")
+        raise ValueError(f"{name}: expected {what}, got {type(controller).__name__}")
     shape = np.shape(controller.alpha_des)
     if np.shape(controller.impulse) != shape:
         raise ValueError(f"{name}.impulse: shape {np.shape(controller.impulse)} differs from "
