@@ -85,9 +85,16 @@ def register(sub) -> None:
                    help="number of processes with --coordinator (default %(default)s)")
     p.add_argument("--process-id", type=int, default=0,
                    help="this process's rank in [0, num-processes) (default %(default)s)")
+    p.add_argument("--heartbeat-s", type=int, default=10,
+                   help="with --coordinator: a process silent this many seconds (integer >= 1) "
+                        "is reported lost, and every other process stops with one line naming "
+                        "it and the command that resumes (default %(default)s)")
     p.add_argument("--overwrite", action="store_true",
                    help="rebuild even if --out exists with other inputs, discarding its "
                         "partial-build folder")
+    p.add_argument("--no-wait", action="store_true",
+                   help="if another build of --out is running (it holds <out>.lock), stop "
+                        "with one line instead of waiting for it and reusing its table")
     p.set_defaults(func=run_table, check=check_table)
 
     p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)",
@@ -155,6 +162,7 @@ def check_table(args) -> None:
     check_stride(args.stride)
     require_number("--chunk-size", args.chunk_size, lo=1, integer=True)
     require_number("--max-step-time", args.max_step_time, lo=0.0, lo_open=True, unit="s")
+    require_number("--heartbeat-s", args.heartbeat_s, lo=1, integer=True, unit="s")
     check_output_path(args.out, "--out", suffix=".npz")
     if not args.coordinator and (args.num_processes != 1 or args.process_id != 0):
         raise ValueError("--num-processes/--process-id: need --coordinator HOST:PORT")
@@ -165,21 +173,46 @@ def run_table(args) -> int:
     from compassgait.mdp import build_table
     from compassgait.model.params import ModelParams
 
+    on_lost = None
     if args.coordinator:  # join the other processes before any JAX computation
         from compassgait.devices import device_header
-        from compassgait.sharding import init_distributed
+        from compassgait.sharding import exit_on_peer_lost, init_distributed
 
-        init_distributed(args.coordinator, args.num_processes, args.process_id)
+        init_distributed(args.coordinator, args.num_processes, args.process_id,
+                         heartbeat_s=args.heartbeat_s)
         print(f"compassgait table: process {args.process_id} of {args.num_processes}; "
               f"{device_header()}")
+
+        def on_lost(msg: str) -> None:  # one line on stderr, exit code 3
+            exit_on_peer_lost(f"compassgait table: error: {msg}; resume: run on every "
+                              f"process again (each with its own --process-id): "
+                              f"{resume_command(args)}")
+
     grid = _grid(args.grid, args.stride)
     actions = robustness_actions() if args.actions == "robustness" else heuristic_actions()
     t0 = time.perf_counter()
     tab = build_table(ModelParams(max_step_time=args.max_step_time), grid, actions,
-                      path=args.out, chunk_size=args.chunk_size, overwrite=args.overwrite)
+                      path=args.out, chunk_size=args.chunk_size, overwrite=args.overwrite,
+                      wait=not args.no_wait, on_peer_lost=on_lost)
     print(f"table {tuple(tab.next_index.shape)} -> {args.out} in "
           f"{time.perf_counter() - t0:.1f} s (spec_hash {tab.spec_hash[:12]})")
     return 0
+
+
+def resume_command(args) -> str:
+    """The ``compassgait table`` command that resumes this build in this process: the same
+    inputs, chunk size and processes, without ``--overwrite`` (which would discard the
+    finished chunks)."""
+    import shlex
+
+    stride = args.stride if isinstance(args.stride, (list, tuple)) else [args.stride]
+    cmd = ["compassgait", "table", "--out", str(args.out), "--actions", args.actions,
+           "--grid", args.grid, "--stride", *map(str, stride), "--max-step-time",
+           repr(float(args.max_step_time)), "--chunk-size", str(args.chunk_size)]
+    if args.coordinator:
+        cmd += ["--coordinator", args.coordinator, "--num-processes", str(args.num_processes),
+                "--process-id", str(args.process_id), "--heartbeat-s", str(args.heartbeat_s)]
+    return shlex.join(cmd)
 
 
 def run_solve(args) -> int:
@@ -300,4 +333,5 @@ def run_sweep(args) -> int:
     return 0
 
 
-__all__ = ["check_sweep", "check_table", "register", "run_solve", "run_sweep", "run_table"]
+__all__ = ["check_sweep", "check_table", "register", "resume_command",
+           "run_solve", "run_sweep", "run_table"]

@@ -10,9 +10,11 @@ reused only if its ``spec_hash`` (inputs + the step layer's code version) matche
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import shutil
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,6 +26,7 @@ from compassgait import status as step_status
 from compassgait.batch import pool_steps
 from compassgait.control.action import Action
 from compassgait.io import atomic_savez, write_json
+from compassgait.locking import OutputLock, busy_message, holder, lock_path, output_lock
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.table import (
     ARRAY_FIELDS,
@@ -37,7 +40,15 @@ from compassgait.mdp.table import (
     table_spec,
 )
 from compassgait.model.params import ModelParams
-from compassgait.sharding import fetch, leading_sharding, mesh_1d, put_leading, shard_leading
+from compassgait.sharding import (
+    exit_on_peer_lost,
+    fetch,
+    leading_sharding,
+    mesh_1d,
+    put_leading,
+    shard_leading,
+    watch_peers,
+)
 from compassgait.terrain import check_heights, thesis_heights
 
 DEFAULT_CHUNK_SIZE = 65536
@@ -132,11 +143,64 @@ def _load_chunk(f: Path, n: int, k: int) -> dict | None:
     return d
 
 
+def _reuse_existing(path: Path | None, spec: dict, shash: str, overwrite: bool,
+                    progress: bool) -> TransitionTable | None:
+    """The table at ``path`` if it was built from the same inputs (``None`` if there is none
+    or ``overwrite``); ``ValueError`` if it was built from other inputs."""
+    if path is None or overwrite or not path.exists():
+        return None
+    meta = read_metadata(path)
+    if meta.get("spec_hash") != shash:
+        diff = sorted(k for k in spec if meta.get("spec", {}).get(k) != spec[k])
+        raise ValueError(
+            f"cached table {path} was built from different inputs (spec_hash "
+            f"{str(meta.get('spec_hash'))[:12]} != {shash[:12]}; differing: {diff}); "
+            "delete it, pass overwrite=True, or choose another path")
+    table = load_table(path)
+    if progress:
+        print(f"[table] reused {path} (same inputs and step code, data hash verified)")
+    return table
+
+
+@contextlib.contextmanager
+def _table_lock(path: Path | None, wait: bool, progress: bool):
+    """Hold ``path``'s build lock (:mod:`compassgait.locking`) for the block. With several
+    processes only process 0 holds it; every process polls its verdict through a
+    collective (one per 0.5 s), so all of them wait, proceed or refuse together."""
+    if path is None:
+        yield
+        return
+    if jax.process_count() == 1:
+        with output_lock(path, wait=wait, what="table build",
+                         on_wait=print if progress else None):
+            yield
+        return
+    from jax.experimental import multihost_utils
+
+    lock, writer, told = OutputLock(path), jax.process_index() == 0, False
+    try:
+        while True:
+            got = lock.try_acquire() if writer else False
+            if bool(np.asarray(multihost_utils.broadcast_one_to_all(np.int32(got)))):
+                break
+            if not wait:
+                raise BlockingIOError(busy_message(path, "table build"))
+            if progress and not told:
+                print(f"[table build] waiting: {path} is being written by {holder(path)} "
+                      f"(lock {lock_path(path)})")
+                told = True
+            time.sleep(0.5)
+        yield
+    finally:
+        lock.release()
+
+
 def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, *,
                 path=None, chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = True,
                 devices=None, resume: bool = True, overwrite: bool = False,
                 keep_parts: bool = False,
-                on_chunk: Callable[[int, int], None] | None = None) -> TransitionTable:
+                on_chunk: Callable[[int, int], None] | None = None, wait: bool = True,
+                on_peer_lost: Callable[[str], None] | None = None) -> TransitionTable:
     """Simulate every grid state x action x height and bin the successors (see module doc).
 
     Args:
@@ -146,7 +210,10 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         heights: terrain heights [K] (m); default the thesis's 17.
         path: optional ``.npz`` cache. If it exists with the same ``spec_hash`` it is loaded
             (after verifying ``data_hash``); a different hash raises ``ValueError`` unless
-            ``overwrite``. Partial results go to ``<stem>.parts/`` and are resumed.
+            ``overwrite``. Partial results go to ``<stem>.parts/`` and are resumed. The
+            build holds ``<path>.lock`` (:mod:`compassgait.locking`): a second build of the
+            same path waits for it and then reuses its table (or resumes its chunks if it
+            died), or, with ``wait=False``, raises ``BlockingIOError`` naming the holder.
         chunk_size: at most this many pairs per chunk (:func:`chunk_layout`: equal chunks,
             a multiple of the device count).
         progress: show a tqdm bar over chunks.
@@ -154,6 +221,13 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         resume: reuse finished chunks of an interrupted build (same spec and chunk size).
         keep_parts: keep the chunk folder after the final table is written.
         on_chunk: called as ``on_chunk(i, n_chunks)`` after chunk ``i`` is finished and saved.
+        wait: wait for another build of the same ``path`` (default) instead of refusing.
+        on_peer_lost: several processes (``jax.distributed``) only: called with one line
+            (which process was lost, why, how many chunks are saved where) when a peer
+            process dies; default: print it and end this process with exit code 3
+            (:func:`compassgait.sharding.exit_on_peer_lost`). The loss is noticed at the next
+            exchange of results, or within the heartbeat
+            (:func:`compassgait.sharding.watch_peers`) while this process is busy.
     Returns:
         the :class:`TransitionTable`.
     """
@@ -169,24 +243,51 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     path = None if path is None else Path(path)
     if path is not None and path.suffix != ".npz":
         raise ValueError(f"path={path}: the table file must end in .npz")
-    if path is not None and path.exists() and not overwrite:
-        meta = read_metadata(path)
-        if meta.get("spec_hash") != shash:
-            diff = sorted(k for k in spec if meta.get("spec", {}).get(k) != spec[k])
-            raise ValueError(
-                f"cached table {path} was built from different inputs (spec_hash "
-                f"{str(meta.get('spec_hash'))[:12]} != {shash[:12]}; differing: {diff}); "
-                "delete it, pass overwrite=True, or choose another path")
-        table = load_table(path)
-        if progress:
-            print(f"[table] reused {path} (same inputs and step code, data hash verified)")
+    table = _reuse_existing(path, spec, shash, overwrite, progress)
+    if table is not None:
         return table
 
     devices = tuple(jax.devices() if devices is None else devices)
-    n_dev = len(devices)
+    csize, n_chunks = chunk_layout(grid.n_grid * n_act, chunk_size, len(devices))
+    build = functools.partial(_build, params, grid, actions, h, n_act, spec, shash, path,
+                              csize, n_chunks, progress, devices, resume, overwrite,
+                              keep_parts, on_chunk)
+    if jax.process_count() == 1:
+        with _table_lock(path, wait, progress):
+            # a build of the same path that we waited for may have finished it meanwhile
+            table = _reuse_existing(path, spec, shash, overwrite, progress)
+            return build() if table is None else table
+
+    from jax.experimental import multihost_utils
+
+    report = exit_on_peer_lost if on_peer_lost is None else on_peer_lost
+
+    def lost(msg: str) -> None:
+        if path is not None:
+            saved = len(list(parts_dir(path).glob("chunk_*.npz")))
+            msg = f"{msg}; {saved} of {n_chunks} chunks are saved in {parts_dir(path)}"
+        report(msg)
+
+    # a dead peer shows as a JaxRuntimeError of the next collective (gloo: "connection reset
+    # by peer"); watch_peers tells it from an error of this process's own and reports it
+    watch = watch_peers(lost, what="compassgait table")
+    try:
+        # every process starts watching the others' heartbeats at the same moment
+        multihost_utils.sync_global_devices("compassgait.build_table: start")
+    except Exception as exc:
+        if watch.collective_failed(exc):
+            raise RuntimeError(watch.message(watch.lost, "reported above")) from exc
+        raise
+    with watch, _table_lock(path, wait, progress):
+        table = _reuse_existing(path, spec, shash, overwrite, progress)
+        return build() if table is None else table
+
+
+def _build(params, grid, actions, h, n_act, spec, shash, path, csize, n_chunks, progress,
+           devices, resume, overwrite, keep_parts, on_chunk) -> TransitionTable:
+    """The build itself (:func:`build_table` holds the lock and watches the peers)."""
     n_grid, k = grid.n_grid, h.shape[0]
     n_pairs = n_grid * n_act
-    csize, n_chunks = chunk_layout(n_pairs, chunk_size, n_dev)
     writer = jax.process_index() == 0
 
     parts = None
@@ -263,7 +364,8 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
             out[name][lo:hi] = done[name]
 
     if resumed and progress:
-        print(f"[table] resumed {resumed} of {n_chunks} chunks from {parts}")
+        print(f"[table] resumed {resumed} of {n_chunks} chunks from {parts} (computed "
+              f"{n_chunks - resumed})")
     arrays["fallen"][FALL_STATE] = True
     arrays["status"][FALL_STATE] = step_status.HIP_DOWN  # the absorbing fall state
     table = TransitionTable(heights=jnp.asarray(h), grid=grid, spec_hash=shash,

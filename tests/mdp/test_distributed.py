@@ -1,17 +1,40 @@
 """Tables built across processes (``compassgait table --coordinator``, jax.distributed with gloo
-on 127.0.0.1) equal a one-process build over the same number of devices, bit for bit."""
+on 127.0.0.1): a process killed mid-build makes its peer stop at once with one line naming it
+and the command that resumes; relaunching resumes from the saved chunks, and the table equals
+a one-process build over the same number of devices, bit for bit."""
 
 import os
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from compassgait.mdp.table import ARRAY_FIELDS
 
-ARGS = ["table", "--stride", "8", "--max-step-time", "0.5", "--chunk-size", "64"]
+HEARTBEAT_S = 5
+# 24 states x 9 actions = 216 pairs in chunks of 16 (14 chunks); 0.5 s swings: seconds per build
+ARGS = ["table", "--stride", "8", "--max-step-time", "0.5", "--chunk-size", "16"]
+
+# stderr lines that precede the failure: tqdm's progress bar and, on a loaded machine, XLA's
+# slow-compile alarm (a compile over 2 min)
+NOT_THE_REPORT = ("transition table:", "*****", "[Compiling module")
+SLOW_COMPILE_ALARM = "slow_operation_alarm.cc"
+# process 1 kills itself (SIGKILL: no cleanup, no atexit) right after its second chunk; the
+# kill is real, only its moment is fixed (a kill from outside could land after the last chunk)
+KILL_AFTER_SECOND_CHUNK = """
+import os, signal, sys
+import compassgait.mdp as mdp
+build_table = mdp.build_table
+def on_chunk(i, n):
+    if i == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+mdp.build_table = lambda *a, **kw: build_table(*a, on_chunk=on_chunk, **kw)
+from compassgait.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
 
 
 def _free_port() -> int:
@@ -20,39 +43,87 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _cmd(out, *extra):
-    return [sys.executable, "-m", "compassgait.cli", *ARGS, "--out", str(out), *extra]
-
-
 def _env(n_devices):
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
     return env
 
 
+def _launch(out, port, kill_process_1=False):
+    procs = []
+    for i in range(2):
+        argv = [*ARGS, "--out", str(out), "--coordinator", f"127.0.0.1:{port}",
+                "--num-processes", "2", "--process-id", str(i), "--heartbeat-s",
+                str(HEARTBEAT_S)]
+        head = ([sys.executable, "-c", KILL_AFTER_SECOND_CHUNK] if kill_process_1 and i == 1
+                else [sys.executable, "-m", "compassgait.cli"])
+        # COMPASSGAIT_TRACEBACK: if the loss were not caught, its traceback shows in the log
+        env = dict(_env(1), COMPASSGAIT_TRACEBACK="1")
+        procs.append(subprocess.Popen(head + argv, env=env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True))
+    return procs
+
+
+def _wait_both(procs, timeout=600):
+    """Wait for both processes; return their exit times (monotonic s), (stdout, stderr) and
+    exit codes."""
+    ends = [None, None]
+    t_end = time.monotonic() + timeout
+    while None in ends and time.monotonic() < t_end:
+        for i, p in enumerate(procs):
+            if ends[i] is None and p.poll() is not None:
+                ends[i] = time.monotonic()
+        time.sleep(0.02)
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+    logs = [p.communicate() for p in procs]
+    return ends, logs, [p.returncode for p in procs]
+
+
 @pytest.mark.slow
-def test_two_process_build_equals_one_process_build(tmp_path):
-    one = tmp_path / "one.npz"
-    single = subprocess.run(_cmd(one), env=_env(2), capture_output=True, text=True,
-                            timeout=900)
-    # the two processes start after the one-process build: run beside it (three compiling
-    # processes on CI's 2 cores, next to another test worker), one process once reached Gloo's
-    # context setup more than its 30 s key-value timeout after the other
+def test_killed_process_is_reported_and_the_relaunch_resumes(tmp_path):
+    """About 3 compiles of the tiny table (two 2-process launches and the one-process
+    reference); each process runs 14 chunks of 16 pairs."""
+    out = tmp_path / "two.npz"
+    parts = tmp_path / "two.parts"
+    ends, logs, rcs = _wait_both(_launch(out, _free_port(), kill_process_1=True))
+    (out0, err0), (_, err1) = logs
+    assert ends[1] is not None and ends[0] is not None, (err0[-2000:], err1[-2000:])
+    assert rcs == [3, -9], (rcs, err0[-2000:])  # the survivor's code 3; SIGKILL
+    # the survivor: exit code 3, exactly one line on stderr, within the heartbeat of the kill
+    # (it notices at its next exchange of results, so well within; the bound is the promise)
+    lines = [ln for ln in err0.replace("\r", "\n").splitlines() if ln.strip() and not
+             ln.startswith(NOT_THE_REPORT) and SLOW_COMPILE_ALARM not in ln]
+    assert len(lines) == 1, err0[:3000]
+    line = lines[0]
+    assert line.startswith("compassgait table: error:") and "process 1 of 2 was lost" in line
+    assert ends[0] - ends[1] < HEARTBEAT_S, (ends, line)
+    saved = sorted(parts.glob("chunk_*.npz"))
+    assert len(saved) >= 1 and f"{len(saved)} of 14 chunks are saved in {parts}" in line
+    resume = line.split("resume: run on every process again (each with its own "
+                        "--process-id): ", 1)[1]
+    assert resume.startswith("compassgait table --out ") and "--process-id 0" in resume
+    assert "coordination" not in out0 + err0 and "Check failure" not in out0 + err0
+
+    # relaunch both with the same command: the saved chunks are loaded, not recomputed
     port = _free_port()
-    two = tmp_path / "two.npz"
-    procs = [subprocess.Popen(_cmd(two, "--coordinator", f"127.0.0.1:{port}",
-                                   "--num-processes", "2", "--process-id", str(i)),
-                              env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True) for i in range(2)]
-    logs = [p.communicate(timeout=900)[0] for p in procs]
+    ends, logs, rcs = _wait_both(_launch(out, port))
+    assert rcs == [0, 0], logs
+    (out0, err0), (out1, err1) = logs
+    assert f"[table] resumed {len(saved)} of 14 chunks from {parts} (computed " \
+           f"{14 - len(saved)})" in out0, out0[-2000:] + err0[-2000:]
+    assert out.exists() and not parts.exists()  # process 0 wrote the table and cleaned up
+
+    # the one-process build over the same 2 devices
+    one = tmp_path / "one.npz"
+    single = subprocess.run([sys.executable, "-m", "compassgait.cli", *ARGS, "--out", str(one)],
+                            env=_env(2), capture_output=True, text=True, timeout=600)
     assert single.returncode == 0, single.stderr[-2000:]
-    assert all(p.returncode == 0 for p in procs), "\n".join(x[-2000:] for x in logs)
-    assert "process 0 of 2; 2 cpu device(s)" in logs[0]  # both processes' devices in one mesh
-    a, b = np.load(one), np.load(two)
+    a, b = np.load(one), np.load(out)
     for name in ARRAY_FIELDS + ("heights",):
         # same per-device programs (2 devices either way): identical arithmetic, so exact
         assert np.array_equal(a[name], b[name]), name
-    assert not (tmp_path / "two.parts").exists()  # process 0 wrote the table and cleaned up
 
 
 def test_bad_distributed_arguments_are_one_line_errors(capsys):
@@ -66,3 +137,6 @@ def test_bad_distributed_arguments_are_one_line_errors(capsys):
     assert main([*ARGS, "--out", "x.npz", "--coordinator", "127.0.0.1:1234",
                  "--num-processes", "2", "--process-id", "2"]) == 2
     assert "--process-id" in capsys.readouterr().err
+    assert main([*ARGS, "--out", "x.npz", "--coordinator", "127.0.0.1:1234",
+                 "--num-processes", "2", "--heartbeat-s", "0"]) == 2
+    assert "--heartbeat-s" in capsys.readouterr().err
