@@ -75,7 +75,7 @@ END_INDEX = FALL_STATE
 """Index of the absorbing end state (fall, or successor off the grid) in a mesh chain."""
 
 
-class Mesh(eqx.Module):
+class PolicyMesh(eqx.Module):
     """A chain on M mesh points; row 0 is the absorbing end state.
 
     points [M + 1, D] (row 0 zeros); index [M + 1, K] int32 (the mesh point each successor
@@ -97,6 +97,10 @@ class Mesh(eqx.Module):
     @property
     def n_points(self) -> int:
         return int(np.shape(self.points)[0]) - 1
+
+
+Mesh = PolicyMesh
+"""Deprecated alias of :class:`PolicyMesh` (the name clashes with ``jax.sharding.Mesh``)."""
 
 
 def _greedy_cover(cands: np.ndarray, radius: float) -> np.ndarray:
@@ -138,11 +142,11 @@ def _nearest(pts, pt_labels, x, x_labels):
 
 def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius: float,
                scale=None, max_points: int = DEFAULT_MAX_POINTS, progress: bool = False,
-               label: str = "mesh") -> Mesh:
+               label: str = "mesh") -> PolicyMesh:
     """Mesh the reachable set of a closed-loop map (module docstring, steps 1-4).
 
     successor_fn: points [B, D] -> dict with ``end`` [B, K] bool (the successor ends the
-    walk), ``next_state`` [B, K, D] and any other [B, ...] arrays (kept in ``Mesh.extra``);
+    walk), ``next_state`` [B, K, D] and any other [B, ...] arrays (kept in ``PolicyMesh.extra``);
     x0 [D]: the start state; probs [K] (successors of zero probability are never meshed);
     radius > 0 in scaled units; scale [D] > 0 (default ones).
 
@@ -239,12 +243,12 @@ def build_mesh(successor_fn: Callable[[np.ndarray], dict], x0, probs, *, radius:
     def pad(a):
         return np.concatenate([np.zeros((1, *a.shape[1:]), a.dtype), a])
 
-    return Mesh(points=pad(raw), index=pad(index), snap=pad(snap),
+    return PolicyMesh(points=pad(raw), index=pad(index), snap=pad(snap),
                 end=np.concatenate([np.ones((1, probs.size), bool), end]),
                 extra={k: pad(v) for k, v in cat.items()}, scale=scale, radius=float(radius))
 
 
-def as_policy_chain(mesh: Mesh, probs, *, grid: Grid | None = None,
+def as_policy_chain(mesh: PolicyMesh, probs, *, grid: Grid | None = None,
                     rule: str = "simplex") -> PolicyChain:
     """The mesh chain as a :class:`~compassgait.mdp.chain.PolicyChain` over its points
     (kind ``mesh``, V = 1, start: point 1). With ``grid`` and a :func:`policy_mesh` (its
@@ -272,13 +276,13 @@ def as_policy_chain(mesh: Mesh, probs, *, grid: Grid | None = None,
                       end_prob=(end * p[None]).sum(axis=1))
 
 
-def mesh_matrices(mesh: Mesh, probs):
+def mesh_matrices(mesh: PolicyMesh, probs):
     """(Q [M, M] CSR without the end state, f [M] one-step end probabilities) (NumPy/SciPy):
     :func:`compassgait.mdp.chain.chain_matrices` of :func:`as_policy_chain`."""
     return chain_matrices(as_policy_chain(mesh, probs))
 
 
-def mesh_mfpt(mesh: Mesh, probs) -> dict:
+def mesh_mfpt(mesh: PolicyMesh, probs) -> dict:
     """MFPT of the mesh chain as a dict (mfpt from the quasi-stationary distribution;
     per_state [M + 1], qsd [M + 1], ..., ``mfpt_from_start``: from point 1, the start state):
     :func:`compassgait.mdp.mfpt.chain_mfpt` of :func:`as_policy_chain`."""
@@ -319,14 +323,14 @@ def _policy_block(params, heights, actions, grid, q, states, rule, devices):
 def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: float = 0.25,
                 rule: str = "simplex", scale=None, max_points: int = DEFAULT_MAX_POINTS,
                 match_action: bool = True, block: int = MESH_BLOCK, devices=None,
-                progress: bool = False) -> Mesh:
+                progress: bool = False) -> PolicyMesh:
     """The mesh chain (module docstring) of the closed loop that acts greedily on ``q``.
 
     grid: the policy's grid; q [S, A] (costs, minimised, e.g. ``VIResult.q``) looked up with
     ``rule`` exactly as :func:`compassgait.closed_loop.closed_loop_walks` does; x0 [4] (SI) on
     the grid; probs [K] over ``heights`` [K] (m); radius in units of ``scale`` (default
     :func:`grid_scale`: grid cells). A successor ends the walk when it falls or leaves the grid
-    (the closed loop's strict rule). ``Mesh.extra`` holds action [M + 1] and the steps'
+    (the closed loop's strict rule). ``PolicyMesh.extra`` holds action [M + 1] and the steps'
     next_state [M + 1, K, 4], distance [m], duration [s], energy [J] and fallen [M + 1, K].
     ``match_action`` (default): a successor snaps only to points that take the action the
     closed loop takes at the successor itself (``build_mesh``'s labels), so the chain's
@@ -379,7 +383,8 @@ def policy_mesh(params, grid: Grid, actions, q, x0, probs, heights, *, radius: f
                       progress=progress, label=f"mesh r={radius:g}")
 
 
-def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights, *, rule: str = "simplex") -> dict:
+def mesh_exit_mass(grid: Grid, mesh: PolicyMesh, probs, weights, *,
+                   rule: str = "simplex") -> dict:
     """Where the mesh chain ends its walks, per step under ``weights`` [M + 1] (e.g. the QSD;
     normalised): {"fall": ..., "x1_below": ..., ..., "x4_above": ...}, the sides of
     :func:`compassgait.mdp.grid.box_sides` for ``rule`` (the closed loop's lookup). Needs a
@@ -389,7 +394,7 @@ def mesh_exit_mass(grid: Grid, mesh: Mesh, probs, weights, *, rule: str = "simpl
                                 "x3_below", "x3_above", "x4_below", "x4_above")}
 
 
-def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
+def mesh_snap_ratio(mesh: PolicyMesh, probs, weights) -> float:
     """How much of each step the snap undoes: E[snap] / E[|x' - p|] (scaled distances, over
     heights with ``probs`` and points with ``weights`` [M + 1], e.g. the QSD; ends left out).
 
@@ -409,7 +414,7 @@ def mesh_snap_ratio(mesh: Mesh, probs, weights) -> float:
     return float(np.sum(mass * np.asarray(mesh.snap)[1:]) / den) if den > 0 else float("nan")
 
 
-def mesh_summary(grid: Grid, mesh: Mesh, probs, *, rule: str = "simplex") -> dict:
+def mesh_summary(grid: Grid, mesh: PolicyMesh, probs, *, rule: str = "simplex") -> dict:
     """A :func:`policy_mesh` chain in numbers: points, mfpt_qsd, mfpt_from_start, snap_max
     (largest snap at heights of positive probability), snap_over_move_qsd
     (:func:`mesh_snap_ratio` under the QSD) and end_mass_per_step_qsd
@@ -426,7 +431,7 @@ def mesh_summary(grid: Grid, mesh: Mesh, probs, *, rule: str = "simplex") -> dic
                                       if has_qsd else None)}
 
 
-def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000.0,
+def mesh_walks(key, mesh: PolicyMesh, probs, n_walkers: int, *, target_m: float = 1000.0,
                max_steps: int = 10_000):
     """``n_walkers`` walks on a :func:`policy_mesh` chain from its start point (heights drawn
     with ``fold_in(key_w, t)`` as on every chain). Returns WalkStats [W]; a walk that ends
@@ -437,7 +442,6 @@ def mesh_walks(key, mesh: Mesh, probs, n_walkers: int, *, target_m: float = 1000
                       max_steps=max_steps)
 
 
-__all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "as_policy_chain",
-           "build_mesh", "grid_scale",
-           "mesh_exit_mass", "mesh_matrices", "mesh_mfpt", "mesh_snap_ratio", "mesh_summary",
-           "mesh_walks", "policy_mesh"]
+__all__ = ["DEFAULT_MAX_POINTS", "END_INDEX", "MESH_BLOCK", "Mesh", "PolicyMesh",
+           "as_policy_chain", "build_mesh", "grid_scale", "mesh_exit_mass", "mesh_matrices",
+           "mesh_mfpt", "mesh_snap_ratio", "mesh_summary", "mesh_walks", "policy_mesh"]

@@ -9,6 +9,8 @@ import pytest
 
 from compassgait.mdp.mesh import (
     END_INDEX,
+    Mesh,
+    PolicyMesh,
     build_mesh,
     grid_scale,
     mesh_exit_mass,
@@ -97,6 +99,7 @@ def _map2(x):
 def test_mesh_invariants_on_a_contracting_map():
     r = 0.15
     mesh = build_mesh(_map2, [0.1, -0.2], P2, radius=r, scale=[1.0, 1.0])
+    assert isinstance(mesh, PolicyMesh) and Mesh is PolicyMesh  # the deprecated alias still works
     pts = mesh.points[1:]
     xn = mesh.extra["next_state"][1:]
     live = P2 > 0
