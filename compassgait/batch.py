@@ -31,13 +31,13 @@ from compassgait.model.params import ModelParams
 from compassgait.step import (
     StepOutcome,
     SwingCarry,
-    check_heights,
     step_energy,
     swing_finalize,
     swing_init,
     swing_pending,
     swing_update,
 )
+from compassgait.terrain import check_heights
 
 DEFAULT_POOL = 512
 """Lanes per device: small enough that the pool's carry stays in cache (measured)."""

@@ -73,3 +73,6 @@ def n_devices() -> int:
     import jax
 
     return len(jax.devices())
+
+
+__all__ = ["DEVICE_COUNT_FLAG", "available_cores", "device_header", "n_devices", "use_all_cores"]

@@ -365,3 +365,10 @@ def resolve_config(name: str, config: dict, quick: dict, use_quick: bool,
     retire_stale_results(out_dir, cfg)
     write_json(out_dir / "config.json", cfg)
     return cfg, out_dir
+
+
+__all__ = [
+    "CONFIG_RULES", "COUNT", "NONNEG", "POSITIVE", "RESULT_FILES", "SEED", "STRIDE", "UNIT",
+    "UNIT_OPEN", "apply_overrides", "build_parser", "deep_update", "enable_x64", "parse_config",
+    "release_compiled", "resolve_config", "retire_stale_results", "validate_config",
+]

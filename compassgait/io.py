@@ -146,3 +146,9 @@ def atomic_savez(path: str | os.PathLike, **arrays) -> Path:
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+__all__ = [
+    "JSON_INF", "atomic_savez", "atomic_write_bytes", "check_output_path", "file_mode",
+    "from_jsonable", "to_jsonable", "write_json",
+]

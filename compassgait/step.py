@@ -855,3 +855,13 @@ def swing(params: ModelParams, q_post, action: Controller, heights, *,
     check_heights(heights)
     return _swing_jit(params, jnp.asarray(q_post), action, heights,
                       track_convergence=track_convergence, early_stop=early_stop)
+
+
+__all__ = [
+    "CONVERGENCE_ANGLE_TOL_RAD", "CONVERGENCE_RATE_TOL_RADPS", "FOOT_PENETRATION_TOL_M",
+    "MAX_JOINT_RATE_RADPS", "StepOutcome", "SwingCarry", "SwingOutcome", "VariantCarry",
+    "WORD_BITS", "all_bits", "n_words", "pack_tests", "params_recross", "stance_normal_force",
+    "step", "step_energy", "step_unchecked", "swing", "swing_finalize", "swing_init",
+    "swing_pending", "swing_status", "swing_unchecked", "swing_update", "unpack_bits",
+    "updates_needed",
+]

@@ -114,3 +114,15 @@ def grid_axes_si() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 def step_sizes_rad() -> np.ndarray:
     """The 9 step sizes alpha_des [rad]."""
     return np.array(STEP_SIZES_DEG) * DEG
+
+
+__all__ = [
+    "DEG", "FLAT_KD_PER_DEG", "FLAT_KP_PER_DEG", "GAMMA", "GA_BOUNDS", "GA_INITIAL",
+    "GA_MUTATION_STD", "GA_OFFSPRING", "GA_STATE_BOX_THESIS_UNITS", "GRID_X1_M", "GRID_X2_M",
+    "GRID_X3_DEGPS", "GRID_X4_DEGPS", "HEURISTIC_WEIGHTS", "PER_DEG_TO_SI", "RAMPED_KD_PER_DEG",
+    "RAMPED_KP_PER_DEG", "ROBUSTNESS_PD", "ROUGHNESS_SWEEP_M", "SECTOR_BOUNDS", "STEP_SIZES_DEG",
+    "TABLE_4_1", "TABLE_4_2_DELTAS", "TABLE_4_2_START_BOUNDS", "TABLE_4_3", "TABLE_6_1",
+    "TABLE_6_2_BOUNDS", "TERRAIN_HEIGHTS_M", "TRADEOFF_WEIGHTS", "WALK_SIGMA_M",
+    "WALK_START_STATE", "gains_si", "grid_axes_si", "state_si", "state_thesis_units",
+    "step_sizes_rad",
+]

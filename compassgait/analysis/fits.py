@@ -51,3 +51,6 @@ def pareto_front(speed, cost) -> np.ndarray:
             keep.append(i)
     keep = np.array(keep, dtype=int)
     return keep[np.argsort(s[keep])] if keep.size else keep
+
+
+__all__ = ["linear_fit", "pareto_front", "polyfit_r2", "quadratic_fit"]

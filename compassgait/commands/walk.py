@@ -403,3 +403,9 @@ def run_reproduce(args) -> int:
     print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md "
           f"and {out}/{MAIN_FIGURE}")
     return 0
+
+
+__all__ = [
+    "check_animate", "check_reproduce", "check_walk", "register", "run_animate", "run_reproduce",
+    "run_walk",
+]

@@ -132,3 +132,10 @@ def robustness_actions(step_sizes_rad=None) -> Action:
 def action_index(i_step: int, i_weight: int, num_weights: int) -> int:
     """Index into :func:`heuristic_actions`'s stack for (step size i_step, weight i_weight)."""
     return i_step * num_weights + i_weight
+
+
+__all__ = [
+    "FLAT_KD_SI", "FLAT_KP_SI", "NUM_BOUNDS", "PROFILES", "RAMPED_KD_SI", "RAMPED_KP_SI",
+    "action_index", "base_profile", "check_bounds", "heuristic_action", "heuristic_actions",
+    "robustness_actions",
+]

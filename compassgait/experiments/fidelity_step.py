@@ -186,5 +186,11 @@ def main(argv=None) -> dict:
     return results
 
 
+__all__ = [
+    "CONFIG", "QUICK", "TINY", "heuristic", "impact_variant", "main", "summarize",
+    "swing_with_trajectory",
+]
+
+
 if __name__ == "__main__":
     main()

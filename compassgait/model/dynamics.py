@@ -79,3 +79,6 @@ def mechanical_energy(params: ModelParams, q):
     th1w = th1 - params.slope
     pe = params.gravity * ((m1 * lc1 + m2 * l1) * jnp.sin(th1w) + m2 * lc2 * jnp.sin(th1w + th2))
     return ke, pe
+
+
+__all__ = ["Trig", "dynamics", "dynamics_from_trig", "mechanical_energy", "trig"]

@@ -51,3 +51,6 @@ def sincos(x):
     s = jnp.where(quadrant >= 2.0, -s, s)
     c = jnp.where((quadrant == 1.0) | (quadrant == 2.0), -c, c)
     return s, c
+
+
+__all__ = ["sincos"]

@@ -212,3 +212,6 @@ def impact(params: ModelParams, q, impulse):
     q_post = jnp.stack([theta1_new, theta2_new, w_stance_new, w_inter_new])
     return ImpactResult(q_post=q_post, impulse_energy=ke1 - ke0, collision_loss=ke1 - ke2,
                         q_pre_strike_rates=v1, q_post_strike_rates=v2)
+
+
+__all__ = ["ImpactResult", "floating_mass_matrix", "impact", "point_jacobians", "solve_spd"]

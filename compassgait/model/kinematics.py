@@ -108,3 +108,9 @@ def joint_state(params: ModelParams, x):
     flat = jnp.asarray(a).reshape(-1, 4)
     q, _ = jax.vmap(lambda xi: joint_state_unchecked(params, xi))(flat)
     return q.reshape(a.shape)
+
+
+__all__ = [
+    "TWO_PI", "check_states", "hip_position", "is_physical", "joint_state",
+    "joint_state_unchecked", "section_state", "swing_foot_position", "unit",
+]

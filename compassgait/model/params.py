@@ -146,3 +146,9 @@ def stack_params(params_list) -> ModelParams:
                          f"check_liftoff, mechanics) differ: {sorted(map(repr, statics))}; only "
                          "array fields can be batched")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)
+
+
+__all__ = [
+    "DT_DIVIDE_RTOL", "INTEGRATORS", "Lumped", "MAX_UPDATES_LIMIT", "ModelParams", "lumped",
+    "stack_params",
+]

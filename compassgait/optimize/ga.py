@@ -650,3 +650,14 @@ def genome_thesis_units(genome) -> dict:
     g = np.asarray(genome)
     return {"impulse": g[..., IMPULSE_INDEX], "kp": g[..., KP_SLICE] / thesis.PER_DEG_TO_SI,
             "kd": g[..., KD_SLICE] / thesis.PER_DEG_TO_SI}
+
+
+__all__ = [
+    "APPENDIX_FALL_PENALTY", "APPENDIX_INITIAL_IMPULSE", "APPENDIX_WEIGHT_SUM", "BACK_COEFF",
+    "BACK_RATE_PER_DEGPS", "COST_EXPONENT_CAP", "FALL_PENALTY", "GAConfig", "GAResult",
+    "GENOME_NAMES", "GENOME_SIZE", "IMPULSE_INDEX", "KD_SLICE", "KP_SLICE", "NUM_SECTORS",
+    "TRIP_COEFF", "TRIP_RATE_PER_M", "VALIDATION_STREAM", "ValidationStats", "WEIGHT_SUM",
+    "first_convergence", "ga_cost", "genome_thesis_units", "genome_to_action", "is_converged",
+    "mutate", "run_ga", "run_ga_unchecked", "run_many", "run_many_unchecked", "run_models",
+    "sample_states", "stack_configs", "step_failed", "sweep", "sweep_weights", "validate",
+]

@@ -113,3 +113,9 @@ def analytic_percentile(percentile, n, sigma):
 
     return sigma * np.sqrt(np.asarray(n, dtype=np.float64)) * norm.ppf(
         np.asarray(percentile, dtype=np.float64) / 100.0)
+
+
+__all__ = [
+    "BandReport", "N_WALKS", "PERCENTILES", "STAGNATION_WINDOW", "analytic_percentile",
+    "band_report", "drift", "percentile_bands", "random_walks", "window_fraction",
+]
