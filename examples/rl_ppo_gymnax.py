@@ -8,7 +8,8 @@ reward = +1 per successful step, episodes of at most ``eval_steps`` steps); reja
 is created on the env object as it is (``PPO.create(env=CompassGait(...), ...)``) and trained
 for a fixed number of environment steps. Each policy is scored by
 :func:`compassgait.experiments.env_baselines.evaluate`: MFPT (censored MLE, steps / falls),
-speed, SCT (E / (M g D), M = 6 kg), mean return. Writes one JSON record.
+speed, SCT (E / (M g D), M = 6 kg), mean return; PPO twice: acting by a sample of its policy
+(rejax's ``make_act``) and by its most probable action. Writes one JSON record.
 
     python examples/rl_ppo_gymnax.py [--timesteps N] [--evals K] [--tiny] [--no-baselines]
                                      [--out FILE.json]
@@ -89,6 +90,11 @@ def main(argv=None) -> dict:
     env = CompassGait(params)  # the gymnax Environment, as any gymnax trainer takes it
     keys = eb.eval_keys(cfg)
 
+    results = {}
+    if not args.no_baselines:
+        results["random"] = eb.random_baseline(params, keys, T)
+        results["vi"], _ = eb.vi_baseline(params, grid, model, table, keys, T, table_cache)
+
     # --- PPO, rejax's own implementation on the env object
     per_iter = ppo_cfg["num_envs"] * ppo_cfg["num_steps"]
     n_curve = max(args.evals, 1)
@@ -109,22 +115,29 @@ def main(argv=None) -> dict:
     jax.block_until_ready(ts)
     t_train = time.perf_counter() - t0
 
-    act = algo.make_act(ts)
+    act = algo.make_act(ts)  # rejax's act: a sample of the policy
     ppo = eb.evaluate(params, lambda _, k, obs, idx: act(obs, k), None, keys, T)
+    actions = jnp.arange(params.n_actions)
+
+    def greedy(_, k, obs, idx):
+        # the most probable action, from the actor's public log_prob_entropy of every action
+        logp, _ = algo.actor.apply(ts.actor_ts.params, jnp.broadcast_to(obs, (actions.size, 4)),
+                                   actions, method="log_prob_entropy")
+        return jnp.argmax(logp).astype(jnp.int32)
+
+    ppo_greedy = eb.evaluate(params, greedy, None, keys, T)
     ppo.update(train_wall_s=t_train, train_env_steps=int(ts.global_step),
                curve_env_steps=np.asarray(curve_step).tolist() if args.evals else [],
                curve_mean_return=np.asarray(curve_ret).tolist() if args.evals else [])
 
-    results = {}
-    if not args.no_baselines:
-        results["random"] = eb.random_baseline(params, keys, T)
-        results["vi"], _ = eb.vi_baseline(params, grid, model, table, keys, T, table_cache)
-    results["ppo_rejax"] = ppo
+    results.update(ppo_rejax=ppo)
+    results["ppo_rejax_greedy"] = ppo_greedy
 
     record = {
         "command": "python examples/rl_ppo_gymnax.py " + " ".join(argv if argv is not None
                                                                   else sys.argv[1:]),
         "tiny": args.tiny, "wall_s": time.perf_counter() - t_all,
+        "cpu_s": time.process_time(),
         "setting": {k: cfg[k] for k in ("seed", "grid_stride", "sigma", "max_step_time_s",
                                         "x0_spread", "eval_episodes", "eval_steps")},
         "n_states": int(np.prod([len(a) for a in grid.axes])),
@@ -139,7 +152,7 @@ def main(argv=None) -> dict:
     print(f"[rl_ppo_gymnax] {timesteps} PPO steps in {t_train:.0f} s; "
           f"{cfg['eval_episodes']} episodes x {T} steps, sigma {cfg['sigma']} m")
     for name, r in results.items():
-        print(f"  {name:9s} return {r['mean_return']:.4g}  MFPT {r['mfpt_censored_mle']:.4g} "
+        print(f"  {name:16s} return {r['mean_return']:.4g}  MFPT {r['mfpt_censored_mle']:.4g} "
               f"steps  speed {r['speed_mps']:.3f} m/s  SCT {r['sct_total_mass']:.3f}  "
               f"falls {r['falls']}/{r['episodes']}")
     print(f"  -> {args.out}")

@@ -3,7 +3,9 @@
 See :mod:`compassgait.env.core` for the API and ``docs/env.md`` for the action/observation
 spaces, rewards and episode ends. The Gymnasium adapter is
 :class:`compassgait.env.gymnasium.CompassGaitEnv` (optional extra ``[gym]``; imported lazily
-so that this package works without gymnasium installed).
+so that this package works without gymnasium installed); the gymnax ``Environment`` is
+:class:`compassgait.env.gymnax.CompassGait` (optional extra ``[rl]``; this package does not
+import it).
 """
 
 from compassgait.env.core import (

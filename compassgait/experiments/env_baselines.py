@@ -128,7 +128,6 @@ def evaluate(params, policy, policy_params, keys, n_steps: int) -> dict:
     :func:`compassgait.env.episode_summary`, plus ``wall_s``."""
     import jax
 
-
     run = jax.jit(jax.vmap(lambda k: rollout(k, params, policy, n_steps, policy_params)))
     t0 = time.perf_counter()
     tot = run(keys)
@@ -148,16 +147,17 @@ def random_baseline(env, keys, n_steps: int) -> dict:
 
 def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
     """Value iteration on the robustness cost of the table of the same grid and actions
-    (built unless given; kept at ``table_cache`` if set), looked up in the env at the grid
+    (built unless given; kept at ``table_cache`` if set, rebuilt there when its inputs or the
+    step code changed), looked up in the env at the grid
     bin of the true state, scored by :func:`evaluate`; the chain's own MFPT prediction beside
     it. Returns (result dict, policy [S])."""
     import jax.numpy as jnp
 
-
     t0 = time.perf_counter()
     if table is None:
+        # a cache: a table of other inputs (grid, model, the step layer's code) is rebuilt
         table = build_table(model, grid, heuristic_actions(), np.asarray(env.heights),
-                            path=table_cache, progress=False)
+                            path=table_cache, overwrite=True, progress=False)
     vi = value_iteration(table, env.terrain_probs, robustness_cost(table))
     policy = np.asarray(vi.policy)
     t_vi = time.perf_counter() - t0
@@ -182,7 +182,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from evosax.algorithms import CMA_ES
-
 
     t_all = time.perf_counter()
     env, grid, model, table = make_env(cfg)
