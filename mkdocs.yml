@@ -70,6 +70,7 @@ nav:
       - GA, heuristic, tuners: optimize.md
       - MDP, value iteration, MFPT: mdp.md
       - Walking: walking.md
+      - Evaluating a policy: evaluation.md
       - RL environment: env.md
       - Reproduce the thesis: reproduce.md
   - Reference:

@@ -32,7 +32,7 @@ from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import walk_summary
 from compassgait.closed_loop import closed_loop_walks
 from compassgait.mdp.chain import CHAIN_KINDS, end_mass, operator_chain, tensor_chain
-from compassgait.mdp.interpolation import sample_starts, state_weights
+from compassgait.mdp.interpolation import fall_mass, sample_starts, state_weights
 from compassgait.mdp.mesh import (
     DEFAULT_MAX_POINTS,
     MESH_BLOCK,
@@ -63,13 +63,16 @@ class ClosedLoop(eqx.Module):
     the evaluation's) from the evaluation's x0, at most ``max_steps`` steps each;
     ``off_grid`` ``"stop"`` (a state off the grid ends the walk, a grid exit) or ``"nearest"``
     (look the policy up at the nearest edge and walk on); ``end_rate``: measure the MFPT by
-    conditional Monte Carlo (needs ``off_grid="stop"`` and >= 2 walkers); ``key``: this
-    evaluator's own PRNG key (default: ``fold_in(key, i)`` for the i-th evaluator)."""
+    conditional Monte Carlo (needs ``off_grid="stop"`` and >= 2 walkers); ``final_x``: keep
+    each walker's last true state (``extra["final_x"]`` [W, 4], e.g. where it left the grid);
+    ``key``: this evaluator's own PRNG key (default: ``fold_in(key, i)`` for the i-th
+    evaluator)."""
 
     n_walkers: int = eqx.field(static=True, default=64)
     max_steps: int = eqx.field(static=True, default=4000)
     off_grid: str = eqx.field(static=True, default="stop")
     end_rate: bool = eqx.field(static=True, default=False)
+    final_x: bool = eqx.field(static=True, default=True)
     key: jax.Array | None = None
 
     @property
@@ -152,10 +155,12 @@ class EvaluationResult(eqx.Module):
 class PolicyEvaluation(eqx.Module):
     """:func:`evaluate_policy`'s result: ``results`` {evaluator name: EvaluationResult} (in
     the evaluators' order; a name is ``"closed_loop"``, a chain kind, or ``"mesh_r<radius>"``),
-    and ``chains`` {name: the PolicyChain that was evaluated}."""
+    ``chains`` {name: the PolicyChain that was evaluated} and ``mfpt`` {name: its
+    :class:`~compassgait.mdp.mfpt.MFPTResult` (per-point steps to the end, the QSD)}."""
 
     results: dict
     chains: dict
+    mfpt: dict
 
     def __getitem__(self, name: str) -> EvaluationResult:
         return self.results[name]
@@ -266,7 +271,7 @@ def _policy_q(policy: Policy) -> np.ndarray:
 
 
 def _chain_of(ev: Chain, key, policy: Policy, params, x0, table, successors, probs, heights,
-              n_walkers):
+              n_walkers, weights, operator):
     """(PolicyChain, starts or None, extra) of a chain evaluator."""
     rule = policy.interpolation
     grid = policy.grid
@@ -280,16 +285,19 @@ def _chain_of(ev: Chain, key, policy: Policy, params, x0, table, successors, pro
             succ = (successors.next_state, successors.fallen)
         return tensor_chain(table, probs, pol, s0, successors=succ), None, {}
     if ev.kind == "interpolated":
-        idx, w = successors.weights(rule, "fall")
+        idx, w = successors.weights(rule, "fall") if weights is None else weights
         xi, xw = state_weights(grid, x0, rule)
-        ch = operator_chain(grid, idx, w, successors.table("fall"), probs, pol, rule=rule,
+        tab = successors.table("fall") if table is None else table
+        ch = operator_chain(grid, idx, w, tab, probs, pol, rule=rule,
                             start=(np.asarray(xi), np.asarray(xw)),
-                            successors=(successors.next_state, successors.fallen))
+                            successors=(successors.next_state, successors.fallen),
+                            fall=np.asarray(fall_mass(idx, w, probs)), operator=operator)
         starts = sample_starts(jax.random.fold_in(key, 1), grid, x0, n_walkers, rule)
         return ch, starts, {}
     if ev.kind == "successor_lookup":
-        idx, w = successors.weights(rule, "fall")
-        sc = successor_chain(grid, idx, w, successors.table("fall"), np.asarray(policy.q),
+        idx, w = successors.weights(rule, "fall") if weights is None else weights
+        tab = successors.table("fall") if table is None else table
+        sc = successor_chain(grid, idx, w, tab, np.asarray(policy.q),
                              np.asarray(probs), x0, rule)
         ch = successor_policy_chain(sc, probs, grid=grid, rule=rule,
                                     successors=(successors.next_state, successors.fallen))
@@ -303,7 +311,8 @@ def _chain_of(ev: Chain, key, policy: Policy, params, x0, table, successors, pro
 
 def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
                     table: TransitionTable | None = None, successors: Successors | None = None,
-                    probs=None, heights=None, target_m: float = KM_M) -> PolicyEvaluation:
+                    probs=None, heights=None, target_m: float = KM_M,
+                    weights=None, operator=None) -> PolicyEvaluation:
     """Evaluate ``policy`` with each of ``evaluators`` (module docstring).
 
     key: PRNG key (evaluator i uses ``fold_in(key, i)`` unless it carries its own ``key``);
@@ -313,8 +322,12 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     successors: the grid's :class:`~compassgait.mdp.successors.Successors` (``interpolated``
     and ``successor_lookup`` chains; they also label a tensor chain's exits by side);
     probs [K] over heights [K] (m): the terrain (default: the policy's); target_m: the walks'
-    distance (default 1 km; ``inf``: walk until the end or ``max_steps``). Every argument is
-    checked before any work.
+    distance (default 1 km; ``inf``: walk until the end or ``max_steps``); weights: the
+    successors' (index, weight) [S, A, K, V] under the policy's rule, when the caller has them
+    (default: computed from ``successors``); operator: the interpolated
+    :class:`~compassgait.mdp.operator.TransitionOperator` of those weights, when the caller
+    has it (the chain's Q is then the operator's, bit for bit). Every argument is checked
+    before any work.
     """
     evaluators = _check(policy, evaluators, params, x0, table, successors, float(target_m))
     probs = np.asarray(policy.probs if probs is None else probs, np.float64)
@@ -323,19 +336,20 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
         raise ValueError(f"probs: expected [K] = [{heights.size}] like heights, got "
                          f"{probs.shape}")
     x0 = np.asarray(x0, np.float64)
-    results, chains = {}, {}
+    results, chains, mfpts = {}, {}, {}
     for i, ev in enumerate(evaluators):
         k = jax.random.fold_in(key, i) if ev.key is None else ev.key
         if isinstance(ev, ClosedLoop):
             out = closed_loop_walks(k, params, policy.grid, policy.actions, policy.lookup, x0,
                                     probs, ev.n_walkers, heights=heights, target_m=target_m,
                                     max_steps=ev.max_steps, off_grid=ev.off_grid,
-                                    interpolation=policy.interpolation, final_x=True,
+                                    interpolation=policy.interpolation, final_x=ev.final_x,
                                     record=ev.end_rate)
-            st = out[0]
+            st = out[0] if isinstance(out, tuple) else out
             n_steps = int(np.sum(_steps_to_end(st, "closed_loop")))
             n_ends = int(np.sum(np.asarray(st.fell)) + np.sum(np.asarray(st.left_grid)))
-            extra, ends = {"final_x": np.asarray(out[-1])}, None
+            extra = {"final_x": np.asarray(out[-1])} if ev.final_x else {}
+            ends = None
             if ev.end_rate:
                 rate = closed_loop_end_rate(params, policy.grid, policy.actions, out[1], probs,
                                             heights, rule=policy.interpolation, stats=st)
@@ -348,7 +362,7 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
                                        ends=ends, extra=extra)
             continue
         chain, starts, extra = _chain_of(ev, k, policy, params, x0, table, successors, probs,
-                                         heights, ev.n_walkers)
+                                         heights, ev.n_walkers, weights, operator)
         m = chain_mfpt(chain)
         st = walk_chain(k, chain, ev.n_walkers, target_m=target_m, max_steps=ev.max_steps,
                         starts=starts, split_exits=True)
@@ -359,7 +373,8 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
                                    extra={**extra, "lambda2": float(m.lambda2)},
                                    summary_stats=_merged(st))
         chains[ev.name] = chain
-    return PolicyEvaluation(results=results, chains=chains)
+        mfpts[ev.name] = m
+    return PolicyEvaluation(results=results, chains=chains, mfpt=mfpts)
 
 
 __all__ = ["MFPT_METHODS", "Chain", "ClosedLoop", "EvaluationResult",

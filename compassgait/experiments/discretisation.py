@@ -34,6 +34,7 @@ from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import exit_side_counts, walk_summary
 from compassgait.closed_loop import closed_loop_walks
 from compassgait.control.heuristic import heuristic_actions
+from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
 from compassgait.experiment import CONFIG_RULES, parse_config
 from compassgait.io import write_json
 from compassgait.mdp.chain import operator_chain
@@ -52,12 +53,10 @@ from compassgait.mdp.grid_fit import (
     save_successors,
     simulate_successors,
 )
-from compassgait.mdp.interpolated import weighted_chain_walks
 from compassgait.mdp.interpolation import (
     check_rule,
     fall_mass,
     interpolate,
-    sample_starts,
     state_weights,
 )
 from compassgait.mdp.mesh import MESH_BLOCK, mesh_summary, mesh_walks, policy_mesh
@@ -72,6 +71,7 @@ from compassgait.mdp.successor_chain import (
 from compassgait.mdp.table import spec_hash, table_spec
 from compassgait.mdp.value_iteration import operator_value_iteration
 from compassgait.model.params import ModelParams
+from compassgait.policy import Policy
 
 CONFIG = {
     "seed": 0,
@@ -446,11 +446,10 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     import jax
     import jax.numpy as jnp
 
-
-    def operator_mfpt(idx, w, rule, p, pol, fall):
-        # the MFPT of the operator's chain of ``pol`` (every vertex taking its own action)
+    def operator_mfpt(op, idx, w, rule, p, pol, fall):
+        # the low-sigma robustness MFPT of the operator's chain of ``pol``
         return chain_mfpt(operator_chain(grid, idx, w, table, np.asarray(p), pol, rule=rule,
-                                         fall=fall))
+                                         fall=fall, operator=op))
 
     table = succ.table("fall")
     grid = table.grid
@@ -465,7 +464,6 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
         idx, w = succ.weights(rule, "fall")
         op = succ.operator(rule, "fall")
         t_op = time.perf_counter() - t0
-        fall = np.asarray(fall_mass(idx, w, probs))
         t0 = time.perf_counter()
         vi = operator_value_iteration(op, probs, jnp.stack([cost_t, cost_r]),
                                       gamma=cfg["gamma"], tol=cfg["tol"])
@@ -477,29 +475,33 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
             r_low = operator_value_iteration(op, p_low, expected_cost(robustness_cost(table),
                                                                       p_low),
                                              gamma=cfg["gamma"], tol=cfg["tol"])
-            m_low = operator_mfpt(idx, w, rule, p_low, np.asarray(r_low.policy[0]),
+            m_low = operator_mfpt(op, idx, w, rule, p_low, np.asarray(r_low.policy[0]),
                                   np.asarray(fall_mass(idx, w, p_low)))
             low[f"{s_low:g}"] = float(m_low.mfpt)
         for b, cost in enumerate(COSTS):
             pol = np.asarray(vi.policy[b])
-            m = operator_mfpt(idx, w, rule, probs, pol, fall)
+            k_a, k_b, key = jax.random.split(key, 3)
+            policy = Policy(policy=jnp.asarray(pol, jnp.int32), values=vi.values[b], q=vi.q[b],
+                            grid=grid, actions=actions, heights=jnp.asarray(heights),
+                            probs=probs, interpolation=rule, table_spec_hash=table.spec_hash)
+            common = {"params": params, "x0": x0, "table": table, "successors": succ,
+                      "target_m": target, "weights": (idx, w), "operator": op}
+            t0 = time.perf_counter()  # the operator's chain: every vertex takes its own action
+            ev_a = evaluate_policy(k_a, policy, [Chain(
+                kind="interpolated", n_walkers=cfg["chain_walk"]["n_walkers"],
+                max_steps=cfg["chain_walk"]["max_steps"], key=k_a)], **common)
+            t_a = time.perf_counter() - t0
+            m = ev_a.mfpt["interpolated"]
+            a = ev_a["interpolated"].summary
             walked[(rule, cost)] = (pol, np.asarray(m.qsd), np.asarray(vi.q[b]))
             m_start = float(interpolate(jnp.asarray(m.per_state), xi, xw))
-            k_a, k_b, key = jax.random.split(key, 3)
-            starts = sample_starts(jax.random.fold_in(k_a, 1), grid, x0,
-                                   cfg["chain_walk"]["n_walkers"], rule)
             t0 = time.perf_counter()
-            st_a = weighted_chain_walks(k_a, idx, w, table, probs, pol, starts, target_m=target,
-                                        max_steps=cfg["chain_walk"]["max_steps"])
-            a = walk_summary(st_a, params, target)
-            t_a = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            policy_arg = pol if rule == "nearest" else np.asarray(vi.q[b])
-            st_b = closed_loop_walks(k_b, params, grid, actions, policy_arg, x0, probs,
-                                     cfg["closed_loop"]["n_walkers"], heights=heights,
-                                     target_m=target, max_steps=cfg["closed_loop"]["max_steps"],
-                                     off_grid="stop", interpolation=rule)
-            bb = walk_summary(st_b, params, target)
+            policy_arg = policy.lookup
+            ev_b = evaluate_policy(k_b, policy, [ClosedLoop(
+                n_walkers=cfg["closed_loop"]["n_walkers"],
+                max_steps=cfg["closed_loop"]["max_steps"], off_grid="stop", final_x=False,
+                key=k_b)], **common)
+            bb = ev_b["closed_loop"].summary
             t_b = time.perf_counter() - t0
             mc = bb["mfpt_censored_mle"]
             long = None
@@ -585,7 +587,6 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
     > 1) walk that grid's own policy, fit again, ... -> (info, rows). Intermediate grids are
     labelled walkfit1, walkfit2, ..., the last one walkfit."""
     import jax
-
 
     wf = cfg["walk_fit"]
     n_it = int(wf["iterations"])
@@ -795,7 +796,6 @@ def main(argv=None) -> dict:
                             tiny=TINY)
 
     import jax
-
 
     t_start = time.perf_counter()
     params = ModelParams(max_step_time=cfg["max_step_time_s"])

@@ -63,7 +63,10 @@ class PolicyChain(eqx.Module):
     :data:`END_LABELS`, 0 where the step does not end); end_prob [N + 1] (the one-step end
     probability under ``probs``; 1 on row 0); probs [K] (terrain probabilities); start_index,
     start_weight [V0] (the start state's points and their weights); kind (static, one of
-    :data:`CHAIN_KINDS`).
+    :data:`CHAIN_KINDS`); merged: None, or (rows [E], cols [E], mass [E]) the chain's
+    transition masses as an operator merged and summed them (rows, cols 0-based over points
+    1..N): then Q is built from these, so an operator's chain has the operator's own sums bit
+    for bit (see :func:`operator_chain`).
     """
 
     index: jnp.ndarray
@@ -77,6 +80,7 @@ class PolicyChain(eqx.Module):
     start_index: jnp.ndarray
     start_weight: jnp.ndarray
     kind: str = eqx.field(static=True, default="tensor")
+    merged: tuple | None = None
 
     @property
     def n_points(self) -> int:
@@ -122,7 +126,7 @@ def _with_end_row(x: np.ndarray, fill) -> np.ndarray:
 
 
 def make_chain(index, weight, distance, duration, energy, ends, probs, start_index,
-               start_weight, *, kind: str, end_prob=None) -> PolicyChain:
+               start_weight, *, kind: str, end_prob=None, merged=None) -> PolicyChain:
     """A :class:`PolicyChain` from its rows 1..N (NumPy): index, weight [N, K, V]; distance,
     duration, energy, ends [N, K]; probs [K]; start_index, start_weight [V0]. Row 0 (the end)
     is added here. ``end_prob`` [N]: each row's end probability where the caller computed it
@@ -154,7 +158,7 @@ def make_chain(index, weight, distance, duration, energy, ends, probs, start_ind
         probs=jnp.asarray(p),
         start_index=jnp.asarray(np.asarray(start_index, np.int32).reshape(-1)),
         start_weight=jnp.asarray(np.asarray(start_weight, np.float64).reshape(-1)),
-        kind=kind)
+        kind=kind, merged=merged)
 
 
 def _policy_rows(table: TransitionTable, policy: np.ndarray):
@@ -210,8 +214,22 @@ def tensor_chain(table: TransitionTable, probs, policy, start_index=None, *,
                       si, np.ones(si.shape), kind="tensor", end_prob=end_prob)
 
 
+def _operator_merged(op, probs, policy) -> tuple:
+    """(rows, cols, mass) of the policy's rows of ``op`` (merged entries, the operator's own
+    masses under ``probs``), rows and cols 0-based over points 1..N."""
+    pol = np.asarray(policy)
+    er = np.asarray(op.entry_row)
+    ec = np.asarray(op.entry_col)
+    mass = np.asarray(op.entry_probs(jnp.asarray(probs)))[:, 0]
+    a_n = op.n_actions
+    s = np.where(er >= 0, er // a_n, 0)
+    sel = (er >= 0) & (s >= 1) & (er % a_n == pol[s]) & (mass > 0)
+    return s[sel] - 1, ec[sel].astype(np.int64) - 1, mass[sel]
+
+
 def operator_chain(grid: Grid, index, weight, table: TransitionTable | None, probs, policy, *,
-                   rule: str, start=None, successors=None, fall=None) -> PolicyChain:
+                   rule: str, start=None, successors=None, fall=None,
+                   operator=None) -> PolicyChain:
     """The interpolated chain of ``policy`` [S]: each vertex takes its own action.
 
     index, weight [S, A, K, V]: the successors' interpolation weights
@@ -221,7 +239,10 @@ def operator_chain(grid: Grid, index, weight, table: TransitionTable | None, pro
     successors: optional (next_state [S, A, K, 4], fallen [S, A, K]) to label exits by side
     (the box of ``rule``: closed except for ``nearest``); fall [S, A]: optional end mass per
     pair (:func:`compassgait.mdp.interpolation.fall_mass`), so the chain's end probability is
-    the operator's exactly.
+    the operator's exactly; operator: the
+    :class:`~compassgait.mdp.operator.TransitionOperator` built from these weights, so the
+    chain's Q is the operator's merged masses bit for bit (else Q sums the weights itself,
+    equal to within rounding).
     """
     index = np.asarray(index)
     weight = np.asarray(weight)
@@ -246,12 +267,18 @@ def operator_chain(grid: Grid, index, weight, table: TransitionTable | None, pro
     si, sw = (np.zeros(0, np.int32), np.zeros(0)) if start is None else start
     outcome = ([np.asarray(x)[s, a] for x in (table.distance, table.duration, table.energy)]
                if table is not None else [np.zeros(idx.shape[:2])] * 3)
+    merged = None if operator is None else _operator_merged(operator, p, pol)
     return make_chain(idx, w, *outcome, ends, p, si, sw, kind="interpolated",
-                      end_prob=end_prob)
+                      end_prob=end_prob, merged=merged)
 
 
 def chain_matrices(chain: PolicyChain):
     """(Q [N, N] CSR without the end row, f [N] one-step end probabilities) in NumPy/SciPy."""
+    n_p = chain.n_points
+    if chain.merged is not None:
+        rows, cols, mass = (np.asarray(x) for x in chain.merged)
+        q = sp.csr_matrix((mass, (rows, cols)), shape=(n_p, n_p))
+        return q, np.asarray(chain.end_prob, np.float64)[1:]
     idx = np.asarray(chain.index)[1:]
     mass = np.asarray(chain.weight)[1:] * np.asarray(chain.probs, np.float64)[None, :, None]
     n = idx.shape[0]

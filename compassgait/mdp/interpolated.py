@@ -56,7 +56,7 @@ def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *,
                                  gamma=gamma, tol=tol)
     r = jax.tree_util.tree_map(lambda v: v[0] if np.ndim(v) > 0 else v, r)
     ch = operator_chain(table.grid, idx, w, table, np.asarray(probs), np.asarray(r.policy),
-                        rule=rule, fall=np.asarray(fall_mass(idx, w, probs)))
+                        rule=rule, fall=np.asarray(fall_mass(idx, w, probs)), operator=op)
     res = chain_mfpt(ch)
     return (r, res, idx, w) if return_weights else (r, res)
 

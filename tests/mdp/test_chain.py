@@ -139,3 +139,29 @@ def test_bad_inputs_refused():
     with pytest.raises(ValueError, match="weights"):
         end_mass(ch, np.ones(3))
     assert END_OFF_GRID == 1 << (len(END_LABELS) - 1)
+
+
+def test_operator_chain_q_is_the_operators_and_a_loop_built_one():
+    """The interpolated chain's Q, from the weights and from the operator's merged entries,
+    against Q built by loops from the definition (sum over k, v of p_k w)."""
+    from test_successor_chain import GRID, _toy, _weights
+
+    from compassgait.mdp.chain import operator_chain
+    from compassgait.mdp.operator import TransitionOperator
+
+    x, fallen, probs, q, table = _toy(2)
+    idx, w = _weights(x, fallen, "simplex")
+    idx, w = np.asarray(idx), np.asarray(w)
+    pol = np.argmin(q, axis=1)
+    n = GRID.n_states - 1
+    qd = np.zeros((n, n))
+    for s in range(1, n + 1):
+        for k in range(idx.shape[2]):
+            for v in range(idx.shape[3]):
+                if idx[s, pol[s], k, v]:
+                    qd[s - 1, idx[s, pol[s], k, v] - 1] += probs[k] * w[s, pol[s], k, v]
+    op = TransitionOperator.from_successors(idx, w)
+    for kw in ({}, {"operator": op}):
+        ch = operator_chain(GRID, idx, w, table, probs, pol, rule="simplex", **kw)
+        # float64 sums of at most K V = 20 terms in another order: within 1e-15
+        np.testing.assert_allclose(chain_matrices(ch)[0].toarray(), qd, atol=1e-15)
