@@ -23,6 +23,10 @@ def _add_common(p) -> None:
                    help="swing time limit > 0 [s] (default %(default)s)")
     p.add_argument("--sigma", type=float, default=0.01,
                    help="Gaussian terrain roughness > 0 [m] (default %(default)s)")
+    p.add_argument("--terrain-samples", default=None, metavar="FILE",
+                   help="measured terrain in place of --sigma: one height in metres per line, "
+                        "each counted at its nearest table height "
+                        "(compassgait.terrain.from_samples; default: none)")
     p.add_argument("--weights", type=float, nargs=3, metavar=("W_R", "W_E", "W_S"),
                    default=[1.0, 1.25, 0.0325],
                    help="Eq. 6.1 weights, finite and >= 0 (default %(default)s)")
@@ -70,6 +74,14 @@ def register(sub) -> None:
                         "states it reaches, snapping within each radius > 0 in grid cells: "
                         "its MFPT without Monte Carlo (compassgait.mdp.mesh; give two or more "
                         "to see it converge; needs --off-grid stop; default: off)")
+    p.add_argument("--policy", default=None, metavar="FILE",
+                   help="walk this saved policy (compassgait solve --out) without re-solving; "
+                        "refused unless it belongs to --table (spec hash, grid, actions, "
+                        "--interpolation) (default: solve it)")
+    p.add_argument("--profile", default=None, metavar="FILE",
+                   help="also walk the closed loop over this terrain profile, one height in "
+                        "metres per line, step i onto height i; reports the steps, distance "
+                        "and why it stopped (default: none)")
     p.add_argument("--json", default=None, help="write the results to this file (default: none)")
     p.add_argument("--figure", default=None,
                    help="PNG file of the closed-loop state trajectory (default: none)")
@@ -134,6 +146,10 @@ def _check_common(args) -> None:
     require_numbers("--weights", args.weights, lo=0.0)
     require_number("--seed", args.seed, lo=0, integer=True)
     check_output_path(args.table, "--table", suffix=".npz")
+    for opt in ("terrain_samples", "policy", "profile"):
+        f = getattr(args, opt, None)
+        if f is not None and not Path(f).is_file():
+            raise ValueError(f"--{opt.replace('_', '-')} {f}: file not found")
 
 
 def _check_cached_table(path, params, grid, acts) -> None:
@@ -151,8 +167,20 @@ def _check_cached_table(path, params, grid, acts) -> None:
                          "pass --overwrite to rebuild it, delete it, or choose another --table")
 
 
-def _setup(args):
+def _terrain_probs(args):
+    """``--terrain-samples`` binned on the thesis's heights (the walk tables' heights), or
+    ``--sigma``'s Gaussian; read and checked before any table work."""
     from compassgait import terrain
+
+    if getattr(args, "terrain_samples", None):
+        try:
+            return terrain.from_samples(terrain.read_samples(args.terrain_samples))
+        except ValueError as exc:
+            raise ValueError(f"--terrain-samples {args.terrain_samples}: {exc}") from None
+    return terrain.gaussian(args.sigma)
+
+
+def _setup(args, before_build=None):
     from compassgait.control.heuristic import heuristic_actions
     from compassgait.mdp import build_table
     from compassgait.mdp.grid import Grid
@@ -166,13 +194,15 @@ def _setup(args):
     ws = (np.linspace(0, 1, args.fine_weights) if args.fine_weights > 1
           else np.asarray((0.0, 0.2, 0.4, 0.6, 0.8, 1.0)))
     acts = heuristic_actions(weights=ws)
+    probs = _terrain_probs(args)
+    if before_build is not None:
+        before_build(grid, acts)
     if not args.overwrite:
         _check_cached_table(args.table, params, grid, acts)
     Path(args.table).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     table = build_table(params, grid, acts, path=args.table, overwrite=args.overwrite)
     print(f"table {tuple(table.next_index.shape)} ready in {time.perf_counter() - t0:.1f} s")
-    probs = terrain.gaussian(args.sigma)
     return params, acts, table, probs
 
 
@@ -221,6 +251,8 @@ def check_walk(args) -> None:
         if args.off_grid != "stop":
             raise ValueError("--mesh-radius: needs --off-grid stop (the mesh chain ends where "
                              "the closed loop leaves the grid)")
+    if getattr(args, "policy", None) and getattr(args, "learn", False):
+        raise ValueError("--policy: walks a saved policy; --learn would learn another")
 
 
 def run_walk(args) -> int:
@@ -238,15 +270,43 @@ def run_walk(args) -> int:
     lookup_rule = check_chain_lookup(args)
     end_rate = bool(getattr(args, "end_rate", False))
     mesh_r = getattr(args, "mesh_radius", None)
-    params, acts, table, probs = _setup(args)
+    interp = getattr(args, "interpolation", "nearest")
+    loaded = None
+    if getattr(args, "policy", None):
+        from compassgait.policy import load_policy
+
+        loaded = load_policy(args.policy)
+
+        def before_build(grid, acts):  # refuse a foreign policy before building the table
+            loaded.check_matches(grid=grid, actions=acts, interpolation=interp,
+                                 name=f"--policy {args.policy}")
+    else:
+        before_build = None
+    profile = None
+    if getattr(args, "profile", None):
+        from compassgait.closed_loop import check_profile
+        from compassgait.terrain import read_samples
+
+        profile = check_profile(read_samples(args.profile), 1)[0]
+    params, acts, table, probs = _setup(args, before_build)
     x0 = thesis.state_si(thesis.WALK_START_STATE)
     target = 1000.0 * args.km
     t0 = time.perf_counter()
-    interp = getattr(args, "interpolation", "nearest")
     chain_key = jax.random.PRNGKey(args.seed + 1)
     chain_steps = max(args.max_steps, 10)
     successors = None
-    if interp == "nearest":
+    if loaded is not None:  # a saved policy: checked against the table, not re-solved
+        loaded.check_matches(table=table, actions=acts, interpolation=interp,
+                             name=f"--policy {args.policy}")
+        print(f"policy {args.policy} ({loaded.meta}) walked without re-solving")
+        pol, values = np.asarray(loaded.policy), np.asarray(loaded.values)
+        q = None if loaded.q is None else np.asarray(loaded.q)
+        if interp == "nearest":
+            kind = "tensor"
+        else:
+            successors = successors_for_table(args.table)
+            kind = "successor_lookup" if lookup_rule == "successor" else "interpolated"
+    elif interp == "nearest":
         pol, values = _policy(args, table, probs, params)
         q = None
         kind = "tensor"
@@ -271,7 +331,8 @@ def run_walk(args) -> int:
                          max_steps=chain_steps, key=jax.random.fold_in(chain_key, 11))
                    for r in mesh_r or []]
     ev = evaluate_policy(jax.random.PRNGKey(args.seed), policy, evaluators, params=params,
-                         x0=x0, table=table, successors=successors, target_m=target)
+                         x0=x0, table=table, successors=successors, target_m=target,
+                         probs=probs, heights=table.heights)
     if kind == "successor_lookup":
         print(f"successor-lookup chain: {ev[kind].extra['pairs']} reachable (state, action) "
               "pairs")
@@ -300,6 +361,20 @@ def run_walk(args) -> int:
         print(f"mesh chain (radius {mesh['radius']:g} cells, {mesh['points']} points): MFPT "
               f"{mesh['mfpt_qsd']:.4g} steps (from the start {mesh['mfpt_from_start']:.4g}); "
               f"snap / move {mesh['snap_over_move_qsd']:.2f}")
+    profile_walk = None
+    if profile is not None:
+        from compassgait.closed_loop import STOP_REASONS, closed_loop_walks, stop_reasons
+
+        st = closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts,
+                               policy, x0, None, 1, profile=profile, target_m=target,
+                               max_steps=args.max_steps, off_grid=args.off_grid)
+        profile_walk = {"profile": args.profile, "profile_steps": int(profile.size),
+                        "steps": int(st.steps[0]), "distance_m": float(st.distance[0]),
+                        "energy_j": float(st.energy[0]),
+                        "stopped": STOP_REASONS[int(stop_reasons(st, args.max_steps,
+                                                                 profile.size)[0])]}
+        print(f"profile {args.profile}: {profile_walk['steps']} of {profile.size} steps, "
+              f"{profile_walk['distance_m']:.3f} m, stopped: {profile_walk['stopped']}")
     print(f"walks: {wall:.1f} s")
     if args.json:
         write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
@@ -307,6 +382,9 @@ def run_walk(args) -> int:
                                "closed_loop_end_rate": rate, "mesh_chains": meshes,
                                "off_grid": args.off_grid,
                                "interpolation": interp, "chain_lookup": lookup_rule,
+                               "terrain_samples": getattr(args, "terrain_samples", None),
+                               "policy_file": getattr(args, "policy", None),
+                               "profile_walk": profile_walk,
                                "evaluation": ev.to_record()})
     if args.figure:
         _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
