@@ -10,6 +10,9 @@ deterministic) then walks ``--episodes`` episodes through the same env; their st
 distance, energy and time are reduced by :func:`compassgait.env.episode_summary` (MFPT,
 speed, SCT, mean return). Writes one JSON record.
 
+How long: ``--tiny`` took 71 s of wall time in ``tests/test_examples.py`` on a shared
+2-core machine (load average about 20); the default budget is not timed here.
+
     python examples/rl_sbx_gymnasium.py [--timesteps N] [--tiny] [--out FILE.json]
 """
 
