@@ -11,6 +11,9 @@ for a fixed number of environment steps. Each policy is scored by
 speed, SCT (E / (M g D), M = 6 kg), mean return; PPO twice: acting by a sample of its policy
 (rejax's ``make_act``) and by its most probable action. Writes one JSON record.
 
+How long: ``--tiny`` took 290 s of wall time in ``tests/test_examples.py`` on a shared
+2-core machine (load average about 20); the default budget is not timed here.
+
     python examples/rl_ppo_gymnax.py [--timesteps N] [--evals K] [--tiny] [--no-baselines]
                                      [--out FILE.json]
 """
