@@ -12,7 +12,7 @@ through the public API only (``import compassgait as cg``):
    usually disagree: see docs/findings.md.
 
 How long: ``--tiny`` took 41 s of CPU time on a 2-core machine, mostly JAX compilation
-(about 1-2.5 min of wall time on a shared machine). The default settings
+(1-3 min of wall time on a shared machine). The default settings
 (420-state grid, 9 actions) run longer and are not timed.
 
     python examples/custom_model_walk.py --tiny

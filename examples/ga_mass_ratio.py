@@ -7,7 +7,7 @@ validated on fresh states from the box; the validated winners trace the model's 
 frontier (compare Fig. 3.3 and docs/results.md, "Leg-to-hip mass ratio").
 
 How long: ``--tiny`` took 19 s of CPU time on a 2-core machine, mostly JAX compilation
-(about 1-2.5 min of wall time on a shared machine). The default settings
+(1-3 min of wall time on a shared machine). The default settings
 (5 weight ratios x 2 seeds x 60 generations) run longer and are not timed.
 
     python examples/ga_mass_ratio.py --tiny

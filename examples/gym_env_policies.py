@@ -14,7 +14,7 @@ own chain predicts (``cg.mfpt``): on the continuous model they are far shorter
 Needs the ``gym`` extra (``pip install -e '.[gym]'``).
 
 How long: ``--tiny`` took 48 s of CPU time on a 2-core machine, mostly JAX compilation
-(about 1-2.5 min of wall time on a shared machine). The default settings
+(1-3 min of wall time on a shared machine). The default settings
 (2,001-state grid, the 54 chapter-6 actions) run longer and are not timed.
 
     python examples/gym_env_policies.py --tiny

@@ -9,7 +9,7 @@ MFPT = inf means the chain has a class of states that never falls (a property of
 chains, see docs/findings.md).
 
 How long: ``--tiny`` took 35 s of CPU time on a 2-core machine, mostly JAX compilation
-(about 1-2.5 min of wall time on a shared machine). The default settings
+(1-3 min of wall time on a shared machine). The default settings
 (2,001-state grid, 6 roughness values) run longer and are not timed.
 
     python examples/roughness_sweep.py --tiny
