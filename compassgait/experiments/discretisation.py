@@ -698,7 +698,7 @@ def _figure(path: Path, rows):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(1, 3, figsize=(13, 4))
+    fig, axs = plt.subplots(1, 3, figsize=(14, 6.5))
     unbounded = set()  # axes that got an edge arrow (one legend entry each)
 
     def pts(ax, xs, ys, mk, **kw):
@@ -779,8 +779,9 @@ def _figure(path: Path, rows):
             handles.append(Line2D([], [], color="0.3", marker=r"$\downarrow$", ls="",
                                   markersize=9, label="no finite value (closed loop never "
                                                       "ended, or not measured): arrow at the edge"))
-        if handles:
-            ax.legend(handles=handles, fontsize=7)
+        if handles:  # below the panel, so that no legend covers the data
+            ax.legend(handles=handles, fontsize=7, loc="upper center",
+                      bbox_to_anchor=(0.5, -0.16))
     grids = sorted({(int(r["n_grid"]), r["grid"]) for r in rows})
     fig.suptitle("Chain (a) vs closed loop (b), thesis weights, sigma = 0.01 m; grids: "
                  + ", ".join(f"{g} ({n:,} states)" for n, g in grids), fontsize=9)
