@@ -8,6 +8,11 @@ host split into several XLA devices, several GPUs, or several processes (``jax.d
 
 from __future__ import annotations
 
+import os
+import re
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 
 import jax
@@ -107,13 +112,11 @@ def _coordination_client():
 
 
 def exit_on_peer_lost(message: str) -> None:
-    """Default ``on_lost`` of :func:`watch_peers`: print ``message`` as one line on stderr and
-    end the process at once with exit code 3 (``os._exit``: JAX's shutdown barrier would wait
-    for the lost peer and end in a multi-line log)."""
-    import os
-    import sys
-
-    print(message, file=sys.stderr, flush=True)
+    """Default ``on_lost`` of :func:`watch_peers`: print ``message`` as one line on stderr
+    (after a newline) and end the process at once with exit code 3 (``os._exit``: JAX's
+    shutdown barrier would wait for the lost peer and end in a multi-line log)."""
+    # the newline ends a progress bar's line (tqdm redraws it with a carriage return)
+    print(f"\n{message}", file=sys.stderr, flush=True)
     os._exit(3)
 
 
@@ -137,8 +140,7 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
 
     _count = 0
 
-    def __init__(self, on_lost=None, heartbeat_s: float | None = None, what: str = "run"):
-        import threading
+    def __init__(self, on_lost=None, heartbeat_s: float | None = None, what: str = ""):
 
         self.on_lost = exit_on_peer_lost if on_lost is None else on_lost
         self.heartbeat_s = float(_heartbeat_s if heartbeat_s is None else heartbeat_s)
@@ -153,7 +155,8 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
     def message(self, lost, cause: str) -> str:
         """One line: who was lost, why it is known, which process stops."""
         who = ", ".join(f"process {p}" for p in lost) if lost else "a peer process"
-        return f"{self.what}: {who} of {self.n} was lost ({cause}); process {self.rank} stops"
+        head = f"{self.what}: " if self.what else ""
+        return f"{head}{who} of {self.n} was lost ({cause}); process {self.rank} stops"
 
     def _report(self, lost, cause: str) -> None:
         with self._lock:
@@ -166,9 +169,6 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
     def __enter__(self):
         if self.client is None:
             return self
-        import threading
-        import time
-
         watch_peers._count += 1
         self._prefix = f"compassgait/beat/{watch_peers._count}/"
         now = time.monotonic()
@@ -180,8 +180,6 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
         return self
 
     def _beat(self) -> None:
-        import time
-
         k = 0
         while not self._stop.is_set():
             try:
@@ -203,8 +201,6 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
             self._stop.wait(self.heartbeat_s / 4)
 
     def _check(self) -> None:
-        import time
-
         while not self._stop.wait(self.heartbeat_s / 8):
             now = time.monotonic()
             if self.rank != 0 and now - self._last_ok > self.heartbeat_s:
@@ -228,7 +224,9 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
         text = " ".join(str(exc).split())
         link = "Gloo" in text or "onnection" in text
         if self.n == 2 and link:
-            reason = text.rsplit(": ", 1)[-1][:80]
+            # gloo: "... [pair.cc:538] Read error [HOST]:PORT: Connection reset by peer" or
+            # "... [pair.cc:547] Connection closed by peer [HOST]:PORT"
+            reason = re.sub(r"^\[[^\]]*\]\s*", "", text.rsplit(": ", 1)[-1]).split(" [")[0][:80]
             self._report([1 - self.rank], f"its connection closed: {reason}")
         elif self.client is not None and (link or isinstance(exc, RuntimeError)):
             self._reported.wait(1.5 * self.heartbeat_s)  # the checker reports a silent peer

@@ -260,7 +260,7 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
 
     from jax.experimental import multihost_utils
 
-    report = exit_on_peer_lost if on_peer_lost is None else on_peer_lost
+    report = on_peer_lost or (lambda msg: exit_on_peer_lost(f"compassgait build_table: {msg}"))
 
     def lost(msg: str) -> None:
         if path is not None:
@@ -270,7 +270,7 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
 
     # a dead peer shows as a JaxRuntimeError of the next collective (gloo: "connection reset
     # by peer"); watch_peers tells it from an error of this process's own and reports it
-    watch = watch_peers(lost, what="compassgait table")
+    watch = watch_peers(lost)
     try:
         # every process starts watching the others' heartbeats at the same moment
         multihost_utils.sync_global_devices("compassgait.build_table: start")
