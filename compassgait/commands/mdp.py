@@ -51,7 +51,33 @@ def _check_solve_args(args) -> None:
     check_chain_lookup(args)
     if args.json:
         check_output_path(args.json, "--json")
+    if args.out:
+        check_output_path(args.out, "--out", suffix=".npz")
+    _check_sample_files("--terrain-samples", [args.terrain_samples] if args.terrain_samples
+                        else [])
     _table_path(args.table)
+
+
+def _check_sample_files(option: str, files) -> None:
+    """Terrain sample files exist (their contents are read before any solve work)."""
+    from pathlib import Path
+
+    for f in files:
+        if not Path(f).is_file():
+            raise ValueError(f"{option} {f}: file not found (one height in metres per line)")
+
+
+def _samples_probs(option: str, path, heights):
+    """The probabilities of the table's heights from a samples file (``ValueError`` naming
+    the option and file: a bad line, or samples beyond the heights' outer bin edges)."""
+    import numpy as np
+
+    from compassgait import terrain
+
+    try:
+        return terrain.from_samples(terrain.read_samples(path), np.asarray(heights))
+    except ValueError as exc:
+        raise ValueError(f"{option} {path}: {exc}") from None
 
 
 def register(sub) -> None:
@@ -107,6 +133,14 @@ def register(sub) -> None:
     p.add_argument("--table", required=True, help="a saved transition table (.npz)")
     p.add_argument("--sigma", type=float, default=0.01,
                    help="Gaussian terrain roughness > 0 [m] (default %(default)s)")
+    p.add_argument("--terrain-samples", default=None, metavar="FILE",
+                   help="measured terrain in place of --sigma: one height in metres per line, "
+                        "each counted at its nearest table height "
+                        "(compassgait.terrain.from_samples; default: none)")
+    p.add_argument("--out", default=None, metavar="POLICY.npz",
+                   help="write the solved policy (policy, values, Q, grid, action set, rule, "
+                        "terrain, the table's spec hash) to this file, for walk --policy and "
+                        "compassgait.load_policy (default: none)")
     p.add_argument("--cost", choices=("robustness", "tradeoff"), default="robustness",
                    help="Eq. 5.3 robustness (fall = 1) or Eq. 6.1 tradeoff cost "
                         "(default %(default)s)")
@@ -145,6 +179,9 @@ def register(sub) -> None:
                    default=[0.00375, 0.005, 0.0075, 0.01, 0.0125],
                    help="Gaussian terrain roughness values, each > 0 [m] (default "
                         "%(default)s)")
+    p.add_argument("--terrain-samples", nargs="+", default=None, metavar="FILE",
+                   help="measured terrains in place of --sigmas: files of one height in metres "
+                        "per line, one MFPT per file (default: none)")
     p.add_argument("--gamma", type=float, default=0.9,
                    help="discount factor in (0, 1) (default %(default)s)")
     p.add_argument("--json", default=None,
@@ -221,8 +258,9 @@ def run_solve(args) -> int:
     from compassgait import terrain
     from compassgait.io import write_json
     from compassgait.mdp import load_table
+    from compassgait.mdp.costs import robustness_cost, tradeoff_cost
     from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import robustness_cost, tradeoff_cost, value_iteration
+    from compassgait.mdp.value_iteration import value_iteration
 
     tab = load_table(_table_path(args.table))
     if getattr(args, "chain_lookup", "vertex") == "successor":
@@ -232,11 +270,14 @@ def run_solve(args) -> int:
         if int(tab.grid.bin(thesis.state_si(thesis.WALK_START_STATE))) == FALL_STATE:
             raise ValueError(f"--chain-lookup successor: the ch. 6 walk start "
                              f"{thesis.WALK_START_STATE} lies outside --table's grid")
-    probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
+    if args.terrain_samples:
+        probs = _samples_probs("--terrain-samples", args.terrain_samples, tab.heights)
+    else:
+        probs = terrain.gaussian(args.sigma, np.asarray(tab.heights))
     cost = (robustness_cost(tab) if args.cost == "robustness"
             else tradeoff_cost(tab, *(args.weights or ())))
     if getattr(args, "interpolation", "nearest") != "nearest":
-        from compassgait.mdp.interpolation import solve_interpolated
+        from compassgait.mdp.interpolated import solve_interpolated
 
         r, m, idx, w = solve_interpolated(_table_path(args.table), tab, probs, cost,
                                           args.interpolation, gamma=args.gamma, tol=args.tol,
@@ -259,6 +300,20 @@ def run_solve(args) -> int:
         print(f"successor-lookup chain: {sc.n_pairs} (state, action) pairs from the walk "
               f"start; MFPT {succ_out['mfpt_qsd']:.6g} steps (QSD), "
               f"{succ_out['mfpt_from_start']:.6g} from the start")
+    if args.out:
+        from compassgait import thesis
+        from compassgait.mdp.table import read_metadata
+        from compassgait.policy import actions_from_table_metadata, save_policy
+
+        weights = (list(args.weights or thesis.TRADEOFF_WEIGHTS) if args.cost == "tradeoff"
+                   else None)
+        terrain_info = ({"terrain_samples": str(args.terrain_samples)} if args.terrain_samples
+                        else {"sigma_m": args.sigma})
+        save_policy(args.out, r, tab, actions_from_table_metadata(read_metadata(args.table)),
+                    probs, interpolation=getattr(args, "interpolation", "nearest"),
+                    info={"cost": args.cost, "weights": weights, "gamma": args.gamma,
+                          "tol": args.tol, "table": str(args.table), **terrain_info})
+        print(f"wrote policy {args.out}")
     if args.json:
         write_json(args.json, dict(sigma=args.sigma, cost=args.cost, weights=args.weights,
                                    gamma=args.gamma, iterations=r.iterations,
@@ -266,7 +321,8 @@ def run_solve(args) -> int:
                                    one_minus_lambda2=m.one_minus_lambda2, values=r.values,
                                    policy=r.policy, per_state_steps=m.per_state,
                                    interpolation=getattr(args, "interpolation", "nearest"),
-                                   successor_chain=succ_out))
+                                   successor_chain=succ_out,
+                                   terrain_samples=args.terrain_samples, policy_out=args.out))
         print(f"wrote {args.json}")
     return 0
 
@@ -277,6 +333,7 @@ def check_sweep(args) -> None:
     from compassgait.io import check_output_path
 
     require_numbers("--sigmas", args.sigmas, lo=0.0, lo_open=True, unit="m")
+    _check_sample_files("--terrain-samples", args.terrain_samples or [])
     _check_gamma(args.gamma)
     for opt in ("json", "figure"):
         if getattr(args, opt):
@@ -292,24 +349,37 @@ def run_sweep(args) -> int:
     from compassgait import terrain
     from compassgait.io import write_json
     from compassgait.mdp import load_table
+    from compassgait.mdp.costs import robustness_cost
     from compassgait.mdp.mfpt import mfpt
-    from compassgait.mdp.value_iteration import robustness_cost, value_iteration
+    from compassgait.mdp.value_iteration import value_iteration
 
-    sig = np.asarray(args.sigmas, dtype=np.float64)
+    files = args.terrain_samples
+    if files:  # each file is read and checked before the table is loaded and solved
+        samples = [terrain.read_samples(f) for f in files]
+        sig = np.asarray([np.sqrt(np.mean(x**2)) for x in samples])  # RMS height [m]
+    else:
+        sig = np.asarray(args.sigmas, dtype=np.float64)
     tab = load_table(_table_path(args.table))
     cost = robustness_cost(tab)
 
-    def one(s):
-        p = terrain.gaussian_probs(s, tab.heights)
+    def one_p(p):
         r = value_iteration(tab, p, cost, gamma=args.gamma)
         return mfpt(tab, p, r.policy).mfpt
 
-    mf = np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(sig)))
-    print(f"{'sigma_m':>9} {'MFPT_steps':>12}")
-    for s, m in zip(sig, mf, strict=True):
-        print(f"{s:>9.5f} {m:>12.5g}")
+    if files:
+        probs = np.stack([_samples_probs("--terrain-samples", f, tab.heights) for f in files])
+        mf = np.asarray(jax.jit(jax.vmap(one_p))(jnp.asarray(probs)))
+        print(f"{'rms_m':>9} {'MFPT_steps':>12}  file")
+        for s, m, f in zip(sig, mf, files, strict=True):
+            print(f"{s:>9.5f} {m:>12.5g}  {f}")
+    else:
+        mf = np.asarray(jax.jit(jax.vmap(lambda s: one_p(terrain.gaussian_probs(
+            s, tab.heights))))(jnp.asarray(sig)))
+        print(f"{'sigma_m':>9} {'MFPT_steps':>12}")
+        for s, m in zip(sig, mf, strict=True):
+            print(f"{s:>9.5f} {m:>12.5g}")
     if args.json:
-        write_json(args.json, {"sigmas_m": sig, "mfpt_steps": mf})
+        write_json(args.json, {"sigmas_m": sig, "mfpt_steps": mf, "terrain_samples": files})
     if args.figure:
         import matplotlib
 
