@@ -132,16 +132,15 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
     ``on_lost(message)``, whose default prints one line and ends the process
     (:func:`exit_on_peer_lost`). A second thread does the checking, so a hung key-value call
     cannot hide a loss, and both work while the main thread is busy (a long chunk, a
-    compile). An exception leaving the block goes through :meth:`collective_failed` first,
-    which turns a collective's failure into the same report. A normal exit marks this process
-    done, so that its peers stop watching it. With
+    compile; XLA compiles without holding the GIL). An exception leaving the block goes
+    through :meth:`collective_failed` first, which turns a collective's failure into the same
+    report. A normal exit marks this process done, so that its peers stop watching it. With
     one process, or without JAX's key-value client, the block does nothing.
     """
 
     _count = 0
 
     def __init__(self, on_lost=None, heartbeat_s: float | None = None, what: str = ""):
-
         self.on_lost = exit_on_peer_lost if on_lost is None else on_lost
         self.heartbeat_s = float(_heartbeat_s if heartbeat_s is None else heartbeat_s)
         self.what = what

@@ -140,3 +140,21 @@ def test_bad_distributed_arguments_are_one_line_errors(capsys):
     assert main([*ARGS, "--out", "x.npz", "--coordinator", "127.0.0.1:1234",
                  "--num-processes", "2", "--heartbeat-s", "0"]) == 2
     assert "--heartbeat-s" in capsys.readouterr().err
+
+
+def test_resume_command_is_the_same_build_without_overwrite():
+    """The command in the report parses back to the same build, minus ``--overwrite`` (which
+    would discard the saved chunks)."""
+    import shlex
+
+    from compassgait.cli import build_parser
+    from compassgait.commands.mdp import resume_command
+
+    argv = [*ARGS, "--out", "dir with space/t.npz", "--coordinator", "127.0.0.1:1234",
+            "--num-processes", "3", "--process-id", "2", "--heartbeat-s", "7", "--overwrite"]
+    args = build_parser().parse_args(argv)
+    cmd = shlex.split(resume_command(args))
+    assert cmd[0] == "compassgait"
+    again = vars(build_parser().parse_args(cmd[1:]))
+    assert again.pop("overwrite") is False
+    assert again == {k: v for k, v in vars(args).items() if k != "overwrite"}
