@@ -740,8 +740,11 @@ def table_operator(table, support=None, layout: str = "auto") -> TransitionOpera
         if op is not None:
             _OPERATORS.move_to_end(key)
             return op
-    op = TransitionOperator.from_table(table, support=None if support is None else sup,
-                                       layout=layout)
+    # built eagerly even when called inside jit/vmap (the table is concrete): a traced
+    # build would put the trace's tracers in the cache, and the next caller would get them
+    with jax.ensure_compile_time_eval():
+        op = TransitionOperator.from_table(table, support=None if support is None else sup,
+                                           layout=layout)
     with _LOCK:
         _OPERATORS[key] = op
         _OPERATORS.move_to_end(key)
