@@ -1,3 +1,6 @@
+import functools
+
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,18 +68,31 @@ def test_swing_reproduces_octave_crossings():
     assert explained <= 5  # measured: 5 of 1020 rows, all in one head-over-heels case
 
 
-def test_step_jit_equals_nojit():
-    params = ModelParams(max_step_time=0.8)  # eager mode runs the loop in Python: keep it short
-    x = thesis.state_si(thesis.TABLE_6_1["state"])
-    action = Action.ramped(27.5 * thesis.DEG, 3.5, 1.3, 1.1)
-    heights = jnp.array([0.02, 0.0, -0.02])
-    jitted = step(params, x, action, heights)
+_EAGER_PARAMS = ModelParams(max_step_time=0.8)  # eager runs the loop in Python: keep it short
+_EAGER_X = thesis.state_si(thesis.TABLE_6_1["state"])
+_EAGER_ACTION = Action.ramped(27.5 * thesis.DEG, 3.5, 1.3, 1.1)
+_EAGER_HEIGHTS = jnp.array([0.02, 0.0, -0.02])
+
+
+@functools.cache
+def _eager_step():
+    """The oracle: ``step`` with jit disabled (every update a Python loop iteration), once."""
     with jax.disable_jit():
-        eager = step(params, x, action, heights)
-    assert not bool(np.any(jitted.fallen))
-    np.testing.assert_array_equal(jitted.crossing_updates, eager.crossing_updates)
-    np.testing.assert_allclose(jitted.next_state, eager.next_state, atol=FUSION_TOL)
-    np.testing.assert_allclose(jitted.energy, eager.energy, atol=FUSION_TOL)
+        return step(_EAGER_PARAMS, _EAGER_X, _EAGER_ACTION, _EAGER_HEIGHTS)
+
+
+class StepJitVariantsTest(chex.TestCase):
+    """The step core jitted and not (chex variants) against the jit-disabled step."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_step_jit_equals_nojit(self):
+        out = self.variant(lambda x, a, h: step_unchecked(_EAGER_PARAMS, x, a, h))(
+            _EAGER_X, _EAGER_ACTION, _EAGER_HEIGHTS)
+        eager = _eager_step()
+        assert not bool(np.any(out.fallen))
+        np.testing.assert_array_equal(out.crossing_updates, eager.crossing_updates)
+        np.testing.assert_allclose(out.next_state, eager.next_state, atol=FUSION_TOL)
+        np.testing.assert_allclose(out.energy, eager.energy, atol=FUSION_TOL)
 
 
 def _grid_sample(n, seed=0):
@@ -94,32 +110,40 @@ def _assert_outcomes_equal(a, b, tol=FUSION_TOL):
                                    err_msg=f)
 
 
-def test_vmap_over_states_equals_loop():
-    params = ModelParams(max_step_time=1.5)
-    action = Action.ramped(25 * thesis.DEG, 3.0, 1.0, 1.0)
-    xs = _grid_sample(6)
-    batched = jax.jit(jax.vmap(lambda x: step_unchecked(params, x, action, HEIGHTS)))(xs)
-    for i, x in enumerate(xs):
-        single = step(params, x, action, HEIGHTS)
-        _assert_outcomes_equal(jax.tree_util.tree_map(lambda a, i=i: a[i], batched), single)
-        assert float(batched.convergence_height[i]) == pytest.approx(
-            float(single.convergence_height), abs=FUSION_TOL)
+class StepVmapVariantsTest(chex.TestCase):
+    """The step core vmapped, jitted and not (chex variants), against a loop of ``step``."""
 
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_vmap_over_states_equals_loop(self):
+        params = ModelParams(max_step_time=1.5)
+        action = Action.ramped(25 * thesis.DEG, 3.0, 1.0, 1.0)
+        xs = _grid_sample(6)
+        batched = self.variant(jax.vmap(lambda x: step_unchecked(params, x, action,
+                                                                 HEIGHTS)))(xs)
+        chex.assert_shape(batched.next_state, (6, HEIGHTS.size, 4))
+        for i, x in enumerate(xs):
+            single = step(params, x, action, HEIGHTS)
+            _assert_outcomes_equal(jax.tree_util.tree_map(lambda a, i=i: a[i], batched), single)
+            assert float(batched.convergence_height[i]) == pytest.approx(
+                float(single.convergence_height), abs=FUSION_TOL)
 
-def test_vmap_over_actions_and_params_equals_loop():
-    x = thesis.state_si(thesis.TABLE_4_1["state"])
-    actions = [Action.ramped(a * thesis.DEG, p, 1.0, 1.0) for a, p in ((20, 2.0), (25, 3.0),
-                                                                       (30, 4.0))]
-    params = ModelParams(max_step_time=1.5)
-    batched = jax.vmap(lambda a: step_unchecked(params, x, a, HEIGHTS))(stack_actions(actions))
-    for i, a in enumerate(actions):
-        _assert_outcomes_equal(jax.tree_util.tree_map(lambda v, i=i: v[i], batched),
-                               step(params, x, a, HEIGHTS))
-    plist = [ModelParams(max_step_time=1.5, leg_mass=m) for m in (1.5, 2.0, 2.5)]
-    batched = jax.vmap(lambda p: step_unchecked(p, x, actions[1], HEIGHTS))(stack_params(plist))
-    for i, p in enumerate(plist):
-        _assert_outcomes_equal(jax.tree_util.tree_map(lambda v, i=i: v[i], batched),
-                               step(p, x, actions[1], HEIGHTS))
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_vmap_over_actions_and_params_equals_loop(self):
+        x = thesis.state_si(thesis.TABLE_4_1["state"])
+        actions = [Action.ramped(a * thesis.DEG, p, 1.0, 1.0) for a, p in ((20, 2.0), (25, 3.0),
+                                                                           (30, 4.0))]
+        params = ModelParams(max_step_time=1.5)
+        batched = self.variant(jax.vmap(lambda a: step_unchecked(params, x, a, HEIGHTS)))(
+            stack_actions(actions))
+        for i, a in enumerate(actions):
+            _assert_outcomes_equal(jax.tree_util.tree_map(lambda v, i=i: v[i], batched),
+                                   step(params, x, a, HEIGHTS))
+        plist = [ModelParams(max_step_time=1.5, leg_mass=m) for m in (1.5, 2.0, 2.5)]
+        batched = self.variant(jax.vmap(lambda p: step_unchecked(p, x, actions[1], HEIGHTS)))(
+            stack_params(plist))
+        for i, p in enumerate(plist):
+            _assert_outcomes_equal(jax.tree_util.tree_map(lambda v, i=i: v[i], batched),
+                                   step(p, x, actions[1], HEIGHTS))
 
 
 def test_early_stop_never_changes_outcome():
@@ -151,7 +175,7 @@ def test_step_batch_pool_equals_vmap():
         _assert_outcomes_equal(out, ref)
         np.testing.assert_array_equal(out.updates, ref.updates)
     assert not bool(out.physical[3]) and bool(np.all(out.fallen[3]))
-    assert np.all(np.isfinite(np.asarray(out.next_state)))
+    chex.assert_tree_all_finite(out.next_state)
 
 
 def test_outcome_fields_are_consistent():
@@ -247,6 +271,6 @@ def test_hip_reached_marks_fall_not_nan():
     out = step(params, slow, Action.robustness_pd(25 * thesis.DEG), HEIGHTS)
     assert bool(np.all(out.fallen))
     assert np.all(np.asarray(out.crossing_updates) == -1)
-    assert np.all(np.isfinite(np.asarray(out.energy)))
+    chex.assert_tree_all_finite(out.energy)
     foot = swing_foot_position(params, jnp.zeros(4))
-    assert np.all(np.isfinite(np.asarray(foot)))
+    chex.assert_tree_all_finite(foot)

@@ -1,5 +1,6 @@
 """Terrain distributions: exact Gaussian binning, validation, stairs/hurdles, sampling."""
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ def _reference_gaussian(sigma, heights, cutoff=terrain.PROB_CUTOFF):
 
 def test_thesis_heights():
     h = terrain.thesis_heights()
-    assert h.shape == (17,)
+    chex.assert_shape(h, (17,))
     assert h[0] == 0.05 and h[-1] == -0.05 and np.all(np.diff(h) < 0)
 
 
@@ -47,14 +48,20 @@ def test_gaussian_cutoff_drops_tails():
     assert p[h == 0.0][0] > 0.3
 
 
-def test_gaussian_vector_sigma_and_vmap():
-    sig = np.array([0.004, 0.008, 0.012])
-    batch = np.asarray(terrain.gaussian(sig))
-    assert batch.shape == (3, 17)
-    for i, s in enumerate(sig):
-        np.testing.assert_allclose(batch[i], np.asarray(terrain.gaussian(s)), rtol=1e-13)
-    vm = jax.vmap(lambda s: terrain.gaussian_probs(s, terrain.thesis_heights()))(sig)
-    np.testing.assert_allclose(np.asarray(vm), batch, rtol=1e-13)
+class GaussianVmapVariantsTest(chex.TestCase):
+    """Vector sigma, and gaussian_probs vmapped (jitted and not: chex variants), against a
+    loop of scalar calls."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_gaussian_vector_sigma_and_vmap(self):
+        sig = np.array([0.004, 0.008, 0.012])
+        batch = np.asarray(terrain.gaussian(sig))
+        chex.assert_shape(batch, (3, 17))
+        for i, s in enumerate(sig):
+            np.testing.assert_allclose(batch[i], np.asarray(terrain.gaussian(s)), rtol=1e-13)
+        vm = self.variant(jax.vmap(lambda s: terrain.gaussian_probs(s,
+                                                                    terrain.thesis_heights())))(sig)
+        np.testing.assert_allclose(np.asarray(vm), batch, rtol=1e-13)
 
 
 def test_gaussian_unsorted_heights():
@@ -88,7 +95,7 @@ def test_discrete_validation():
         terrain.discrete(q)
     with pytest.raises(ValueError, match="distinct"):
         terrain.discrete([0.5, 0.5], heights=[0.0, 0.0])
-    assert h.shape == (17,)
+    chex.assert_shape(h, (17,))
 
 
 def test_stairs_and_hurdles():

@@ -1,5 +1,6 @@
 """Eq. 4.1-4.3: interpolation at w = 0, 1 and between; the Table 6.2 action set."""
 
+import chex
 import numpy as np
 import pytest
 
@@ -32,7 +33,7 @@ def test_interpolation_is_linear_in_w():
     np.testing.assert_allclose(a.impulse, 1.0 + 2.0 * w)
     np.testing.assert_allclose(a.kp / RAMPED_KP_SI, np.repeat((0.5 + 1.5 * w)[:, None], 10, 1))
     np.testing.assert_allclose(a.kd / RAMPED_KD_SI, np.repeat((1.5 - w)[:, None], 10, 1))
-    assert a.sector_bounds.shape == (4, 9)
+    chex.assert_shape(a.sector_bounds, (4, 9))
 
 
 def test_flat_profile_and_names():
@@ -56,7 +57,7 @@ def test_bad_inputs_raise():
 def test_table_6_2_action_set_order():
     acts = heuristic_actions()
     n_w = len(thesis.HEURISTIC_WEIGHTS)
-    assert acts.impulse.shape == (len(thesis.STEP_SIZES_DEG) * n_w,)
+    chex.assert_shape(acts.impulse, (len(thesis.STEP_SIZES_DEG) * n_w,))
     b = thesis.TABLE_6_2_BOUNDS
     i = action_index(3, 2, n_w)
     w = thesis.HEURISTIC_WEIGHTS[2]

@@ -1,6 +1,7 @@
 """compassgait.env: the env step against compassgait.step + Grid.bin, rewards, episode ends,
 jit/vmap over keys and params."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -100,21 +101,27 @@ def test_episode_ends_and_auto_reset():
     np.testing.assert_array_equal(st2.x, X0)  # state frozen at the last on-grid state
 
 
-def test_jit_vmap_over_keys_and_params():
-    # one program vmapped over keys, states and stacked params (two terrains, two mass sets)
-    pa = EnvParams.default(sigma=0.005)
-    pb = EnvParams.default(sigma=0.02, model=cg.ModelParams(leg_mass=1.0, hip_mass=4.0))
-    both = stack_env_params([pa, pb])
-    keys = jax.random.split(jax.random.PRNGKey(7), 2)
-    vstep = jax.jit(jax.vmap(step_env, in_axes=(0, 0, None, 0)))
-    obs, states = jax.vmap(reset)(keys, both)
-    out = vstep(keys, states, jnp.int32(30), both)
-    for i, p in enumerate((pa, pb)):
-        o, s = reset(keys[i], p)
-        single = STEP_ENV(keys[i], s, jnp.int32(30), p)
-        np.testing.assert_allclose(out[0][i], single[0], atol=1e-12)
-        assert float(out[2][i]) == float(single[2])
-        assert int(out[4]["height_index"][i]) == int(single[4]["height_index"])
+class EnvVmapVariantsTest(chex.TestCase):
+    """The env step vmapped, jitted and not (chex variants), against single jitted steps."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_jit_vmap_over_keys_and_params(self):
+        # one program vmapped over keys, states and stacked params (two terrains, two mass
+        # sets)
+        pa = EnvParams.default(sigma=0.005)
+        pb = EnvParams.default(sigma=0.02, model=cg.ModelParams(leg_mass=1.0, hip_mass=4.0))
+        both = stack_env_params([pa, pb])
+        keys = jax.random.split(jax.random.PRNGKey(7), 2)
+        vstep = self.variant(jax.vmap(step_env, in_axes=(0, 0, None, 0)))
+        obs, states = jax.vmap(reset)(keys, both)
+        out = vstep(keys, states, jnp.int32(30), both)
+        chex.assert_shape(out[0], (2, 4))
+        for i, p in enumerate((pa, pb)):
+            o, s = reset(keys[i], p)
+            single = STEP_ENV(keys[i], s, jnp.int32(30), p)
+            np.testing.assert_allclose(out[0][i], single[0], atol=1e-12)
+            assert float(out[2][i]) == float(single[2])
+            assert int(out[4]["height_index"][i]) == int(single[4]["height_index"])
 
 
 def test_rollout_counts_steps():

@@ -7,6 +7,7 @@ weighted mean of its vertices), the Kuhn simplex's closed form for a hand-picked
 Grid.bin for the nearest rule.
 """
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,7 +39,7 @@ def _random_inside(seed, n):
 def test_weights_nonnegative_sum_to_one_and_shapes(rule):
     x = _random_inside(0, 500)
     idx, w = jax.jit(interpolation_weights, static_argnums=2)(GRID, x, rule)
-    assert idx.shape == (500, N_VERTICES[rule]) and w.shape == idx.shape
+    chex.assert_shape([idx, w], (500, N_VERTICES[rule]))
     assert idx.dtype == jnp.int32
     assert np.all(np.asarray(w) >= 0.0)
     # sums of <= 16 terms of size <= 1: rounding well below 1e-14
@@ -145,29 +146,34 @@ def test_bad_rule_and_shape():
         interpolation_weights(GRID, np.zeros((2, 3)), "simplex")
 
 
-def test_policy_lookup_nearest_matches_binned_policy_and_simplex_interpolates_q():
-    rng = np.random.default_rng(4)
-    q = -rng.random((GRID.n_states, 3))
-    q[0] = 0.0
-    x = _random_inside(5, 100)
-    a_n, on_n = jax.jit(jax.vmap(lambda s: interpolated_policy_lookup(GRID, q, s,
-                                                                       "nearest")[:2]))(x)
-    pol = np.argmin(q, axis=1)
-    np.testing.assert_array_equal(np.asarray(a_n), pol[np.asarray(GRID.bin(x))])
-    # simplex: argmin of the weighted Q rows (dense oracle)
-    idx, w = interpolation_weights(GRID, x, "simplex")
-    qx = np.einsum("nv,nva->na", np.asarray(w), q[np.asarray(idx)])
-    a_s, on_s = jax.jit(jax.vmap(
-        lambda s: interpolated_policy_lookup(GRID, q, s, "simplex")[:2]))(x)
-    np.testing.assert_array_equal(np.asarray(a_s), np.argmin(qx, axis=1))
-    assert np.all(np.asarray(on_s))
-    # off the grid: no policy unless clamped
-    out = np.array([0.0, 0.4, -1.0, 0.5])
-    assert not bool(interpolated_policy_lookup(GRID, q, out, "simplex")[1])
-    a_c, on_c, _ = interpolated_policy_lookup(GRID, q, out, "simplex", clamp=True)
-    a_in = interpolated_policy_lookup(GRID, q, np.array([0.0, 0.4, -1.0, GRID.x4[-1]]),
-                                      "simplex")[0]
-    assert bool(on_c) and int(a_c) == int(a_in)
+class PolicyLookupVariantsTest(chex.TestCase):
+    """The vmapped policy lookup, jitted and not (chex variants), against dense oracles."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_policy_lookup_nearest_matches_binned_policy_and_simplex_interpolates_q(self):
+        rng = np.random.default_rng(4)
+        q = -rng.random((GRID.n_states, 3))
+        q[0] = 0.0
+        x = _random_inside(5, 100)
+        a_n, on_n = self.variant(jax.vmap(lambda s: interpolated_policy_lookup(GRID, q, s,
+                                                                                "nearest")[:2]))(x)
+        chex.assert_shape([a_n, on_n], (100,))
+        pol = np.argmin(q, axis=1)
+        np.testing.assert_array_equal(np.asarray(a_n), pol[np.asarray(GRID.bin(x))])
+        # simplex: argmin of the weighted Q rows (dense oracle)
+        idx, w = interpolation_weights(GRID, x, "simplex")
+        qx = np.einsum("nv,nva->na", np.asarray(w), q[np.asarray(idx)])
+        a_s, on_s = self.variant(jax.vmap(
+            lambda s: interpolated_policy_lookup(GRID, q, s, "simplex")[:2]))(x)
+        np.testing.assert_array_equal(np.asarray(a_s), np.argmin(qx, axis=1))
+        assert np.all(np.asarray(on_s))
+        # off the grid: no policy unless clamped
+        out = np.array([0.0, 0.4, -1.0, 0.5])
+        assert not bool(interpolated_policy_lookup(GRID, q, out, "simplex")[1])
+        a_c, on_c, _ = interpolated_policy_lookup(GRID, q, out, "simplex", clamp=True)
+        a_in = interpolated_policy_lookup(GRID, q, np.array([0.0, 0.4, -1.0, GRID.x4[-1]]),
+                                          "simplex")[0]
+        assert bool(on_c) and int(a_c) == int(a_in)
 
 
 # --- the interpolated chain: MFPT, VI and walks on the operator ------------------------------

@@ -1,5 +1,6 @@
 """MFPT: quasi-stationary method against dense eigenvalues / solves; extreme chains."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -103,20 +104,30 @@ def test_never_falling_class_gives_infinite_mfpt():
         np.testing.assert_allclose(per[1:][idx], m, rtol=1e-10)
 
 
-def test_mfpt_vmaps_over_sigma(tiny_table):
-    h = tiny_table.heights
-    cost = robustness_cost(tiny_table)
-    sigmas = jnp.array([0.005, 0.015])
+class MfptVmapVariantsTest(chex.TestCase):
+    """VI + MFPT vmapped over sigma, jitted and not (chex variants), against a loop."""
 
-    def one(sig):
-        p = terrain.gaussian_probs(sig, h)
-        return mfpt(tiny_table, p, value_iteration(tiny_table, p, cost).policy).mfpt
+    @pytest.fixture(autouse=True)
+    def _tiny(self, tiny_table):
+        self.tiny_table = tiny_table
 
-    batch = np.asarray(jax.jit(jax.vmap(one))(sigmas))
-    for i, s in enumerate(np.asarray(sigmas)):
-        p = terrain.gaussian(s, np.asarray(h))
-        single = float(mfpt(tiny_table, p, value_iteration(tiny_table, p, cost).policy).mfpt)
-        np.testing.assert_allclose(batch[i], single, rtol=1e-9)
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_mfpt_vmaps_over_sigma(self):
+        tiny_table = self.tiny_table
+        h = tiny_table.heights
+        cost = robustness_cost(tiny_table)
+        sigmas = jnp.array([0.005, 0.015])
+
+        def one(sig):
+            p = terrain.gaussian_probs(sig, h)
+            return mfpt(tiny_table, p, value_iteration(tiny_table, p, cost).policy).mfpt
+
+        batch = np.asarray(self.variant(jax.vmap(one))(sigmas))
+        chex.assert_shape(batch, (2,))
+        for i, s in enumerate(np.asarray(sigmas)):
+            p = terrain.gaussian(s, np.asarray(h))
+            single = float(mfpt(tiny_table, p, value_iteration(tiny_table, p, cost).policy).mfpt)
+            np.testing.assert_allclose(batch[i], single, rtol=1e-9)
 
 
 def test_bad_policy():

@@ -1,3 +1,4 @@
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -35,15 +36,20 @@ def test_energies_match_drake():
         assert abs(float(pe) - s["potential_energy"]) < DRAKE_TOL
 
 
-def test_dynamics_jit_equals_nojit_and_vmap_equals_loop():
-    params = ModelParams(slope=0.03)
-    rng = np.random.default_rng(0)
-    qs = rng.uniform([1.0, 2.5, -2, -2], [2.0, 3.8, 2, 2], size=(16, 4))
-    taus = rng.uniform(-5, 5, 16)
-    batched = jax.jit(jax.vmap(lambda q, t: dynamics(params, q, t)))(qs, taus)
-    loop = np.stack([np.asarray(dynamics(params, q, t)) for q, t in zip(qs, taus)])
-    # jit vs eager differ only by XLA operation fusion: rounding level.
-    np.testing.assert_allclose(batched, loop, rtol=1e-12, atol=1e-12)
+class DynamicsVariantsTest(chex.TestCase):
+    """The vmapped dynamics, jitted and not (chex variants), against a Python loop."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_dynamics_jit_equals_nojit_and_vmap_equals_loop(self):
+        params = ModelParams(slope=0.03)
+        rng = np.random.default_rng(0)
+        qs = rng.uniform([1.0, 2.5, -2, -2], [2.0, 3.8, 2, 2], size=(16, 4))
+        taus = rng.uniform(-5, 5, 16)
+        batched = self.variant(jax.vmap(lambda q, t: dynamics(params, q, t)))(qs, taus)
+        chex.assert_shape(batched, (16, 2))
+        loop = np.stack([np.asarray(dynamics(params, q, t)) for q, t in zip(qs, taus)])
+        # jit vs eager differ only by XLA operation fusion: rounding level.
+        np.testing.assert_allclose(batched, loop, rtol=1e-12, atol=1e-12)
 
 
 def test_fast_sincos_matches_numpy():

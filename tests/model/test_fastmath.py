@@ -1,9 +1,9 @@
 """model.fastmath.sincos against NumPy's libm sin/cos (an independent implementation) over a wide
 range, in float64 and float32, and the Pythagorean identity."""
 
+import chex
 import jax
 import numpy as np
-import pytest
 
 from compassgait.model.fastmath import sincos
 
@@ -29,15 +29,19 @@ def test_sincos_float64_within_a_few_ulp_of_libm():
     np.testing.assert_allclose(s * s + c * c, 1.0, rtol=0, atol=8 * ULP64)
 
 
-@pytest.mark.parametrize("jit", [True, False])
-def test_sincos_float32_to_float32_rounding(jit):
-    # float32 inputs stay float32 (the constants are weakly typed), so no x64 toggle is needed
-    x = _grid(np.float32)
-    x = x[np.abs(x) < 1e4]  # float32 reduction keeps ~ulp(x) of the argument itself
-    f = jax.jit(sincos) if jit else sincos
-    s, c = (np.asarray(v) for v in f(jax.numpy.asarray(x, jax.numpy.float32)))
-    assert s.dtype == np.float32 and c.dtype == np.float32
-    ref_s, ref_c = np.sin(x.astype(np.float64)), np.cos(x.astype(np.float64))
-    # float32 argument rounding already limits |x| ulp(x); allow that plus a few ulp of 1
-    tol = 4 * ULP32 + np.abs(x.astype(np.float64)) * ULP32
-    assert np.all(np.abs(s - ref_s) <= tol) and np.all(np.abs(c - ref_c) <= tol)
+class SincosFloat32Test(chex.TestCase):
+    """float32 sincos, jitted and not (chex variants), against float64 libm."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_sincos_float32_to_float32_rounding(self):
+        # float32 inputs stay float32 (the constants are weakly typed), so no x64 toggle is
+        # needed
+        x = _grid(np.float32)
+        x = x[np.abs(x) < 1e4]  # float32 reduction keeps ~ulp(x) of the argument itself
+        x32 = jax.numpy.asarray(x, jax.numpy.float32)
+        s, c = (np.asarray(v) for v in self.variant(sincos)(x32))
+        assert s.dtype == np.float32 and c.dtype == np.float32
+        ref_s, ref_c = np.sin(x.astype(np.float64)), np.cos(x.astype(np.float64))
+        # float32 argument rounding already limits |x| ulp(x); allow that plus a few ulp of 1
+        tol = 4 * ULP32 + np.abs(x.astype(np.float64)) * ULP32
+        assert np.all(np.abs(s - ref_s) <= tol) and np.all(np.abs(c - ref_c) <= tol)

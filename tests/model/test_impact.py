@@ -1,3 +1,4 @@
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -74,13 +75,18 @@ def test_pushoff_changes_linear_momentum_by_p_along_trailing_leg(impulse):
     assert float(res.impulse_energy) > 0
 
 
-def test_impact_vmaps_over_params_and_impulses():
-    base = ModelParams()
-    variants = [ModelParams(leg_mass=m, hip_mass=h) for m, h in ((2.0, 2.0), (3.0, 1.0))]
-    stacked = stack_params(variants)
-    q = joint_state(base, np.array([0.0, 0.46, -1.2, 0.0]))
-    batched = jax.vmap(lambda p: impact(p, q, 1.0).q_post)(stacked)
-    loop = [impact(p, q, 1.0).q_post for p in variants]
-    np.testing.assert_allclose(batched, np.stack(loop), rtol=1e-12, atol=1e-12)
-    mass_matrix, _ = floating_mass_matrix(base, q)
-    assert np.all(np.linalg.eigvalsh(np.asarray(mass_matrix)) > 0)
+class ImpactVariantsTest(chex.TestCase):
+    """impact vmapped over stacked params, jitted and not (chex variants), against a loop."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_impact_vmaps_over_params_and_impulses(self):
+        base = ModelParams()
+        variants = [ModelParams(leg_mass=m, hip_mass=h) for m, h in ((2.0, 2.0), (3.0, 1.0))]
+        stacked = stack_params(variants)
+        q = joint_state(base, np.array([0.0, 0.46, -1.2, 0.0]))
+        batched = self.variant(jax.vmap(lambda p: impact(p, q, 1.0).q_post))(stacked)
+        chex.assert_shape(batched, (2, 4))
+        loop = [impact(p, q, 1.0).q_post for p in variants]
+        np.testing.assert_allclose(batched, np.stack(loop), rtol=1e-12, atol=1e-12)
+        mass_matrix, _ = floating_mass_matrix(base, q)
+        assert np.all(np.linalg.eigvalsh(np.asarray(mass_matrix)) > 0)

@@ -1,3 +1,4 @@
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,4 +51,5 @@ def test_traced_core_flags_non_physical_without_nan():
     xs = jnp.array([[0.0, 0.46, -1.0, 0.0], [0.0, -0.2, 0.0, 0.0], [0.5, 2.5, 0, 0]])
     q, ok = jax.jit(jax.vmap(lambda x: joint_state_unchecked(params, x)))(xs)
     assert ok.tolist() == [True, False, False]
-    assert bool(jnp.all(jnp.isfinite(q)))
+    chex.assert_shape(q, (3, 4))
+    chex.assert_tree_all_finite(q)
