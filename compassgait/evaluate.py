@@ -377,5 +377,7 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     return PolicyEvaluation(results=results, chains=chains, mfpt=mfpts)
 
 
-__all__ = ["MFPT_METHODS", "Chain", "ClosedLoop", "EvaluationResult",
-           "PolicyEvaluation", "evaluate_policy"]
+__all__ = [
+    "Chain", "ClosedLoop", "EvaluationResult", "MFPT_METHODS", "PolicyEvaluation",
+    "evaluate_policy",
+]

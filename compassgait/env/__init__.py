@@ -29,7 +29,7 @@ ENV_ID = "compassgait/CompassGait-v0"
 """Gymnasium id registered by :mod:`compassgait.env.gymnasium`."""
 
 __all__ = [
-    "ACTION_MODES", "ALPHA_HIGH_RAD", "ALPHA_LOW_RAD", "ENV_ID", "REWARDS", "EnvParams",
-    "EnvState", "episode_summary", "reset", "rollout", "stack_env_params", "step", "step_env",
+    "ACTION_MODES", "ALPHA_HIGH_RAD", "ALPHA_LOW_RAD", "ENV_ID", "EnvParams", "EnvState",
+    "REWARDS", "episode_summary", "reset", "rollout", "stack_env_params", "step", "step_env",
     "step_reward", "to_action",
 ]

@@ -181,7 +181,8 @@ def fit_walk_axes(states, x0, heights, *, base: Grid | None = None,
     return Grid(*axes)
 
 
-__all__ = ["MARGIN_SPACINGS", "OFF_GRID_RULES", "WALK_REFINE", "Successors", "check_off_grid",
-           "coverage",
-           "fit_axes", "fit_axis", "fit_grid", "fit_walk_axes", "load_successors",
-           "save_successors", "simulate_successors", "successors_for_table", "successors_path"]
+__all__ = [
+    "MARGIN_SPACINGS", "OFF_GRID_RULES", "Successors", "WALK_REFINE", "check_off_grid", "coverage",
+    "fit_axes", "fit_axis", "fit_grid", "fit_walk_axes", "load_successors", "save_successors",
+    "simulate_successors", "successors_for_table", "successors_path",
+]

@@ -327,8 +327,10 @@ def monte_carlo_probs(key, sigma, heights, n_samples: int = 1_000_000, decimals:
     return jnp.zeros_like(hs).at[order].set(rounded / jnp.sum(rounded))
 
 
-__all__ = ["APPENDIX_GA_WINDOW_S", "APPENDIX_SHORT_WINDOW_S", "APPENDIX_TIME_LIMIT_S",
-           "AppendixMechanics", "GOA_VARIANTS", "VARIANTS", "energy_window_samples", "octave_ke",
-           "octave_pe", "IMPACT_INERTIA", "monte_carlo_probs", "octave_initial_angles",
-           "octave_swap_angles", "rad_deg_rad", "swing_com_unparenthesised",
-           "swing_com_velocity_slip", "switch_names", "to_mechanics", "variant_window_s"]
+__all__ = [
+    "APPENDIX_GA_WINDOW_S", "APPENDIX_SHORT_WINDOW_S", "APPENDIX_TIME_LIMIT_S",
+    "AppendixMechanics", "GOA_VARIANTS", "IMPACT_INERTIA", "VARIANTS", "energy_window_samples",
+    "monte_carlo_probs", "octave_initial_angles", "octave_ke", "octave_pe", "octave_swap_angles",
+    "rad_deg_rad", "swing_com_unparenthesised", "swing_com_velocity_slip", "switch_names",
+    "to_mechanics", "variant_window_s",
+]

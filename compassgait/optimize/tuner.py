@@ -540,8 +540,7 @@ def gradient_tune(params: ModelParams, x, alpha_des, terrain,
 
 __all__ = [
     "APPENDIX_DELTAS", "APPENDIX_ITERATIONS", "APPENDIX_START_BOUNDS", "Curve", "DescentResult",
-    "DescentSettings", "GradientResult", "Metric", "crop_bounds", "curve_weights",
+    "DescentSettings", "GradientResult", "Metric", "crop_bounds", "curve_points", "curve_weights",
     "descend", "evaluate_bounds", "evaluate_bounds_at_states", "gradient_tune", "longest_run",
-    "probe_signs",
-    "curve_points", "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
+    "probe_signs", "smoothed_metric", "tradeoff_curve_unchecked", "tradeoff_metric",
 ]
