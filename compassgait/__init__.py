@@ -12,8 +12,41 @@ public name is one entry of ``_EXPORTS`` (name -> defining module) and of ``__al
 import importlib
 import importlib.util
 import types
+from typing import TYPE_CHECKING
 
 from compassgait._version import __version__
+
+if TYPE_CHECKING:  # the same names for static tools (type checkers, the API docs)
+    from compassgait import terrain, thesis
+    from compassgait.analysis.walks import operating_points, walk_summary
+    from compassgait.batch import step_batch
+    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.control.action import Action, control_torque, stack_actions
+    from compassgait.control.base import Controller, stack_controllers
+    from compassgait.control.feedback import LinearFeedback, TorqueProfile
+    from compassgait.control.heuristic import (
+        heuristic_action,
+        heuristic_actions,
+        robustness_actions,
+    )
+    from compassgait.evaluate import EvaluationResult, PolicyEvaluation, evaluate_policy
+    from compassgait.mdp import Grid, TransitionTable, build_table, load_table
+    from compassgait.mdp.chain import PolicyChain
+    from compassgait.mdp.costs import robustness_cost, tradeoff_cost
+    from compassgait.mdp.learning import async_value_iteration, learn_on_trajectory
+    from compassgait.mdp.mfpt import MFPTResult, mfpt
+    from compassgait.mdp.value_iteration import VIResult, solve_weights, value_iteration
+    from compassgait.mdp.walk import WalkStats, chain_walks, walk
+    from compassgait.model.appendix import AppendixMechanics
+    from compassgait.model.dynamics import dynamics, mechanical_energy
+    from compassgait.model.impact import ImpactResult, impact
+    from compassgait.model.kinematics import joint_state, section_state
+    from compassgait.model.params import ModelParams, stack_params
+    from compassgait.optimize.ga import GAConfig, run_ga, run_many, sweep
+    from compassgait.optimize.tuner import descend, gradient_tune, tradeoff_metric
+    from compassgait.policy import Policy, load_policy, save_policy
+    from compassgait.step import StepOutcome, SwingOutcome, step, step_unchecked, swing
+    from compassgait.trajectory import step_trajectory
 
 _EXPORTS = {
     "terrain": "compassgait.terrain",  # submodules exported as modules
