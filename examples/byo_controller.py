@@ -8,9 +8,10 @@ PD (``Action.robustness_pd``), stacks a few of them into an action set, builds t
 table, solves the robustness value iteration (Eq. 5.3) and walks the policy in the closed loop
 on the continuous model.
 
-How long: ``--tiny`` (a 144-state grid, 4 controllers, 3 heights) takes about a minute of
-wall time on a shared 2-core machine, mostly JAX compilation. Without it (the 2,000-state
-stride-2 grid, 8 controllers, 17 heights) it takes several minutes.
+How long: ``--tiny`` (a 144-state grid, 4 controllers, 3 heights) took 104 s of wall time
+(43 s of CPU, mostly JAX compilation) on the shared 2-core machine at load ~16. The default
+settings (the 2,000-state stride-2 grid, 8 controllers, 17 heights) run longer and are not
+timed.
 
     python examples/byo_controller.py --tiny
 """

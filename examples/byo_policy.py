@@ -6,9 +6,10 @@ from to one ``.npz``; ``compassgait.load_policy`` reads it back (no table, no va
 needed), the closed loop walks it, and using it with a different action set is refused with
 one line naming what differs.
 
-How long: ``--tiny`` (a 144-state grid, 4 actions, 3 heights) takes about a minute of wall
-time on a shared 2-core machine, mostly JAX compilation. Without it (the 2,000-state stride-2
-grid, the 54 chapter-6 actions, 17 heights) it takes several minutes.
+How long: ``--tiny`` (a 144-state grid, 4 actions, 3 heights) took 83 s of wall time (38 s of
+CPU, mostly JAX compilation) on the shared 2-core machine at load ~16. The default settings
+(the 2,000-state stride-2 grid, the 54 chapter-6 actions, 17 heights) run longer and are not
+timed.
 
     python examples/byo_policy.py --tiny
 """

@@ -7,9 +7,9 @@ heights' outer bin edges unless asked to clip them. The distribution drives valu
 then ``closed_loop_walks(..., profile=...)`` walks the policy over the measured sequence itself,
 step i onto height i, and reports why each walker stopped (fall, grid exit, end of profile).
 
-How long: ``--tiny`` (a 144-state grid, 4 actions, 3 heights) takes about a minute of wall
-time on a shared 2-core machine, mostly JAX compilation. Without it (the 2,000-state stride-2
-grid, 54 actions, 17 heights) it takes several minutes.
+How long: ``--tiny`` (a 144-state grid, 4 actions, 3 heights) took 91 s of wall time (36 s of
+CPU, mostly JAX compilation) on the shared 2-core machine at load ~16. The default settings
+(the 2,000-state stride-2 grid, 54 actions, 17 heights) run longer and are not timed.
 
     python examples/byo_terrain.py --tiny
 """
