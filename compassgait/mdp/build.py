@@ -25,6 +25,7 @@ import numpy as np
 from compassgait import status as step_status
 from compassgait.batch import pool_steps
 from compassgait.control.action import Action
+from compassgait.control.base import check_controller
 from compassgait.io import atomic_savez, write_json
 from compassgait.locking import OutputLock, busy_message, holder, lock_path, output_lock
 from compassgait.mdp.grid import FALL_STATE, Grid
@@ -85,13 +86,8 @@ def start_chunk(params: ModelParams, heights, actions: Action, states_all, i: in
 
 
 def _check_actions(actions: Action) -> int:
-    if not isinstance(actions, Action):
-        raise ValueError("actions: expected a stacked Action (compassgait.stack_actions)")
-    a = np.shape(actions.alpha_des)
-    if len(a) != 1 or a[0] == 0:
-        raise ValueError(f"actions: expected a stacked Action with one batch axis [A], got "
-                         f"alpha_des shape {a}")
-    return int(a[0])
+    # any controller type (compassgait.control.Controller), stacked [A]
+    return check_controller(actions, "actions", stacked=True)
 
 
 def simulate_pairs(params: ModelParams, heights, actions: Action, states, action_idx,
