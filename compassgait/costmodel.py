@@ -161,7 +161,6 @@ def resolved_config(name: str, quick: bool, tiny: bool = False,
     """The config experiment ``name`` will run with (CONFIG, + QUICK/TINY, + overrides)."""
     import importlib
 
-
     m = importlib.import_module(f"compassgait.experiments.{name}")
     cfg = m.CONFIG
     if quick or tiny:

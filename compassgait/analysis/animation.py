@@ -143,7 +143,6 @@ def plot_state_trajectory(path, params: ModelParams, xs, heights=None, actions: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     xs = np.asarray(xs, np.float64)
     xt = thesis.state_thesis_units(xs)
     n_rows = 2 if actions is not None else 1

@@ -62,7 +62,6 @@ def _run_chunks(cfg, out_dir: Path):
     import jax
     from tqdm import tqdm
 
-
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     gcfg = ga.GAConfig.thesis(5.0, n_offspring=cfg["n_offspring"],
                               max_generations=cfg["max_generations"],
@@ -105,7 +104,6 @@ def main(argv=None) -> int:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
 
     t0 = time.perf_counter()
     h, gcfg = _run_chunks(cfg, out_dir)
@@ -259,6 +257,9 @@ def main(argv=None) -> int:
         print(f"quadratic fit (M=6 kg): {summary['quadratic_fit']}; impulse R² "
               f"{summary['impulse_fit']['r2']:.4f}")
     return 0
+
+
+__all__ = ["CONFIG", "QUICK", "THESIS", "TINY", "main"]
 
 
 if __name__ == "__main__":

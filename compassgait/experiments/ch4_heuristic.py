@@ -80,7 +80,6 @@ def _names(names, flags):
 def _selection(cfg, params, out_dir, plt):
     import jax
 
-
     gcfg = ga.GAConfig.thesis(cfg["sel_w_energy"], max_generations=cfg["sel_generations"],
                               window=cfg["sel_generations"])  # run past convergence
     res = ga.run_ga(jax.random.PRNGKey(cfg["seed"]), params, gcfg)
@@ -205,7 +204,6 @@ def _second_state_ga(cfg, params, tab):
     import jax
     import jax.numpy as jnp
 
-
     sg = cfg["second_ga"]
     base = ga.GAConfig.thesis(5.0, n_offspring=50, max_generations=sg["max_generations"],
                               n_test_states=sg["n_test_states"],
@@ -242,7 +240,6 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from tqdm import tqdm
-
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     norm = cfg["metric_normalization"]
@@ -402,6 +399,9 @@ def main(argv=None) -> int:
           f"; ramped/flat speed range {summary['ramped_vs_flat']['speed_range_ratio']}; "
           f"wall {summary['wall_s']:.1f} s -> {out_dir}")
     return 0
+
+
+__all__ = ["CONFIG", "QUICK", "STATES", "THESIS", "TINY", "main"]
 
 
 if __name__ == "__main__":

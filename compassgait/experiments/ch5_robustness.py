@@ -67,7 +67,6 @@ def main(argv=None) -> dict:
     import matplotlib.pyplot as plt
     import numpy as np
 
-
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
     grid = Grid.strided(cfg["grid_stride"])
     actions = robustness_actions()
@@ -229,6 +228,9 @@ def main(argv=None) -> dict:
     write_json(out / "summary.json", summary)
     print(f"wrote {out}")
     return summary
+
+
+__all__ = ["CONFIG", "QUICK", "THESIS_STATEMENT", "TINY", "main"]
 
 
 if __name__ == "__main__":

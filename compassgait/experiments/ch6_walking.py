@@ -117,7 +117,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     t_start = time.perf_counter()
     label = " [quick: coarse grid]" if cfg["quick"] else ""
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
@@ -523,6 +522,9 @@ def grid_decides_table(gd: dict) -> str:
                 f" | {worst} | {two('speed_mps')} | {two('sct_thesis_3g')} | "
                 f"{' / '.join(_num(v, '.4g') for v in mf)} |")
     return "\n".join(lines) + "\n"
+
+
+__all__ = ["CONFIG", "QUICK", "THESIS", "TINY", "grid_decides_table", "main"]
 
 
 if __name__ == "__main__":

@@ -265,7 +265,6 @@ def ga_claims(key, params, gcfg_fn, cfg) -> dict:
     one non-failing validation step if fewer than 3 validated, flagged)."""
     import jax
 
-
     g = cfg["ga"]
     gcfg = gcfg_fn(n_offspring=g["n_offspring"], max_generations=g["max_generations"],
                    n_test_states=g["n_test_states"], n_validation=g["n_validation"])
@@ -442,7 +441,6 @@ def main(argv=None) -> dict:
     cfg, out_dir = parse_config("claims", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY, rules=RULES)
     import jax
-
 
     t_all = time.perf_counter()
     key = jax.random.PRNGKey(cfg["seed"])
@@ -627,6 +625,14 @@ def _fmt(v):
     if isinstance(v, (list, tuple)):
         return "(" + ", ".join(f"{x:.3g}" for x in v) + ")"
     return f"{v:.3g}"
+
+
+__all__ = [
+    "COLUMNS", "CONFIG", "DYNAMICS", "EXPLAINED_FRACTION", "FIGURE_COLUMNS", "GA_SECONDARY",
+    "GA_VARIANT", "QUICK", "RULES", "THESIS", "TINY", "TUNER_ALT_VARIANT", "TUNER_VARIANT",
+    "build", "dynamics_mechanics", "ga_claims", "ga_secondary", "gap", "main", "mfpt_claim",
+    "plot_figures", "switch_verdict", "tuner_claims", "verdict",
+]
 
 
 if __name__ == "__main__":

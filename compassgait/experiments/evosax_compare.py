@@ -63,7 +63,6 @@ def _cma_runs(params, keys, configs, population: int, generations: int, std_init
     import jax.numpy as jnp
     from evosax.algorithms import CMA_ES
 
-
     dummy = jnp.zeros(configs.initial.shape[-1])
     es = CMA_ES(population_size=population, solution=dummy)
     es_params = es.default_params.replace(std_init=jnp.asarray(std_init))
@@ -97,7 +96,6 @@ def main(argv=None) -> dict:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
 
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     P, G = int(cfg["population"]), int(cfg["max_generations"])

@@ -105,7 +105,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     models, meta = mass_models(cfg)
     stacked = stack_params(models)
     gcfg = ga.GAConfig.thesis(5.0, n_offspring=cfg["n_offspring"],

@@ -133,7 +133,6 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     params = ModelParams(max_step_time=cfg["max_step_time_s"])
     t61 = thesis.TABLE_6_1
     alpha = t61["alpha_des_deg"] * thesis.DEG

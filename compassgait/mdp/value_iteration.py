@@ -134,7 +134,6 @@ def _vi_sharded(op: TransitionOperator, cost_bar, probs, mass, gamma, tol, max_i
     too (else shared, B' = 1)."""
     from jax.sharding import PartitionSpec as P
 
-
     mesh = mesh_1d(devices)
     p_spec = P(AXIS) if shard_probs else P()
     m_spec = None if mass is None else (P(None, AXIS) if shard_probs else P())
