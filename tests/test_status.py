@@ -2,6 +2,7 @@
 
 import importlib
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,9 +26,9 @@ def _walking(kp_scale=1.366):
 
 
 def _assert_finite(out):
-    for f in ("next_state", "distance", "duration", "energy", "max_backward_rate",
-              "impulse_energy", "collision_loss"):
-        assert np.all(np.isfinite(np.asarray(getattr(out, f)))), f
+    chex.assert_tree_all_finite({f: getattr(out, f) for f in (
+        "next_state", "distance", "duration", "energy", "max_backward_rate", "impulse_energy",
+        "collision_loss")})
 
 
 def test_walking_step_crosses_every_height():

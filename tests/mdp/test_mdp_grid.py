@@ -1,5 +1,6 @@
 """Grid: Table 5.1, row-major numbering, nearest-value binning with the fall rule."""
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ def test_thesis_grid():
 def test_row_major_order_and_roundtrip():
     g = Grid([0.0, 1.0], [0.0, 1.0, 2.0], [0.0, 1.0], [0.0, 1.0, 2.0, 3.0])
     st = g.states()
-    assert st.shape == (g.n_grid, 4)
+    chex.assert_shape(st, (g.n_grid, 4))
     # last axis fastest: consecutive states differ in X4
     np.testing.assert_array_equal(st[0], [0, 0, 0, 0])
     np.testing.assert_array_equal(st[1], [0, 0, 0, 1])

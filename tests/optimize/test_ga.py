@@ -1,6 +1,7 @@
 """GA pieces: cost terms by hand, mutation statistics and clipping, the convergence rule, and
 the pooled GA driver against the vmapped per-example core (tiny settings)."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -116,9 +117,9 @@ def test_pooled_runs_equal_vmapped_core(batch):
     configs = ga.stack_configs(cfg, WEIGHTS_E, WEIGHTS_S)
     ref = jax.jit(jax.vmap(ga.run_ga_unchecked, in_axes=(0, None, 0)))(keys, params, configs)
     _assert_same_runs(res, ref)
-    assert res.best_genome.shape == (2, 4, 21)
+    chex.assert_shape(res.best_genome, (2, 4, 21))
     assert np.all(np.asarray(res.best_genome) >= np.asarray(cfg.lower) - 1e-12)
-    assert np.all(np.isfinite(np.asarray(res.best_cost)))
+    chex.assert_tree_all_finite(res.best_cost)
 
 
 def test_runs_do_not_interact(batch):
@@ -160,7 +161,7 @@ def test_run_models_equals_run_many_per_model(batch):
     params, keys, cfg, res = batch
     other = ModelParams(max_step_time=1.0, leg_mass=1.0)
     out = ga.run_models(keys, stack_params([params, other]), WEIGHTS_E, WEIGHTS_S, cfg)
-    assert out.genome.shape == (2, 2, 21)
+    chex.assert_shape(out.genome, (2, 2, 21))
     _assert_same_runs(jax.tree_util.tree_map(lambda a: a[0], out), res)
     ref_other = ga.run_many(keys, other, WEIGHTS_E, WEIGHTS_S, cfg)
     _assert_same_runs(jax.tree_util.tree_map(lambda a: a[1], out), ref_other)
