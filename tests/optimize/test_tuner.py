@@ -1,5 +1,6 @@
 """Tuner: crop-and-bound rule on synthetic curves, probe signs, and a tiny real descent."""
 
+import chex
 import jax.numpy as jnp
 import numpy as np
 
@@ -46,7 +47,7 @@ def test_metric_without_survivors_keeps_bounds():
 
 def test_probe_signs_cover_all_diagonals():
     s = tuner.probe_signs()
-    assert s.shape == (64, 6)
+    chex.assert_shape(s, (64, 6))
     assert len({tuple(r) for r in s}) == 64
     np.testing.assert_array_equal(s[0], -np.ones(6))
     np.testing.assert_array_equal(s[1], [1, -1, -1, -1, -1, -1])
@@ -60,7 +61,7 @@ def test_descent_tiny_stops_and_improves():
     assert res.history_bounds.shape[1] == 6
     assert 1 <= res.iterations <= 2
     assert res.steps == 3 + res.iterations * 64 * 3
-    assert np.all(np.isfinite(res.history_metric))
+    chex.assert_tree_all_finite(res.history_metric)
     # the first move = the cropped bounds of the best of the 64 probes, evaluated separately
     start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
     probes = start + tuner.probe_signs() * np.asarray(thesis.TABLE_4_2_DELTAS)
@@ -76,8 +77,8 @@ def test_smoothed_metric_has_finite_gradient():
     alpha = thesis.TABLE_4_1["alpha_des_deg"] * thesis.DEG
     res = tuner.gradient_tune(params, x, alpha, 0.0, weights=np.linspace(0, 1, 3),
                               iterations=1, learning_rate=0.05)
-    assert res.history_bounds.shape == (2, 6)
-    assert np.all(np.isfinite(res.history_metric))
+    chex.assert_shape(res.history_bounds, (2, 6))
+    chex.assert_tree_all_finite(res.history_metric)
     # the update moved the bounds (non-zero forward-mode gradient)
     assert not np.allclose(res.history_bounds[0], res.history_bounds[1])
 
