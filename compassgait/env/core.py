@@ -56,6 +56,7 @@ import numpy as np
 from compassgait import terrain, thesis
 from compassgait._validate import concrete
 from compassgait.control.action import Action
+from compassgait.control.base import Controller
 from compassgait.control.heuristic import RAMPED_KD_SI, RAMPED_KP_SI, heuristic_action
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.model.params import ModelParams
@@ -252,7 +253,10 @@ def step_env(key, state: EnvState, action, params: EnvParams):
     k_terrain, _ = jax.random.split(key)
     hi = terrain.sample_indices(k_terrain, params.terrain_probs)
     h = params.heights[hi]
-    out = step_unchecked(params.model, state.x, to_action(action, params), jnp.reshape(h, (1,)),
+    # a Controller passed as the action steps as given (e.g. compassgait.policy.Policy's
+    # env_policy); otherwise the action mode's index / (alpha_des, w) maps to an Action
+    act = action if isinstance(action, Controller) else to_action(action, params)
+    out = step_unchecked(params.model, state.x, act, jnp.reshape(h, (1,)),
                          track_convergence=False)
     fell = out.fallen[0]
     x_next = out.next_state[0]
@@ -335,3 +339,10 @@ def episode_summary(totals: dict, params: EnvParams) -> dict:
         "sct_total_mass": e / (m * d) if d > 0 else float("inf"),
         "distance_m": d,
     }
+
+
+__all__ = [
+    "ACTION_MODES", "ALPHA_HIGH_RAD", "ALPHA_LOW_RAD", "DEFAULT_MAX_DISTANCE_M",
+    "DEFAULT_MAX_STEPS", "EnvParams", "EnvState", "REWARDS", "episode_summary", "reset", "rollout",
+    "stack_env_params", "step", "step_env", "step_reward", "to_action",
+]
