@@ -67,6 +67,7 @@ nav:
       - Model and step: model.md
       - Controllers: controllers.md
       - Terrain: terrain.md
+      - Policies as files: policies.md
       - GA, heuristic, tuners: optimize.md
       - MDP, value iteration, MFPT: mdp.md
       - Walking: walking.md
