@@ -51,10 +51,13 @@ def rank(module: str) -> int | None:
 
 
 def _imports(path: Path):
-    """(node, targets, top_level) for every package import of a module: targets are module
-    names (a ``from pkg import submodule`` targets the submodule)."""
+    """(node, targets, module_level) for every package import of a module: targets are module
+    names (a ``from pkg import submodule`` targets the submodule); module_level: not inside a
+    function."""
     tree = ast.parse(path.read_text())
-    top = {id(n) for n in tree.body}
+    in_function = {id(n) for f in ast.walk(tree)
+                   if isinstance(f, ast.FunctionDef | ast.AsyncFunctionDef)
+                   for n in ast.walk(f)}  # module level includes `if TYPE_CHECKING:` blocks
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and (
                 node.module == "compassgait" or node.module.startswith("compassgait.")):
@@ -67,7 +70,7 @@ def _imports(path: Path):
                 continue
         else:
             continue
-        yield node, targets, id(node) in top
+        yield node, targets, id(node) not in in_function
 
 
 GRAPH = {m: {t for _, ts, top in _imports(p) if top for t in ts if t in MODULES and t != m}
