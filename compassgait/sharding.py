@@ -64,9 +64,14 @@ def fetch(x) -> np.ndarray:
 
 DEFAULT_HEARTBEAT_S = 10
 """Seconds without a sign of life after which a multi-process run declares a peer lost
-(:func:`watch_peers`). JAX's own coordination heartbeat is set to twice this, so that the
-one-line report of :func:`watch_peers` comes first and JAX's multi-line shutdown log never
-does."""
+(:func:`watch_peers`). JAX's own coordination heartbeat is set to four times this
+(:data:`JAX_HEARTBEAT_FACTOR`), so that the one-line report of :func:`watch_peers` comes
+first and JAX's multi-line log does not."""
+
+JAX_HEARTBEAT_FACTOR = 4
+"""JAX's ``heartbeat_timeout_seconds`` over ours. With twice ours, JAX's service once declared
+the killed peer dead at the same moment as :func:`watch_peers` (its log came first, on the
+loaded 2-core machine); :func:`watch_peers` reports within 11/8 of ours."""
 
 _heartbeat_s = DEFAULT_HEARTBEAT_S
 
@@ -81,7 +86,8 @@ def init_distributed(coordinator: str, num_processes: int, process_id: int, *,
     so the sharded evaluators split their work over all of them (each process computes its
     addressable shards); process 0 writes the results. ``heartbeat_s`` (integer >= 1): a peer
     silent this long is reported lost by :func:`watch_peers`; JAX's coordination service
-    declares it dead after ``2 * heartbeat_s`` (``heartbeat_timeout_seconds``).
+    declares it dead after ``JAX_HEARTBEAT_FACTOR * heartbeat_s``
+    (``heartbeat_timeout_seconds``).
     """
     global _heartbeat_s
     host, sep, port = str(coordinator).rpartition(":")
@@ -97,7 +103,7 @@ def init_distributed(coordinator: str, num_processes: int, process_id: int, *,
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=str(coordinator),
                                num_processes=int(num_processes), process_id=int(process_id),
-                               heartbeat_timeout_seconds=2 * int(heartbeat_s))
+                               heartbeat_timeout_seconds=JAX_HEARTBEAT_FACTOR * int(heartbeat_s))
     _heartbeat_s = int(heartbeat_s)
 
 
@@ -246,5 +252,6 @@ class watch_peers:  # noqa: N801 - used as a context manager, like a function
         return False
 
 
-__all__ = ["AXIS", "DEFAULT_HEARTBEAT_S", "exit_on_peer_lost", "fetch", "init_distributed",
-           "leading_sharding", "mesh_1d", "put_leading", "shard_leading", "watch_peers"]
+__all__ = ["AXIS", "DEFAULT_HEARTBEAT_S", "JAX_HEARTBEAT_FACTOR", "exit_on_peer_lost", "fetch",
+           "init_distributed", "leading_sharding", "mesh_1d", "put_leading", "shard_leading",
+           "watch_peers"]

@@ -23,17 +23,23 @@ ARGS = ["table", "--stride", "8", "--max-step-time", "0.5", "--chunk-size", "16"
 NOT_THE_REPORT = ("transition table:", "*****", "[Compiling module")
 SLOW_COMPILE_ALARM = "slow_operation_alarm.cc"
 # process 1 kills itself (SIGKILL: no cleanup, no atexit) right after its second chunk; the
-# kill is real, only its moment is fixed (a kill from outside could land after the last chunk)
+# kill is real, only its moment is fixed (a kill from outside could land after the last chunk).
+# With BUSY set, process 0 sleeps 60 s in its second chunk's callback (a long chunk): only the
+# heartbeat can tell it that process 1 is gone.
 KILL_AFTER_SECOND_CHUNK = """
-import os, signal, sys
+import os, signal, sys, time
 import compassgait.mdp as mdp
 build_table = mdp.build_table
+rank = int(sys.argv[sys.argv.index("--process-id") + 1])
 def on_chunk(i, n):
-    if i == 1:
+    if i == 1 and rank == 1:
         os.kill(os.getpid(), signal.SIGKILL)
+    if i == 1 and rank == 0 and os.environ.get("BUSY"):
+        time.sleep(60)
 mdp.build_table = lambda *a, **kw: build_table(*a, on_chunk=on_chunk, **kw)
 from compassgait.cli import main
-sys.exit(main(sys.argv[1:]))
+sys.argv[0] = "compassgait"
+sys.exit(main())  # as the command line does (its compile cache too)
 """
 
 
@@ -49,16 +55,16 @@ def _env(n_devices):
     return env
 
 
-def _launch(out, port, kill_process_1=False):
+def _launch(out, port, kill_process_1=False, busy=False):
     procs = []
     for i in range(2):
         argv = [*ARGS, "--out", str(out), "--coordinator", f"127.0.0.1:{port}",
                 "--num-processes", "2", "--process-id", str(i), "--heartbeat-s",
                 str(HEARTBEAT_S)]
-        head = ([sys.executable, "-c", KILL_AFTER_SECOND_CHUNK] if kill_process_1 and i == 1
+        head = ([sys.executable, "-c", KILL_AFTER_SECOND_CHUNK] if kill_process_1
                 else [sys.executable, "-m", "compassgait.cli"])
         # COMPASSGAIT_TRACEBACK: if the loss were not caught, its traceback shows in the log
-        env = dict(_env(1), COMPASSGAIT_TRACEBACK="1")
+        env = dict(_env(1), COMPASSGAIT_TRACEBACK="1", BUSY="1" if busy else "")
         procs.append(subprocess.Popen(head + argv, env=env, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True))
     return procs
@@ -93,8 +99,7 @@ def test_killed_process_is_reported_and_the_relaunch_resumes(tmp_path):
     assert rcs == [3, -9], (rcs, err0[-2000:])  # the survivor's code 3; SIGKILL
     # the survivor: exit code 3, exactly one line on stderr, within the heartbeat of the kill
     # (it notices at its next exchange of results, so well within; the bound is the promise)
-    lines = [ln for ln in err0.replace("\r", "\n").splitlines() if ln.strip() and not
-             ln.startswith(NOT_THE_REPORT) and SLOW_COMPILE_ALARM not in ln]
+    lines = _report_lines(err0)
     assert len(lines) == 1, err0[:3000]
     line = lines[0]
     assert line.startswith("compassgait table: error:") and "process 1 of 2 was lost" in line
@@ -124,6 +129,32 @@ def test_killed_process_is_reported_and_the_relaunch_resumes(tmp_path):
     for name in ARRAY_FIELDS + ("heights",):
         # same per-device programs (2 devices either way): identical arithmetic, so exact
         assert np.array_equal(a[name], b[name]), name
+
+
+def _report_lines(err):
+    return [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip() and not
+            ln.startswith(NOT_THE_REPORT) and SLOW_COMPILE_ALARM not in ln]
+
+
+@pytest.mark.slow
+def test_busy_survivor_learns_of_the_loss_from_the_heartbeat(tmp_path):
+    """Process 0 is in a 60 s chunk when process 1 dies: no collective fails, so the report
+    comes from watch_peers, at most 11/8 of the heartbeat after the death (a beat every
+    quarter, a check every eighth) and before JAX's own heartbeat (4x ours) would end it
+    with its log. The compiled program comes from the persistent cache of the test above."""
+    ends, logs, rcs = _wait_both(_launch(tmp_path / "t.npz", _free_port(), kill_process_1=True,
+                                         busy=True))
+    err0 = logs[0][1]
+    dt = ends[0] - ends[1]
+    assert rcs == [3, -9], (rcs, dt, err0[-2000:])
+    lines = _report_lines(err0)
+    assert len(lines) == 1, (dt, err0[-3000:])
+    line = lines[0]
+    assert "process 1 of 2 was lost (no heartbeat for 5 s); process 0 stops" in line, line
+    # between 3/4 of the heartbeat (the last beat seen may predate the kill by a quarter) and
+    # 11/8 of it; the margin to 2x covers polling the exits every 20 ms on a loaded machine
+    assert 0.75 * HEARTBEAT_S <= dt < 2 * HEARTBEAT_S, dt
+    assert "coordination" not in logs[0][0] + err0
 
 
 def test_bad_distributed_arguments_are_one_line_errors(capsys):
