@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -55,6 +56,10 @@ def _free_port() -> int:
 def run(name: str, heartbeat_s: int, work: str) -> dict:
     kill, busy = SCENARIOS[name]
     out = os.path.join(work, f"{name}.npz")
+    for old in (out, out[:-4] + ".json", out + ".lock"):  # a reused --work starts afresh
+        if os.path.exists(old):
+            os.remove(old)
+    shutil.rmtree(out[:-4] + ".parts", ignore_errors=True)
     port = _free_port()
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1",
                PEER_LOSS_KILL=str(kill), PEER_LOSS_BUSY=str(busy))
