@@ -248,6 +248,10 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     build = functools.partial(_build, params, grid, actions, h, n_act, spec, shash, path,
                               csize, n_chunks, progress, devices, resume, overwrite,
                               keep_parts, on_chunk)
+    if path is not None:  # a partial build of other inputs is refused before the lock is made
+        _partial_verdict(parts_dir(path), {"spec_hash": shash, "chunk_size": csize,
+                                           "n_chunks": n_chunks,
+                                           "n_pairs": grid.n_grid * n_act}, resume, overwrite)
     if jax.process_count() == 1:
         with _table_lock(path, wait, progress):
             # a build of the same path that we waited for may have finished it meanwhile
@@ -279,6 +283,25 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
         return build() if table is None else table
 
 
+def _partial_verdict(parts: Path, manifest: dict, resume: bool, overwrite: bool) -> bool:
+    """Whether the partial build in ``parts`` is resumed; ``ValueError`` (one line) if it
+    belongs to another build or is unreadable (refused: nothing is touched)."""
+    mf = parts / "manifest.json"
+    resuming = resume and not overwrite and parts.exists() and mf.exists()
+    if resuming:
+        try:
+            old = json.loads(mf.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"partial build {parts}: unreadable manifest ({exc}); delete "
+                             "the folder to start over") from exc
+        if old != manifest:
+            raise ValueError(
+                f"partial build {parts} belongs to a different build (its manifest "
+                f"{ {k_: old.get(k_) for k_ in manifest} } != {manifest}); delete the "
+                "folder, or resume with the same inputs and chunk_size")
+    return resuming
+
+
 def _build(params, grid, actions, h, n_act, spec, shash, path, csize, n_chunks, progress,
            devices, resume, overwrite, keep_parts, on_chunk) -> TransitionTable:
     """The build itself (:func:`build_table` holds the lock and watches the peers)."""
@@ -295,18 +318,7 @@ def _build(params, grid, actions, h, n_act, spec, shash, path, csize, n_chunks, 
         # every process reads the same files, so all reach the same verdict; only process 0
         # removes, creates or writes, and the others wait for it (a process that removed a
         # folder process 0 was writing into once crashed a 2-process build)
-        resuming = resume and not overwrite and parts.exists() and mf.exists()
-        if resuming:
-            try:
-                old = json.loads(mf.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise ValueError(f"partial build {parts}: unreadable manifest ({exc}); delete "
-                                 "the folder to start over") from exc
-            if old != manifest:
-                raise ValueError(
-                    f"partial build {parts} belongs to a different build (its manifest "
-                    f"{ {k_: old.get(k_) for k_ in manifest} } != {manifest}); delete the "
-                    "folder, or resume with the same inputs and chunk_size")
+        resuming = _partial_verdict(parts, manifest, resume, overwrite)
         if writer:
             if parts.exists() and not resuming:  # --overwrite, or a stale partial build
                 shutil.rmtree(parts)
