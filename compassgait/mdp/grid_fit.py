@@ -1,18 +1,7 @@
 """A grid fitted to where a grid's successors go (``Grid.fit``, :func:`fit_grid`).
 
-The transition table stores each successor binned to its nearest grid state. Interpolated
-operators (:mod:`compassgait.mdp.interpolation`) and grid fitting need the successor states
-themselves, so :func:`simulate_successors` runs the same pooled evaluator as the table build
-(:func:`compassgait.batch.pool_steps`, sharded over ``jax.devices()``) and keeps
-``next_state`` [S, A, K, 4] beside the step outcomes. :meth:`Successors.table` bins them into
-the ordinary :class:`~compassgait.mdp.table.TransitionTable` (identical to
-:func:`~compassgait.mdp.build_table` on the same inputs), and :meth:`Successors.weights` gives
-the interpolation weights [S, A, K, V] under an off-grid rule:
-
-- ``off_grid='fall'`` (the thesis's and the table's rule): a successor outside the grid is the
-  absorbing state 0 (end of walk);
-- ``off_grid='clamp'``: it is projected onto the grid's box first (the chain then walks on from
-  the edge, like the closed loop's 'nearest' mode).
+The continuous successors it fits to come from :mod:`compassgait.mdp.successors`
+(:func:`simulate_successors`, :class:`Successors`; re-exported here).
 
 Grid fitting (:func:`fit_axes`, attached as ``Grid.fit``) chooses each axis from a cloud of
 successor states weighted by their probability:
