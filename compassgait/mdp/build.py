@@ -248,7 +248,10 @@ def build_table(params: ModelParams, grid: Grid, actions: Action, heights=None, 
     build = functools.partial(_build, params, grid, actions, h, n_act, spec, shash, path,
                               csize, n_chunks, progress, devices, resume, overwrite,
                               keep_parts, on_chunk)
-    if path is not None:  # a partial build of other inputs is refused before the lock is made
+    if path is not None and not lock_path(path).exists():
+        # no build of this path has run here: a partial build of other inputs is refused before
+        # the lock file is made (a refused run leaves nothing behind); with a lock file, a
+        # running build is waited for (or named with --no-wait) and the verdict is the lock's
         _partial_verdict(parts_dir(path), {"spec_hash": shash, "chunk_size": csize,
                                            "n_chunks": n_chunks,
                                            "n_pairs": grid.n_grid * n_act}, resume, overwrite)
