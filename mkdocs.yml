@@ -72,6 +72,7 @@ nav:
       - MDP, value iteration, MFPT: mdp.md
       - Walking: walking.md
       - Evaluating a policy: evaluation.md
+      - The continuous-model pipeline: continuous.md
       - RL environment: env.md
       - Reproduce the thesis: reproduce.md
   - Reference:

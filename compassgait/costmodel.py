@@ -70,7 +70,12 @@ RATES = {
     # minus its pieces
     # (ch3: the GA's compilation, ~25 s in full run #3's 40 s)
     "fixed_s": {"ch3_genetic": 25.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
-                "ch6_walking": 30.0},
+                "ch6_walking": 30.0, "continuous": 40.0},
+    # continuous: the walk-fitted grid's size per refinement of Table 5.1's spacing (the
+    # discretisation study's walkfit grid: 41,616 states at refine (4, 2, 2))
+    "fitted_states_per_refine": 41616.0 / 16.0,
+    # simplex operator: ~5 successor entries per nearest one, VI cost per pair x triple
+    "simplex_vi_factor": 5.0,
 }
 """Seconds per work unit on the 2-core CPU machine, with the measurement each comes from."""
 
@@ -151,6 +156,25 @@ def predict(name: str, cfg: dict) -> dict[str, float]:
             + triples * cl["sweep_walkers"] * cl_steps
         p["closed_loop"] = cl_ws / r["closed_loop_walker_steps_per_s"]
         p["learn"] = r["learn_quick_s"] * math.sqrt(s / r["learn_quick_states"])
+    elif name == "continuous":
+        n_steps = 9 if cfg.get("step_sizes_deg") is None else len(cfg["step_sizes_deg"])
+        a = len(cfg["heuristic_weights"]) * n_steps
+        b = 2 + cfg["n_random"]  # triples + the robustness cost
+        g = cfg["grid"]
+        base = n_states(g["base_stride"])
+        fitted = r["fitted_states_per_refine"] * math.prod(g["refine"])
+        km_steps = r["steps_per_km"] * cfg["km_m"] / 1000.0
+        cl, fc, sp = cfg["closed_loop"], cfg["fig5_6"], cfg["spread"]
+        vi = r["vi_s_per_pair_triple"] * r["simplex_vi_factor"]
+        p["successors"] = 2 * r["table_fixed_s"] + (base + fitted) * a / r["table_pairs_per_s"]
+        p["vi"] = b * (base + fitted) * a * vi + 2 * fc["num"] * fitted * a * vi
+        walker_steps = (b * g["n_walkers"] * g["max_steps"]
+                        + (b + 1) * cl["n_walkers"] * min(cl["max_steps"], km_steps)
+                        + a * cfg["fixed_action"]["screen_walkers"] * km_steps
+                        + 2 * fc["num"] * fc["n_walkers"] * fc["max_steps"]
+                        + sp["n_seeds"] * b * sp["n_walkers"] * km_steps)
+        p["closed_loop"] = walker_steps / r["closed_loop_walker_steps_per_s"]
+        p["chains"] = b * cfg["chain"]["n_walkers"] * km_steps / r["chain_walker_steps_per_s"]
     else:
         raise ValueError(f"experiment {name!r}: no cost model")
     return p

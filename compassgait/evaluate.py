@@ -32,6 +32,7 @@ from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import walk_summary
 from compassgait.closed_loop import closed_loop_walks
 from compassgait.mdp.chain import CHAIN_KINDS, end_mass, operator_chain, tensor_chain
+from compassgait.mdp.grid import box_sides
 from compassgait.mdp.interpolation import fall_mass, sample_starts, state_weights
 from compassgait.mdp.mesh import (
     DEFAULT_MAX_POINTS,
@@ -65,6 +66,11 @@ class ClosedLoop(eqx.Module):
     (look the policy up at the nearest edge and walk on); ``end_rate``: measure the MFPT by
     conditional Monte Carlo (needs ``off_grid="stop"`` and >= 2 walkers); ``final_x``: keep
     each walker's last true state (``extra["final_x"]`` [W, 4], e.g. where it left the grid);
+    ``continuous_sigma`` (m): draw each step's height from the untruncated N(0, sigma^2)
+    instead of the evaluation's binned ``probs`` over ``heights``; ``off_box``: record the
+    walks and count the walkers whose true state left the grid's box at least once
+    (``extra["off_box"]``: ``walkers``, ``step_fraction`` of all steps taken off the box; with
+    ``off_grid="nearest"`` those walkers walk on, so the box is no end);
     ``key``: this evaluator's own PRNG key (default: ``fold_in(key, i)`` for the i-th
     evaluator)."""
 
@@ -73,6 +79,8 @@ class ClosedLoop(eqx.Module):
     off_grid: str = eqx.field(static=True, default="stop")
     end_rate: bool = eqx.field(static=True, default=False)
     final_x: bool = eqx.field(static=True, default=True)
+    continuous_sigma: float | None = eqx.field(static=True, default=None)
+    off_box: bool = eqx.field(static=True, default=False)
     key: jax.Array | None = None
 
     @property
@@ -241,6 +249,13 @@ def _check(policy, evaluators, params, x0, table, successors, target_m):
             if ev.end_rate and (ev.off_grid != "stop" or ev.n_walkers < 2):
                 raise ValueError(f"evaluators[{i}].end_rate: needs off_grid='stop' and "
                                  f"n_walkers >= 2, got {ev.off_grid!r}, {ev.n_walkers}")
+            cs = ev.continuous_sigma
+            if cs is not None and not (np.isfinite(cs) and cs > 0):
+                raise ValueError(f"evaluators[{i}].continuous_sigma={cs}: must be a finite "
+                                 "sigma > 0 m (None: the binned heights)")
+            if cs is not None and ev.end_rate:
+                raise ValueError(f"evaluators[{i}]: end_rate needs the binned heights "
+                                 "(continuous_sigma=None)")
             continue
         if ev.kind not in CHAIN_KINDS:
             raise ValueError(f"evaluators[{i}].kind={ev.kind!r}: must be one of {CHAIN_KINDS}")
@@ -259,6 +274,18 @@ def _check(policy, evaluators, params, x0, table, successors, target_m):
         if ev.kind == "mesh" and not ev.radius > 0:
             raise ValueError(f"evaluators[{i}].radius={ev.radius}: must be > 0 grid cells")
     return evaluators
+
+
+def _off_box(policy: Policy, rec) -> dict:
+    """Walkers whose recorded true state left the policy grid's box at least once, and the
+    fraction of steps taken off it (the box of the policy's lookup rule, :func:`box_sides`)."""
+    below, above = box_sides(policy.grid, np.asarray(rec.x),
+                             closed=policy.interpolation != "nearest")
+    active = np.asarray(rec.active, bool)
+    off = (below | above).any(axis=-1) & active
+    n = int(active.sum())
+    return {"walkers": int(off.any(axis=-1).sum()),
+            "step_fraction": float(off.sum() / n) if n else 0.0}
 
 
 def _policy_q(policy: Policy) -> np.ndarray:
@@ -340,15 +367,18 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     for i, ev in enumerate(evaluators):
         k = jax.random.fold_in(key, i) if ev.key is None else ev.key
         if isinstance(ev, ClosedLoop):
+            recorded = ev.end_rate or ev.off_box
             out = closed_loop_walks(k, params, policy.grid, policy.actions, policy.lookup, x0,
                                     probs, ev.n_walkers, heights=heights, target_m=target_m,
                                     max_steps=ev.max_steps, off_grid=ev.off_grid,
                                     interpolation=policy.interpolation, final_x=ev.final_x,
-                                    record=ev.end_rate)
+                                    record=recorded, continuous_sigma=ev.continuous_sigma)
             st = out[0] if isinstance(out, tuple) else out
             n_steps = int(np.sum(_steps_to_end(st, "closed_loop")))
             n_ends = int(np.sum(np.asarray(st.fell)) + np.sum(np.asarray(st.left_grid)))
             extra = {"final_x": np.asarray(out[-1])} if ev.final_x else {}
+            if ev.off_box:
+                extra["off_box"] = _off_box(policy, out[1])
             ends = None
             if ev.end_rate:
                 rate = closed_loop_end_rate(params, policy.grid, policy.actions, out[1], probs,

@@ -37,8 +37,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-EXPERIMENTS = ("ch3_genetic", "ch4_heuristic", "ch5_robustness", "ch6_walking")
-"""Run order (ch4 reads ch3's GA points, ch6 reads ch4's Table 6.1 descent)."""
+EXPERIMENTS = ("ch3_genetic", "ch4_heuristic", "ch5_robustness", "ch6_walking", "continuous")
+"""Run order (ch4 reads ch3's GA points, ch6 reads ch4's Table 6.1 descent, continuous reads
+ch6's weight triples and its thesis-pipeline results)."""
 EXPECTED_FILES = {
     "ch3_genetic": ("summary.json", "config.json", "fig3_3_tradeoff.png"),
     "ch4_heuristic": ("summary.json", "config.json", "fig4_20_ramped_vs_flat.png"),
@@ -46,6 +47,8 @@ EXPECTED_FILES = {
                        "learning_curve.png"),
     "ch6_walking": ("summary.json", "config.json", "fig6_1_energy_speed.png",
                     "learning_loop.png", "walk.gif", "state_trajectory.png"),
+    "continuous": ("summary.json", "config.json", "fig6_1_continuous.png",
+                   "fig5_6_continuous.png"),
 }
 MARKER = ".reproduce.json"
 MODE_MARKER = ".reproduce_mode.json"
@@ -53,13 +56,15 @@ RECORD = "record.json"
 DEFAULT_ROOT = Path("results") / "reproduce"
 """Default parent folder; the run goes to ``DEFAULT_ROOT / mode``."""
 MODES = ("quick", "full", "tiny")
-MAIN_FIGURE = "ch6_walking/fig6_1_energy_speed.png"
-"""The figure the README shows."""
+MAIN_FIGURE = "continuous/fig6_1_continuous.png"
+"""The figure the README shows (Fig. 6.1 walked on the continuous model)."""
 PUBLISHED_FIGURES = ("ch3_genetic/fig3_3_tradeoff.png", "ch3_genetic/fig4_12_profile.png",
                      "ch4_heuristic/fig4_18_tuned_vs_ga.png",
                      "ch4_heuristic/fig4_20_ramped_vs_flat.png",
-                     "ch5_robustness/fig5_6_mfpt_vs_sigma.png", MAIN_FIGURE)
-"""The figures issue 10 asks to publish in ``docs/img/`` from a full run."""
+                     "ch5_robustness/fig5_6_mfpt_vs_sigma.png",
+                     "ch6_walking/fig6_1_energy_speed.png", "continuous/fig5_6_continuous.png",
+                     MAIN_FIGURE)
+"""The figures a full run publishes in ``docs/img/`` (``--publish-figures``)."""
 MEMORY_LIMIT_GIB = 8.0
 """Issue 10's memory bound for the full run (a phase above it is reported, not stopped)."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -94,6 +99,8 @@ def experiment_argv(name: str, out: Path, quick: bool, tiny: bool,
         argv += ["--set", f"ga_summary={out / 'ch3_genetic' / 'summary.json'}"]
     if name == "ch6_walking":
         argv += ["--set", f"tune.ch4_summary={out / 'ch4_heuristic' / 'summary.json'}"]
+    if name == "continuous":
+        argv += ["--set", f"ch6_summary={out / 'ch6_walking' / 'summary.json'}"]
     for o in overrides or []:
         argv += ["--set", o]
     return argv
@@ -369,6 +376,7 @@ DOCS = {
     "fidelity_ch5": ("docs/fidelity.md", "Chapter 5 MDP (terrain, table, VI, MFPT)"),
     "fidelity_ch6": ("docs/fidelity.md", "Chapter 6 walking: choices where the thesis is silent"),
     "results_grid": ("docs/results.md", "Chapter 6: where the grid decides the answer"),
+    "results_continuous": ("docs/results.md", "Chapter 6 on the continuous model"),
     "performance_ch34": ("docs/performance.md", "Chapters 3–4: GA sweep and tuners (CPU, 2 "
                                                 "cores, float64, no GPU)"),
 }
@@ -557,7 +565,60 @@ def _rows(name: str, s: dict) -> list[dict]:
         row("tuned bounds at Table 6.1", _get(s, "tune.tuned_bounds"),
             thesis=th.get("table_6_2_bounds"), note=str(_get(s, "tune.tuned_source", "")),
             explained_in=("results_ch6", "results_ch34"))
+    elif name == "continuous":
+        _continuous_rows(row, s)
     return rows
+
+
+def _continuous_rows(row, s: dict) -> None:
+    """The continuous-model headline: the thesis triple and the sweep walked by the true
+    walker, the controllers compared on the same terrain, and the targets."""
+    rec = s.get("record") or {}
+    tr = rec.get("triples") or []
+    tgt = s.get("targets") or {}
+    ex = ("results_continuous",)
+    row("policy grid states (walk-fitted)", _get(rec, "grid.states"),
+        note=str(_get(rec, "grid.recipe", "")))
+    if tr:
+        c, m = tr[0]["closed_loop"], tr[0]["chain"]
+        tp = tr[0].get("thesis_pipeline") or {}
+        row("thesis triple: 1 km walks completed on the continuous model",
+            {"closed_loop": c["completed_1km"], "successor_lookup_chain": m["completed_1km"],
+             "as_in_the_thesis_chain": tp.get("chain_completed_1km"),
+             "as_in_the_thesis_closed_loop": tp.get("closed_loop_completed_1km")},
+            thesis="yes (> 1 km)", explained_in=ex)
+        row("thesis triple: falls, grid exits, walkers (closed loop)",
+            {"falls": c["falls"], "grid_exits": c["grid_exits"], "walkers": c["walkers"]},
+            note="grid exits walk on (nearest-edge lookup); MFPT counts falls")
+        for k, lab in (("speed_mps", "mean speed [m/s]"), ("sct_3g", "SCT (3g)")):
+            row(f"thesis triple: {lab}, closed loop / chain",
+                {"closed_loop": c[k], "chain": m[k]}, thesis_text="Fig. 6.1 (not tabulated)")
+        row("thesis triple: MFPT [steps], closed loop (95 % interval) / chain",
+            {"closed_loop": c["mfpt_steps"], "ci95": c["mfpt_ci95"],
+             "method": c["mfpt_method"], "chain": m["mfpt_steps"]},
+            thesis=1e3, thesis_text="~1e3 steps (ch. 5)", explained_in=ex)
+    row("weight triples walking (>= 95 % of 1 km walks), fraction",
+        tgt.get("walking_fraction"), note=f"of {len(tr)} triples", explained_in=ex)
+    row("walking triples whose chain speed and SCT are within 2 %",
+        tgt.get("chain_within_2pct"), note=f"of {len(tgt.get('walking_triples') or [])}")
+    row("distinct operating points on the continuous model", _get(s, "operating_points.n"),
+        thesis=3, note="closed-loop walks of the walking triples, 0.05 / 0.05 linkage",
+        explained_in=ex)
+    for name, c in (rec.get("controllers") or {}).items():
+        row(f"controller {name}: completed, falls, speed, SCT (3g), MFPT",
+            {"completed_1km": c["completed_1km"], "falls": c["falls"],
+             "speed_mps": c["speed_mps"], "sct_3g": c["sct_3g"], "mfpt_steps": c["mfpt_steps"]},
+            note="same terrain draws for every controller")
+    f = rec.get("fig5_6") or {}
+    if f.get("sigma_m"):
+        for k in ("nearest_chain", "simplex_chain", "best_chain", "closed_loop_binned",
+                  "closed_loop_continuous"):
+            row(f"Fig. 5.6 robustness MFPT [steps], {k.replace('_', ' ')}",
+                ["inf" if v is None else v for v in f[k]],
+                note=f"sigma {f['sigma_m'][0]:.4g}..{f['sigma_m'][-1]:.4g} m; inf: no end")
+    for k, v in (rec.get("spread") or {}).items():
+        row(f"spread over seeds: {k}", {"mean": v["mean"], "sd": v["sd"]},
+            note=f"{v['n_seeds']} seeds")
 
 
 def _grid_rows(row, gd: dict) -> None:
@@ -739,7 +800,8 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None,
 def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
                  budget: dict | None = None) -> Path:
     """``<out>/record.json`` with exactly the keys ``commit``, ``settings``, ``phases``,
-    ``total_wall_s``, ``numbers``.
+    ``total_wall_s``, ``numbers`` and ``continuous`` (the continuous experiment's
+    ``record``: grid, triples, controllers, fig5_6, spread; None when it did not run).
 
     ``phases``: the phases of this invocation's status (wall time and peak RSS as measured
     when each ran); ``total_wall_s``: their sum (a run resumed after an interruption loses the
@@ -778,6 +840,8 @@ def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
         "phases": phases,
         "total_wall_s": sum(p["wall_s"] for p in phases.values()),
         "numbers": numbers(out),
+        # the continuous-model headline (the continuous experiment's record section)
+        "continuous": (_load_summary(out, "continuous")[0] or {}).get("record"),
     }
     path = out / RECORD
     write_json(path, to_jsonable(rec))

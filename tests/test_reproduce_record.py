@@ -23,6 +23,9 @@ from compassgait import reproduce as rp
 from compassgait.experiments import ch3_genetic, ch4_heuristic, ch6_walking
 from compassgait.io import write_json
 
+_C = {"walkers": 8, "completed_1km": 1.0, "falls": 0, "grid_exits": 1, "steps": 11800,
+      "speed_mps": 1.05, "sct_3g": 0.91, "mfpt_steps": 3199.0, "mfpt_ci95": [3199.0, None],
+      "mfpt_method": "censored_bound"}
 # summary.json contents shaped like the real experiments' (the keys _rows reads)
 FAKE = {
     "ch3_genetic": {
@@ -56,6 +59,22 @@ FAKE = {
         "learn": {"converged": True, "steps": 14872, "falls": 2},
         "tune": {"tuned_bounds": [3.21, 4.15, 0.735, 1.15, 0.916, 1.1],
                  "tuned_source": "ch4"}},
+    "continuous": {
+        "quick": True, "operating_points": {"n": 2},
+        "targets": {"walking_fraction": 0.5, "chain_within_2pct": 1, "walking_triples": [0]},
+        "record": {
+            "grid": {"states": 5201, "recipe": "fit_walk_axes"},
+            "triples": [{"weights": [1.0, 1.25, 0.0325], "closed_loop": _C,
+                         "chain": {"kind": "successor_lookup", "speed_mps": 1.04,
+                                   "sct_3g": 0.92, "mfpt_steps": 5.1e4, "completed_1km": 1.0},
+                         "thesis_pipeline": {"chain_completed_1km": 0.96,
+                                             "closed_loop_completed_1km": 0.0}}],
+            "controllers": {"hierarchical": _C, "robustness": _C, "best_fixed_action": _C},
+            "fig5_6": {"sigma_m": [0.005, 0.01], "nearest_chain": [None, 40.0],
+                       "simplex_chain": [None, 900.0], "best_chain": [None, 1e3],
+                       "closed_loop_binned": [2e4, 800.0],
+                       "closed_loop_continuous": [2e4, 700.0]},
+            "spread": {"thesis_triple.speed_mps": {"mean": 1.05, "sd": 0.01, "n_seeds": 5}}}},
 }
 BIG = "ch4_heuristic"
 """The phase whose fake main allocates (and frees) 256 MiB."""
@@ -114,7 +133,9 @@ def _md_rows(md: str) -> dict:
 
 
 def _check_record_matches_summary(out: Path, record: dict):
-    assert set(record) == {"commit", "settings", "phases", "total_wall_s", "numbers"}
+    assert set(record) == {"commit", "settings", "phases", "total_wall_s", "numbers",
+                           "continuous"}
+    assert record["continuous"] == FAKE["continuous"]["record"]
     md = _md_rows((out / "summary.md").read_text())
     by_exp = {}
     for r in record["numbers"]:

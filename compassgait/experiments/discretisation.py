@@ -49,9 +49,6 @@ from compassgait.mdp.grid_fit import (
     MARGIN_SPACINGS,
     fit_axes,
     fit_walk_axes,
-    load_successors,
-    save_successors,
-    simulate_successors,
 )
 from compassgait.mdp.interpolation import (
     check_rule,
@@ -68,7 +65,7 @@ from compassgait.mdp.successor_chain import (
     successor_chain_walks,
     vertex_disagreement,
 )
-from compassgait.mdp.table import spec_hash, table_spec
+from compassgait.mdp.successors import cached_successors
 from compassgait.mdp.value_iteration import operator_value_iteration
 from compassgait.model.params import ModelParams
 from compassgait.policy import Policy
@@ -235,23 +232,9 @@ def _label(stride) -> str:
 
 
 def _successors(out: Path, label: str, params, grid, actions, heights, chunk_size):
-    """simulate_successors, cached as <out>/successors/<label>.npz keyed by the spec hash."""
-
-    d = out / "successors"
-    d.mkdir(parents=True, exist_ok=True)
-    shash = spec_hash(table_spec(params, grid, actions, heights))
-    f = d / f"{shash[:16]}.npz"  # by content: the same grid under two labels is simulated once
-    succ = load_successors(f, shash) if f.exists() else None
-    if succ is not None:
-        print(f"[discretisation] successors {label}: cached")
-        return succ
-    t0 = time.perf_counter()
-    succ = simulate_successors(params, grid, actions, heights, chunk_size=chunk_size,
-                               progress=False)
-    print(f"[discretisation] successors {label} {succ.shape}: "
-          f"{time.perf_counter() - t0:.1f} s")
-    save_successors(f, succ)
-    return succ
+    """simulate_successors, cached as <out>/successors/<spec hash[:16]>.npz by content."""
+    return cached_successors(out / "successors", params, grid, actions, heights,
+                             chunk_size=chunk_size, label=label)
 
 
 def _inside(grid, xs, ws) -> float:

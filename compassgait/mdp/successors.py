@@ -19,6 +19,7 @@ the interpolation weights [S, A, K, V] under an off-grid rule:
 from __future__ import annotations
 
 import functools
+import time
 from pathlib import Path
 
 import equinox as eqx
@@ -258,6 +259,28 @@ def load_successors(path, expected_hash: str | None = None) -> Successors | None
         return None
 
 
+def cached_successors(folder, params: ModelParams, grid: Grid, actions: Action, heights, *,
+                      chunk_size: int = DEFAULT_CHUNK_SIZE, label: str = "successors",
+                      progress: bool = False) -> Successors:
+    """:func:`simulate_successors`, cached as ``<folder>/<spec hash[:16]>.npz`` by content (the
+    same grid, actions, heights and params are simulated once, under any label); ``label``
+    names the grid in the progress lines."""
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    shash = spec_hash(table_spec(params, grid, actions, heights))
+    f = d / f"{shash[:16]}.npz"
+    succ = load_successors(f, shash) if f.exists() else None
+    if succ is not None:
+        print(f"[successors] {label}: cached ({f.name})")
+        return succ
+    t0 = time.perf_counter()
+    succ = simulate_successors(params, grid, actions, heights, chunk_size=chunk_size,
+                               progress=progress)
+    print(f"[successors] {label} {succ.shape}: {time.perf_counter() - t0:.1f} s")
+    save_successors(f, succ)
+    return succ
+
+
 def successors_path(table_path):
     """``<table stem>.successors.npz`` beside a table file."""
     p = Path(table_path)
@@ -298,5 +321,6 @@ def successors_for_table(table_path, *, chunk_size: int = DEFAULT_CHUNK_SIZE,
     return succ
 
 
-__all__ = ["OFF_GRID_RULES", "Successors", "check_off_grid", "coverage", "load_successors",
+__all__ = ["OFF_GRID_RULES", "Successors", "cached_successors", "check_off_grid", "coverage",
+           "load_successors",
            "save_successors", "simulate_successors", "successors_for_table", "successors_path"]

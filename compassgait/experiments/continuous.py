@@ -1,0 +1,576 @@
+"""The hierarchical controller on the continuous model: chapter 6's weight sweep, walked by the
+true walker (the headline of ``compassgait reproduce``).
+
+The thesis's pipeline (nearest-bin table on Table 5.1, its chain) is kept as its own column,
+read from ch6_walking's summary. This experiment runs the continuous-model pipeline
+(:mod:`compassgait.pipeline`) on the same action set, terrain and weight triples:
+
+1. grid: simplex policies on a base grid (Table 5.1 at ``grid.base_stride``) for every triple
+   and the robustness cost, walked closed loop; a grid fitted to the visited states
+   (``fit_walk_axes``);
+2. policies: simplex value iteration on the fitted grid for every triple and for the
+   robustness cost (Eq. 5.3, the same 54 actions);
+3. per triple: 1 km closed-loop walks on the continuous model (the policy's domain extended by
+   the nearest-edge lookup, so that the MFPT counts falls; walkers that leave the grid's box
+   are counted apart as grid exits) and the successor-lookup chain;
+4. controllers on the same terrain draws: the hierarchical policy (thesis triple), the
+   robustness policy, and the best single fixed action of a flat-gain library;
+5. Fig. 5.6 on the continuous model: the robustness policy's MFPT at 12 roughness values
+   from the nearest chain, the simplex chain, the successor-lookup chain and the closed loop
+   (binned heights and the untruncated Gaussian);
+6. spread: the thesis triple's and the robustness policy's closed-loop numbers, and every
+   triple's Fig. 6.1 point, over ``spread.n_seeds`` terrain seeds.
+
+Writes <out>/{summary.json, config.json, fig6_1_continuous.png, fig5_6_continuous.png};
+successors are cached under <out>/successors/ by content, the fitted grid as a phase.
+
+    python experiments/continuous.py [--quick] [--set closed_loop.n_walkers=32] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from compassgait import terrain, thesis
+from compassgait.analysis.walks import operating_points
+from compassgait.cache import cached_phase
+from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
+from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
+from compassgait.experiment import COUNT, NONNEG, POSITIVE, SEED, UNIT, parse_config
+from compassgait.io import write_json
+from compassgait.mdp.grid import Grid
+from compassgait.mdp.operator import TransitionOperator
+from compassgait.mdp.successors import cached_successors
+from compassgait.model.params import ModelParams
+from compassgait.pipeline import (
+    chain_entry,
+    closed_loop_entry,
+    fit_to_walks,
+    fixed_action_policy,
+    solve_policies,
+)
+
+CONFIG = {
+    "seed": 0,
+    "max_step_time_s": 5.0,
+    "chunk_size": 65536,
+    "sigma": 0.01,
+    "weights": list(thesis.TRADEOFF_WEIGHTS),
+    # the weight triples: ch6_walking's (so the thesis pipeline's column is the same
+    # triples); without that summary, the thesis triple + n_random uniform ones of `seed`
+    "ch6_summary": "results/ch6_walking/summary.json",
+    "n_random": 40,
+    "step_sizes_deg": None,  # None = the 9 of Table 5.1
+    "heuristic_weights": list(thesis.HEURISTIC_WEIGHTS),
+    # the fitted grid: walks of base-grid policies, fitted with refine = divisors of the base
+    # grid's spacing per axis (X2, X3, X4)
+    "grid": {"base_stride": [1, 1, 1, 1], "n_walkers": 8, "max_steps": 2000,
+             "refine": [4, 2, 2], "coverage": 0.999},
+    "gamma": 0.9,
+    "tol": 1e-10,
+    "km_m": 1000.0,
+    "closed_loop": {"n_walkers": 64, "max_steps": 6000},
+    "chain": {"n_walkers": 500, "max_steps": 6000},
+    "fixed_action": {"screen_walkers": 8},
+    "fig5_6": {"start": thesis.ROUGHNESS_SWEEP_M[0], "stop": thesis.ROUGHNESS_SWEEP_M[1],
+               "num": 12, "n_walkers": 32, "max_steps": 5000},
+    "spread": {"n_seeds": 5, "n_walkers": 16},
+}
+QUICK = {
+    "max_step_time_s": 2.0,
+    "grid": {"base_stride": [2, 2, 2, 2], "n_walkers": 4, "max_steps": 1000,
+             "refine": [2, 1, 1]},
+    "closed_loop": {"n_walkers": 16, "max_steps": 4000},
+    "chain": {"n_walkers": 200, "max_steps": 4000},
+    "fixed_action": {"screen_walkers": 4},
+    "fig5_6": {"n_walkers": 8, "max_steps": 3000},
+    "spread": {"n_walkers": 8},
+}
+TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
+    "max_step_time_s": 1.5, "chunk_size": 512, "n_random": 2,
+    "step_sizes_deg": [25.0, 30.0], "heuristic_weights": [0.0, 1.0], "km_m": 20.0,
+    "grid": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20, "refine": [1, 1, 1]},
+    "closed_loop": {"n_walkers": 2, "max_steps": 60},
+    "chain": {"n_walkers": 8, "max_steps": 100},
+    "fixed_action": {"screen_walkers": 1},
+    "fig5_6": {"num": 2, "n_walkers": 2, "max_steps": 40},
+    "spread": {"n_seeds": 2, "n_walkers": 2},
+}
+RULES = {
+    "seed": SEED, "max_step_time_s": POSITIVE, "chunk_size": COUNT, "sigma": POSITIVE,
+    "weights": NONNEG, "n_random": SEED, "heuristic_weights": UNIT,
+    "step_sizes_deg": {**POSITIVE, "hi": 180.0, "hi_open": True},
+    "grid.base_stride": COUNT, "grid.n_walkers": COUNT, "grid.max_steps": COUNT,
+    "grid.refine": {"lo": 1.0}, "grid.coverage": {"lo": 0.5, "hi": 1.0, "lo_open": True,
+                                                  "hi_open": True},
+    "gamma": {"lo": 0.0, "hi": 1.0, "lo_open": True, "hi_open": True}, "tol": POSITIVE,
+    "km_m": POSITIVE, "closed_loop.n_walkers": COUNT, "closed_loop.max_steps": COUNT,
+    "chain.n_walkers": COUNT, "chain.max_steps": COUNT, "fixed_action.screen_walkers": COUNT,
+    "fig5_6.start": POSITIVE, "fig5_6.stop": POSITIVE, "fig5_6.num": COUNT,
+    "fig5_6.n_walkers": {"lo": 2, "integer": True}, "fig5_6.max_steps": COUNT,
+    "spread.n_seeds": COUNT, "spread.n_walkers": COUNT,
+}
+"""Allowed ranges of the config entries (checked before any work)."""
+
+COMPLETE = 0.95
+"""A triple *walks* when at least this fraction of its closed-loop 1 km walks completes."""
+CHAIN_REL_TOL = 0.02
+"""The chain must give the closed loop's speed and SCT within 2 % ..."""
+MFPT_FACTOR = 2.0
+"""... and its MFPT within a factor 2, where the closed loop saw at least MIN_ENDS ends."""
+MIN_ENDS = 10
+KEY_GRID, KEY_WALK, KEY_CHAIN, KEY_FIXED, KEY_FIG56, KEY_SPREAD = range(6)
+"""``fold_in`` tags of the seed's key per stage (each stage's numbers independent of the
+others)."""
+
+
+def _triples(cfg) -> tuple[np.ndarray, list | None, dict | None]:
+    """(triples [B, 3], the thesis pipeline's per-triple columns or None, ch6's single-step
+    curves or None) from ch6's summary (same triples), else the thesis triple + ``n_random``
+    uniform ones of ``seed``."""
+    p = Path(str(cfg["ch6_summary"] or ""))
+    if p.is_file():
+        s = json.loads(p.read_text())
+        tr = np.asarray(s["triples"], np.float64)
+        pr = s["variants"]["printed"]
+        sweep = pr.get("closed_loop_sweep_nearest") or [None] * len(tr)
+        cols = [{"chain_completed_1km": c["completed_fraction"],
+                 "closed_loop_completed_1km": None if b is None else b["completed_fraction"],
+                 "chain_speed_mps": c["speed_mps"], "chain_sct_3g": c["sct_thesis_3g"]}
+                for c, b in zip(pr["chain"], sweep, strict=True)]
+        curves = {k: s["tune"][f"curve_{k}"] for k in ("printed", "tuned", "flat")
+                  if f"curve_{k}" in s.get("tune", {})}
+        return tr, cols, curves
+    rng = np.random.default_rng(int(cfg["seed"]))
+    return np.concatenate([np.asarray(cfg["weights"], float)[None],
+                           rng.uniform(0, 1, (int(cfg["n_random"]), 3))]), None, None
+
+
+def _fit_grid(cfg, out, key, params, actions, heights, probs, x0, triples) -> tuple[Grid, dict]:
+    gc = cfg["grid"]
+    base = Grid.strided(np.asarray(gc["base_stride"], int))
+
+    def run():
+        succ = cached_successors(out / "successors", params, base, actions, heights,
+                                 chunk_size=int(cfg["chunk_size"]), label="base grid")
+        pols = solve_policies(succ, actions, probs, weights=triples, robustness=True,
+                              gamma=cfg["gamma"], tol=cfg["tol"])
+        # refine divides the base grid's own spacing (Table 5.1's at stride 1)
+        g, info = fit_to_walks(key, pols, params, x0, heights, n_walkers=int(gc["n_walkers"]),
+                               max_steps=int(gc["max_steps"]), base=base, refine=gc["refine"],
+                               coverage=float(gc["coverage"]))
+        return {"axes": g.to_dict(), "info": {**info, "base_shape": list(base.shape)}}
+
+    key_d = {"gc": gc, "triples": triples, "p": float(cfg["max_step_time_s"]),
+             "sigma": cfg["sigma"], "actions": [cfg["step_sizes_deg"],
+                                                cfg["heuristic_weights"]],
+             "vi": [cfg["gamma"], cfg["tol"]], "seed": cfg["seed"]}
+    r = cached_phase(out / "phases", "grid", key_d, run, label="continuous grid")
+    return Grid.from_dict(r["axes"]), r["info"]
+
+
+def _evaluators(cfg, k_cl, k_ch, *, chain: bool = True, walkers=None):
+    cl = cfg["closed_loop"]
+    evs = [ClosedLoop(n_walkers=int(walkers or cl["n_walkers"]), max_steps=int(cl["max_steps"]),
+                      off_grid="nearest", final_x=False, off_box=True, key=k_cl)]
+    if chain:
+        evs.append(Chain(kind="successor_lookup", n_walkers=int(cfg["chain"]["n_walkers"]),
+                         max_steps=int(cfg["chain"]["max_steps"]), key=k_ch))
+    return evs
+
+
+def _walks(pev) -> dict:
+    """Per-walker (distance, done, speed, SCT) of an evaluation's closed loop (for Fig. 6.1)."""
+    r = pev["closed_loop"]
+    st = r.stats
+    d, t = np.asarray(st.distance), np.asarray(st.duration)
+    return {"distance_m": d, "done": np.asarray(st.done),
+            "fell": np.asarray(st.fell), "speed_mps": np.where(t > 0, d / np.where(t > 0, t, 1),
+                                                               0.0)}
+
+
+def _fixed_action(cfg, key, params, grid, x0, probs, heights, steps_rad, km, common):
+    """The best single fixed action of the flat-gain library (screened with few walkers:
+    most completed walks, then fewest falls, then lowest SCT), evaluated like the others."""
+    lib = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], steps_rad,
+                            kp_base=FLAT_KP_SI, kd_base=FLAT_KD_SI)
+    n_act = int(np.shape(lib.alpha_des)[0])
+    screen = []
+    for a in range(n_act):
+        pol = fixed_action_policy(grid, lib, a, heights, probs)
+        r = evaluate_policy(key, pol, _evaluators(cfg, key, None, chain=False,
+                                                  walkers=cfg["fixed_action"]["screen_walkers"]),
+                            **common)["closed_loop"]
+        sct = r.sct_3g if np.isfinite(r.sct_3g) else np.inf
+        screen.append((-r.completed_1km, r.falls, sct, a))
+    best = min(screen)[3]
+    pol = fixed_action_policy(grid, lib, best, heights, probs)
+    return best, pol, {"library": "flat gains (FLAT_KP/KD), Table 6.2 bounds, "
+                                  f"{n_act} actions (step size x heuristic w)",
+                       "action": int(best),
+                       "alpha_des_rad": float(np.asarray(lib.alpha_des)[best]),
+                       "screen": [{"action": s[3], "completed_1km": -s[0], "falls": s[1]}
+                                  for s in screen]}
+
+
+def _answer(ctrl: dict) -> dict:
+    """Item 3: the hierarchical controller against the robustness policy and the best fixed
+    action, on SCT at their completion and falls."""
+    h = ctrl["hierarchical"]
+    out = {}
+    for other in ("robustness", "best_fixed_action"):
+        o = ctrl[other]
+        ratio = (h["sct_3g"] / o["sct_3g"] if h["sct_3g"] and o["sct_3g"] else None)
+        out[other] = {"sct_ratio_hierarchical_over_other": ratio,
+                      "completed_1km": [h["completed_1km"], o["completed_1km"]],
+                      "falls": [h["falls"], o["falls"]],
+                      "speed_mps": [h["speed_mps"], o["speed_mps"]]}
+    return out
+
+
+def _targets(entries: list) -> dict:
+    """The issue's done-when numbers on this run: which triples walk (>= 95 %), and for those
+    the chain's speed/SCT gap and MFPT ratio."""
+    walking = [i for i, e in enumerate(entries) if e["closed_loop"]["completed_1km"] >= COMPLETE]
+    rel = []
+    for i in walking:
+        c, m = entries[i]["closed_loop"], entries[i]["chain"]
+        sp = abs(m["speed_mps"] - c["speed_mps"]) / c["speed_mps"] if c["speed_mps"] else None
+        sc = abs(m["sct_3g"] - c["sct_3g"]) / c["sct_3g"] if c["sct_3g"] else None
+        ends = c["falls"]
+        mf = None
+        if ends >= MIN_ENDS and c["mfpt_steps"] and m["mfpt_steps"]:
+            mf = m["mfpt_steps"] / c["mfpt_steps"]
+        rel.append({"triple": i, "speed_rel": sp, "sct_rel": sc, "closed_loop_ends": ends,
+                    "mfpt_ratio_chain_over_closed": mf,
+                    "closed_loop_mfpt_bound": None if mf is not None else c["mfpt_ci95"][0]})
+    ok = [r for r in rel if r["speed_rel"] is not None and r["sct_rel"] is not None
+          and r["speed_rel"] <= CHAIN_REL_TOL and r["sct_rel"] <= CHAIN_REL_TOL]
+    return {"walking_fraction": len(walking) / max(1, len(entries)),
+            "thesis_triple_walks": 0 in walking, "walking_triples": walking,
+            "chain_within_2pct": len(ok), "chain_gaps": rel}
+
+
+def _spread(vals: dict) -> dict:
+    return {k: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1)) if len(v) > 1
+                else 0.0, "n_seeds": len(v)} for k, v in vals.items()}
+
+
+def main(argv=None) -> dict:
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
+    cfg, out = parse_config("continuous", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                            tiny=TINY, rules=RULES)
+    t_start = time.perf_counter()
+    timings = {}
+    params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
+    steps_rad = (None if cfg["step_sizes_deg"] is None
+                 else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], steps_rad)
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    probs = terrain.gaussian(float(cfg["sigma"]), heights)
+    x0 = thesis.state_si(thesis.WALK_START_STATE)
+    km = float(cfg["km_m"])
+    key = jax.random.PRNGKey(int(cfg["seed"]))
+    triples, thesis_cols, curves = _triples(cfg)
+
+    # --- 1-2. the grid and the policies -------------------------------------------------------
+    t0 = time.perf_counter()
+    grid, grid_info = _fit_grid(cfg, out, jax.random.fold_in(key, KEY_GRID), params, actions,
+                                heights, probs, x0, triples)
+    succ = cached_successors(out / "successors", params, grid, actions, heights,
+                             chunk_size=int(cfg["chunk_size"]), label="fitted grid")
+    idx, w = succ.weights("simplex", "fall")
+    op = TransitionOperator.from_successors(idx, w)
+    pols = solve_policies(succ, actions, probs, weights=triples, robustness=True,
+                          gamma=cfg["gamma"], tol=cfg["tol"], operator=op)
+    timings["grid_and_policies_s"] = time.perf_counter() - t0
+    recipe = (f"fit_walk_axes (refine {list(cfg['grid']['refine'])}, coverage "
+              f"{cfg['grid']['coverage']}) to closed-loop walks of the simplex policies of "
+              f"Table 5.1 at stride {list(cfg['grid']['base_stride'])} (every triple and the "
+              "robustness cost); simplex VI on the fitted grid (off-grid successors = falls)")
+    print(f"[continuous] fitted grid {grid.shape} = {grid.n_states} states; successors "
+          f"inside its box {succ.inside_fraction(probs):.4f}")
+
+    # --- 3. every triple: closed loop + successor-lookup chain -------------------------------
+    common = {"params": params, "x0": x0, "successors": succ, "target_m": km,
+              "weights": (idx, w), "operator": op}
+    k_cl = jax.random.fold_in(key, KEY_WALK)  # one key: every controller on the same draws
+    k_ch = jax.random.fold_in(key, KEY_CHAIN)
+    t0 = time.perf_counter()
+    entries, walks = [], []
+    for b, pol in enumerate(pols[:-1]):
+        pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
+        c, m = closed_loop_entry(pev["closed_loop"]), chain_entry(pev["successor_lookup"])
+        entries.append({"weights": [float(v) for v in triples[b]], "closed_loop": c,
+                        "chain": m, "thesis_pipeline": None if thesis_cols is None
+                        else thesis_cols[b]})
+        walks.append(_walks(pev))
+        print(f"[continuous] triple {b}: closed loop done {c['completed_1km']:.2f} falls "
+              f"{c['falls']} exits {c['grid_exits']} v {c['speed_mps'] or 0:.3f} SCT "
+              f"{c['sct_3g'] or 0:.3f} | chain v {m['speed_mps'] or 0:.3f} SCT "
+              f"{m['sct_3g'] or 0:.3f} MFPT {m['mfpt_steps']}")
+    timings["triples_s"] = time.perf_counter() - t0
+
+    # --- 4. controllers on the same terrain draws --------------------------------------------
+    t0 = time.perf_counter()
+    rob = evaluate_policy(k_cl, pols[-1], _evaluators(cfg, k_cl, k_ch), **common)
+    best, fixed_pol, fixed_info = _fixed_action(
+        cfg, jax.random.fold_in(key, KEY_FIXED), params, grid, x0, probs, heights, steps_rad,
+        km, {"params": params, "x0": x0, "target_m": km})
+    fixed = evaluate_policy(k_cl, fixed_pol, _evaluators(cfg, k_cl, None, chain=False),
+                            params=params, x0=x0, target_m=km)
+    controllers = {"hierarchical": entries[0]["closed_loop"],
+                   "robustness": closed_loop_entry(rob["closed_loop"]),
+                   "best_fixed_action": closed_loop_entry(fixed["closed_loop"])}
+    timings["controllers_s"] = time.perf_counter() - t0
+
+    # --- 5. Fig. 5.6 on the continuous model --------------------------------------------------
+    t0 = time.perf_counter()
+    fig56 = _fig5_6(cfg, jax.random.fold_in(key, KEY_FIG56), succ, actions, op, idx, w,
+                    params, x0, heights)
+    timings["fig5_6_s"] = time.perf_counter() - t0
+
+    # --- 6. spread over terrain seeds ---------------------------------------------------------
+    t0 = time.perf_counter()
+    spread = _seed_spread(cfg, jax.random.fold_in(key, KEY_SPREAD), pols, common)
+    timings["spread_s"] = time.perf_counter() - t0
+
+    sp = np.array([e["closed_loop"]["speed_mps"] or np.nan for e in entries])
+    sc = np.array([e["closed_loop"]["sct_3g"] or np.nan for e in entries])
+    ok = np.array([e["closed_loop"]["completed_1km"] >= COMPLETE for e in entries])
+    lab, cen = operating_points(np.where(ok, sp, np.nan), np.where(ok, sc, np.nan))
+    record = {
+        "grid": {"states": int(grid.n_states), "recipe": recipe},
+        "triples": entries, "controllers": controllers, "fig5_6": fig56, "spread": spread,
+    }
+    summary = {
+        "experiment": "continuous", "quick": cfg["quick"], "sigma": cfg["sigma"],
+        "record": record,
+        "grid": {**grid_info, "axes_si": grid.to_dict(),
+                 "successors_inside_box": succ.inside_fraction(probs)},
+        "operating_points": {"n": int(cen.shape[0]), "centres": cen, "labels": lab,
+                             "from": f"closed-loop walks of triples completing >= {COMPLETE}"},
+        "fixed_action": fixed_info, "answer": _answer(controllers),
+        "targets": _targets(entries),
+        "timings_s": {**timings, "total": time.perf_counter() - t_start},
+    }
+    _fig6_1(out / "fig6_1_continuous.png", entries, walks, cen, cfg, km, curves)
+    _plot_fig5_6(out / "fig5_6_continuous.png", fig56, cfg)
+    write_json(out / "summary.json", summary)
+    tt = summary["targets"]
+    print(f"[continuous] {100 * tt['walking_fraction']:.0f} % of {len(entries)} triples walk "
+          f"(>= {100 * COMPLETE:.0f} % of 1 km walks); thesis triple walks: "
+          f"{tt['thesis_triple_walks']}; operating points {int(cen.shape[0])}")
+    print(f"[continuous] wrote {out} in {summary['timings_s']['total']:.0f} s")
+    return json.loads((out / "summary.json").read_text())
+
+
+def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights) -> dict:
+    """The robustness policy's MFPT [steps] at each sigma (None: infinite) from four
+    evaluators (module docstring); the closed loops' counted falls beside them."""
+    fc = cfg["fig5_6"]
+    sigmas = np.linspace(float(fc["start"]), float(fc["stop"]), int(fc["num"]))
+    op_near = succ.operator("nearest", "fall")
+    table = succ.table("fall")
+    names = ("nearest_chain", "simplex_chain", "best_chain", "closed_loop_binned",
+             "closed_loop_continuous")
+    cols = {k: [] for k in names}
+    detail = {"closed_loop_binned": [], "closed_loop_continuous": []}
+    one = {"n_walkers": 1, "max_steps": 1}  # a chain's MFPT is exact: its walks are not used
+    cl = {"n_walkers": int(fc["n_walkers"]), "max_steps": int(fc["max_steps"]),
+          "off_grid": "nearest", "final_x": False}
+    common = {"params": params, "x0": x0, "table": table, "successors": succ,
+              "target_m": float("inf")}
+    for i, s in enumerate(sigmas):
+        p = terrain.gaussian(float(s), heights)
+        near = solve_policies(succ, actions, p, robustness=True, rule="nearest",
+                              gamma=cfg["gamma"], tol=cfg["tol"], operator=op_near)[0]
+        simp = solve_policies(succ, actions, p, robustness=True, gamma=cfg["gamma"],
+                              tol=cfg["tol"], operator=op)[0]
+        k = jax.random.fold_in(key, i)
+        r_near = evaluate_policy(k, near, [Chain(kind="tensor", **one)], **common)
+        r = evaluate_policy(k, simp, [Chain(kind="interpolated", **one),
+                                      Chain(kind="successor_lookup", **one), ClosedLoop(**cl)],
+                            weights=(idx, w), operator=op, **common)
+        r_c = evaluate_policy(jax.random.fold_in(k, 1), simp,
+                              [ClosedLoop(**cl, continuous_sigma=float(s))], **common)
+        vals = (r_near["tensor"], r["interpolated"], r["successor_lookup"], r["closed_loop"],
+                r_c["closed_loop"])
+        for name, v in zip(names, vals, strict=True):
+            cols[name].append(_finite(v.mfpt_steps))
+        for name, v in (("closed_loop_binned", r["closed_loop"]),
+                        ("closed_loop_continuous", r_c["closed_loop"])):
+            detail[name].append({"falls": v.falls, "steps": v.steps,
+                                 "mfpt_ci95": [_finite(x) for x in v.mfpt_ci95],
+                                 "mfpt_method": v.mfpt_method})
+        print(f"[continuous] fig 5.6 sigma {s:.5f} m: MFPT nearest {cols['nearest_chain'][-1]}"
+              f", simplex {cols['simplex_chain'][-1]}, successor lookup "
+              f"{cols['best_chain'][-1]}, closed loop {cols['closed_loop_binned'][-1]} / "
+              f"{cols['closed_loop_continuous'][-1]} (binned / Gaussian)")
+    return {"sigma_m": [float(v) for v in sigmas], **cols, "best_chain_kind": "successor_lookup",
+            "closed_loop_detail": detail,
+            "null_means": "infinite (the chain never ends: no terrain height in the support "
+                          "makes it fall) or, for the closed loop, no fall seen (the "
+                          "detail's mfpt_ci95 gives the 95 % lower bound)"}
+
+
+def _finite(v):
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+def _seed_spread(cfg, key, pols, common) -> dict:
+    """The headline closed-loop numbers over ``spread.n_seeds`` terrain seeds: the thesis
+    triple's and the robustness policy's speed, SCT and completion, and the Fig. 6.1 points'
+    per-triple sd (mean over triples) and operating-point count."""
+    sc = cfg["spread"]
+    vals = {k: [] for k in ("thesis_triple.speed_mps", "thesis_triple.sct_3g",
+                            "thesis_triple.completed_1km", "robustness.speed_mps",
+                            "robustness.sct_3g", "robustness.completed_1km",
+                            "fig6_1.n_operating_points", "fig6_1.walking_fraction")}
+    pts = []
+    for seed in range(int(sc["n_seeds"])):
+        k = jax.random.fold_in(key, seed)
+        row = []
+        for b, pol in enumerate(pols):
+            r = evaluate_policy(k, pol, _evaluators(cfg, k, None, chain=False,
+                                                    walkers=sc["n_walkers"]),
+                                **common)["closed_loop"]
+            row.append((r.speed_mps, r.sct_3g, r.completed_1km))
+            if b == 0 or b == len(pols) - 1:
+                name = "thesis_triple" if b == 0 else "robustness"
+                vals[f"{name}.speed_mps"].append(r.speed_mps)
+                vals[f"{name}.sct_3g"].append(r.sct_3g)
+                vals[f"{name}.completed_1km"].append(r.completed_1km)
+        a = np.array(row[:-1], np.float64)
+        ok = a[:, 2] >= COMPLETE
+        _, cen = operating_points(np.where(ok, a[:, 0], np.nan), np.where(ok, a[:, 1], np.nan))
+        vals["fig6_1.n_operating_points"].append(int(cen.shape[0]))
+        vals["fig6_1.walking_fraction"].append(float(ok.mean()))
+        pts.append(a)
+    out = _spread(vals)
+    if len(pts) > 1:
+        p = np.stack(pts)  # [seeds, B, 3]
+        out["fig6_1.point_sd_speed_mps"] = {"mean": float(np.nanmean(np.nanstd(p[..., 0], 0,
+                                                                                ddof=1))),
+                                            "sd": None, "n_seeds": len(pts)}
+        out["fig6_1.point_sd_sct_3g"] = {"mean": float(np.nanmean(np.nanstd(p[..., 1], 0,
+                                                                              ddof=1))),
+                                         "sd": None, "n_seeds": len(pts)}
+    return out
+
+
+def _fig6_1(path: Path, entries, walks, centres, cfg, km, curves=None):
+    """Fig. 6.1 on the continuous model: one point per triple (closed loop), filled when its
+    walks completed, open (labelled with how far its walks got) when they fell; the same
+    policies' successor-lookup chain (dots), the thesis pipeline's nearest-bin chain points
+    (grey triangles) and ch6's single-step curves at Table 6.1 beside them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for name, style in (("printed", "k--"), ("tuned", "C2-"), ("flat", "C7:")):
+        c = (curves or {}).get(name)
+        if c is None:
+            continue
+        ok = ~np.asarray(c["fallen"], bool)
+        if ok.any():
+            ax.plot(np.asarray(c["speed"])[ok], np.asarray(c["sct_thesis_3g"])[ok], style,
+                    lw=1, label=f"single step at Table 6.1, {name} bounds")
+    tp = [e["thesis_pipeline"] for e in entries if e["thesis_pipeline"]
+          and e["thesis_pipeline"]["chain_completed_1km"] > 0]
+    if tp:
+        ax.scatter([t["chain_speed_mps"] for t in tp], [t["chain_sct_3g"] for t in tp],
+                   marker="v", s=18, color="0.6",
+                   label="as in the thesis: nearest-bin chain on Table 5.1 (its own walks)")
+    done = [e for e in entries if e["closed_loop"]["completed_1km"] >= COMPLETE]
+    failed = [(e, wk) for e, wk in zip(entries, walks, strict=True)
+              if e["closed_loop"]["completed_1km"] < COMPLETE and e["closed_loop"]["speed_mps"]]
+    if done:
+        ax.scatter([e["closed_loop"]["speed_mps"] for e in done],
+                   [e["closed_loop"]["sct_3g"] for e in done], s=30, color="C0",
+                   label=f"closed loop, continuous model: >= {100 * COMPLETE:.0f} % of "
+                         f"{km:g} m walks completed ({len(done)} triples)")
+        ax.scatter([e["chain"]["speed_mps"] for e in done], [e["chain"]["sct_3g"] for e in done],
+                   s=8, color="k", marker=".", label="the same policies' successor-lookup chain")
+    if failed:
+        ax.scatter([e["closed_loop"]["speed_mps"] for e, _ in failed],
+                   [e["closed_loop"]["sct_3g"] for e, _ in failed], s=40, facecolors="none",
+                   edgecolors="C3", label=f"closed loop, walks fell ({len(failed)} triples; "
+                                          "label: median distance reached)")
+        for e, wk in failed:
+            ax.annotate(f"{np.median(wk['distance_m']):.0f} m",
+                        (e["closed_loop"]["speed_mps"], e["closed_loop"]["sct_3g"]),
+                        fontsize=6, color="C3", xytext=(3, 3), textcoords="offset points")
+    if len(centres):
+        c = np.asarray(centres).reshape(-1, 2)
+        ax.plot(c[:, 0], c[:, 1], "*", ms=14, mfc="none", mec="C1",
+                label=f"operating points ({c.shape[0]}, complete linkage 0.05 / 0.05)")
+    ths = entries[0]["closed_loop"]
+    if ths["speed_mps"]:
+        ax.plot(ths["speed_mps"], ths["sct_3g"], "D", ms=8, mfc="none", mec="C2",
+                label="thesis triple (1, 1.25, 0.0325)")
+    ax.set_xlabel("mean speed [m/s]")
+    ax.set_ylabel("SCT = E / (3 g D)  (thesis normalisation)")
+    quick = " [quick: coarse grid]" if cfg["quick"] else ""
+    ax.set_title(f"Fig. 6.1 on the continuous model: {len(entries)} weight triples, sigma = "
+                 f"{cfg['sigma']} m, simplex policies on a walk-fitted grid{quick}", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_fig5_6(path: Path, f: dict, cfg):
+    """Fig. 5.6 on the continuous model; an infinite MFPT is drawn as an up arrow at the top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    s = np.asarray(f["sigma_m"])
+    finite_all = [v for k in ("nearest_chain", "simplex_chain", "best_chain",
+                              "closed_loop_binned", "closed_loop_continuous")
+                  for v in f[k] if v is not None]
+    top = 10 * max(finite_all) if finite_all else 1e6
+    styles = {"nearest_chain": ("o-", "nearest chain (thesis binning)"),
+              "simplex_chain": ("s-", "simplex chain"),
+              "best_chain": ("^-", "successor-lookup chain"),
+              "closed_loop_binned": ("x--", "closed loop, binned heights"),
+              "closed_loop_continuous": ("+--", "closed loop, untruncated Gaussian")}
+    for i, (k, (st, lab)) in enumerate(styles.items()):
+        v = np.array([np.nan if x is None else x for x in f[k]], float)
+        line = ax.plot(s, v, st, ms=5, label=lab)[0]
+        inf = np.isnan(v)
+        if inf.any():
+            ax.plot(s[inf], np.full(inf.sum(), top * (1 + 0.15 * i)), "^",
+                    color=line.get_color(), ms=7)
+    ax.set_yscale("log")
+    ax.axhline(top, color="0.8", lw=0.8)
+    ax.text(s.min(), top * 1.05, "triangles at the top: MFPT = infinite (chains: the 1e-4 "
+            "cutoff leaves no falling height; closed loop: no fall seen)", fontsize=6)
+    ax.plot([0.01], [1e3], "k*", ms=10, label="thesis: ~1e3 steps at sigma = 0.01 m")
+    ax.set_xlabel("terrain roughness sigma [m]")
+    ax.set_ylabel("MFPT [steps]")
+    quick = " [quick]" if cfg["quick"] else ""
+    ax.set_title(f"Fig. 5.6 on the continuous model: robustness policy (Eq. 5.3, chapter-6 "
+                 f"actions), walk-fitted grid{quick}", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+__all__ = ["CONFIG", "QUICK", "RULES", "TINY", "main"]
+
+
+if __name__ == "__main__":
+    main()
