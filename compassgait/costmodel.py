@@ -71,9 +71,11 @@ RATES = {
     # (ch3: the GA's compilation, ~25 s in full run #3's 40 s)
     "fixed_s": {"ch3_genetic": 25.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
                 "ch6_walking": 30.0, "continuous": 40.0},
-    # continuous: the walk-fitted grid's size per refinement of Table 5.1's spacing (the
-    # discretisation study's walkfit grid: 41,616 states at refine (4, 2, 2))
-    "fitted_states_per_refine": 41616.0 / 16.0,
+    # continuous: the walk-fitted grid's states against the product p of its X2..X4
+    # refinement of Table 5.1's spacing (refine / base stride): 9,793 at p = 1/4 (quick run),
+    # 41,616 at p = 16 (the discretisation study's walkfit grid) -> states = 9,793 (4 p)^0.35
+    "fitted_states_quarter": 9793.0,
+    "fitted_states_exponent": 0.35,
     # simplex operator: ~5 successor entries per nearest one, VI cost per pair x triple
     "simplex_vi_factor": 5.0,
 }
@@ -162,7 +164,9 @@ def predict(name: str, cfg: dict) -> dict[str, float]:
         b = 2 + cfg["n_random"]  # triples + the robustness cost
         g = cfg["grid"]
         base = n_states(g["base_stride"])
-        fitted = r["fitted_states_per_refine"] * math.prod(g["refine"])
+        eff = math.prod(f / s_ for f, s_ in zip(g["refine"], g["base_stride"][1:],
+                                                strict=True))
+        fitted = r["fitted_states_quarter"] * (4.0 * eff) ** r["fitted_states_exponent"]
         km_steps = r["steps_per_km"] * cfg["km_m"] / 1000.0
         cl, fc, sp = cfg["closed_loop"], cfg["fig5_6"], cfg["spread"]
         vi = r["vi_s_per_pair_triple"] * r["simplex_vi_factor"]

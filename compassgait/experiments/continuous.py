@@ -69,27 +69,32 @@ CONFIG = {
     "heuristic_weights": list(thesis.HEURISTIC_WEIGHTS),
     # the fitted grid: walks of base-grid policies, fitted with refine = divisors of the base
     # grid's spacing per axis (X2, X3, X4)
-    "grid": {"base_stride": [1, 1, 1, 1], "n_walkers": 8, "max_steps": 2000,
-             "refine": [4, 2, 2], "coverage": 0.999},
+    # (stride 2 with refine (8, 4, 4): the discretisation study's walk-fitted resolution,
+    # Table 5.1's spacing / (4, 2, 2), from base policies that are 16x cheaper to solve)
+    "grid": {"base_stride": [2, 2, 2, 2], "n_walkers": 8, "max_steps": 2000,
+             "refine": [8, 4, 4], "coverage": 0.999},
     "gamma": 0.9,
     "tol": 1e-10,
     "km_m": 1000.0,
-    "closed_loop": {"n_walkers": 64, "max_steps": 6000},
+    # 20 walkers: ">= 95 % completed" is at most one fall in 20
+    "closed_loop": {"n_walkers": 20, "max_steps": 6000},
     "chain": {"n_walkers": 500, "max_steps": 6000},
-    "fixed_action": {"screen_walkers": 8},
+    "fixed_action": {"screen_walkers": 4},
     "fig5_6": {"start": thesis.ROUGHNESS_SWEEP_M[0], "stop": thesis.ROUGHNESS_SWEEP_M[1],
-               "num": 12, "n_walkers": 32, "max_steps": 5000},
-    "spread": {"n_seeds": 5, "n_walkers": 16},
+               "num": 12, "n_walkers": 8, "max_steps": 3000},
+    # fig6_1_walkers: walkers per triple and seed for the Fig. 6.1 points' spread (0: only
+    # the thesis triple and the robustness policy, with n_walkers)
+    "spread": {"n_seeds": 5, "n_walkers": 20, "fig6_1_walkers": 4},
 }
 QUICK = {
     "max_step_time_s": 2.0,
     "grid": {"base_stride": [2, 2, 2, 2], "n_walkers": 4, "max_steps": 1000,
              "refine": [2, 1, 1]},
-    "closed_loop": {"n_walkers": 16, "max_steps": 4000},
-    "chain": {"n_walkers": 200, "max_steps": 4000},
-    "fixed_action": {"screen_walkers": 4},
-    "fig5_6": {"n_walkers": 8, "max_steps": 3000},
-    "spread": {"n_walkers": 8},
+    "closed_loop": {"n_walkers": 8, "max_steps": 4000},
+    "chain": {"n_walkers": 100, "max_steps": 4000},
+    "fixed_action": {"screen_walkers": 2},
+    "fig5_6": {"n_walkers": 4, "max_steps": 1500},
+    "spread": {"n_walkers": 8, "fig6_1_walkers": 0},
 }
 TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
     "max_step_time_s": 1.5, "chunk_size": 512, "n_random": 2,
@@ -97,9 +102,10 @@ TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningles
     "grid": {"base_stride": [6, 3, 4, 4], "n_walkers": 2, "max_steps": 20, "refine": [1, 1, 1]},
     "closed_loop": {"n_walkers": 2, "max_steps": 60},
     "chain": {"n_walkers": 8, "max_steps": 100},
-    "fixed_action": {"screen_walkers": 1},
-    "fig5_6": {"num": 2, "n_walkers": 2, "max_steps": 40},
-    "spread": {"n_seeds": 2, "n_walkers": 2},
+    # one walker count and step cap everywhere: one compiled closed loop for the whole run
+    "fixed_action": {"screen_walkers": 2},
+    "fig5_6": {"num": 2, "n_walkers": 2, "max_steps": 60},
+    "spread": {"n_seeds": 2, "n_walkers": 2, "fig6_1_walkers": 2},
 }
 RULES = {
     "seed": SEED, "max_step_time_s": POSITIVE, "chunk_size": COUNT, "sigma": POSITIVE,
@@ -113,7 +119,7 @@ RULES = {
     "chain.n_walkers": COUNT, "chain.max_steps": COUNT, "fixed_action.screen_walkers": COUNT,
     "fig5_6.start": POSITIVE, "fig5_6.stop": POSITIVE, "fig5_6.num": COUNT,
     "fig5_6.n_walkers": {"lo": 2, "integer": True}, "fig5_6.max_steps": COUNT,
-    "spread.n_seeds": COUNT, "spread.n_walkers": COUNT,
+    "spread.n_seeds": COUNT, "spread.n_walkers": COUNT, "spread.fig6_1_walkers": SEED,
 }
 """Allowed ranges of the config entries (checked before any work)."""
 
@@ -425,28 +431,35 @@ def _finite(v):
 
 def _seed_spread(cfg, key, pols, common) -> dict:
     """The headline closed-loop numbers over ``spread.n_seeds`` terrain seeds: the thesis
-    triple's and the robustness policy's speed, SCT and completion, and the Fig. 6.1 points'
-    per-triple sd (mean over triples) and operating-point count."""
+    triple's and the robustness policy's speed, SCT and completion (``spread.n_walkers``
+    walkers), and with ``spread.fig6_1_walkers`` walkers per triple the Fig. 6.1 points'
+    per-triple sd (mean over triples), walking fraction and operating-point count."""
     sc = cfg["spread"]
     vals = {k: [] for k in ("thesis_triple.speed_mps", "thesis_triple.sct_3g",
                             "thesis_triple.completed_1km", "robustness.speed_mps",
                             "robustness.sct_3g", "robustness.completed_1km",
                             "fig6_1.n_operating_points", "fig6_1.walking_fraction")}
     pts = []
+    n_fig = int(sc["fig6_1_walkers"])
+    if n_fig == 0:
+        del vals["fig6_1.n_operating_points"], vals["fig6_1.walking_fraction"]
     for seed in range(int(sc["n_seeds"])):
         k = jax.random.fold_in(key, seed)
+        for b, name in ((0, "thesis_triple"), (len(pols) - 1, "robustness")):
+            r = evaluate_policy(k, pols[b], _evaluators(cfg, k, None, chain=False,
+                                                        walkers=sc["n_walkers"]),
+                                **common)["closed_loop"]
+            vals[f"{name}.speed_mps"].append(r.speed_mps)
+            vals[f"{name}.sct_3g"].append(r.sct_3g)
+            vals[f"{name}.completed_1km"].append(r.completed_1km)
+        if n_fig == 0:
+            continue
         row = []
-        for b, pol in enumerate(pols):
-            r = evaluate_policy(k, pol, _evaluators(cfg, k, None, chain=False,
-                                                    walkers=sc["n_walkers"]),
+        for pol in pols[:-1]:
+            r = evaluate_policy(k, pol, _evaluators(cfg, k, None, chain=False, walkers=n_fig),
                                 **common)["closed_loop"]
             row.append((r.speed_mps, r.sct_3g, r.completed_1km))
-            if b == 0 or b == len(pols) - 1:
-                name = "thesis_triple" if b == 0 else "robustness"
-                vals[f"{name}.speed_mps"].append(r.speed_mps)
-                vals[f"{name}.sct_3g"].append(r.sct_3g)
-                vals[f"{name}.completed_1km"].append(r.completed_1km)
-        a = np.array(row[:-1], np.float64)
+        a = np.array(row, np.float64)
         ok = a[:, 2] >= COMPLETE
         _, cen = operating_points(np.where(ok, a[:, 0], np.nan), np.where(ok, a[:, 1], np.nan))
         vals["fig6_1.n_operating_points"].append(int(cen.shape[0]))

@@ -200,13 +200,41 @@ def walk(key, table: TransitionTable, probs, policy, start, n_walkers: int,
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "record", "split_exits"))
-def _policy_chain_jit(key, chain, starts, target_m, max_steps, record=False,
+def _policy_chain_jit(key, arrays, probs, starts, target_m, max_steps, record=False,
                       split_exits=False):
+    index, weight, distance, duration, energy, ends = arrays
     keys = jax.random.split(key, starts.shape[0])
-    exit_pi = (chain.ends & ~END_FALL) != 0 if split_exits else None
+    exit_pi = (ends & ~END_FALL) != 0 if split_exits else None
     return jax.vmap(lambda k, st: chain_walker(
-        k, chain.index, chain.distance, chain.duration, chain.energy, jnp.log(chain.probs), st,
-        target_m, max_steps, w_pi=chain.weight, record=record, exit_pi=exit_pi))(keys, starts)
+        k, index, distance, duration, energy, jnp.log(probs), st,
+        target_m, max_steps, w_pi=weight, record=record, exit_pi=exit_pi))(keys, starts)
+
+
+CHAIN_ROWS_BUCKET = 1024
+"""The chain walker compiles once per row-count bucket: a chain's rows are padded up to
+``CHAIN_ROWS_BUCKET`` x the next power of two (padding rows end at once and are never
+entered: no successor points to them), so chains of different sizes share one program and
+walk exactly as unpadded."""
+
+
+def _padded_rows(chain: PolicyChain) -> tuple:
+    """(index, weight, distance, duration, energy, ends) [R, ...] padded to the bucket."""
+    n = int(np.shape(chain.index)[0])
+    r = CHAIN_ROWS_BUCKET
+    while r < n:
+        r *= 2
+    arrays = (chain.index, chain.weight, chain.distance, chain.duration, chain.energy,
+              chain.ends)
+    if r == n:
+        return tuple(jnp.asarray(a) for a in arrays)
+    out = []
+    for i, a in enumerate(arrays):
+        a = jnp.asarray(a)
+        pad = jnp.zeros((r - n,) + a.shape[1:], a.dtype)
+        if i == 1:  # weight: the fall vertex (slot 0, index 0) with weight 1
+            pad = pad.at[..., 0].set(1)
+        out.append(jnp.concatenate([a, pad]))
+    return tuple(out)
 
 
 def walk_chain(key, chain: PolicyChain, n_walkers: int, *, target_m: float = KM_M,
@@ -244,8 +272,8 @@ def walk_chain(key, chain: PolicyChain, n_walkers: int, *, target_m: float = KM_
             j = jax.random.categorical(jax.random.fold_in(key, 1),
                                        jnp.log(jnp.where(swj > 0, swj, 0.0)), shape=(n,))
             starts = jnp.asarray(chain.start_index, jnp.int32)[j]
-    return _policy_chain_jit(key, chain, starts, float(target_m), int(max_steps),
-                             bool(record), bool(split_exits))
+    return _policy_chain_jit(key, _padded_rows(chain), jnp.asarray(chain.probs), starts,
+                             float(target_m), int(max_steps), bool(record), bool(split_exits))
 
 
 def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
@@ -259,6 +287,7 @@ def monte_carlo_mfpt(result: WalkResult) -> tuple[float, float]:
 
 
 __all__ = [
+    "CHAIN_ROWS_BUCKET",
     "KM_M", "WalkResult", "WalkStats", "accumulate", "chain_walker", "chain_walks",
     "check_walk_args", "init_stats", "monte_carlo_mfpt", "walk", "walk_chain",
 ]
