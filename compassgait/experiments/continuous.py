@@ -533,7 +533,7 @@ def _fig6_1(path: Path, entries, walks, centres, cfg, km, curves=None):
     ax.set_ylabel("SCT = E / (3 g D)  (thesis normalisation)")
     quick = " [quick: coarse grid]" if cfg["quick"] else ""
     ax.set_title(f"Fig. 6.1 on the continuous model: {len(entries)} weight triples, sigma = "
-                 f"{cfg['sigma']} m, simplex policies on a walk-fitted grid{quick}", fontsize=9)
+                 f"{cfg['sigma']} m,\nsimplex policies on a walk-fitted grid{quick}", fontsize=9)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -561,7 +561,14 @@ def _plot_fig5_6(path: Path, f: dict, cfg):
               "closed_loop_continuous": ("+--", "closed loop, untruncated Gaussian")}
     for i, (k, (st, lab)) in enumerate(styles.items()):
         v = np.array([np.nan if x is None else x for x in f[k]], float)
+        detail = (f.get("closed_loop_detail") or {}).get(k)
+        bound = np.array([d.get("mfpt_method") == "censored_bound" for d in detail]
+                         if detail else [False] * len(s))
+        if bound.any():
+            lab += " (open triangles: no fall seen, 95 % lower bound)"
         line = ax.plot(s, v, st, ms=5, label=lab)[0]
+        if bound.any():
+            ax.plot(s[bound], v[bound], "^", ms=9, mfc="none", mec=line.get_color())
         inf = np.isnan(v)
         if inf.any():
             ax.plot(s[inf], np.full(inf.sum(), top * (1 + 0.15 * i)), "^",
@@ -575,7 +582,7 @@ def _plot_fig5_6(path: Path, f: dict, cfg):
     ax.set_ylabel("MFPT [steps]")
     quick = " [quick]" if cfg["quick"] else ""
     ax.set_title(f"Fig. 5.6 on the continuous model: robustness policy (Eq. 5.3, chapter-6 "
-                 f"actions), walk-fitted grid{quick}", fontsize=9)
+                 f"actions),\nwalk-fitted grid{quick}", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

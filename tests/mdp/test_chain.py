@@ -91,6 +91,27 @@ def test_ruin_walks_split_falls_from_exits():
     np.testing.assert_array_equal(np.asarray(st0.steps), np.asarray(st.steps))
 
 
+def test_row_padding_leaves_the_walks_unchanged():
+    """walk_chain pads a chain's rows up to the compile bucket; the padded rows are never
+    entered, so every walk equals the unpadded walker's under the same keys, bit for bit."""
+    import jax.numpy as jnp
+
+    from compassgait.mdp.walk import CHAIN_ROWS_BUCKET, _padded_rows, _policy_chain_jit
+
+    ch = _ruin(6, 0.3)
+    key, w = jax.random.PRNGKey(11), 256
+    padded = _padded_rows(ch)
+    assert padded[0].shape[0] == CHAIN_ROWS_BUCKET > ch.index.shape[0]
+    raw = tuple(jnp.asarray(a) for a in (ch.index, ch.weight, ch.distance, ch.duration,
+                                         ch.energy, ch.ends))
+    starts = jnp.ones((w,), jnp.int32)
+    ref = _policy_chain_jit(key, raw, jnp.asarray(ch.probs), starts, np.inf, 500, False, True)
+    st = walk_chain(key, ch, w, target_m=np.inf, max_steps=500, split_exits=True)
+    for name in ("steps", "fell", "left_grid", "distance", "energy"):
+        np.testing.assert_array_equal(np.asarray(getattr(st, name)),
+                                      np.asarray(getattr(ref, name)), err_msg=name)
+
+
 def test_tensor_chain_matches_a_dense_loop_built_chain():
     table = synthetic_table(5)
     rng = np.random.default_rng(0)
