@@ -88,6 +88,7 @@ CONFIG = {
 }
 QUICK = {
     "max_step_time_s": 2.0,
+    "n_random": 16,  # as ch6_walking's quick sweep: the same 17 triples alone and in reproduce
     "grid": {"base_stride": [2, 2, 2, 2], "n_walkers": 4, "max_steps": 1000,
              "refine": [2, 1, 1]},
     "closed_loop": {"n_walkers": 8, "max_steps": 4000},
@@ -501,7 +502,7 @@ def _fig6_1(path: Path, entries, walks, centres, cfg, km, curves=None):
     if tp:
         ax.scatter([t["chain_speed_mps"] for t in tp], [t["chain_sct_3g"] for t in tp],
                    marker="v", s=18, color="0.6",
-                   label="as in the thesis: nearest-bin chain on Table 5.1 (its own walks)")
+                   label="as in the thesis: ch6's nearest-bin chain walks (its grid)")
     done = [e for e in entries if e["closed_loop"]["completed_1km"] >= COMPLETE]
     failed = [(e, wk) for e, wk in zip(entries, walks, strict=True)
               if e["closed_loop"]["completed_1km"] < COMPLETE and e["closed_loop"]["speed_mps"]]
