@@ -81,22 +81,26 @@ RATES = {
 }
 """Seconds per work unit on the 2-core CPU machine, with the measurement each comes from."""
 
+_CH6_FEWER = ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
+              "closed_loop.sweep_walkers=4"]
+_CONT_FEWER = ["chain.n_walkers=250", "spread.n_walkers=10", "fig5_6.n_walkers=4"]
 LEVELS: tuple[tuple[str, dict], ...] = (
     ("thesis settings", {}),
-    ("fewer walkers", {"ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
-                                       "closed_loop.sweep_walkers=4"]}),
-    ("ch6 grid X4 every other value (14,251 states)",
-     {"ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
-                      "closed_loop.sweep_walkers=4", "grid_stride=[1, 1, 1, 2]"]}),
-    ("ch6 grid strides (2, 1, 2, 2) (4,001 states), 3 GA seeds",
+    ("fewer walkers", {"ch6_walking": _CH6_FEWER, "continuous": _CONT_FEWER}),
+    ("ch6 grid X4 every other value (14,251 states), continuous grid refine (4, 2, 2)",
+     {"ch6_walking": _CH6_FEWER + ["grid_stride=[1, 1, 1, 2]"],
+      "continuous": _CONT_FEWER + ["grid.refine=[4, 2, 2]"]}),
+    ("ch6 grid strides (2, 1, 2, 2) (4,001 states), 3 GA seeds, continuous refine (4, 2, 2)"
+     " and 3 spread seeds",
      {"ch3_genetic": ["n_seeds=3"], "ch4_heuristic": ["second_ga.n_seeds=2"],
-      "ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
-                      "closed_loop.sweep_walkers=4", "grid_stride=[2, 1, 2, 2]"]}),
-    ("ch6 grid strides (2, 2, 2, 2) (2,001 states), ch5 grid stride 2, 2 GA seeds",
+      "ch6_walking": _CH6_FEWER + ["grid_stride=[2, 1, 2, 2]"],
+      "continuous": _CONT_FEWER + ["grid.refine=[4, 2, 2]", "spread.n_seeds=3"]}),
+    ("ch6 grid strides (2, 2, 2, 2) (2,001 states), ch5 grid stride 2, 2 GA seeds,"
+     " continuous refine (2, 2, 2) and 3 spread seeds",
      {"ch3_genetic": ["n_seeds=2"], "ch4_heuristic": ["second_ga.n_seeds=1"],
       "ch5_robustness": ["grid_stride=2"],
-      "ch6_walking": ["chain_walk.n_walkers=250", "closed_loop.n_walkers=32",
-                      "closed_loop.sweep_walkers=4", "grid_stride=[2, 2, 2, 2]"]}),
+      "ch6_walking": _CH6_FEWER + ["grid_stride=[2, 2, 2, 2]"],
+      "continuous": _CONT_FEWER + ["grid.refine=[2, 2, 2]", "spread.n_seeds=3"]}),
 )
 """(label, {experiment: --set overrides on its full CONFIG}), largest first; after the last
 comes ``--quick``."""
