@@ -72,10 +72,11 @@ RATES = {
     "fixed_s": {"ch3_genetic": 25.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
                 "ch6_walking": 30.0, "continuous": 40.0},
     # continuous: the walk-fitted grid's states against the product p of its X2..X4
-    # refinement of Table 5.1's spacing (refine / base stride): 9,793 at p = 1/4 (quick run),
-    # 41,616 at p = 16 (the discretisation study's walkfit grid) -> states = 9,793 (4 p)^0.35
-    "fitted_states_quarter": 9793.0,
-    "fitted_states_exponent": 0.35,
+    # refinement of Table 5.1's spacing (refine / base stride), base stride 2: 9,793 at
+    # p = 1/4 (quick), 47,312 at p = 2 (refine (4, 2, 2)), 162,130 at p = 16 (refine
+    # (8, 4, 4)); least squares in log-log -> states = 10,370 (4 p)^0.675
+    "fitted_states_quarter": 10370.0,
+    "fitted_states_exponent": 0.675,
     # simplex operator: ~5 successor entries per nearest one, VI cost per pair x triple
     "simplex_vi_factor": 5.0,
 }
@@ -87,20 +88,20 @@ _CONT_FEWER = ["chain.n_walkers=250", "spread.n_walkers=10", "fig5_6.n_walkers=4
 LEVELS: tuple[tuple[str, dict], ...] = (
     ("thesis settings", {}),
     ("fewer walkers", {"ch6_walking": _CH6_FEWER, "continuous": _CONT_FEWER}),
-    ("ch6 grid X4 every other value (14,251 states), continuous grid refine (4, 2, 2)",
+    ("ch6 grid X4 every other value (14,251 states), continuous grid refine (2, 2, 2)",
      {"ch6_walking": _CH6_FEWER + ["grid_stride=[1, 1, 1, 2]"],
-      "continuous": _CONT_FEWER + ["grid.refine=[4, 2, 2]"]}),
-    ("ch6 grid strides (2, 1, 2, 2) (4,001 states), 3 GA seeds, continuous refine (4, 2, 2)"
+      "continuous": _CONT_FEWER + ["grid.refine=[2, 2, 2]"]}),
+    ("ch6 grid strides (2, 1, 2, 2) (4,001 states), 3 GA seeds, continuous refine (2, 2, 2)"
      " and 3 spread seeds",
      {"ch3_genetic": ["n_seeds=3"], "ch4_heuristic": ["second_ga.n_seeds=2"],
       "ch6_walking": _CH6_FEWER + ["grid_stride=[2, 1, 2, 2]"],
-      "continuous": _CONT_FEWER + ["grid.refine=[4, 2, 2]", "spread.n_seeds=3"]}),
+      "continuous": _CONT_FEWER + ["grid.refine=[2, 2, 2]", "spread.n_seeds=3"]}),
     ("ch6 grid strides (2, 2, 2, 2) (2,001 states), ch5 grid stride 2, 2 GA seeds,"
-     " continuous refine (2, 2, 2) and 3 spread seeds",
+     " continuous refine (2, 1, 1) and 3 spread seeds",
      {"ch3_genetic": ["n_seeds=2"], "ch4_heuristic": ["second_ga.n_seeds=1"],
       "ch5_robustness": ["grid_stride=2"],
       "ch6_walking": _CH6_FEWER + ["grid_stride=[2, 2, 2, 2]"],
-      "continuous": _CONT_FEWER + ["grid.refine=[2, 2, 2]", "spread.n_seeds=3"]}),
+      "continuous": _CONT_FEWER + ["grid.refine=[2, 1, 1]", "spread.n_seeds=3"]}),
 )
 """(label, {experiment: --set overrides on its full CONFIG}), largest first; after the last
 comes ``--quick``."""

@@ -69,10 +69,11 @@ CONFIG = {
     "heuristic_weights": list(thesis.HEURISTIC_WEIGHTS),
     # the fitted grid: walks of base-grid policies, fitted with refine = divisors of the base
     # grid's spacing per axis (X2, X3, X4)
-    # (stride 2 with refine (8, 4, 4): the discretisation study's walk-fitted resolution,
-    # Table 5.1's spacing / (4, 2, 2), from base policies that are 16x cheaper to solve)
+    # (stride 2 with refine (4, 2, 2): Table 5.1's spacing / (2, 1, 1) over the visited
+    # range, 47,312 states, the size of the discretisation study's walk-fitted grid (41,616),
+    # from base policies that are 16x cheaper to solve; refine (8, 4, 4) gives 162,130)
     "grid": {"base_stride": [2, 2, 2, 2], "n_walkers": 8, "max_steps": 2000,
-             "refine": [8, 4, 4], "coverage": 0.999},
+             "refine": [4, 2, 2], "coverage": 0.999},
     "gamma": 0.9,
     "tol": 1e-10,
     "km_m": 1000.0,
