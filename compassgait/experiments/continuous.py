@@ -312,12 +312,23 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     entries, walks = [], []
     for b, pol in enumerate(pols[:-1]):
-        pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
-        c, m = closed_loop_entry(pev["closed_loop"]), chain_entry(pev["successor_lookup"])
+        def evaluate(pol=pol):
+            pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
+            return {"closed_loop": closed_loop_entry(pev["closed_loop"]),
+                    "chain": chain_entry(pev["successor_lookup"]), "walks": _walks(pev)}
+
+        # one file per triple (content-keyed: grid, weights, settings): a stopped run resumes
+        r = cached_phase(out / "phases", f"triple_{b:03d}", {
+            "grid": grid.to_dict(), "weights": triples[b], "seed": cfg["seed"],
+            "sigma": cfg["sigma"], "p": float(cfg["max_step_time_s"]),
+            "actions": [cfg["step_sizes_deg"], cfg["heuristic_weights"]],
+            "vi": [cfg["gamma"], cfg["tol"]], "km": km, "closed_loop": cfg["closed_loop"],
+            "chain": cfg["chain"]}, evaluate, label=f"continuous triple {b}")
+        c, m = r["closed_loop"], r["chain"]
         entries.append({"weights": [float(v) for v in triples[b]], "closed_loop": c,
                         "chain": m, "thesis_pipeline": None if thesis_cols is None
                         else thesis_cols[b]})
-        walks.append(_walks(pev))
+        walks.append({k: np.asarray(v) for k, v in r["walks"].items()})
         print(f"[continuous] triple {b}: closed loop done {c['completed_1km']:.2f} falls "
               f"{c['falls']} exits {c['grid_exits']} v {c['speed_mps'] or 0:.3f} SCT "
               f"{c['sct_3g'] or 0:.3f} | chain v {m['speed_mps'] or 0:.3f} SCT "

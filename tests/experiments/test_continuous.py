@@ -86,3 +86,17 @@ def test_bad_config_is_refused_in_one_line(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "closed_loop.n_walkers" in err and ">= 1" in err
+
+
+def test_a_rerun_reuses_every_triple_and_repeats_the_record(run, capsys):
+    """Each triple's evaluation is stored under phases/ by content; a rerun in the same folder
+    (a stopped run resumed) reuses them and gives the same record."""
+    out, s = run
+    n = len(s["record"]["triples"])
+    assert all((out / "phases" / f"triple_{b:03d}.json").is_file() for b in range(n))
+    capsys.readouterr()
+    again = continuous.main(["--tiny", "--out", str(out)])
+    log = capsys.readouterr().out
+    assert all(f"[continuous triple {b}] reused" in log for b in range(n))
+    assert again["record"]["triples"] == s["record"]["triples"]
+    assert again["record"]["controllers"] == s["record"]["controllers"]
