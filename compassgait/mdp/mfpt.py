@@ -16,6 +16,14 @@ cancellation). The expected number of steps until the fall from every state (cou
 step that falls) solves (I - Q) m = 1 with the same factorisation. States from which the
 walker never falls with positive probability get m = inf; then lambda2 = 1 and MFPT = inf.
 
+Chains of more than :data:`DIRECT_MAX_STATES` states are solved without a factorisation:
+SuperLU's fill-in on a chain whose successors scatter over a 4-D grid (a successor-lookup
+chain on a walk-fitted grid) grows towards dense, and one 47,312-state chain ran for more
+than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its transpose) to a
+relative residual of :data:`KRYLOV_RTOL`, followed by the same refinement, and the inverse
+iteration of nu, warm-started from its previous iterate, stops at :data:`QSD_TOL_KRYLOV`
+(1 - lambda2 is then accurate to about that, relative; ``solver=`` picks either path).
+
 :func:`mfpt` is traceable (a ``jax.pure_callback`` into SciPy), so it ``vmap``s over
 terrain probabilities and policies (the callback runs sequentially per batch element).
 """
@@ -42,6 +50,41 @@ QSD_TOL = 1e-14
 QSD_MAX_ITERS = 500
 REFINE_STEPS = 3
 """Iterative-refinement steps of the per-state linear solve."""
+DIRECT_MAX_STATES = 30_000
+"""Largest chain (finite states) factorised by SuperLU; larger ones are solved by BiCGSTAB.
+Above Table 5.1's 25,651 states, so every tensor-grid chain of the thesis stays direct."""
+KRYLOV_RTOL = 1e-13
+"""Relative residual of each BiCGSTAB solve (float64 leaves about 1e-16 per operation)."""
+KRYLOV_MAXITER = 200_000
+QSD_TOL_KRYLOV = 1e-11
+"""Inverse-iteration stop (L1 change of nu) on the BiCGSTAB path: each solve is accurate to
+about KRYLOV_RTOL times the conditioning, so QSD_TOL itself is below its noise floor."""
+SOLVERS = ("auto", "direct", "krylov")
+
+
+class _Krylov:
+    """``solve(b, trans)`` of A = I - Q by BiCGSTAB, GMRES if BiCGSTAB breaks down (no
+    factorisation: memory stays O(nnz)). ``x0`` warm-starts a solve; ``atol`` bounds the
+    residual absolutely (a refinement's right-hand side is already tiny)."""
+
+    def __init__(self, a: sp.spmatrix):
+        self.a = sp.csr_matrix(a)
+        self.at = self.a.T.tocsr()
+
+    def solve(self, b, trans: str = "N", x0=None, atol: float = 0.0) -> np.ndarray:
+        a = self.at if trans == "T" else self.a
+        x, info = spla.bicgstab(a, b, x0=x0, rtol=KRYLOV_RTOL, atol=atol,
+                                maxiter=KRYLOV_MAXITER)
+        if info < 0 and x0 is not None:  # a breakdown, e.g. from a start that is (nearly) exact
+            x, info = spla.bicgstab(a, b, rtol=KRYLOV_RTOL, atol=atol, maxiter=KRYLOV_MAXITER)
+        if info != 0:
+            x, info = spla.gmres(a, b, rtol=KRYLOV_RTOL, atol=atol, restart=200,
+                                 maxiter=KRYLOV_MAXITER // 200)
+        if info != 0:
+            raise RuntimeError(f"mfpt: the iterative solve on a {a.shape[0]}-state chain did not "
+                               f"reach a relative residual of {KRYLOV_RTOL} (info {info}); pass "
+                               f"solver='direct' to factorise it instead")
+        return x
 
 
 class MFPTResult(eqx.Module):
@@ -113,9 +156,13 @@ def mfpt_numpy(next_pi, probs) -> dict:
     return mfpt_matrices(*chain_matrices(next_pi, probs))
 
 
-def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray) -> dict:
+def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray, solver: str = "auto") -> dict:
     """:func:`mfpt_numpy` for any substochastic chain: Q [N, N] (CSR, without the fall state)
-    and its one-step fall probabilities f [N] (e.g. an interpolated operator's chain)."""
+    and its one-step fall probabilities f [N] (e.g. an interpolated operator's chain).
+    ``solver``: 'direct' (SuperLU), 'krylov' (BiCGSTAB) or 'auto' (direct up to
+    :data:`DIRECT_MAX_STATES` finite states; see the module doc)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver={solver!r}: must be one of {SOLVERS}")
     q = sp.csr_matrix(q)
     f = np.asarray(f, np.float64)
     n = q.shape[0]
@@ -131,24 +178,33 @@ def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray) -> dict:
         idx = np.flatnonzero(fin)
         q_ff = q[idx][:, idx].tocsr()
         a = (sp.identity(idx.size, format="csc") - q_ff).tocsc()
-        lu = spla.splu(a)
+        krylov = solver == "krylov" or (solver == "auto" and idx.size > DIRECT_MAX_STATES)
+        lu = _Krylov(a) if krylov else spla.splu(a)
         ones = np.ones(idx.size)
         m = lu.solve(ones)
+        # the first solve's residual bound, absolute: a correction is solved to it, not to a
+        # relative residual of its own tiny right-hand side (below float64's noise there)
+        floor = {"atol": KRYLOV_RTOL * np.sqrt(idx.size)} if krylov else {}
         for _ in range(REFINE_STEPS):  # iterative refinement with a cancellation-free residual
-            m = m + lu.solve(ones - _apply_i_minus_q(q_ff, f[idx], m))
+            m = m + lu.solve(ones - _apply_i_minus_q(q_ff, f[idx], m), **floor)
         per[idx] = m
     if np.any(never):
         one_minus = 0.0
     else:
         lu_full = lu  # every state is finite here
         v = np.full(n, 1.0 / n)
+        tol, scale = QSD_TOL_KRYLOV if krylov else QSD_TOL, None
         for iters in range(1, QSD_MAX_ITERS + 1):  # noqa: B007
-            w = lu_full.solve(v, trans="T")
+            if krylov:  # A^-T v ~ v / (1 - lambda2) near convergence: start from the last one
+                w = lu_full.solve(v, trans="T", x0=None if scale is None else v * scale)
+            else:
+                w = lu_full.solve(v, trans="T")
             w = np.abs(w)
-            w /= w.sum()
+            scale = w.sum()
+            w /= scale
             change = np.abs(w - v).sum()
             v = w
-            if change < QSD_TOL:
+            if change < tol:
                 break
         nu = v
         one_minus = float(nu @ f)
@@ -262,5 +318,6 @@ def mfpt_batch(table: TransitionTable, probs, policies) -> MFPTResult:
                       iterations=jnp.asarray([r["iterations"] for r in out], jnp.int32))
 
 
-__all__ = ["MFPTResult", "chain_matrices", "chain_mfpt", "mfpt", "mfpt_batch",
+__all__ = ["DIRECT_MAX_STATES", "KRYLOV_RTOL", "MFPTResult", "QSD_TOL_KRYLOV", "SOLVERS",
+           "chain_matrices", "chain_mfpt", "mfpt", "mfpt_batch",
            "mfpt_from_chain", "mfpt_matrices", "mfpt_numpy", "policy_chain"]
