@@ -29,6 +29,9 @@ def main(argv: list[str] | None = None) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float64 at the entry point
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache()  # compiled programs kept between runs (docs/performance.md)
     import numpy as np
 
     import compassgait as cg

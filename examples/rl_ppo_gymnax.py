@@ -69,6 +69,9 @@ def main(argv=None) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # entry point: float64, the reference precision
+    from compassgait.compile_cache import enable_compile_cache
+
+    enable_compile_cache()  # compiled programs kept between runs (docs/performance.md)
     import gymnax
     import jax.numpy as jnp
     import numpy as np

@@ -5,7 +5,8 @@ and JAX's persistent compilation cache in one folder shared by the xdist workers
 ``HYPOTHESIS_PROFILE=dev`` selects the ordinary randomised search for local bug hunting.
 The compilation cache lives in pytest's cache folder (``.pytest_cache/d/jax-compile-cache``;
 with ``-p no:cacheprovider`` a temporary folder keyed by the xdist run), so a program
-compiled by one worker or one module is loaded by the others and by the next run;
+compiled by one worker or one module is loaded by the others, by the processes the tests
+start (the variable below is set for them) and by the next run;
 ``COMPASSGAIT_JAX_CACHE=<dir>`` or ``=off`` overrides it (compassgait.compile_cache).
 """
 
@@ -38,9 +39,13 @@ def _test_cache_dir(config) -> str:
 
 
 def pytest_configure(config):
-    from compassgait.compile_cache import enable_compile_cache
+    from compassgait.compile_cache import ENV_VAR, enable_compile_cache
 
-    enable_compile_cache(_test_cache_dir(config))
+    path = _test_cache_dir(config)
+    enable_compile_cache(path)
+    # the processes the tests start (the CLI, the examples, the experiments' scripts) inherit
+    # the folder, so they load what the workers and each other compiled
+    os.environ[ENV_VAR] = path
 
 
 @pytest.fixture(autouse=True, scope="module")
