@@ -171,6 +171,14 @@ UNIT = {"lo": 0.0, "hi": 1.0}
 STRIDE = {"lo": 1, "integer": True}
 
 
+def _one_step_set(cfg: dict) -> None:
+    """ch6: ``appendix_step_sizes`` replaces the step sizes, so it excludes ``step_sizes_deg``."""
+    if cfg.get("appendix_step_sizes") and cfg.get("step_sizes_deg") is not None:
+        raise ValueError("--set appendix_step_sizes=True: takes the appendix's 3 step sizes, "
+                         "so step_sizes_deg must stay None (got "
+                         f"{cfg['step_sizes_deg']})")
+
+
 def _sigma_range_ok(cfg):
     s = cfg["sigmas"]
     if s["stop"] < s["start"]:
@@ -207,7 +215,7 @@ CONFIG_RULES: dict[str, dict] = {
         "chain_walk.max_steps": COUNT, "closed_loop.n_walkers": COUNT,
         "closed_loop.max_steps": COUNT, "closed_loop.sweep_walkers": COUNT,
         "learn.max_steps": COUNT, "learn.max_km": COUNT, "animation.steps": COUNT,
-        "animation.fps": COUNT,
+        "animation.fps": COUNT, "__check__": _one_step_set,
     },
     "fidelity_step": {
         "alpha_des_deg": {**POSITIVE, "hi": 180.0, "hi_open": True}, "w": UNIT,

@@ -76,6 +76,9 @@ GRID_X3_DEGPS = tuple(np.arange(-140.0, 0.0 + 1e-9, 10.0).tolist())
 GRID_X4_DEGPS = tuple(np.arange(-20.0, 20.0 + 1e-9, 5.0).tolist())
 STEP_SIZES_DEG = tuple(np.linspace(15.0, 40.0, 9).tolist())
 """The 9 step sizes (the text's '15:2.78:40' is a typo for linspace(15, 40, 9))."""
+APPENDIX_STEP_SIZES_DEG = tuple(np.linspace(27.5, 40.0, 3).tolist())
+"""The 3 step sizes of the appendix's walking-table script (linspace(27.5, 40, 3)), where the
+text's Table 6.3 lists 9: the appendix's own choice, for measuring what it changes."""
 HEURISTIC_WEIGHTS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 
 # --- Value iteration (ch. 5-6) -----------------------------------------------------------------
@@ -117,12 +120,12 @@ def step_sizes_rad() -> np.ndarray:
 
 
 __all__ = [
-    "DEG", "FLAT_KD_PER_DEG", "FLAT_KP_PER_DEG", "GAMMA", "GA_BOUNDS", "GA_INITIAL",
-    "GA_MUTATION_STD", "GA_OFFSPRING", "GA_STATE_BOX_THESIS_UNITS", "GRID_X1_M", "GRID_X2_M",
-    "GRID_X3_DEGPS", "GRID_X4_DEGPS", "HEURISTIC_WEIGHTS", "PER_DEG_TO_SI", "RAMPED_KD_PER_DEG",
-    "RAMPED_KP_PER_DEG", "ROBUSTNESS_PD", "ROUGHNESS_SWEEP_M", "SECTOR_BOUNDS", "STEP_SIZES_DEG",
-    "TABLE_4_1", "TABLE_4_2_DELTAS", "TABLE_4_2_START_BOUNDS", "TABLE_4_3", "TABLE_6_1",
-    "TABLE_6_2_BOUNDS", "TERRAIN_HEIGHTS_M", "TRADEOFF_WEIGHTS", "WALK_SIGMA_M",
-    "WALK_START_STATE", "gains_si", "grid_axes_si", "state_si", "state_thesis_units",
-    "step_sizes_rad",
+    "APPENDIX_STEP_SIZES_DEG", "DEG", "FLAT_KD_PER_DEG", "FLAT_KP_PER_DEG", "GAMMA",
+    "GA_BOUNDS", "GA_INITIAL", "GA_MUTATION_STD", "GA_OFFSPRING", "GA_STATE_BOX_THESIS_UNITS",
+    "GRID_X1_M", "GRID_X2_M", "GRID_X3_DEGPS", "GRID_X4_DEGPS", "HEURISTIC_WEIGHTS",
+    "PER_DEG_TO_SI", "RAMPED_KD_PER_DEG", "RAMPED_KP_PER_DEG", "ROBUSTNESS_PD",
+    "ROUGHNESS_SWEEP_M", "SECTOR_BOUNDS", "STEP_SIZES_DEG", "TABLE_4_1", "TABLE_4_2_DELTAS",
+    "TABLE_4_2_START_BOUNDS", "TABLE_4_3", "TABLE_6_1", "TABLE_6_2_BOUNDS",
+    "TERRAIN_HEIGHTS_M", "TRADEOFF_WEIGHTS", "WALK_SIGMA_M", "WALK_START_STATE", "gains_si",
+    "grid_axes_si", "state_si", "state_thesis_units", "step_sizes_rad",
 ]

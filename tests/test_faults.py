@@ -605,3 +605,17 @@ def test_random_grid_inputs(x, axis):
         assert str(exc)
         return
     assert 0 <= i <= g.n_grid
+
+
+def test_ch6_appendix_step_sizes_excludes_explicit_step_sizes(tmp_path):
+    """The appendix switch replaces the step sizes; both at once is refused before any work."""
+    from compassgait.experiments import ch6_walking as ch6
+
+    with pytest.raises(ValueError, match="appendix_step_sizes=True: .*step_sizes_deg must stay"):
+        resolve_config("ch6_walking", ch6.CONFIG, ch6.QUICK, True,
+                       ["appendix_step_sizes=True", "step_sizes_deg=[25.0]"],
+                       str(tmp_path / "a"))
+    assert not (tmp_path / "a").exists()
+    cfg, _ = resolve_config("ch6_walking", ch6.CONFIG, ch6.QUICK, True,
+                            ["appendix_step_sizes=True"], str(tmp_path / "b"))
+    assert cfg["appendix_step_sizes"] is True and cfg["step_sizes_deg"] is None

@@ -59,6 +59,9 @@ CONFIG = {
     "sigma": 0.01,
     "weights": list(thesis.TRADEOFF_WEIGHTS),  # (W_R, W_E, W_S) of the thesis's walk
     "step_sizes_deg": None,  # None = the 9 of Table 5.1
+    # True: the 3 step sizes of the appendix's walking-table script instead
+    # (thesis.APPENDIX_STEP_SIZES_DEG; step_sizes_deg must then stay None)
+    "appendix_step_sizes": False,
     "heuristic_weights": list(thesis.HEURISTIC_WEIGHTS),
     "fine_weights": 11,  # finer action set: linspace(0, 1, n) (0 = skip)
     "tune": {"max_iterations": 50, "ch4_summary": "results/ch4_heuristic/summary.json"},
@@ -121,8 +124,10 @@ def main(argv=None) -> dict:
     label = " [quick: coarse grid]" if cfg["quick"] else ""
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
     grid = Grid.strided(cfg["grid_stride"])
-    steps_rad = (None if cfg["step_sizes_deg"] is None
-                 else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    steps_deg = cfg["step_sizes_deg"]
+    if cfg["appendix_step_sizes"]:
+        steps_deg = thesis.APPENDIX_STEP_SIZES_DEG
+    steps_rad = None if steps_deg is None else np.asarray(steps_deg, float) * thesis.DEG
     x0 = thesis.state_si(thesis.WALK_START_STATE)
     s0 = int(grid.bin(x0))
     probs = terrain.gaussian(float(cfg["sigma"]))
