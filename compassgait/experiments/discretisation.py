@@ -231,12 +231,6 @@ def _label(stride) -> str:
     return "stride" + "x".join(str(int(v)) for v in a)
 
 
-def _successors(out: Path, label: str, params, grid, actions, heights, chunk_size):
-    """simulate_successors, cached as <out>/successors/<spec hash[:16]>.npz by content."""
-    return cached_successors(out / "successors", params, grid, actions, heights,
-                             chunk_size=chunk_size, label=label)
-
-
 def _inside(grid, xs, ws) -> float:
     """Weighted fraction of states xs [M, 4] inside the grid's closed box."""
     return float(np.sum(ws * _box(grid, xs)) / np.sum(ws))
@@ -603,7 +597,8 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
                         "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
                         "recording_falls": int(np.sum(np.asarray(st.fell))),
                         "recording_left_grid": int(np.sum(np.asarray(st.left_grid)))})
-        succ = _successors(out, label, params, g, actions, heights, cfg["chunk_size"])
+        succ = cached_successors(out / "successors", params, g, actions, heights,
+                                 chunk_size=cfg["chunk_size"], label=label)
         r, walked = evaluate_grid(cfg, label, succ, params, actions, x0, probs, k_eval)
         rows += r
         src = label
@@ -802,7 +797,8 @@ def main(argv=None) -> dict:
         grids.append((walk_label, _strided(wf["base_stride"])))
     rows, coverage, walked, succs = [], {}, {}, {}
     for lab, g in grids:
-        succ = _successors(out, lab, params, g, actions, heights, cfg["chunk_size"])
+        succ = cached_successors(out / "successors", params, g, actions, heights,
+                                 chunk_size=cfg["chunk_size"], label=lab)
         coverage[lab] = succ.inside_fraction(probs)
         key, k = jax.random.split(key)
         r, walked[lab] = evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
@@ -828,7 +824,8 @@ def main(argv=None) -> dict:
             g = fit_axes(xs, ws, base=base_g, coverage=fc["coverage"],
                          max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
             lab_prev = "fitted" if it == int(fc["iterations"]) - 1 else f"fitted{it + 1}"
-            succ = _successors(out, lab_prev, params, g, actions, heights, cfg["chunk_size"])
+            succ = cached_successors(out / "successors", params, g, actions, heights,
+                                     chunk_size=cfg["chunk_size"], label=lab_prev)
             coverage[lab_prev] = succ.inside_fraction(probs)
             key, k = jax.random.split(key)
             r, walked[lab_prev] = evaluate_grid(cfg, lab_prev, succ, params, actions, x0,
