@@ -20,7 +20,8 @@ Chains of more than :data:`DIRECT_MAX_STATES` states are solved without a factor
 SuperLU's fill-in on a chain whose successors scatter over a 4-D grid (a successor-lookup
 chain on a walk-fitted grid) grows towards dense, and one 47,312-state chain ran for more
 than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its transpose) to a
-relative residual of :data:`KRYLOV_RTOL`, followed by the same refinement, and the inverse
+relative residual of :data:`KRYLOV_RTOL` (SuperLU after all if it does not converge, as on a
+chain whose MFPT is beyond ~1e13), followed by the same refinement, and the inverse
 iteration of nu, warm-started from its previous iterate, stops at :data:`QSD_TOL_KRYLOV`
 (1 - lambda2 is then accurate to about that, relative; ``solver=`` picks either path).
 
@@ -55,7 +56,7 @@ DIRECT_MAX_STATES = 30_000
 Above Table 5.1's 25,651 states, so every tensor-grid chain of the thesis stays direct."""
 KRYLOV_RTOL = 1e-13
 """Relative residual of each BiCGSTAB solve (float64 leaves about 1e-16 per operation)."""
-KRYLOV_MAXITER = 200_000
+KRYLOV_MAXITER = 20_000
 QSD_TOL_KRYLOV = 1e-11
 """Inverse-iteration stop (L1 change of nu) on the BiCGSTAB path: each solve is accurate to
 about KRYLOV_RTOL times the conditioning, so QSD_TOL itself is below its noise floor."""
@@ -63,28 +64,31 @@ SOLVERS = ("auto", "direct", "krylov")
 
 
 class _Krylov:
-    """``solve(b, trans)`` of A = I - Q by BiCGSTAB, GMRES if BiCGSTAB breaks down (no
-    factorisation: memory stays O(nnz)). ``x0`` warm-starts a solve; ``atol`` bounds the
-    residual absolutely (a refinement's right-hand side is already tiny)."""
+    """``solve(b, trans)`` of A = I - Q by BiCGSTAB (no factorisation: memory stays O(nnz)).
+    ``x0`` warm-starts a solve; ``atol`` bounds the residual absolutely (a refinement's
+    right-hand side is already tiny). Where BiCGSTAB does not converge (a chain so close to
+    never falling that I - Q is singular to float64, MFPT beyond ~1e13), the chain is
+    factorised after all (SuperLU) and every later solve uses the factors."""
 
     def __init__(self, a: sp.spmatrix):
         self.a = sp.csr_matrix(a)
         self.at = self.a.T.tocsr()
+        self.lu = None
 
     def solve(self, b, trans: str = "N", x0=None, atol: float = 0.0) -> np.ndarray:
+        if self.lu is not None:
+            return self.lu.solve(b, trans=trans)
         a = self.at if trans == "T" else self.a
-        x, info = spla.bicgstab(a, b, x0=x0, rtol=KRYLOV_RTOL, atol=atol,
-                                maxiter=KRYLOV_MAXITER)
-        if info < 0 and x0 is not None:  # a breakdown, e.g. from a start that is (nearly) exact
-            x, info = spla.bicgstab(a, b, rtol=KRYLOV_RTOL, atol=atol, maxiter=KRYLOV_MAXITER)
-        if info != 0:
-            x, info = spla.gmres(a, b, rtol=KRYLOV_RTOL, atol=atol, restart=200,
-                                 maxiter=KRYLOV_MAXITER // 200)
-        if info != 0:
-            raise RuntimeError(f"mfpt: the iterative solve on a {a.shape[0]}-state chain did not "
-                               f"reach a relative residual of {KRYLOV_RTOL} (info {info}); pass "
-                               f"solver='direct' to factorise it instead")
-        return x
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging solve is caught below
+            x, info = spla.bicgstab(a, b, x0=x0, rtol=KRYLOV_RTOL, atol=atol,
+                                    maxiter=KRYLOV_MAXITER)
+            if info < 0 and x0 is not None:  # a breakdown, e.g. from a start that is exact
+                x, info = spla.bicgstab(a, b, rtol=KRYLOV_RTOL, atol=atol,
+                                        maxiter=KRYLOV_MAXITER)
+        if info == 0 and np.all(np.isfinite(x)):
+            return x
+        self.lu = spla.splu(self.a.tocsc())
+        return self.lu.solve(b, trans=trans)
 
 
 class MFPTResult(eqx.Module):

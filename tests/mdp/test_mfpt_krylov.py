@@ -69,3 +69,20 @@ def test_unknown_solver_is_refused():
     q, f = _local_chain(0, n_side=3)
     with pytest.raises(ValueError, match="solver='lu': must be one of"):
         mfpt_matrices(q, f, solver="lu")
+
+
+def test_a_solve_that_does_not_converge_falls_back_to_the_factorisation(monkeypatch):
+    """Where BiCGSTAB stops unconverged (here: capped at 2 iterations; in use, a chain so close
+    to never falling that I - Q is singular to float64), the Krylov path factorises the chain
+    and answers as the direct path does, instead of failing or returning nan."""
+    q, f = _local_chain(4, n_side=4)
+    direct = mfpt_matrices(q, f, solver="direct")
+    calls = []
+    real = mfpt_mod.spla.splu
+    monkeypatch.setattr(mfpt_mod.spla, "splu", lambda a: calls.append(a.shape) or real(a))
+    monkeypatch.setattr(mfpt_mod, "KRYLOV_MAXITER", 2)
+    kr = mfpt_matrices(q, f, solver="krylov")
+    assert calls == [q.shape]  # factorised once, then reused for every later solve
+    # the same factors as the direct path; only the QSD stop differs (QSD_TOL_KRYLOV)
+    assert kr["mfpt"] == pytest.approx(direct["mfpt"], rel=1e-9)
+    np.testing.assert_allclose(kr["per_state"], direct["per_state"], rtol=1e-12)
