@@ -65,7 +65,7 @@ def main(argv=None) -> dict:
            "rules": {}}
     for rule in args.rules:
         t0 = time.perf_counter()
-        idx, w = succ.weights(rule, "fall")
+        idx, w = succ.weights(rule, "stop")
         t_w = time.perf_counter() - t0
         from compassgait.mdp.operator import TransitionOperator
 

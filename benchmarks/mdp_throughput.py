@@ -166,7 +166,7 @@ def simplex_section(table_path, table, p1, cost, gamma, tol, repeat, succ=None) 
     if succ.spec_hash != table.spec_hash:
         raise ValueError("table and successors were built from different inputs")
     t0 = time.perf_counter()
-    idx, w = succ.weights("simplex", "fall")
+    idx, w = succ.weights("simplex", "stop")
     idx, w = np.asarray(idx), np.asarray(w)
     weights_s = time.perf_counter() - t0
     del succ
@@ -296,7 +296,7 @@ def main(argv=None) -> int:
         if succ is None:
             raise SystemExit(f"mdp_throughput: --successors {args.successors}: not a readable "
                              "successors file")
-        table = succ.table("fall")  # identical to build_table on the same inputs
+        table = succ.table("stop")  # identical to build_table on the same inputs
     elif args.table:
         table = load_table(args.table)
     else:

@@ -20,7 +20,7 @@ if TYPE_CHECKING:  # the same names for static tools (type checkers, the API doc
     from compassgait import terrain, thesis
     from compassgait.analysis.walks import operating_points, walk_summary
     from compassgait.batch import step_batch
-    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.closed_loop import ClosedLoopResult, closed_loop_walks, run_closed_loop
     from compassgait.control.action import Action, control_torque, stack_actions
     from compassgait.control.base import Controller, stack_controllers
     from compassgait.control.feedback import LinearFeedback, TorqueProfile
@@ -55,6 +55,8 @@ _EXPORTS = {
     "walk_summary": "compassgait.analysis.walks",
     "step_batch": "compassgait.batch",
     "closed_loop_walks": "compassgait.closed_loop",
+    "ClosedLoopResult": "compassgait.closed_loop",
+    "run_closed_loop": "compassgait.closed_loop",
     "Action": "compassgait.control.action",
     "control_torque": "compassgait.control.action",
     "stack_actions": "compassgait.control.action",
@@ -158,18 +160,16 @@ _sys.modules[__name__].__class__ = _Package
 del _sys
 
 __all__ = [
-    "AppendixMechanics",
-    "Action", "Controller", "LinearFeedback", "Policy", "TorqueProfile", "load_policy",
-    "EvaluationResult", "MFPTResult", "PolicyChain", "PolicyEvaluation", "VIResult",
-    "WalkStats", "evaluate_policy",
-    "save_policy", "stack_controllers",
-    "GAConfig", "Grid", "ImpactResult", "ModelParams", "StepOutcome", "SwingOutcome",
-    "TransitionTable", "__version__", "async_value_iteration", "build_table", "chain_walks",
-    "closed_loop_walks", "control_torque", "descend", "dynamics", "gradient_tune",
-    "heuristic_action", "heuristic_actions", "impact", "joint_state", "learn_on_trajectory",
-    "load_table", "mechanical_energy", "mfpt", "operating_points", "robustness_actions",
-    "robustness_cost", "run_ga", "run_many", "section_state", "solve_weights", "stack_actions",
-    "stack_params", "step", "step_batch", "step_trajectory", "step_unchecked", "sweep", "swing",
-    "terrain", "thesis", "tradeoff_cost", "tradeoff_metric", "value_iteration", "walk",
-    "walk_summary",
+    "AppendixMechanics", "Action", "ClosedLoopResult", "Controller", "LinearFeedback",
+    "Policy", "TorqueProfile", "load_policy", "EvaluationResult", "MFPTResult", "PolicyChain",
+    "PolicyEvaluation", "VIResult", "WalkStats", "evaluate_policy", "save_policy",
+    "stack_controllers", "GAConfig", "Grid", "ImpactResult", "ModelParams", "StepOutcome",
+    "SwingOutcome", "TransitionTable", "__version__", "async_value_iteration", "build_table",
+    "chain_walks", "closed_loop_walks", "control_torque", "descend", "dynamics",
+    "gradient_tune", "heuristic_action", "heuristic_actions", "impact", "joint_state",
+    "learn_on_trajectory", "load_table", "mechanical_energy", "mfpt", "operating_points",
+    "robustness_actions", "robustness_cost", "run_closed_loop", "run_ga", "run_many",
+    "section_state", "solve_weights", "stack_actions", "stack_params", "step", "step_batch",
+    "step_trajectory", "step_unchecked", "sweep", "swing", "terrain", "thesis",
+    "tradeoff_cost", "tradeoff_metric", "value_iteration", "walk", "walk_summary",
 ]

@@ -28,6 +28,15 @@ from compassgait.control.base import Controller, check_controller
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
+from compassgait.pool import (  # MIN_POOL, POOL_SHRINK, take_lanes, tree_where: kept public here
+    EMPTY,
+    MIN_POOL,
+    POOL_SHRINK,
+    PoolState,
+    drain,
+    take_lanes,
+    tree_where,
+)
 from compassgait.step import (
     StepOutcome,
     SwingCarry,
@@ -46,10 +55,6 @@ DEFAULT_REFILL_EVERY = 128
 DEFAULT_REFILL_DIVISOR = 4
 """A refill services at most pool / this many lanes (measured: about pool / 6 finish per
 block of 128 updates on the walking workload; fewer slots make finished lanes wait)."""
-POOL_SHRINK = 8
-"""Pool size ratio between successive draining phases."""
-MIN_POOL = 8
-"""Smallest pool of the last draining phase."""
 
 
 class _Lane(eqx.Module):
@@ -59,17 +64,6 @@ class _Lane(eqx.Module):
     impulse_energy: jnp.ndarray
     collision_loss: jnp.ndarray
     physical: jnp.ndarray
-
-
-def tree_where(mask, new, old):
-    """Per lane: ``new`` where ``mask`` [P] else ``old`` (pytrees of [P, ...] arrays)."""
-    return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
-
-
-def take_lanes(tree, idx):
-    """The lanes ``idx`` [Q] of a pytree of [P, ...] arrays -> [Q, ...]."""
-    return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
 def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: int = DEFAULT_POOL,
@@ -127,8 +121,9 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
     pending_fn = jax.vmap(lambda c: swing_pending(params, c, track_convergence))
     update_fn = jax.vmap(lambda a, c, act: swing_update(params, a, heights, c, act))
 
-    def body(state):
-        items, carry, acts, next_item, outputs, buf_start, buf = state
+    def body(state: PoolState) -> PoolState:
+        items, (carry, acts), next_item = state.items, state.lanes, state.next_item
+        outputs, (buf_start, buf) = state.outputs, state.aux
 
         def inner(_, c):
             # Lanes that finished mid-block idle on: once every height is resolved (and the
@@ -175,33 +170,16 @@ def pool_steps(params: ModelParams, xs, actions: Controller, heights, *, pool: i
                                       new_acts)
         new_items = items.at[sel].set(new_sub, mode="drop")
         next_item = jnp.minimum(next_item + jnp.sum(ok, dtype=jnp.int32), n_valid)
-        return new_items, carry, acts, next_item, outputs, buf_start, buf
+        return PoolState(items=new_items, lanes=(carry, acts), next_item=next_item,
+                         outputs=outputs, aux=(buf_start, buf))
 
-    def compact(state, size):
-        # Keep the (at most ``size``) busy lanes: the queue is empty when this is called.
-        items, carry, acts, next_item, outputs, buf_start, buf = state
-        order = jnp.argsort(items < 0, stable=True)[:size]
-        return (items[order], take_lanes(carry, order), take_lanes(acts, order), next_item, outputs,
-                buf_start, buf)
-
-    # Phases with shrinking pools: once the queue is drained, the last long swings would
-    # otherwise keep a mostly idle pool running (up to max_step_time).
-    sizes = [pool]
-    while sizes[-1] // POOL_SHRINK >= MIN_POOL:
-        sizes.append(sizes[-1] // POOL_SHRINK)
-    state = (jnp.where(items0 < n_valid, items0, -1), carry0, acts0,
-             jnp.minimum(jnp.int32(pool), n_valid), outputs0, buf_start0, buf0)
-    for i, size in enumerate(sizes):
-        if i > 0:
-            state = compact(state, size)
-        nxt = sizes[i + 1] if i + 1 < len(sizes) else 0
-
-        def cond(s, nxt=nxt):
-            busy = jnp.sum(s[0] >= 0)
-            return (s[3] < n_valid) | (busy > nxt) | ((nxt == 0) & (busy > 0))
-
-        state = jax.lax.while_loop(cond, body, state)
-    out, (e_imp, e_col, physical) = state[4]
+    # the lane pool (compassgait.pool): shrinking phases once the queue is drained, so the
+    # last long swings do not keep a mostly idle pool running (up to max_step_time)
+    state = PoolState(items=jnp.where(items0 < n_valid, items0, EMPTY), lanes=(carry0, acts0),
+                      next_item=jnp.minimum(jnp.int32(pool), n_valid), outputs=outputs0,
+                      aux=(buf_start0, buf0))
+    state = drain(state, body, n_valid)
+    out, (e_imp, e_col, physical) = state.outputs
     return StepOutcome(
         next_state=out.next_state, fallen=out.fallen, distance=out.distance,
         duration=out.duration, energy=step_energy(e_imp[:, None], out.hip_work, out.status,

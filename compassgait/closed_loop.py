@@ -12,6 +12,7 @@ loop (b) reduce through the same :func:`compassgait.analysis.walks.walk_summary`
 from __future__ import annotations
 
 import functools
+import warnings
 
 import equinox as eqx
 import jax
@@ -19,25 +20,18 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from compassgait.batch import (
-    DEFAULT_POOL,
-    DEFAULT_REFILL_EVERY,
-    MIN_POOL,
-    POOL_SHRINK,
-    balanced_layout,
-    take_lanes,
-    tree_where,
-)
+from compassgait.batch import DEFAULT_POOL, DEFAULT_REFILL_EVERY, balanced_layout
 from compassgait.control.base import Controller, check_controller
-from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.grid import FALL_STATE, OFF_GRID_MODES, Grid, check_off_grid
 from compassgait.mdp.interpolation import check_rule
-from compassgait.mdp.lookup import OFF_GRID_MODES, lookup_state, policy_action
+from compassgait.mdp.lookup import lookup_state, policy_action
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.walk import KM_M, WalkStats, accumulate, check_walk_args, init_stats
 from compassgait.model.impact import impact
 from compassgait.model.kinematics import joint_state_unchecked
 from compassgait.model.params import ModelParams
 from compassgait.policy import Policy
+from compassgait.pool import EMPTY, PoolState, drain, take_lanes, tree_where
 from compassgait.step import (
     SwingCarry,
     step_energy,
@@ -127,15 +121,15 @@ def _closed_jit(params, grid, actions, policy, probs, heights, keys, x0, target_
 
 
 class _WalkLane(eqx.Module):
-    """One lane of the walker pool (scalars unless shaped).
+    """One lane of the walker pool (scalars unless shaped; the lane's walker index on this
+    device is the pool's ``items``).
 
-    walker: walker index on this device (-1: empty lane); x [4]: pre-step true state (SI);
+    x [4]: pre-step true state (SI);
     t: steps attempted (the scan index of the step in flight); stats: its WalkStats so far;
     swing: the swing in flight (one height); impulse_energy [J]: its push-off energy;
     on_grid / action / height [m]: the step's lookup and terrain.
     """
 
-    walker: jnp.ndarray
     x: jnp.ndarray
     t: jnp.ndarray
     stats: WalkStats
@@ -179,15 +173,16 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
 
     def start(walker, x, t, stats):
         sw, e_imp, on_grid, a, h, act = begin(keys[jnp.clip(walker, 0, n_w - 1)], x, t)
-        return _WalkLane(walker, x, t, stats, sw, e_imp, on_grid, a, h), act
+        return _WalkLane(x, t, stats, sw, e_imp, on_grid, a, h), act
 
     lanes0 = jnp.arange(pool, dtype=jnp.int32)
+    walker0 = jnp.where(lanes0 < n_valid, lanes0, EMPTY)
 
     def bcast(tree, n):
         return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), tree)
 
-    lane0, act0 = start(jnp.where(lanes0 < n_valid, lanes0, -1), bcast(x0, pool),
-                        jnp.zeros((pool,), jnp.int32), bcast(stats0, pool))
+    lane0, act0 = start(walker0, bcast(x0, pool), jnp.zeros((pool,), jnp.int32),
+                        bcast(stats0, pool))
     out_stats = jax.tree_util.tree_map(lambda a: jnp.zeros((n_w,) + a.shape[1:], a.dtype),
                                        lane0.stats)
     out_x = jnp.zeros((n_w, 4), dtype)
@@ -197,15 +192,16 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
     else:
         rec0 = ()
 
-    def body(state):
-        lane, act, next_w, out_stats, out_x, rec = state
+    def body(state: PoolState) -> PoolState:
+        walker_in, (lane, act), next_w = state.items, state.lanes, state.next_item
+        (out_stats, out_x), rec = state.outputs, state.aux
 
         def inner(_, c):
-            on = (c.walker >= 0) & (c.swing.n < params.max_updates)
+            on = (walker_in >= 0) & (c.swing.n < params.max_updates)
             return eqx.tree_at(lambda l: l.swing, c, update(act, c.swing, c.height, on))
 
         lane = jax.lax.fori_loop(0, refill_every, inner, lane)
-        finished = (lane.walker >= 0) & ~pending(lane.swing)
+        finished = (walker_in >= 0) & ~pending(lane.swing)
         # the step's outcome, as _closed_walker's body computes it for an active walker
         out = finalize(lane.swing)
         energy = step_energy(lane.impulse_energy[:, None], out.hip_work, out.status,
@@ -218,7 +214,7 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
             lane.stats, ok, out.distance[:, 0], energy, out.duration[:, 0],
             lane.on_grid & fallen, ~lane.on_grid, target_m, state_new)
         if record:
-            w_rec = jnp.where(finished, lane.walker, n_w)
+            w_rec = jnp.where(finished, walker_in, n_w)
             rec = (rec[0].at[w_rec, lane.t].set(lane.x, mode="drop"),
                    rec[1].at[w_rec, lane.t].set(lane.height, mode="drop"),
                    rec[2].at[w_rec, lane.t].set(lane.action, mode="drop"),
@@ -228,15 +224,15 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         t = jnp.where(finished, lane.t + 1, lane.t)
         cont = finished & ~stats.fell & ~stats.left_grid & ~stats.done & (t < max_steps)
         ended = finished & ~cont
-        dest = jnp.where(ended, lane.walker, n_w)
+        dest = jnp.where(ended, walker_in, n_w)
         out_stats = jax.tree_util.tree_map(lambda o, r: o.at[dest].set(r, mode="drop"),
                                            out_stats, stats)
         out_x = out_x.at[dest].set(x, mode="drop")
         # free lanes take the next waiting walker (from x0, t = 0)
-        free = ended | (lane.walker < 0)
+        free = ended | (walker_in < 0)
         rank = jnp.cumsum(free, dtype=jnp.int32) - 1
         cand = next_w + rank
-        walker = jnp.where(free, jnp.where(cand < n_valid, cand, -1), lane.walker)
+        walker = jnp.where(free, jnp.where(cand < n_valid, cand, EMPTY), walker_in)
         next_w = jnp.minimum(next_w + jnp.sum(free, dtype=jnp.int32), n_valid)
         fresh = free & (walker >= 0)
         x = jnp.where(fresh[:, None], x0, x)
@@ -244,31 +240,17 @@ def _walk_pool(params, grid, actions, policy, logp, heights, keys, x0, target_m,
         stats = tree_where(fresh, bcast(stats0, fresh.shape[0]), stats)
         new_lane, new_act = start(walker, x, t, stats)
         restart = cont | fresh
-        lane = tree_where(restart, new_lane, eqx.tree_at(lambda l: l.walker, lane, walker))
+        lane = tree_where(restart, new_lane, lane)
         act = tree_where(restart, new_act, act)
-        return lane, act, next_w, out_stats, out_x, rec
+        return PoolState(items=walker, lanes=(lane, act), next_item=next_w,
+                         outputs=(out_stats, out_x), aux=rec)
 
-    def compact(state, size):
-        lane, act, next_w, out_stats, out_x, rec = state
-        order = jnp.argsort(lane.walker < 0, stable=True)[:size]
-        return (take_lanes(lane, order), take_lanes(act, order), next_w, out_stats, out_x, rec)
-
-    sizes = [pool]
-    while sizes[-1] // POOL_SHRINK >= MIN_POOL:
-        sizes.append(sizes[-1] // POOL_SHRINK)
-    state = (lane0, act0, jnp.minimum(jnp.int32(pool), n_valid), out_stats, out_x, rec0)
-    for i, size in enumerate(sizes):
-        if i > 0:
-            state = compact(state, size)
-        nxt = sizes[i + 1] if i + 1 < len(sizes) else 0
-
-        def cond(s, nxt=nxt):
-            busy = jnp.sum(s[0].walker >= 0)
-            return (s[2] < n_valid) | (busy > nxt) | ((nxt == 0) & (busy > 0))
-
-        state = jax.lax.while_loop(cond, body, state)
-    _, _, _, out_stats, out_x, rec = state
-    return out_stats, out_x, (rec if record else None)
+    state = PoolState(items=walker0, lanes=(lane0, act0),
+                      next_item=jnp.minimum(jnp.int32(pool), n_valid),
+                      outputs=(out_stats, out_x), aux=rec0)
+    state = drain(state, body, n_valid)
+    out_stats, out_x = state.outputs
+    return out_stats, out_x, (state.aux if record else None)
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps", "continuous_sigma", "record",
@@ -348,12 +330,47 @@ class WalkRecord(eqx.Module):
     active: jnp.ndarray
 
 
+class ClosedLoopResult(eqx.Module):
+    """What :func:`run_closed_loop` returns (W walkers, T = ``max_steps``).
+
+    stats: :class:`WalkStats` [W]; records: a :class:`WalkRecord` [W, T] if ``record`` was
+    asked, else None; final_x [W, 4] (SI): each walker's last true state if ``final_x`` was
+    asked, else None (for a walker that ``left_grid``, the off-grid state it stopped at, e.g.
+    for :func:`compassgait.analysis.walks.exit_side_counts`).
+    """
+
+    stats: WalkStats
+    records: WalkRecord | None = None
+    final_x: jnp.ndarray | None = None
+
+
 def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller, policy, x0,
-                      probs, n_walkers: int, *, heights=None, target_m: float = KM_M,
-                      max_steps: int = 4000, continuous_sigma: float | None = None,
-                      record: bool = False, off_grid: str = "stop",
-                      interpolation: str | None = None, devices: int | None = None,
-                      pooled: bool = True, final_x: bool = False, profile=None):
+                      probs, n_walkers: int, *, record: bool = False, final_x: bool = False,
+                      **kwargs):
+    """:func:`run_closed_loop`'s :class:`WalkStats` [W] (same arguments).
+
+    With ``record`` or ``final_x`` it returns the older tuple ``(stats, records)``,
+    ``(stats, final_x)`` or ``(stats, records, final_x)`` with a DeprecationWarning: call
+    :func:`run_closed_loop` for those, whose :class:`ClosedLoopResult` has fixed fields.
+    """
+    res = run_closed_loop(key, params, grid, actions, policy, x0, probs, n_walkers,
+                          record=record, final_x=final_x, **kwargs)
+    if not (record or final_x):
+        return res.stats
+    warnings.warn("closed_loop_walks(..., record=/final_x=) returns a tuple whose length "
+                  "depends on the flags; use run_closed_loop(...), a ClosedLoopResult "
+                  "(.stats, .records, .final_x)", DeprecationWarning, stacklevel=2)
+    return (res.stats,) + ((res.records,) if record else ()) + ((res.final_x,) if final_x
+                                                                 else ())
+
+
+def run_closed_loop(key, params: ModelParams, grid: Grid, actions: Controller, policy, x0,
+                    probs, n_walkers: int, *, heights=None, target_m: float = KM_M,
+                    max_steps: int = 4000, continuous_sigma: float | None = None,
+                    record: bool = False, off_grid: str = "stop",
+                    interpolation: str | None = None, devices: int | None = None,
+                    pooled: bool = True, final_x: bool = False,
+                    profile=None) -> ClosedLoopResult:
     """(b) ``n_walkers`` closed-loop walks on the continuous model from state x0 [4] (SI).
 
     At every step: s = grid.bin(true x); a = policy[s]; height sampled from ``probs`` over
@@ -362,10 +379,8 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller,
     actions[a], [h])``. A walker stops at a fall, when its state bins off the grid
     (``left_grid``), at ``target_m`` or after ``max_steps``; ``off_grid='nearest'`` instead
     looks the policy up at the nearest edge bin and walks on (see :func:`lookup_state`).
-    Returns :class:`WalkStats` [W] (and a :class:`WalkRecord` if ``record``; then, if
-    ``final_x``, each walker's last true state [W, 4] (SI): for a walker that ``left_grid``,
-    the off-grid state it stopped at, e.g. for
-    :func:`compassgait.analysis.walks.exit_side_counts`).
+    Returns a :class:`ClosedLoopResult`: ``stats`` [W], and ``records`` [W, T] if ``record``,
+    ``final_x`` [W, 4] if ``final_x`` (else None).
     ``interpolation`` 'simplex'/'multilinear': ``policy`` is Q [S, A] (e.g. ``VIResult.q``)
     and each step takes the greedy action of Q interpolated at the true state (default
     'nearest').
@@ -395,8 +410,7 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller,
     if isinstance(grid, TransitionTable):
         raise ValueError("grid: expected a compassgait.mdp.Grid (pass table.grid and "
                          "heights=table.heights)")
-    if off_grid not in OFF_GRID_MODES:
-        raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_MODES}")
+    off_grid = check_off_grid(off_grid)
     check_walk_args(n_walkers, max_steps, target_m)
     n_act = check_controller(actions, "actions", stacked=True)
     if profile is not None:
@@ -460,17 +474,16 @@ def closed_loop_walks(key, params: ModelParams, grid: Grid, actions: Controller,
                           min(n_dev, int(n_walkers)), DEFAULT_POOL, DEFAULT_REFILL_EVERY,
                           bool(final_x), from_profile)
     st, rec = out[0], out[1]
-    res = (st,)
-    if record:
-        res += (WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3]),)
-    if final_x:
-        res += (out[2],)
-    return res[0] if len(res) == 1 else res
+    return ClosedLoopResult(
+        stats=st,
+        records=WalkRecord(x=rec[0], height=rec[1], action=rec[2], active=rec[3])
+        if record else None,
+        final_x=out[2] if final_x else None)
 
 
 
 __all__ = [
-    "OFF_GRID_MODES", "STOP_REASONS", "WalkRecord", "check_profile", "closed_loop_step",
-    "closed_loop_walks", "lookup_state", "policy_action", "sample_height", "step_height",
-    "stop_reasons",
+    "OFF_GRID_MODES", "STOP_REASONS", "ClosedLoopResult", "WalkRecord", "check_profile",
+    "closed_loop_step", "closed_loop_walks", "lookup_state", "policy_action", "run_closed_loop",
+    "sample_height", "step_height", "stop_reasons",
 ]

@@ -5,7 +5,7 @@
 evaluator, all with the same fields:
 
 - :class:`ClosedLoop`: 1 km walks of the true walker on the continuous model
-  (:func:`compassgait.closed_loop.closed_loop_walks`, the policy looked up at the true state
+  (:func:`compassgait.closed_loop.run_closed_loop`, the policy looked up at the true state
   with its own interpolation rule); its MFPT from the conditional Monte Carlo end rate
   (:func:`compassgait.analysis.end_rate.closed_loop_end_rate`, ``end_rate=True``) or from the
   counted ends (the censored MLE, with an exact Poisson interval);
@@ -30,7 +30,7 @@ import scipy.stats
 
 from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import walk_summary
-from compassgait.closed_loop import closed_loop_walks
+from compassgait.closed_loop import run_closed_loop
 from compassgait.mdp.chain import CHAIN_KINDS, end_mass, operator_chain, tensor_chain
 from compassgait.mdp.grid import box_sides
 from compassgait.mdp.interpolation import fall_mass, sample_starts, state_weights
@@ -312,9 +312,9 @@ def _chain_of(ev: Chain, key, policy: Policy, params, x0, table, successors, pro
             succ = (successors.next_state, successors.fallen)
         return tensor_chain(table, probs, pol, s0, successors=succ), None, {}
     if ev.kind == "interpolated":
-        idx, w = successors.weights(rule, "fall") if weights is None else weights
+        idx, w = successors.weights(rule, "stop") if weights is None else weights
         xi, xw = state_weights(grid, x0, rule)
-        tab = successors.table("fall") if table is None else table
+        tab = successors.table("stop") if table is None else table
         ch = operator_chain(grid, idx, w, tab, probs, pol, rule=rule,
                             start=(np.asarray(xi), np.asarray(xw)),
                             successors=(successors.next_state, successors.fallen),
@@ -322,8 +322,8 @@ def _chain_of(ev: Chain, key, policy: Policy, params, x0, table, successors, pro
         starts = sample_starts(jax.random.fold_in(key, 1), grid, x0, n_walkers, rule)
         return ch, starts, {}
     if ev.kind == "successor_lookup":
-        idx, w = successors.weights(rule, "fall") if weights is None else weights
-        tab = successors.table("fall") if table is None else table
+        idx, w = successors.weights(rule, "stop") if weights is None else weights
+        tab = successors.table("stop") if table is None else table
         sc = successor_chain(grid, idx, w, tab, np.asarray(policy.q),
                              np.asarray(probs), x0, rule)
         ch = successor_policy_chain(sc, probs, grid=grid, rule=rule,
@@ -368,20 +368,20 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
         k = jax.random.fold_in(key, i) if ev.key is None else ev.key
         if isinstance(ev, ClosedLoop):
             recorded = ev.end_rate or ev.off_box
-            out = closed_loop_walks(k, params, policy.grid, policy.actions, policy.lookup, x0,
-                                    probs, ev.n_walkers, heights=heights, target_m=target_m,
-                                    max_steps=ev.max_steps, off_grid=ev.off_grid,
-                                    interpolation=policy.interpolation, final_x=ev.final_x,
-                                    record=recorded, continuous_sigma=ev.continuous_sigma)
-            st = out[0] if isinstance(out, tuple) else out
+            out = run_closed_loop(k, params, policy.grid, policy.actions, policy.lookup, x0,
+                                  probs, ev.n_walkers, heights=heights, target_m=target_m,
+                                  max_steps=ev.max_steps, off_grid=ev.off_grid,
+                                  interpolation=policy.interpolation, final_x=ev.final_x,
+                                  record=recorded, continuous_sigma=ev.continuous_sigma)
+            st = out.stats
             n_steps = int(np.sum(_steps_to_end(st, "closed_loop")))
             n_ends = int(np.sum(np.asarray(st.fell)) + np.sum(np.asarray(st.left_grid)))
-            extra = {"final_x": np.asarray(out[-1])} if ev.final_x else {}
+            extra = {"final_x": np.asarray(out.final_x)} if ev.final_x else {}
             if ev.off_box:
-                extra["off_box"] = _off_box(policy, out[1])
+                extra["off_box"] = _off_box(policy, out.records)
             ends = None
             if ev.end_rate:
-                rate = closed_loop_end_rate(params, policy.grid, policy.actions, out[1], probs,
+                rate = closed_loop_end_rate(params, policy.grid, policy.actions, out.records, probs,
                                             heights, rule=policy.interpolation, stats=st)
                 mfpt, ci, method = rate["mfpt"], tuple(rate["mfpt_95"]), "end_rate"
                 extra["end_rate"] = rate

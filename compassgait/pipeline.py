@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from compassgait.closed_loop import closed_loop_walks
+from compassgait.closed_loop import run_closed_loop
 from compassgait.control.base import check_controller
 from compassgait.evaluate import EvaluationResult
 from compassgait.mdp.costs import (
@@ -58,7 +58,7 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     (Eq. 5.3) if ``robustness``; ``actions``: the stacked action set [A] the successors were
     simulated with; probs [K] over ``succ.heights``. Returns one
     :class:`~compassgait.policy.Policy` per cost (weights first), with Q [S, A], looked up
-    with ``rule``. ``operator``: ``succ.operator(rule, "fall")`` when the caller has it."""
+    with ``rule``. ``operator``: ``succ.operator(rule, "stop")`` when the caller has it."""
     if not isinstance(succ, Successors):
         raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
     w = np.zeros((0, 3)) if weights is None else check_tradeoff_weights(weights)
@@ -69,12 +69,12 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     n_act = check_controller(actions, "actions", stacked=True)
     if n_act != succ.shape[1]:
         raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
-    table = succ.table("fall")
+    table = succ.table("stop")
     p = jnp.asarray(probs, jnp.float64)
     if p.shape != np.shape(succ.heights):
         raise ValueError(f"probs: expected [K] = [{np.size(succ.heights)}] like the "
                          f"successors' heights, got {p.shape}")
-    op = succ.operator(rule, "fall") if operator is None else operator
+    op = succ.operator(rule, "stop") if operator is None else operator
     terms = expected_cost_terms(table, p)
     costs = [weighted_cost_bar(terms, jnp.asarray(t)) for t in w]
     info = [{"cost": "tradeoff", "weights": [float(v) for v in t]} for t in w]
@@ -110,16 +110,17 @@ def walked_states(key, policies, params: ModelParams, x0, *, n_walkers: int,
         raise ValueError("policies: give at least one Policy")
     xs, n = [], {"walkers": 0, "falls": 0, "grid_exits": 0, "steps": 0}
     for i, pol in enumerate(policies):
-        st, rec = closed_loop_walks(jax.random.fold_in(key, i), params, pol.grid, pol.actions,
-                                    pol, x0, pol.probs, int(n_walkers), heights=pol.heights,
-                                    target_m=float("inf"), max_steps=int(max_steps),
-                                    off_grid="stop", record=True)
+        res_cl = run_closed_loop(jax.random.fold_in(key, i), params, pol.grid, pol.actions,
+                                 pol, x0, pol.probs, int(n_walkers), heights=pol.heights,
+                                 target_m=float("inf"), max_steps=int(max_steps),
+                                 off_grid="stop", record=True)
+        st, rec = res_cl.stats, res_cl.records
         xs.append(np.asarray(rec.x)[np.asarray(rec.active)])
         n["walkers"] += int(n_walkers)
         n["falls"] += int(np.sum(np.asarray(st.fell)))
         n["grid_exits"] += int(np.sum(np.asarray(st.left_grid)))
         n["steps"] += int(np.sum(np.asarray(rec.active)))
-        del rec
+        del rec, res_cl
     return np.concatenate(xs), n
 
 

@@ -87,6 +87,13 @@ TRADEOFF_WEIGHTS = (1.0, 1.25, 0.0325)
 """(W_R, W_E, W_S) of the walking experiment (Eq. 6.1)."""
 WALK_SIGMA_M = 0.01
 ROUGHNESS_SWEEP_M = (0.00375, 0.0125)
+MFPT_CHECK_EVERY_STEPS = 10_000
+"""Learning steps between the MFPT checks of the thesis's convergence rule for Fig. 5.6 (§5.4:
+"the MFPT calculated every 10,000 steps")."""
+MFPT_STOP_CHECKS = 3
+"""Successive MFPT checks that must agree for the rule to call learning converged."""
+MFPT_STOP_REL_TOL = 0.05
+"""Largest spread of those checks, relative to their smallest ("varied by less than 5%")."""
 
 
 def state_si(state_thesis_units) -> np.ndarray:
@@ -123,8 +130,9 @@ __all__ = [
     "APPENDIX_STEP_SIZES_DEG", "DEG", "FLAT_KD_PER_DEG", "FLAT_KP_PER_DEG", "GAMMA",
     "GA_BOUNDS", "GA_INITIAL", "GA_MUTATION_STD", "GA_OFFSPRING", "GA_STATE_BOX_THESIS_UNITS",
     "GRID_X1_M", "GRID_X2_M", "GRID_X3_DEGPS", "GRID_X4_DEGPS", "HEURISTIC_WEIGHTS",
-    "PER_DEG_TO_SI", "RAMPED_KD_PER_DEG", "RAMPED_KP_PER_DEG", "ROBUSTNESS_PD",
-    "ROUGHNESS_SWEEP_M", "SECTOR_BOUNDS", "STEP_SIZES_DEG", "TABLE_4_1", "TABLE_4_2_DELTAS",
+    "MFPT_CHECK_EVERY_STEPS", "MFPT_STOP_CHECKS", "MFPT_STOP_REL_TOL", "PER_DEG_TO_SI",
+    "RAMPED_KD_PER_DEG", "RAMPED_KP_PER_DEG", "ROBUSTNESS_PD", "ROUGHNESS_SWEEP_M",
+    "SECTOR_BOUNDS", "STEP_SIZES_DEG", "TABLE_4_1", "TABLE_4_2_DELTAS",
     "TABLE_4_2_START_BOUNDS", "TABLE_4_3", "TABLE_6_1", "TABLE_6_2_BOUNDS",
     "TERRAIN_HEIGHTS_M", "TRADEOFF_WEIGHTS", "WALK_SIGMA_M", "WALK_START_STATE", "gains_si",
     "grid_axes_si", "state_si", "state_thesis_units", "step_sizes_rad",

@@ -84,8 +84,10 @@ def test_final_x_is_the_last_true_state(setup):
         kw = dict(heights=HEIGHTS, max_steps=6, off_grid="stop", pooled=pooled)
         st0 = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0, probs, 40,
                                             **kw)
-        st, xf = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0, probs, 40,
-                                               final_x=True, **kw)
+        res = closed_loop.run_closed_loop(key, PARAMS, grid, acts, policy, x0, probs, 40,
+                                          final_x=True, **kw)
+        st, xf = res.stats, res.final_x
+        assert res.records is None
         for name in ("steps", "fell", "left_grid", "done", "final_state"):
             np.testing.assert_array_equal(getattr(st, name), getattr(st0, name))
         np.testing.assert_array_equal(st.distance, st0.distance)
@@ -95,9 +97,11 @@ def test_final_x_is_the_last_true_state(setup):
         assert np.all(bins[left] == 0)
         np.testing.assert_array_equal(bins[~left & ~np.asarray(st.fell)],
                                       np.asarray(st.final_state)[~left & ~np.asarray(st.fell)])
-        st_r, rec, xf_r = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0,
-                                                        probs, 40, record=True, final_x=True,
-                                                        **kw)
+        # the older tuple return of closed_loop_walks still works, with a warning
+        with pytest.warns(DeprecationWarning, match="run_closed_loop"):
+            st_r, rec, xf_r = closed_loop.closed_loop_walks(key, PARAMS, grid, acts, policy, x0,
+                                                            probs, 40, record=True,
+                                                            final_x=True, **kw)
         np.testing.assert_array_equal(st_r.steps, st.steps)
         np.testing.assert_allclose(xf_r, xf, rtol=TOL, atol=TOL)
 

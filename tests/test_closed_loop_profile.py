@@ -70,8 +70,10 @@ def test_profile_walks_match_a_loop_of_step(pooled, off_grid):
 
 def test_one_profile_for_every_walker_and_record():
     policy = np.zeros(GRID.n_states, np.int32)
-    st, rec = cg.closed_loop_walks(jax.random.PRNGKey(0), PARAMS, GRID, ACTS, policy, X0,
-                                   None, 2, profile=PROFILES[2], record=True, max_steps=4)
+    res = cg.run_closed_loop(jax.random.PRNGKey(0), PARAMS, GRID, ACTS, policy, X0, None, 2,
+                             profile=PROFILES[2], record=True, max_steps=4)
+    st, rec = res.stats, res.records
+    assert res.final_x is None  # not asked for
     # both walkers walk the same heights (the key is unused): identical walks
     np.testing.assert_array_equal(st.steps[0], st.steps[1])
     # walker 2's profile: it falls on its third step (as in the test above)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from compassgait import step, terrain, thesis
-from compassgait.closed_loop import closed_loop_walks
+from compassgait.closed_loop import closed_loop_walks, run_closed_loop
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.evaluate import ClosedLoop, evaluate_policy
 from compassgait.mdp.costs import cost_terms
@@ -57,8 +57,8 @@ def test_simplex_vi_matches_a_dense_bellman_solve(succ):
     w3 = np.array([[1.0, 1.25, 0.0325], [0.2, 0.9, 0.5]])
     pols = solve_policies(succ, ACTIONS, PROBS, weights=w3, robustness=True, tol=1e-12)
     assert len(pols) == 3 and all(p.interpolation == "simplex" for p in pols)
-    idx, w = (np.asarray(v) for v in succ.weights("simplex", "fall"))
-    table = succ.table("fall")
+    idx, w = (np.asarray(v) for v in succ.weights("simplex", "stop"))
+    table = succ.table("stop")
     terms = np.stack([np.einsum("sak,k->sa", np.asarray(t), PROBS) for t in cost_terms(table)])
     ok = np.asarray(table.next_index) != FALL_STATE
     costs = [-np.einsum("i,isa->sa", t, terms) for t in w3]
@@ -97,8 +97,9 @@ def test_off_box_count_matches_the_recorded_states(succ):
     ev = evaluate_policy(key, pol, [ClosedLoop(n_walkers=6, max_steps=40, off_grid="nearest",
                                                final_x=False, off_box=True, key=key)],
                          params=PARAMS, x0=X0, target_m=np.inf)["closed_loop"]
-    _, rec = closed_loop_walks(key, PARAMS, GRID, ACTIONS, pol, X0, PROBS, 6, heights=HEIGHTS,
-                               target_m=np.inf, max_steps=40, off_grid="nearest", record=True)
+    res_cl = run_closed_loop(key, PARAMS, GRID, ACTIONS, pol, X0, PROBS, 6, heights=HEIGHTS,
+                             target_m=np.inf, max_steps=40, off_grid="nearest", record=True)
+    _, rec = None, res_cl.records
     x, act = np.asarray(rec.x), np.asarray(rec.active)
     lo = np.array([a[0] for a in GRID.axes])
     hi = np.array([a[-1] for a in GRID.axes])

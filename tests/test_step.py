@@ -12,7 +12,8 @@ from compassgait.control.action import control_torque
 from compassgait.model.dynamics import trig
 from compassgait.model.kinematics import swing_foot_position
 from compassgait.model.params import stack_params
-from compassgait.step import _advance, step_unchecked
+from compassgait.step import step_unchecked
+from compassgait.step.core import _advance
 from tests.refdata import drake, drake_to_thesis, octave
 
 HEIGHTS = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)

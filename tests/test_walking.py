@@ -8,7 +8,7 @@ import pytest
 
 from compassgait import terrain, thesis
 from compassgait.analysis.walks import kmeans_points, operating_points, walk_summary
-from compassgait.closed_loop import closed_loop_walks, lookup_state
+from compassgait.closed_loop import closed_loop_walks, lookup_state, run_closed_loop
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.mdp import Grid, TransitionTable, build_table
 from compassgait.mdp.costs import cost_terms, expected_cost_terms, tradeoff_cost, weighted_cost_bar
@@ -125,9 +125,10 @@ def test_closed_loop_equals_python_loop_of_step(small_walk_setup):
     x0 = thesis.state_si(thesis.WALK_START_STATE)
     n_walk, n_steps = 3, 4
     key = jax.random.PRNGKey(7)
-    st, rec = closed_loop_walks(key, PARAMS, tab.grid, acts, pol, x0, p, n_walk,
-                                heights=tab.heights,
-                                        max_steps=n_steps, record=True, off_grid="nearest")
+    res_cl = run_closed_loop(key, PARAMS, tab.grid, acts, pol, x0, p, n_walk,
+                             heights=tab.heights,
+                                     max_steps=n_steps, record=True, off_grid="nearest")
+    st, rec = res_cl.stats, res_cl.records
     logp = jnp.log(jnp.asarray(p))
     for w, kw in enumerate(jax.random.split(key, n_walk)):
         x = np.asarray(x0)

@@ -404,12 +404,12 @@ def _animate(args, params, acts, table, probs, pol, *, steps, gif, plot, fps=20)
 
     from compassgait import thesis
     from compassgait.analysis.animation import animate_walk, plot_state_trajectory
-    from compassgait.closed_loop import closed_loop_walks
+    from compassgait.closed_loop import run_closed_loop
 
-    _, rec = closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts, pol,
-                               thesis.state_si(thesis.WALK_START_STATE), probs, 1,
-                               heights=table.heights, max_steps=steps,
-                                       record=True, off_grid="nearest")
+    rec = run_closed_loop(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts, pol,
+                          thesis.state_si(thesis.WALK_START_STATE), probs, 1,
+                          heights=table.heights, max_steps=steps, record=True,
+                          off_grid="nearest").records
     n = max(1, int(np.asarray(rec.active[0]).sum()))
     xs, hs = np.asarray(rec.x[0])[:n], np.asarray(rec.height[0])[:n]
     aa = np.asarray(rec.action[0])[:n]

@@ -27,6 +27,7 @@ from compassgait.experiment import parse_config
 from compassgait.io import atomic_savez, write_json
 from compassgait.model.params import ModelParams
 from compassgait.optimize import ga
+from compassgait.rows import Rows, get_path
 
 CONFIG = {
     "seed": 0,
@@ -259,7 +260,34 @@ def main(argv=None) -> int:
     return 0
 
 
-__all__ = ["CONFIG", "QUICK", "THESIS", "TINY", "main"]
+def report_rows(s: dict) -> list[dict]:
+    """The reported numbers of this experiment's ``summary.json`` (rows of
+    :mod:`compassgait.rows`, for ``summary.md`` and ``record.json``)."""
+    th = s.get("thesis", {}) if isinstance(s.get("thesis"), dict) else {}
+    rows = Rows("ch3_genetic")
+    row = rows.row
+    for p in ("min_point", "max_point"):
+        row(f"GA {p.replace('_', ' ')} (speed m/s, SCT 3g)",
+            {"speed": get_path(s, f"{p}.speed"), "sct": get_path(s, f"{p}.sct_thesis_3g")},
+            thesis=th.get(p), note="Fig. 3.3", explained_in=("results_ch34", "fidelity_ch34"))
+    row("Fig. 3.3 quadratic fit (3g)", get_path(s, "quadratic_fit_thesis_3g.coefficients"),
+        thesis=th.get("fig3_3_fit_coefficients"), note="SCT(3g) = c0 S² + c1 S + c2",
+        explained_in=("results_ch34", "fidelity_ch34"))
+    row("Fig. 3.3 quadratic fit R² (3g)", get_path(s, "quadratic_fit_thesis_3g.r2"),
+        thesis=th.get("fig3_3_r2"), explained_in=("results_ch34",))
+    row("GA points", s.get("n_points"), thesis=th.get("n_points"),
+        explained_in=("results_ch34",))
+    row("GA points validated", s.get("n_validated"), note="500-state validation",
+        explained_in=("results_ch34",))
+    row("minutes per GA point", (s.get("wall_s") or 0) / 60 / max(1, s.get("n_points") or 1),
+        thesis=th.get("minutes_per_ga_point"), note="wall time (thesis: its own hardware)",
+        explained_in=("performance_ch34",))
+    return rows.rows
+
+
+__all__ = [
+    "CONFIG", "QUICK", "THESIS", "TINY", "main", "report_rows",
+]
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from compassgait.experiments.ch3_genetic import THESIS as CH3
 from compassgait.io import write_json
 from compassgait.model.params import ModelParams
 from compassgait.optimize import ga, selection, tuner
+from compassgait.rows import Rows, get_path
 
 CONFIG = {
     "seed": 0,
@@ -401,7 +402,33 @@ def main(argv=None) -> int:
     return 0
 
 
-__all__ = ["CONFIG", "QUICK", "STATES", "THESIS", "TINY", "main"]
+def report_rows(s: dict) -> list[dict]:
+    """The reported numbers of this experiment's ``summary.json`` (rows of
+    :mod:`compassgait.rows`, for ``summary.md`` and ``record.json``)."""
+    th = s.get("thesis", {}) if isinstance(s.get("thesis"), dict) else {}
+    rows = Rows("ch4_heuristic")
+    row = rows.row
+    row("ramped/flat speed-range ratio", get_path(s, "ramped_vs_flat.speed_range_ratio"),
+        thesis=th.get("ramped_vs_flat_speed_range_ratio"), note="Fig. 4.20",
+        explained_in=("results_ch34", "fidelity_ch34"))
+    row("flat minus ramped min SCT", get_path(s, "ramped_vs_flat.flat_minus_ramped_min_sct"),
+        thesis=th.get("flat_extra_min_sct"), note="3g",
+        explained_in=("results_ch34", "fidelity_ch34"))
+    row("Table 6.2 bounds (descent at Table 6.1)", get_path(s, "descent.table_6_1.bounds"),
+        thesis=th.get("table_6_2_bounds"), note="64-probe descent",
+        explained_in=("results_ch34", "fidelity_ch34"))
+    for k, ours in (("impulse_post_convergence_window",
+                     "impulse_post_convergence_max_excursion"),
+                    ("all_walks_left_window_after_generations",
+                     "all_walks_left_window_at")):
+        row(k.replace("_", " "), get_path(s, f"selection_pressure.{ours}"), thesis=th.get(k),
+            note="selection pressure", explained_in=("results_ch34",))
+    return rows.rows
+
+
+__all__ = [
+    "CONFIG", "QUICK", "STATES", "THESIS", "TINY", "main", "report_rows",
+]
 
 
 if __name__ == "__main__":

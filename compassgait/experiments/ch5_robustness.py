@@ -4,7 +4,9 @@ The thesis's plain PD controller (KP 10 N·m/deg, KD 1 N·m·s/deg, P 2 N·s) wi
 as actions; the transition table on the Table 5.1 grid (``--quick``: every other grid value
 per axis); robustness VI (Eq. 5.3, gamma 0.9) and the MFPT (Eq. 5.2) for >= 12 roughness
 values in one ``jax.vmap``-ed call; the thesis's asynchronous on-trajectory learning curve
-against synchronous VI; a Monte Carlo walk check on the chain.
+against synchronous VI; every sigma's policy learnt again as the thesis learnt it (§5.4:
+asynchronous VI, the MFPT every 10,000 steps, stopped when three successive MFPTs vary by
+less than 5 %; config ``thesis_stop``); a Monte Carlo walk check on the chain.
 
 Writes results/ch5_robustness/{fig5_6_mfpt_vs_sigma.png, learning_curve.png, summary.json,
 config.json} and caches the table as table.npz (reused when its hash matches).
@@ -20,12 +22,17 @@ from compassgait.experiment import parse_config
 from compassgait.io import write_json
 from compassgait.mdp import Grid, build_table
 from compassgait.mdp.costs import robustness_cost
-from compassgait.mdp.learning import async_value_iteration
+from compassgait.mdp.learning import (
+    async_value_iteration,
+    async_vi_thesis_stop,
+    stable_window_end,
+)
 from compassgait.mdp.mfpt import mfpt, mfpt_batch
 from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.value_iteration import value_iteration
 from compassgait.mdp.walk import walk
 from compassgait.model.params import ModelParams
+from compassgait.rows import Rows, fmt_value, get_path, inf_text
 
 CONFIG = {
     "grid_stride": 1,  # 1 = the full Table 5.1 grid; 2 = every other value per axis
@@ -38,15 +45,21 @@ CONFIG = {
     "gamma": thesis.GAMMA,
     "tol": 1e-10,
     "async": {"sigma": 0.01, "n_steps": 2_000_000, "record_every": 50_000, "seed": 0},
+    # every sigma's policy also learnt as the thesis did (§5.4): asynchronous VI, the MFPT
+    # every 1e4 steps, stopped once three successive MFPTs vary by < 5 % (False: skip)
+    "thesis_stop": {"enabled": True, "check_every": thesis.MFPT_CHECK_EVERY_STEPS,
+                    "max_steps": 500_000, "seed": 2},
     "walk": {"n_walkers": 200, "max_steps": 200_000, "seed": 1},
 }
 QUICK = {
     "grid_stride": 2,
     "async": {"n_steps": 200_000, "record_every": 10_000},
+    "thesis_stop": {"max_steps": 200_000},
     "walk": {"n_walkers": 200, "max_steps": 50_000},
 }
 TINY = {"grid_stride": 6, "max_step_time_s": 1.5, "chunk_size": 512, "sigmas": {"num": 3},
         "async": {"n_steps": 2000, "record_every": 1000},
+        "thesis_stop": {"check_every": 1000, "max_steps": 4000},
         "walk": {"n_walkers": 4, "max_steps": 100}}
 """Seconds-long settings on top of QUICK (``--tiny``: tests of the orchestration)."""
 
@@ -97,14 +110,45 @@ def main(argv=None) -> dict:
         print(f"sigma {s:.5f} m: MFPT {m:.4g} steps")
     print(f"batched VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
 
+    # the thesis's own convergence rule (§5.4) for every sigma: asynchronous on-trajectory
+    # learning, the MFPT every check_every steps, stopped when the last three vary by < 5 %
+    ts = cfg["thesis_stop"]
+    ts_rec: dict = {"enabled": bool(ts["enabled"])}
+    ts_mf = np.full(sigmas.size, np.nan)
+    if ts["enabled"]:
+        t0 = time.perf_counter()
+        k_ts = jax.random.PRNGKey(int(ts["seed"]))
+        runs = [async_vi_thesis_stop(jax.random.fold_in(k_ts, i), table, p, cost,
+                                     int(ts["max_steps"]), check_every=int(ts["check_every"]),
+                                     gamma=gamma)
+                for i, p in enumerate(probs_all)]
+        ts_mf = np.array([r.mfpt_steps for r in runs])
+        ts_rec.update(
+            check_every=int(ts["check_every"]), n_checks=thesis.MFPT_STOP_CHECKS,
+            rel_tol=thesis.MFPT_STOP_REL_TOL, max_steps=int(ts["max_steps"]),
+            converged=[bool(r.converged) for r in runs],
+            stop_step=[int(r.stop_step) for r in runs], mfpt_steps=ts_mf,
+            checks=[np.asarray(r.check_mfpt) for r in runs],
+            seconds=time.perf_counter() - t0)
+        for s, r in zip(sigmas, runs, strict=True):
+            print(f"sigma {s:.5f} m, thesis's stop rule: MFPT {r.mfpt_steps:.4g} steps at "
+                  f"step {r.stop_step}" + ("" if r.converged else " (rule never fired)"))
+
     # Fig. 5.6
     fig, ax = plt.subplots(figsize=(7.5, 5.4))
     finite = np.isfinite(mf)
-    ylo = min(1e2, np.nanmin(mf[finite]) / 3) if np.any(finite) else 1e2
-    yhi = max(1e4, np.nanmax(mf[finite]) * 30) if np.any(finite) else 1e6
+    both = np.concatenate([mf[finite], ts_mf[np.isfinite(ts_mf)]])
+    ylo = min(1e2, np.min(both) / 3) if both.size else 1e2
+    yhi = max(1e4, np.max(both) * 30) if both.size else 1e6
     ax.set_yscale("log")
     ax.set_ylim(ylo, yhi)
     ax.plot(sigmas[finite], mf[finite], "o-", label="this reproduction (QSD MFPT)")
+    if np.any(np.isfinite(ts_mf)):
+        ok = np.isfinite(ts_mf)
+        ax.plot(sigmas[ok], ts_mf[ok], "s--", color="C2", mfc="none",
+                label=f"asynchronous VI stopped by the thesis's rule (MFPT every "
+                      f"{int(ts['check_every']):,} steps, {thesis.MFPT_STOP_CHECKS} within "
+                      f"{thesis.MFPT_STOP_REL_TOL:.0%})")
     # the thesis states one value (~1e3 steps at sigma = 0.01 m, Fig. 5.6 text): one point,
     # not a line across every sigma
     ax.plot([0.01], [1e3], marker="D", ms=8, mfc="none", mec="k", ls="",
@@ -126,9 +170,9 @@ def main(argv=None) -> dict:
         handles.append(Line2D([], [], color="C3", marker="^", ls="", markersize=7,
                               label="MFPT = ∞: a never-falling closed class on the chain "
                                     "(arrow at the top)"))
-        ax.legend(handles=handles, fontsize=8, loc="center left")
+        ax.legend(handles=handles, fontsize=8, loc="lower left")
     else:
-        ax.legend(fontsize=8, loc="center left")
+        ax.legend(fontsize=8, loc="lower left")
     ax.set_xlabel("terrain roughness sigma [m]")
     ax.set_ylabel("MFPT [steps]")
     ax.set_title("Fig. 5.6: MFPT vs roughness (robustness VI, PD controller, 9 step sizes)"
@@ -152,12 +196,8 @@ def main(argv=None) -> dict:
                            for pp in np.asarray(a.curve_policy)])
     async_s = time.perf_counter() - t0
     # the thesis's stopping rule: three successive MFPT evaluations within 5 %
-    thesis_stop = None
-    for i in range(2, curve_mfpt.size):
-        win = curve_mfpt[i - 2:i + 1]
-        if np.all(np.isfinite(win)) and (win.max() - win.min()) <= 0.05 * win.min():
-            thesis_stop = int(np.asarray(a.curve_steps)[i])
-            break
+    i_stop = stable_window_end(curve_mfpt)
+    thesis_stop = int(np.asarray(a.curve_steps)[i_stop]) if i_stop >= 0 else None
     steps = np.asarray(a.curve_steps)
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
     cm = np.where(np.isfinite(curve_mfpt), curve_mfpt, np.nan)
@@ -222,6 +262,7 @@ def main(argv=None) -> dict:
                   "sync_mfpt": float(sync_m.mfpt), "sync_iterations": int(sync.iterations),
                   "thesis_rule_converged_at_step": thesis_stop,
                   "seconds": async_s},
+        "thesis_stop": ts_rec,
         "walk": walk_summary,
         "thesis_statement": THESIS_STATEMENT,
     }
@@ -230,7 +271,41 @@ def main(argv=None) -> dict:
     return summary
 
 
-__all__ = ["CONFIG", "QUICK", "THESIS_STATEMENT", "TINY", "main"]
+def report_rows(s: dict) -> list[dict]:
+    """The reported numbers of this experiment's ``summary.json`` (rows of
+    :mod:`compassgait.rows`, for ``summary.md`` and ``record.json``)."""
+    rows = Rows("ch5_robustness")
+    row = rows.row
+    sig = s.get("sigmas_m") or []
+    mf = s.get("mfpt_steps") or []
+    near = None
+    if sig and mf:
+        i = min(range(len(sig)), key=lambda j: abs(sig[j] - 0.01))
+        near = (sig[i], mf[i])
+    row("MFPT near sigma = 0.01 m [steps]", near[1] if near else None, thesis=1e3,
+        thesis_text="~1e3 (statement, Fig. 5.6)",
+        note=(f"at sigma {near[0]:.4g} m; " if near else "")
+        + "QSD MFPT of the robustness policy", explained_in=("results_ch5", "fidelity_ch5"))
+    row("MFPT at the roughest sigma [steps]", mf[-1] if mf else None,
+        note="Fig. 5.6 not tabulated")
+    ts = s.get("thesis_stop") or {}
+    ts_mf = ts.get("mfpt_steps") or []
+    if near and len(ts_mf) == len(sig):
+        i = sig.index(near[0])
+        row("MFPT near sigma = 0.01 m, learnt under the thesis's stop rule [steps]",
+            ts_mf[i], thesis=1e3, thesis_text="~1e3 (statement, Fig. 5.6)",
+            note=f"asynchronous VI, MFPT every {fmt_value(ts.get('check_every'))} steps, "
+                 f"stopped at step {fmt_value((ts.get('stop_step') or [None] * len(sig))[i])} "
+                 "(3 checks within 5 %)", explained_in=("results_ch5",))
+    row("Monte Carlo MFPT (chain walk) [steps]",
+        get_path(s, "walk.mfpt_monte_carlo_censored_mle"),
+        note=f"vs QSD MFPT {fmt_value(inf_text(get_path(s, 'walk.mfpt')))}")
+    return rows.rows
+
+
+__all__ = [
+    "CONFIG", "QUICK", "THESIS_STATEMENT", "TINY", "main", "report_rows",
+]
 
 
 if __name__ == "__main__":

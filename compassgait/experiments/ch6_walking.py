@@ -37,7 +37,7 @@ from compassgait.analysis.walks import (
     walk_summary,
 )
 from compassgait.cache import cached_phase, key_hash
-from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks
+from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks, run_closed_loop
 from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
 from compassgait.experiment import parse_config
 from compassgait.io import JSON_INF, write_json
@@ -50,6 +50,7 @@ from compassgait.mdp.value_iteration import solve_weights
 from compassgait.mdp.walk import chain_walks
 from compassgait.model.params import ModelParams
 from compassgait.optimize.tuner import descend, evaluate_bounds
+from compassgait.rows import Rows, fmt_value, get_path
 
 CONFIG = {
     "seed": 0,
@@ -220,15 +221,16 @@ def main(argv=None) -> dict:
                   "chain_successor_edges": chain_edges[b], "chain_mfpt": m_b,
                   "closed_loop_off_box": {}, "gap": {}}
             for mode in OFF_GRID_MODES if nop > 0 else ():
-                st, rec = closed_loop_walks(jax.random.PRNGKey(400 + b), params, table.grid,
-                                            acts, pols[b], x0, probs, nop,
-                                            heights=table.heights, target_m=km,
-                                            max_steps=int(cl["max_steps"]), off_grid=mode,
-                                            record=True)
+                res_cl = run_closed_loop(jax.random.PRNGKey(400 + b), params, table.grid,
+                                         acts, pols[b], x0, probs, nop,
+                                         heights=table.heights, target_m=km,
+                                         max_steps=int(cl["max_steps"]), off_grid=mode,
+                                         record=True)
+                st, rec = res_cl.stats, res_cl.records
                 pt["closed_loop_off_box"][mode] = off_box_fractions(table.grid, rec.x,
                                                                     rec.active)
                 pt["gap"][mode] = ab_gap(chain[b], walk_summary(st, params, km), m_b, mode)
-                del rec
+                del rec, res_cl
             out["operating_points"].append(pt)
         if reps:
             f = int(np.argmax(np.asarray(cen)[:, 0]))
@@ -286,14 +288,15 @@ def main(argv=None) -> dict:
             t1 = time.perf_counter()
             off_box = {}
             for mode in OFF_GRID_MODES:
-                st, rec = closed_loop_walks(jax.random.PRNGKey(7), params, table.grid, acts,
-                                            pols[0], x0, probs, int(cl["n_walkers"]),
-                                            heights=table.heights,
-                                            target_m=km, max_steps=int(cl["max_steps"]),
-                                            off_grid=mode, record=True)
+                res_cl = run_closed_loop(jax.random.PRNGKey(7), params, table.grid, acts,
+                                         pols[0], x0, probs, int(cl["n_walkers"]),
+                                         heights=table.heights,
+                                         target_m=km, max_steps=int(cl["max_steps"]),
+                                         off_grid=mode, record=True)
+                st, rec = res_cl.stats, res_cl.records
                 res[f"closed_loop_{mode}"] = walk_summary(st, params, km)
                 off_box[mode] = off_box_fractions(table.grid, rec.x, rec.active)
-                del rec
+                del rec, res_cl
             res["closed_loop_seconds"] = time.perf_counter() - t1
             res["closed_loop_walker_steps"] = sum(
                 res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"])
@@ -428,11 +431,10 @@ def main(argv=None) -> dict:
     ac = cfg["animation"]
     pol = np.load(out / "policy_printed.npy")
     acts = action_sets["printed"]
-    _, rec = closed_loop_walks(jax.random.PRNGKey(5), params, printed_table.grid,
-                                       acts, pol, x0, probs, 1,
-                                       heights=printed_table.heights, target_m=km,
-                                       max_steps=int(ac["steps"]), record=True,
-                                       off_grid="nearest")
+    rec = run_closed_loop(jax.random.PRNGKey(5), params, printed_table.grid, acts, pol, x0,
+                          probs, 1, heights=printed_table.heights, target_m=km,
+                          max_steps=int(ac["steps"]), record=True,
+                          off_grid="nearest").records
     active = np.asarray(rec.active[0])
     n_anim = max(1, int(active.sum()))
     xs = np.asarray(rec.x[0])[:n_anim]
@@ -529,7 +531,109 @@ def grid_decides_table(gd: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["CONFIG", "QUICK", "THESIS", "TINY", "grid_decides_table", "main"]
+def report_rows(s: dict) -> list[dict]:
+    """The reported numbers of this experiment's ``summary.json`` (rows of
+    :mod:`compassgait.rows`, for ``summary.md`` and ``record.json``)."""
+    th = s.get("thesis", {}) if isinstance(s.get("thesis"), dict) else {}
+    rows = Rows("ch6_walking")
+    row = rows.row
+    tt = s.get("thesis_triple", {})
+    a, b = tt.get("chain_a", {}), tt.get("closed_loop_b_stop", {})
+    bn = tt.get("closed_loop_b_nearest", {})
+    row("distinct operating points (6 control sets)", get_path(s, "n_operating_points.printed"),
+        thesis=th.get("n_operating_points"),
+        note="complete linkage, 0.05 m/s / 0.05 SCT(3g)",
+        explained_in=("results_ch6", "fidelity_ch6"))
+    row("distinct operating points, finer action set", get_path(s, "n_operating_points.fine"),
+        thesis_text="n/a (wished for)",
+        note=f"A = {fmt_value(get_path(s, 'variants.fine.n_actions'))}")
+
+    def abn(k):
+        return {"chain": a.get(k), "closed_loop_stop": b.get(k),
+                "closed_loop_nearest": bn.get(k)}
+
+    row("1 km walk completed (W = 1, 1.25, 0.0325), fraction of walkers",
+        abn("completed_fraction"), thesis="yes (> 1 km)",
+        explained_in=("results_ch6", "fidelity_ch6"))
+    for k, lab in (("speed_mps", "mean speed [m/s]"), ("sct_thesis_3g", "SCT (3g)"),
+                   ("sct_total_mass", "SCT (6 kg)"), ("falls_per_km", "falls per km"),
+                   ("energy_per_step_j", "energy per step [J]")):
+        row(lab + ", chain (a) / closed loop (b)", abn(k),
+            thesis_text="Fig. 6.1 (not tabulated)")
+    row("MFPT [steps]: chain / closed-loop Monte Carlo",
+        {"chain": tt.get("chain_mfpt"),
+         "closed_loop_stop": tt.get("closed_loop_mfpt_censored_mle_stop")},
+        thesis=1e3, thesis_text="~1e3 steps (ch. 5)", note="censored MLE for (b)",
+        explained_in=("results_ch6", "results_ch5"))
+    grid_rows(row, s.get("grid_decides") or {})
+    lr = s.get("learn", {})
+    row("learning loop: stopping rule met, steps, falls",
+        {"converged": lr.get("converged"), "steps": lr.get("steps"),
+         "falls": lr.get("falls")}, thesis="yes (10 x 1 km within 5 %)",
+        explained_in=("results_ch6",))
+    row("tuned bounds at Table 6.1", get_path(s, "tune.tuned_bounds"),
+        thesis=th.get("table_6_2_bounds"), note=str(get_path(s, "tune.tuned_source", "")),
+        explained_in=("results_ch6", "results_ch34"))
+    return rows.rows
+
+
+def grid_rows(row, gd: dict) -> None:
+    """The "where the grid decides the answer" rows, new numbers (no thesis counterpart):
+    per action set, the thesis triple and every operating point."""
+    if not gd:
+        return
+    ex = ("results_grid",)
+
+    def sides(ob):
+        return {f"{ax}_{sd}": ob[ax][sd] for ax in ("x1", "x2", "x3", "x4")
+                for sd in ("low", "high")}
+
+    tt = {k: v["thesis_triple"] for k, v in gd.items()}
+    row("chain successors on a grid edge, thesis triple (per action set)",
+        {k: v["chain_successor_edges"]["any"] for k, v in tt.items()},
+        note="fraction of 1 km chain-walk successors on any axis's first/last value",
+        explained_in=ex)
+    row("chain successors on a grid edge per axis side, thesis triple (printed)",
+        sides(tt["printed"]["chain_successor_edges"]) if "printed" in tt else None,
+        explained_in=ex)
+    row("closed-loop steps off Table 5.1's box, thesis triple (stop / nearest)",
+        {k: {m: o["any"] for m, o in v["closed_loop_off_box"].items()} for k, v in tt.items()},
+        note="fraction of policy lookups at a true state outside [first, last) of an axis",
+        explained_in=ex)
+    row("closed-loop steps off the box per axis side, thesis triple (printed, nearest)",
+        sides(tt["printed"]["closed_loop_off_box"]["nearest"])
+        if "printed" in tt and "nearest" in tt["printed"]["closed_loop_off_box"] else None,
+        explained_in=ex)
+    for k in ("speed_mps", "sct_thesis_3g", "mfpt_steps"):
+        row(f"closed loop minus chain, {k}, thesis triple (stop / nearest)",
+            {n: {m: g[k] for m, g in v["gap"].items()} for n, v in tt.items()},
+            note="MFPT: closed-loop censored MLE minus the chain's QSD MFPT", explained_in=ex)
+    for n, v in gd.items():
+        pts = v.get("operating_points") or []
+        if not pts:
+            continue
+        row(f"operating points ({n}): chain successors on a grid edge",
+            [p["chain_successor_edges"]["any"] for p in pts],
+            note="one per operating point (its member nearest the centre)", explained_in=ex)
+        row(f"operating points ({n}): closed-loop steps off the box (stop / nearest)",
+            [{m: o["any"] for m, o in p["closed_loop_off_box"].items()} for p in pts],
+            explained_in=ex)
+        for k in ("speed_mps", "sct_thesis_3g", "mfpt_steps"):
+            row(f"operating points ({n}): closed loop minus chain, {k} (stop / nearest)",
+                [{m: g[k] for m, g in p["gap"].items()} for p in pts], explained_in=ex)
+        f = v.get("fastest_point")
+        if f:
+            row(f"fastest operating point ({n}) at X3's first value (-140 deg/s)",
+                {"speed_mps": f["speed_mps"], "chain": f["chain_successors_at_x3_first"],
+                 "closed_loop_lookup": f["closed_loop_at_x3_first"],
+                 "closed_loop_below_box": f["closed_loop_below_x3_box"]},
+                note="fractions of chain successors / closed-loop lookups", explained_in=ex)
+
+
+__all__ = [
+    "CONFIG", "QUICK", "THESIS", "TINY", "grid_decides_table", "grid_rows", "main",
+    "report_rows",
+]
 
 
 if __name__ == "__main__":

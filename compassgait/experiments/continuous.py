@@ -54,6 +54,7 @@ from compassgait.pipeline import (
     fixed_action_policy,
     solve_policies,
 )
+from compassgait.rows import Rows, get_path
 
 CONFIG = {
     "seed": 0,
@@ -292,7 +293,7 @@ def main(argv=None) -> dict:
                                 heights, probs, x0, triples)
     succ = cached_successors(out / "successors", params, grid, actions, heights,
                              chunk_size=int(cfg["chunk_size"]), label="fitted grid")
-    idx, w = succ.weights("simplex", "fall")
+    idx, w = succ.weights("simplex", "stop")
     op = TransitionOperator.from_successors(idx, w)
     pols = solve_policies(succ, actions, probs, weights=triples, robustness=True,
                           gamma=cfg["gamma"], tol=cfg["tol"], operator=op)
@@ -394,8 +395,8 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights) -> dict:
     evaluators (module docstring); the closed loops' counted falls beside them."""
     fc = cfg["fig5_6"]
     sigmas = np.linspace(float(fc["start"]), float(fc["stop"]), int(fc["num"]))
-    op_near = succ.operator("nearest", "fall")
-    table = succ.table("fall")
+    op_near = succ.operator("nearest", "stop")
+    table = succ.table("stop")
     names = ("nearest_chain", "simplex_chain", "best_chain", "closed_loop_binned",
              "closed_loop_continuous")
     cols = {k: [] for k in names}
@@ -602,7 +603,69 @@ def _plot_fig5_6(path: Path, f: dict, cfg):
     plt.close(fig)
 
 
-__all__ = ["CONFIG", "QUICK", "RULES", "TINY", "main"]
+def report_rows(s: dict) -> list[dict]:
+    """The reported numbers of this experiment's ``summary.json`` (rows of
+    :mod:`compassgait.rows`, for ``summary.md`` and ``record.json``)."""
+    rows = Rows("continuous")
+    row = rows.row
+    continuous_rows(row, s)
+    return rows.rows
+
+
+def continuous_rows(row, s: dict) -> None:
+    """The continuous-model headline: the thesis triple and the sweep walked by the true
+    walker, the controllers compared on the same terrain, and the targets."""
+    rec = s.get("record") or {}
+    tr = rec.get("triples") or []
+    tgt = s.get("targets") or {}
+    ex = ("results_continuous",)
+    row("policy grid states (walk-fitted)", get_path(rec, "grid.states"),
+        note=str(get_path(rec, "grid.recipe", "")))
+    if tr:
+        c, m = tr[0]["closed_loop"], tr[0]["chain"]
+        tp = tr[0].get("thesis_pipeline") or {}
+        row("thesis triple: 1 km walks completed on the continuous model",
+            {"closed_loop": c["completed_1km"], "successor_lookup_chain": m["completed_1km"],
+             "as_in_the_thesis_chain": tp.get("chain_completed_1km"),
+             "as_in_the_thesis_closed_loop": tp.get("closed_loop_completed_1km")},
+            thesis="yes (> 1 km)", explained_in=ex)
+        row("thesis triple: falls, grid exits, walkers (closed loop)",
+            {"falls": c["falls"], "grid_exits": c["grid_exits"], "walkers": c["walkers"]},
+            note="grid exits walk on (nearest-edge lookup); MFPT counts falls")
+        for k, lab in (("speed_mps", "mean speed [m/s]"), ("sct_3g", "SCT (3g)")):
+            row(f"thesis triple: {lab}, closed loop / chain",
+                {"closed_loop": c[k], "chain": m[k]}, thesis_text="Fig. 6.1 (not tabulated)")
+        row("thesis triple: MFPT [steps], closed loop (95 % interval) / chain",
+            {"closed_loop": c["mfpt_steps"], "ci95": c["mfpt_ci95"],
+             "method": c["mfpt_method"], "chain": m["mfpt_steps"]},
+            thesis=1e3, thesis_text="~1e3 steps (ch. 5)", explained_in=ex)
+    row("weight triples walking (>= 95 % of 1 km walks), fraction",
+        tgt.get("walking_fraction"), note=f"of {len(tr)} triples", explained_in=ex)
+    row("walking triples whose chain speed and SCT are within 2 %",
+        tgt.get("chain_within_2pct"), note=f"of {len(tgt.get('walking_triples') or [])}")
+    row("distinct operating points on the continuous model", get_path(s, "operating_points.n"),
+        thesis=3, note="closed-loop walks of the walking triples, 0.05 / 0.05 linkage",
+        explained_in=ex)
+    for name, c in (rec.get("controllers") or {}).items():
+        row(f"controller {name}: completed, falls, speed, SCT (3g), MFPT",
+            {"completed_1km": c["completed_1km"], "falls": c["falls"],
+             "speed_mps": c["speed_mps"], "sct_3g": c["sct_3g"], "mfpt_steps": c["mfpt_steps"]},
+            note="same terrain draws for every controller")
+    f = rec.get("fig5_6") or {}
+    if f.get("sigma_m"):
+        for k in ("nearest_chain", "simplex_chain", "best_chain", "closed_loop_binned",
+                  "closed_loop_continuous"):
+            row(f"Fig. 5.6 robustness MFPT [steps], {k.replace('_', ' ')}",
+                ["inf" if v is None else v for v in f[k]],
+                note=f"sigma {f['sigma_m'][0]:.4g}..{f['sigma_m'][-1]:.4g} m; inf: no end")
+    for k, v in (rec.get("spread") or {}).items():
+        row(f"spread over seeds: {k}", {"mean": v["mean"], "sd": v["sd"]},
+            note=f"{v['n_seeds']} seeds")
+
+
+__all__ = [
+    "CONFIG", "QUICK", "RULES", "TINY", "continuous_rows", "main", "report_rows",
+]
 
 
 if __name__ == "__main__":

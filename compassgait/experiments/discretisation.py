@@ -32,7 +32,7 @@ import numpy as np
 from compassgait import terrain, thesis
 from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import exit_side_counts, walk_summary
-from compassgait.closed_loop import closed_loop_walks
+from compassgait.closed_loop import run_closed_loop
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
 from compassgait.experiment import CONFIG_RULES, parse_config
@@ -262,12 +262,11 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
     sides = bool(lw["exit_sides"])
     rate = bool(lw["end_rate"])
     t0 = time.perf_counter()
-    out = closed_loop_walks(key, params, grid, actions, policy_arg, x0, probs,
-                            lw["n_walkers"], heights=heights, target_m=float("inf"),
-                            max_steps=lw["max_steps"], off_grid="stop", interpolation=rule,
-                            final_x=sides, record=rate)
-    out = out if isinstance(out, tuple) else (out,)
-    st = out[0]
+    out = run_closed_loop(key, params, grid, actions, policy_arg, x0, probs,
+                          lw["n_walkers"], heights=heights, target_m=float("inf"),
+                          max_steps=lw["max_steps"], off_grid="stop", interpolation=rule,
+                          final_x=sides, record=rate)
+    st = out.stats
     s = walk_summary(st, params, float("inf"))
     steps = int(np.sum(np.asarray(st.steps)))
     ended = s["falls"] + s["left_grid"]
@@ -277,11 +276,11 @@ def long_walk(cfg, key, params, grid, actions, policy_arg, x0, probs, heights, r
            "mfpt_lower_95": steps / ZERO_EVENT_95 if ended == 0 else None,
            "speed_mps": s["speed_mps"], "sct_total_mass": s["sct_total_mass"]}
     if sides:
-        res["exits_per_step"] = exit_sides_per_step(grid, out[-1], st.left_grid, steps)
+        res["exits_per_step"] = exit_sides_per_step(grid, out.final_x, st.left_grid, steps)
     if rate:
 
         t1 = time.perf_counter()
-        res["end_rate"] = closed_loop_end_rate(params, grid, actions, out[1], probs, heights,
+        res["end_rate"] = closed_loop_end_rate(params, grid, actions, out.records, probs, heights,
                                                rule=rule, stats=st)
         res["end_rate"]["s"] = time.perf_counter() - t1
     res["wall_s"] = time.perf_counter() - t0
@@ -428,7 +427,7 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
         return chain_mfpt(operator_chain(grid, idx, w, table, np.asarray(p), pol, rule=rule,
                                          fall=fall, operator=op))
 
-    table = succ.table("fall")
+    table = succ.table("stop")
     grid = table.grid
     heights = np.asarray(table.heights)
     probs = jnp.asarray(probs)
@@ -438,8 +437,8 @@ def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
     rows, walked = [], {}
     for rule in cfg["rules"]:
         t0 = time.perf_counter()
-        idx, w = succ.weights(rule, "fall")
-        op = succ.operator(rule, "fall")
+        idx, w = succ.weights(rule, "stop")
+        op = succ.operator(rule, "stop")
         t_op = time.perf_counter() - t0
         t0 = time.perf_counter()
         vi = operator_value_iteration(op, probs, jnp.stack([cost_t, cost_r]),
@@ -575,10 +574,11 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
         # how many iterations follow)
         k_rec, k_eval = jax.random.split(key0 if it == 0 else jax.random.fold_in(key0, it))
         _, _, q = walked[("simplex", wf["cost"])]
-        st, rec = closed_loop_walks(k_rec, params, succ.grid, actions, q, x0, probs,
-                                    wf["n_walkers"], heights=heights, target_m=float("inf"),
-                                    max_steps=wf["max_steps"], off_grid="stop",
-                                    interpolation="simplex", record=True)
+        res_cl = run_closed_loop(k_rec, params, succ.grid, actions, q, x0, probs,
+                                 wf["n_walkers"], heights=heights, target_m=float("inf"),
+                                 max_steps=wf["max_steps"], off_grid="stop",
+                                 interpolation="simplex", record=True)
+        st, rec = res_cl.stats, res_cl.records
         visited = np.asarray(rec.x)[np.asarray(rec.active)]
         last = it == n_it - 1
         refine = wf["final_refine"] if last and wf["final_refine"] is not None \

@@ -10,6 +10,8 @@ All values are SI (m, m, rad/s, rad/s).
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -248,4 +250,27 @@ def box_sides(grid: Grid, x, *, closed: bool = True):
     return below, above
 
 
-__all__ = ["AXIS_NAMES", "FALL_STATE", "Grid", "box_sides", "fit_axes", "fit_axis"]
+OFF_GRID_MODES = ("stop", "nearest")
+"""What a state outside the grid's box becomes, everywhere in the package (the closed loop,
+successor tables and interpolation weights, chains): ``'stop'`` ends the walk there (a grid
+exit, the thesis's table rule: no policy outside the grid), ``'nearest'`` uses the nearest
+point of the box (each coordinate clamped) and walks on."""
+OFF_GRID_ALIASES = {"fall": "stop", "clamp": "nearest"}
+"""Older names of :data:`OFF_GRID_MODES` (accepted with a DeprecationWarning)."""
+
+
+def check_off_grid(off_grid: str) -> str:
+    """``off_grid`` as one of :data:`OFF_GRID_MODES` (an :data:`OFF_GRID_ALIASES` name is
+    mapped, with a DeprecationWarning); anything else is refused in one line."""
+    if off_grid in OFF_GRID_ALIASES:
+        new = OFF_GRID_ALIASES[off_grid]
+        warnings.warn(f"off_grid={off_grid!r} is deprecated; use {new!r} (same rule)",
+                      DeprecationWarning, stacklevel=3)
+        return new
+    if off_grid not in OFF_GRID_MODES:
+        raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_MODES}")
+    return off_grid
+
+
+__all__ = ["AXIS_NAMES", "FALL_STATE", "Grid", "OFF_GRID_ALIASES", "OFF_GRID_MODES",
+           "box_sides", "check_off_grid", "fit_axes", "fit_axis"]

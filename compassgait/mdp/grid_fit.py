@@ -28,11 +28,10 @@ import numpy as np
 
 from compassgait.control.action import Action
 from compassgait.mdp.build import DEFAULT_CHUNK_SIZE
-from compassgait.mdp.grid import Grid, fit_axes, fit_axis
+from compassgait.mdp.grid import Grid, check_off_grid, fit_axes, fit_axis
 from compassgait.mdp.successors import (
     OFF_GRID_RULES,
     Successors,
-    check_off_grid,
     coverage,
     load_successors,
     save_successors,

@@ -38,7 +38,7 @@ def weighted_chain_walks(key, index, weight, table, probs, policy, starts, *,
 
 
 def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *, gamma=0.9,
-                       tol=1e-10, off_grid: str = "fall", return_weights: bool = False):
+                       tol=1e-10, off_grid: str = "stop", return_weights: bool = False):
     """VI + MFPT of a saved table with interpolated successors (the CLI's ``solve
     --interpolation``): cost [S, A, K] (e.g. ``robustness_cost(table)``). The continuous
     successors come from :func:`compassgait.mdp.grid_fit.successors_for_table`.
@@ -62,7 +62,7 @@ def solve_interpolated(table_path, table, probs, cost, rule: str = "simplex", *,
 
 
 def solve_tradeoff_interpolated(table_path, table, probs, weights, rule: str = "simplex", *,
-                                gamma=0.9, tol=1e-10, off_grid: str = "fall"):
+                                gamma=0.9, tol=1e-10, off_grid: str = "stop"):
     """Eq. 6.1 VI for one weight triple with interpolated successors of a saved table (the
     CLI's ``walk --interpolation``). Returns (policy [S], q [S, A], index, weight [S, A, K, V])."""
     succ = successors_for_table(table_path)

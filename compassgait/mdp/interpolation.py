@@ -180,7 +180,7 @@ def interpolated_policy_lookup(grid: Grid, q, x, rule: str = "simplex", clamp: b
 
 def fall_mass(index, weight, probs):
     """Probability that (s, a) ends in the fall state (a fall, or off the grid under the
-    'fall' rule): sum_k p_k sum_v weight [index == 0]; index, weight [S, A, K, V] -> [S, A]."""
+    'stop' rule): sum_k p_k sum_v weight [index == 0]; index, weight [S, A, K, V] -> [S, A]."""
     w0 = jnp.where(jnp.asarray(index) == FALL_STATE, jnp.asarray(weight), 0.0)
     return jnp.einsum("sakv,k->sa", w0, jnp.asarray(probs, w0.dtype))
 

@@ -24,6 +24,7 @@ from compassgait.mdp.costs import (
     weighted_cost_bar,
 )
 from compassgait.mdp.grid import FALL_STATE
+from compassgait.mdp.mfpt import mfpt
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.value_iteration import GAMMA, bellman_q, check_vi_inputs
 from compassgait.mdp.walk import KM_M
@@ -147,6 +148,81 @@ def async_value_iteration(key, table: TransitionTable, probs, cost, n_steps: int
                        jnp.asarray(probs, dtype), jnp.asarray(gamma, dtype),
                        jnp.asarray(0 if start_state is None else int(start_state), jnp.int32),
                        v0, n_steps // record_every, int(record_every), bool(record_policies))
+
+
+def stable_window_end(values, n_checks: int = thesis.MFPT_STOP_CHECKS,
+                      rel_tol: float = thesis.MFPT_STOP_REL_TOL) -> int:
+    """Index of the first check at which the last ``n_checks`` values [R] are finite and vary
+    by at most ``rel_tol`` of their smallest (the thesis's rule for Fig. 5.6, §5.4: "three
+    successive MFPT computations ... varied by less than 5%"); -1 if no window does. A window
+    with an infinite MFPT never qualifies: its spread is undefined."""
+    v = np.asarray(values, np.float64)
+    if v.ndim != 1:
+        raise ValueError(f"values: expected a vector [R], got shape {v.shape}")
+    if int(n_checks) < 2 or not 0 <= float(rel_tol) < 1:
+        raise ValueError(f"n_checks={n_checks}, rel_tol={rel_tol}: need n_checks >= 2 and "
+                         "0 <= rel_tol < 1")
+    n = int(n_checks)
+    for i in range(n - 1, v.size):
+        win = v[i - n + 1:i + 1]
+        if np.all(np.isfinite(win)) and win.max() - win.min() <= float(rel_tol) * win.min():
+            return i
+    return -1
+
+
+class ThesisStopResult(eqx.Module):
+    """Result of :func:`async_vi_thesis_stop` (R: checks made, up to the stop).
+
+    converged: the rule fired; stop_step: learning steps at the stop (the last check made if
+    it never fired); mfpt_steps: the QSD MFPT of the greedy policy there; policy [S]: that
+    policy; check_steps [R], check_mfpt [R]: every check made (MFPT in steps, inf: no fall).
+    """
+
+    converged: bool
+    stop_step: int
+    mfpt_steps: float
+    policy: jnp.ndarray
+    check_steps: np.ndarray
+    check_mfpt: np.ndarray
+
+
+def async_vi_thesis_stop(key, table: TransitionTable, probs, cost, max_steps: int, *,
+                         check_every: int = thesis.MFPT_CHECK_EVERY_STEPS,
+                         n_checks: int = thesis.MFPT_STOP_CHECKS,
+                         rel_tol: float = thesis.MFPT_STOP_REL_TOL, gamma=GAMMA,
+                         start_state: int | None = None) -> ThesisStopResult:
+    """On-trajectory asynchronous VI stopped by the thesis's rule for Fig. 5.6 (§5.4).
+
+    Learns as :func:`async_value_iteration`; every ``check_every`` steps the greedy policy's
+    QSD MFPT (:func:`compassgait.mdp.mfpt.mfpt`) is computed, and learning stops at the first
+    check where the last ``n_checks`` MFPTs vary by at most ``rel_tol``
+    (:func:`stable_window_end`), or after ``max_steps`` (rounded down to a multiple of
+    ``check_every``). The learning run is one scan to ``max_steps``; checks past the stop are
+    not computed, and the policy at a check does not depend on the steps after it, so the
+    result is the same as stopping the learning there.
+    """
+    if int(check_every) < 1 or int(max_steps) < int(check_every):
+        raise ValueError(f"max_steps={max_steps}, check_every={check_every}: need "
+                         "check_every >= 1 and max_steps >= check_every")
+    n_steps = int(max_steps) // int(check_every) * int(check_every)
+    stable_window_end(np.zeros(0), n_checks, rel_tol)  # validates n_checks, rel_tol first
+    a = async_value_iteration(key, table, probs, cost, n_steps, gamma=gamma,
+                              start_state=start_state, record_every=int(check_every),
+                              record_policies=True)
+    steps = np.asarray(a.curve_steps)
+    pols = a.curve_policy
+    vals: list[float] = []
+    stop = -1
+    for i in range(steps.size):
+        vals.append(float(mfpt(table, probs, pols[i]).mfpt))
+        if i + 1 >= int(n_checks) and stable_window_end(vals[-int(n_checks):], n_checks,
+                                                        rel_tol) >= 0:
+            stop = i
+            break
+    last = stop if stop >= 0 else steps.size - 1
+    return ThesisStopResult(converged=stop >= 0, stop_step=int(steps[last]),
+                            mfpt_steps=vals[last], policy=pols[last],
+                            check_steps=steps[:last + 1], check_mfpt=np.asarray(vals))
 
 
 class KmRule(eqx.Module):
@@ -347,6 +423,7 @@ def learn_on_trajectory(key, table: TransitionTable, probs, weights=thesis.TRADE
 
 __all__ = [
     "AsyncVIResult", "KM_REL_TOL", "KM_WALKS_REQUIRED", "KmRule", "LearnCarry", "LearnResult",
-    "async_value_iteration", "km_rule_first_stop", "km_rule_init", "km_rule_update",
-    "learn_on_trajectory", "on_trajectory_backup", "restart_state",
+    "ThesisStopResult", "async_value_iteration", "async_vi_thesis_stop", "km_rule_first_stop",
+    "km_rule_init", "km_rule_update", "learn_on_trajectory", "on_trajectory_backup",
+    "restart_state", "stable_window_end",
 ]

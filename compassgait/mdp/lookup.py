@@ -9,12 +9,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.grid import FALL_STATE, OFF_GRID_MODES, Grid
 from compassgait.mdp.interpolation import interpolated_policy_lookup
-
-OFF_GRID_MODES = ("stop", "nearest")
-"""Closed loop, true state outside the grid: 'stop' the walker (the chain's rule: no policy
-there), or look the policy up at the 'nearest' edge bin (clamp each coordinate) and walk on."""
 
 
 def lookup_state(grid: Grid, x, off_grid: str = "stop"):

@@ -10,10 +10,13 @@ the ordinary :class:`~compassgait.mdp.table.TransitionTable` (identical to
 :func:`~compassgait.mdp.build_table` on the same inputs), and :meth:`Successors.weights` gives
 the interpolation weights [S, A, K, V] under an off-grid rule:
 
-- ``off_grid='fall'`` (the thesis's and the table's rule): a successor outside the grid is the
+- ``off_grid='stop'`` (the thesis's and the table's rule): a successor outside the grid is the
   absorbing state 0 (end of walk);
-- ``off_grid='clamp'``: it is projected onto the grid's box first (the chain then walks on from
-  the edge, like the closed loop's 'nearest' mode).
+- ``off_grid='nearest'``: it is projected onto the grid's box first (the chain then walks on
+  from the edge, as the closed loop does in its 'nearest' mode).
+
+These are the package's one off-grid vocabulary (:data:`compassgait.mdp.grid.OFF_GRID_MODES`);
+the older names 'fall' and 'clamp' still work, with a DeprecationWarning.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import numpy as np
 from compassgait.control.action import Action
 from compassgait.io import atomic_savez
 from compassgait.mdp.build import DEFAULT_CHUNK_SIZE, chunk_layout, start_chunk
-from compassgait.mdp.grid import FALL_STATE, Grid
+from compassgait.mdp.grid import FALL_STATE, OFF_GRID_MODES, Grid, check_off_grid
 from compassgait.mdp.interpolation import N_VERTICES, check_rule, clamp_to_grid, state_weights
 from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.table import TransitionTable, read_metadata, spec_hash, table_spec
@@ -39,16 +42,11 @@ from compassgait.model.params import ModelParams
 from compassgait.sharding import fetch, leading_sharding, mesh_1d
 from compassgait.terrain import check_heights, thesis_heights
 
-OFF_GRID_RULES = ("fall", "clamp")
-"""What a successor outside the grid becomes: the absorbing state, or its projection."""
+OFF_GRID_RULES = OFF_GRID_MODES
+"""What a successor outside the grid becomes (the package's one vocabulary, kept under this
+name): the absorbing state ('stop'), or its projection onto the box ('nearest')."""
 WEIGHTS_BLOCK = 1 << 18
 """Successors per block when computing interpolation weights (bounds the temporaries)."""
-
-
-def check_off_grid(off_grid: str) -> str:
-    if off_grid not in OFF_GRID_RULES:
-        raise ValueError(f"off_grid={off_grid!r}: must be one of {OFF_GRID_RULES}")
-    return off_grid
 
 
 class Successors(eqx.Module):
@@ -73,15 +71,15 @@ class Successors(eqx.Module):
 
     def _states(self, off_grid: str):
         x = jnp.asarray(self.next_state)
-        return clamp_to_grid(self.grid, x) if off_grid == "clamp" else x
+        return clamp_to_grid(self.grid, x) if off_grid == "nearest" else x
 
-    def table(self, off_grid: str = "fall") -> TransitionTable:
-        """The nearest-bin transition table. ``fall``: identical to ``build_table``;
-        ``clamp``: off-grid successors binned at the box's edge (the box's half-open last
+    def table(self, off_grid: str = "stop") -> TransitionTable:
+        """The nearest-bin transition table. ``stop``: identical to ``build_table``;
+        ``nearest``: off-grid successors binned at the box's edge (the box's half-open last
         value is stepped below, so the edge bin is used)."""
-        check_off_grid(off_grid)
+        off_grid = check_off_grid(off_grid)
         x = jnp.asarray(self.next_state)
-        if off_grid == "clamp":
+        if off_grid == "nearest":
             lo = jnp.stack([jnp.asarray(a)[0] for a in self.grid.axes])
             hi = jnp.stack([jnp.nextafter(jnp.asarray(a)[-1], -jnp.inf)
                             for a in self.grid.axes])
@@ -91,14 +89,14 @@ class Successors(eqx.Module):
                                energy=self.energy, fallen=self.fallen, heights=self.heights,
                                grid=self.grid, spec_hash=self.spec_hash)
 
-    def weights(self, rule: str = "simplex", off_grid: str = "fall"):
+    def weights(self, rule: str = "simplex", off_grid: str = "stop"):
         """Interpolation of every successor: (index [S, A, K, V] int32, weight [S, A, K, V]).
 
         A fallen step gets index 0 with weight 1; so does an off-grid successor under
-        ``off_grid='fall'``. V = 1, 5 or 16 (``nearest``, ``simplex``, ``multilinear``).
+        ``off_grid='stop'``. V = 1, 5 or 16 (``nearest``, ``simplex``, ``multilinear``).
         """
         check_rule(rule)
-        check_off_grid(off_grid)
+        off_grid = check_off_grid(off_grid)
         shp = tuple(np.shape(self.fallen))
         x = np.asarray(self._states(off_grid)).reshape(-1, 4)
         fl = np.asarray(self.fallen).reshape(-1)
@@ -115,10 +113,10 @@ class Successors(eqx.Module):
             idx[lo:hi], w[lo:hi] = np.asarray(ib)[: hi - lo], np.asarray(wb)[: hi - lo]
         return idx.reshape(*shp, v), w.reshape(*shp, v)
 
-    def operator(self, rule: str = "simplex", off_grid: str = "fall", support=None):
+    def operator(self, rule: str = "simplex", off_grid: str = "stop", support=None):
         """The :class:`~compassgait.mdp.operator.TransitionOperator` of these successors under
-        ``rule`` (``nearest`` with ``fall`` is ``from_table(self.table())``)."""
-        idx, w = self.weights(rule, off_grid)
+        ``rule`` (``nearest`` with ``stop`` is ``from_table(self.table())``)."""
+        idx, w = self.weights(rule, check_off_grid(off_grid))
         return TransitionOperator.from_successors(np.asarray(idx), np.asarray(w),
                                                   support=support)
 
@@ -321,6 +319,5 @@ def successors_for_table(table_path, *, chunk_size: int = DEFAULT_CHUNK_SIZE,
     return succ
 
 
-__all__ = ["OFF_GRID_RULES", "Successors", "cached_successors", "check_off_grid", "coverage",
-           "load_successors",
+__all__ = ["OFF_GRID_RULES", "Successors", "cached_successors", "coverage", "load_successors",
            "save_successors", "simulate_successors", "successors_for_table", "successors_path"]

@@ -22,7 +22,7 @@ from compassgait.analysis.end_rate import (
     ratio_interval,
     step_end_probabilities,
 )
-from compassgait.closed_loop import closed_loop_step, closed_loop_walks
+from compassgait.closed_loop import closed_loop_step, run_closed_loop
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.mdp.grid import FALL_STATE, Grid
 from compassgait.mdp.interpolation import state_weights
@@ -42,9 +42,10 @@ def walks():
                                                    strict=True)))
     actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, [0.0, 1.0], np.deg2rad([25.0, 30.0]))
     q = np.asarray(jax.random.uniform(jax.random.PRNGKey(0), (g.n_states, 4)))
-    st, rec = closed_loop_walks(jax.random.PRNGKey(1), PARAMS, g, actions, q, X0, PROBS, 64,
-                                heights=HEIGHTS, target_m=float("inf"), max_steps=200,
-                                off_grid="stop", interpolation="simplex", record=True)
+    res_cl = run_closed_loop(jax.random.PRNGKey(1), PARAMS, g, actions, q, X0, PROBS, 64,
+                             heights=HEIGHTS, target_m=float("inf"), max_steps=200,
+                             off_grid="stop", interpolation="simplex", record=True)
+    st, rec = res_cl.stats, res_cl.records
     return g, actions, q, st, rec
 
 

@@ -21,7 +21,7 @@ def tiny_successors():
 
 
 def test_successors_bin_to_the_built_table(tiny_successors, tiny_table):
-    t = tiny_successors.table("fall")
+    t = tiny_successors.table("stop")
     assert t.spec_hash == tiny_table.spec_hash
     np.testing.assert_array_equal(np.asarray(t.next_index), np.asarray(tiny_table.next_index))
     np.testing.assert_array_equal(np.asarray(t.fallen), np.asarray(tiny_table.fallen))
@@ -34,18 +34,34 @@ def test_successors_bin_to_the_built_table(tiny_successors, tiny_table):
 def test_weights_follow_status_and_off_grid_rule(tiny_successors):
     s = tiny_successors
     fallen = np.asarray(s.fallen)
-    for off in ("fall", "clamp"):
+    for off in ("stop", "nearest"):
         idx, w = (np.asarray(a) for a in s.weights("simplex", off))
         assert idx.shape == (*fallen.shape, 5)
         np.testing.assert_allclose(w.sum(-1), 1.0, atol=1e-14)
         assert np.all(idx[fallen] == FALL_STATE) and np.all(w[fallen][:, 0] == 1.0)
     # nearest weights are the table's successors
-    idx, w = s.weights("nearest", "fall")
+    idx, w = s.weights("nearest", "stop")
     np.testing.assert_array_equal(np.asarray(idx)[..., 0], np.asarray(s.table().next_index))
     # clamp: no successor of a standing step goes to the fall state
-    idx_c, _ = s.weights("simplex", "clamp")
+    idx_c, _ = s.weights("simplex", "nearest")
     assert np.all(np.asarray(idx_c)[~fallen][:, 0] != FALL_STATE)
-    assert np.all(np.asarray(s.table("clamp").next_index)[~fallen] != FALL_STATE)
+    assert np.all(np.asarray(s.table("nearest").next_index)[~fallen] != FALL_STATE)
+
+
+def test_older_off_grid_names_warn_and_mean_the_same_rule(tiny_successors):
+    s = tiny_successors
+    for old, new in (("fall", "stop"), ("clamp", "nearest")):
+        with pytest.warns(DeprecationWarning, match=f"use '{new}'"):
+            t_old = s.table(old)
+        np.testing.assert_array_equal(np.asarray(t_old.next_index),
+                                      np.asarray(s.table(new).next_index))
+        with pytest.warns(DeprecationWarning):
+            i_old, w_old = s.weights("simplex", old)
+        i_new, w_new = s.weights("simplex", new)
+        np.testing.assert_array_equal(np.asarray(i_old), np.asarray(i_new))
+        np.testing.assert_array_equal(np.asarray(w_old), np.asarray(w_new))
+    with pytest.raises(ValueError, match=r"off_grid='edge': must be one of \('stop', 'nearest'\)"):
+        s.table("edge")
 
 
 def test_fit_covers_the_cloud_and_follows_it():
