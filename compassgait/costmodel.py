@@ -69,7 +69,8 @@ RATES = {
     # fixed parts per experiment (imports, compile, figures), from the quick run's totals
     # minus its pieces
     # (ch3: the GA's compilation, ~25 s in full run #3's 40 s)
-    "fixed_s": {"ch3_genetic": 25.0, "ch4_heuristic": 30.0, "ch5_robustness": 10.0,
+    "fixed_s": {"seed_spread": 0.0, "ch3_genetic": 25.0, "ch4_heuristic": 30.0,
+                "ch5_robustness": 10.0,
                 "ch6_walking": 30.0, "continuous": 40.0},
     # continuous: the walk-fitted grid's states against the product p of its X2..X4
     # refinement of Table 5.1's spacing (refine / base stride), base stride 2: 9,793 at
@@ -184,6 +185,14 @@ def predict(name: str, cfg: dict) -> dict[str, float]:
                         + sp["n_seeds"] * b * sp["n_walkers"] * km_steps)
         p["closed_loop"] = walker_steps / r["closed_loop_walker_steps_per_s"]
         p["chains"] = b * cfg["chain"]["n_walkers"] * km_steps / r["chain_walker_steps_per_s"]
+    elif name == "seed_spread":
+        # ch3 and ch4 once per seed, compiled already (same process): their pieces without
+        # the fixed part; inside reproduce one seed is its own ch3/ch4 (reused)
+        mode_quick = bool(cfg.get("quick"))
+        per_seed = sum(v for n in ("ch3_genetic", "ch4_heuristic")
+                       for k, v in predict(n, resolved_config(n, mode_quick)).items()
+                       if k != "fixed")
+        p["seeds"] = max(0, len(cfg["seeds"]) - 1) * per_seed
     else:
         raise ValueError(f"experiment {name!r}: no cost model")
     return p
@@ -200,7 +209,8 @@ def resolved_config(name: str, quick: bool, tiny: bool = False,
         cfg = deep_update(cfg, m.QUICK)
     if tiny:
         cfg = deep_update(cfg, getattr(m, "TINY", {}))
-    return apply_overrides(cfg, overrides or [])
+    # the experiments record the mode in their config.json as "quick" (tiny runs are quick)
+    return {**apply_overrides(cfg, overrides or []), "quick": bool(quick or tiny)}
 
 
 def predict_total(names, quick: bool, tiny: bool = False,

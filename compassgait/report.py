@@ -19,13 +19,15 @@ from compassgait.experiments import (
     ch5_robustness,
     ch6_walking,
     continuous,
+    seed_spread,
 )
 from compassgait.io import atomic_write_bytes, to_jsonable, write_json
 from compassgait.rows import DOCS, LARGE_GAP, fmt_value, is_number, slug
 
 ROW_BUILDERS = {"ch3_genetic": ch3_genetic.report_rows, "ch4_heuristic": ch4_heuristic.report_rows,
                 "ch5_robustness": ch5_robustness.report_rows,
-                "ch6_walking": ch6_walking.report_rows, "continuous": continuous.report_rows}
+                "ch6_walking": ch6_walking.report_rows, "continuous": continuous.report_rows,
+                "seed_spread": seed_spread.report_rows}
 """Experiment name -> its row builder (summary dict -> rows), in the report's order."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 

@@ -39,9 +39,11 @@ from pathlib import Path
 from compassgait import telemetry
 from compassgait.rows import DOCS, LARGE_GAP, gap, slug  # noqa: F401  (public here too)
 
-EXPERIMENTS = ("ch3_genetic", "ch4_heuristic", "ch5_robustness", "ch6_walking", "continuous")
+EXPERIMENTS = ("ch3_genetic", "ch4_heuristic", "ch5_robustness", "ch6_walking", "continuous",
+               "seed_spread")
 """Run order (ch4 reads ch3's GA points, ch6 reads ch4's Table 6.1 descent, continuous reads
-ch6's weight triples and its thesis-pipeline results)."""
+ch6's weight triples and its thesis-pipeline results, seed_spread reuses ch3 and ch4 as its
+first seed)."""
 EXPECTED_FILES = {
     "ch3_genetic": ("summary.json", "config.json", "fig3_3_tradeoff.png"),
     "ch4_heuristic": ("summary.json", "config.json", "fig4_20_ramped_vs_flat.png"),
@@ -51,6 +53,7 @@ EXPECTED_FILES = {
                     "learning_loop.png", "walk.gif", "state_trajectory.png"),
     "continuous": ("summary.json", "config.json", "fig6_1_continuous.png",
                    "fig5_6_continuous.png"),
+    "seed_spread": ("summary.json", "config.json"),
 }
 MARKER = ".reproduce.json"
 MODE_MARKER = ".reproduce_mode.json"
@@ -103,6 +106,9 @@ def experiment_argv(name: str, out: Path, quick: bool, tiny: bool,
         argv += ["--set", f"tune.ch4_summary={out / 'ch4_heuristic' / 'summary.json'}"]
     if name == "continuous":
         argv += ["--set", f"ch6_summary={out / 'ch6_walking' / 'summary.json'}"]
+    if name == "seed_spread":
+        argv += ["--set", f"reuse.ch3_summary={out / 'ch3_genetic' / 'summary.json'}",
+                 "--set", f"reuse.ch4_summary={out / 'ch4_heuristic' / 'summary.json'}"]
     for o in overrides or []:
         argv += ["--set", o]
     return argv

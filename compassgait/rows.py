@@ -25,6 +25,7 @@ DOCS = {
     "fidelity_ch6": ("docs/fidelity.md", "Chapter 6 walking: choices where the thesis is silent"),
     "results_grid": ("docs/results.md", "Chapter 6: where the grid decides the answer"),
     "results_continuous": ("docs/results.md", "Chapter 6 on the continuous model"),
+    "results_spread": ("docs/results.md", "Spread over GA seeds (chapters 3 and 4)"),
     "performance_ch34": ("docs/performance.md", "Chapters 3–4: GA sweep and tuners (CPU, 2 "
                                                 "cores, float64, no GPU)"),
 }

@@ -42,7 +42,9 @@ FAKE = {
     "ch5_robustness": {
         "quick": True, "sigmas_m": [0.00773, 0.01011, 0.0125],
         "mfpt_steps": [1e308, 1e308, 1.0e4],  # inf, as summary.json stores it
-        "walk": {"mfpt_monte_carlo_censored_mle": 9619.0, "mfpt": 10316.0}},
+        "walk": {"mfpt_monte_carlo_censored_mle": 9619.0, "mfpt": 10316.0},
+        "thesis_stop": {"enabled": True, "check_every": 10000, "mfpt_steps": [400.0, 650.0, 806.0],
+                        "stop_step": [30000, 30000, 40000]}},
     "ch6_walking": {
         "quick": True, "thesis": ch6_walking.THESIS,
         "n_operating_points": {"printed": 5, "fine": 3}, "variants": {"fine": {"n_actions": 99}},
@@ -75,6 +77,10 @@ FAKE = {
                        "closed_loop_binned": [2e4, 800.0],
                        "closed_loop_continuous": [2e4, 700.0]},
             "spread": {"thesis_triple.speed_mps": {"mean": 1.05, "sd": 0.01, "n_seeds": 5}}}},
+    "seed_spread": {
+        "seeds": [0, 1, 2, 3, 4], "quick": True, "reused_seeds": [0],
+        "quantities": {"ramped_flat_speed_range_ratio": {
+            "values": [0.845] * 5, "mean": 0.845, "sd": 0.0, "min": 0.845, "max": 0.845}}},
 }
 BIG = "ch4_heuristic"
 """The phase whose fake main allocates (and frees) 256 MiB."""
@@ -244,6 +250,13 @@ def test_large_gaps_link_existing_doc_sections(tmp_path):
     cells = next(c for c in rows["ch5_robustness"] if c[0] == r["quantity"])
     assert cells[2] == "inf" and cells[4].startswith("×∞; why: [")
     assert "1e+308" not in (tmp_path / "summary.md").read_text()
+    # the thesis's stop rule: the sigma nearest 0.01 m (0.01011) is the second entry
+    r = by_q["MFPT near sigma = 0.01 m, learnt under the thesis's stop rule [steps]"]
+    assert r["value"] == 650.0 and r["gap"] == pytest.approx(0.35)
+    assert "stopped at step 30000" in r["note"]
+    # the seed spread: a new number (no thesis counterpart), with its mean, sd and range
+    r = by_q["spread over 5 GA seeds: ramped/flat speed-range ratio"]
+    assert r["new"] and r["value"] == {"mean": 0.845, "sd": 0.0, "min": 0.845, "max": 0.845}
 
 
 def test_budget_picks_the_largest_level_that_fits():

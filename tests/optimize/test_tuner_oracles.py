@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from compassgait import heuristic_action, step_unchecked, thesis
+from compassgait.control.heuristic import RAMPED_KD_SI, RAMPED_KP_SI
 from compassgait.model.params import ModelParams
 from compassgait.optimize import tuner
 
@@ -47,8 +48,8 @@ def test_smoothed_crossing_matches_a_fine_run():
     w = jnp.asarray([0.5, 1.0])
     coarse, fine = (ModelParams(max_step_time=1.0, dt=dt, integrator="rk4") for dt in (1e-3, 1e-5))
     # exact and smoothed curves of the same coarse run (one compiled program)
-    exact, smooth = jax.jit(lambda b: tuner._curves(
-        coarse, b, jnp.asarray(X), ALPHA, 0.0, w, tuner.RAMPED_KP_SI, tuner.RAMPED_KD_SI,
+    exact, smooth = jax.jit(lambda b: tuner.heuristic_curves(
+        coarse, b, jnp.asarray(X), ALPHA, 0.0, w, RAMPED_KP_SI, RAMPED_KD_SI,
         "thesis_3g", smooth=True))(bounds)
     ref = tuner.tradeoff_curve_unchecked(fine, bounds, jnp.asarray(X), ALPHA, 0.0, w)
     assert not np.any(np.asarray(exact.fallen)) and not np.any(np.asarray(ref.fallen))
