@@ -160,16 +160,17 @@ _sys.modules[__name__].__class__ = _Package
 del _sys
 
 __all__ = [
-    "AppendixMechanics", "Action", "ClosedLoopResult", "Controller", "LinearFeedback",
-    "Policy", "TorqueProfile", "load_policy", "EvaluationResult", "MFPTResult", "PolicyChain",
-    "PolicyEvaluation", "VIResult", "WalkStats", "evaluate_policy", "save_policy",
-    "stack_controllers", "GAConfig", "Grid", "ImpactResult", "ModelParams", "StepOutcome",
-    "SwingOutcome", "TransitionTable", "__version__", "async_value_iteration", "build_table",
-    "chain_walks", "closed_loop_walks", "control_torque", "descend", "dynamics",
-    "gradient_tune", "heuristic_action", "heuristic_actions", "impact", "joint_state",
-    "learn_on_trajectory", "load_table", "mechanical_energy", "mfpt", "operating_points",
+    "Action", "AppendixMechanics", "ClosedLoopResult", "Controller", "EvaluationResult",
+    "GAConfig", "Grid", "ImpactResult", "LinearFeedback", "MFPTResult", "ModelParams",
+    "Policy", "PolicyChain", "PolicyEvaluation", "StepOutcome", "SwingOutcome",
+    "TorqueProfile", "TransitionTable", "VIResult", "WalkStats", "__version__",
+    "async_value_iteration", "build_table", "chain_walks", "closed_loop_walks",
+    "control_torque", "descend", "dynamics", "evaluate_policy", "gradient_tune",
+    "heuristic_action", "heuristic_actions", "impact", "joint_state", "learn_on_trajectory",
+    "load_policy", "load_table", "mechanical_energy", "mfpt", "operating_points",
     "robustness_actions", "robustness_cost", "run_closed_loop", "run_ga", "run_many",
-    "section_state", "solve_weights", "stack_actions", "stack_params", "step", "step_batch",
-    "step_trajectory", "step_unchecked", "sweep", "swing", "terrain", "thesis",
-    "tradeoff_cost", "tradeoff_metric", "value_iteration", "walk", "walk_summary",
+    "save_policy", "section_state", "solve_weights", "stack_actions", "stack_controllers",
+    "stack_params", "step", "step_batch", "step_trajectory", "step_unchecked", "sweep",
+    "swing", "terrain", "thesis", "tradeoff_cost", "tradeoff_metric", "value_iteration",
+    "walk", "walk_summary",
 ]

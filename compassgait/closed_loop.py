@@ -483,7 +483,7 @@ def run_closed_loop(key, params: ModelParams, grid: Grid, actions: Controller, p
 
 
 __all__ = [
-    "OFF_GRID_MODES", "STOP_REASONS", "ClosedLoopResult", "WalkRecord", "check_profile",
-    "closed_loop_step", "closed_loop_walks", "lookup_state", "policy_action", "run_closed_loop",
-    "sample_height", "step_height", "stop_reasons",
+    "ClosedLoopResult", "OFF_GRID_MODES", "STOP_REASONS", "WalkRecord", "check_profile",
+    "closed_loop_step", "closed_loop_walks", "lookup_state", "policy_action",
+    "run_closed_loop", "sample_height", "step_height", "stop_reasons",
 ]

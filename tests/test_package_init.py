@@ -38,3 +38,26 @@ def test_every_public_name_resolves_to_its_module_object():
 
     assert callable(cg.step) and cg.step is importlib.import_module("compassgait.step").step
     assert set(cg.__all__) - {"__version__"} == set(cg._EXPORTS)
+
+
+def test_every_public_module_declares_a_sorted_all():
+    """Each module of the package outside ``_private`` ones lists its public names in a sorted
+    ``__all__`` literal (read from the source, so nothing is imported)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(cg.__file__).resolve().parent
+    bad = []
+    for f in sorted(root.rglob("*.py")):
+        if f.name.startswith("_") and f.name != "__init__.py":
+            continue
+        tree = ast.parse(f.read_text())
+        decl = [n.value for n in tree.body if isinstance(n, ast.Assign)
+                and any(getattr(t, "id", None) == "__all__" for t in n.targets)]
+        if not decl:
+            bad.append((str(f.relative_to(root)), "no __all__"))
+            continue
+        names = ast.literal_eval(decl[0])
+        if list(names) != sorted(names):
+            bad.append((str(f.relative_to(root)), "not sorted"))
+    assert not bad, bad

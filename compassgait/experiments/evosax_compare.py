@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from compassgait.experiments._beyond import parse, run_many
+from compassgait.experiments._beyond import parse
 from compassgait.io import write_json
 from compassgait.model.params import ModelParams
 from compassgait.optimize import fitness as fit
@@ -111,7 +111,7 @@ def main(argv=None) -> dict:
     budget = G * P
 
     t0 = time.perf_counter()
-    res = run_many(keys, params, we, ws, gcfg)
+    res = ga.run_many(keys, params, we, ws, gcfg)
     jax.block_until_ready(res)
     t_ga = time.perf_counter() - t0
     t0 = time.perf_counter()
