@@ -44,7 +44,7 @@ from compassgait.mdp.costs import (
     robustness_cost,
     weighted_cost_bar,
 )
-from compassgait.mdp.grid import Grid
+from compassgait.mdp.grid import Grid, box_sides
 from compassgait.mdp.grid_fit import (
     MARGIN_SPACINGS,
     fit_axes,
@@ -219,13 +219,6 @@ def _check(cfg):
                                  f"divisors (X2, X3, X4), each >= 1")
 
 
-def _strided(stride):
-    """Table 5.1 keeping every stride-th value per axis (one int or 4)."""
-
-    s = np.broadcast_to(np.asarray(stride, int), (4,))
-    return Grid(*(np.asarray(a)[::int(k)] for a, k in zip(Grid.thesis().axes, s, strict=True)))
-
-
 def _label(stride) -> str:
     a = np.atleast_1d(np.asarray(stride, int))
     return "stride" + "x".join(str(int(v)) for v in a)
@@ -237,11 +230,9 @@ def _inside(grid, xs, ws) -> float:
 
 
 def _box(grid, xs):
-    ok = np.ones(xs.shape[0], bool)
-    for d, a in enumerate(grid.axes):
-        a = np.asarray(a)
-        ok &= (xs[:, d] >= a[0]) & (xs[:, d] <= a[-1])
-    return ok
+    """States xs [M, 4] inside the grid's closed box (:func:`box_sides`; NaN is outside)."""
+    below, above = box_sides(grid, xs)
+    return ~(below | above).any(-1) & np.isfinite(xs).all(-1)
 
 
 def _rel(a, b):
@@ -786,15 +777,15 @@ def main(argv=None) -> dict:
     x0 = thesis.state_si(thesis.WALK_START_STATE)
     key = jax.random.PRNGKey(cfg["seed"])
 
-    grids = [(_label(s), _strided(s)) for s in cfg["strides"]]
+    grids = [(_label(s), Grid.strided(np.asarray(s, int))) for s in cfg["strides"]]
     fc = cfg["fitted"]
     base_label = _label(fc["base_stride"])
     if fc["enabled"] and base_label not in [lab for lab, _ in grids]:
-        grids.append((base_label, _strided(fc["base_stride"])))
+        grids.append((base_label, Grid.strided(np.asarray(fc["base_stride"], int))))
     wf = cfg["walk_fit"]
     walk_label = _label(wf["base_stride"])
     if wf["enabled"] and walk_label not in [lab for lab, _ in grids]:
-        grids.append((walk_label, _strided(wf["base_stride"])))
+        grids.append((walk_label, Grid.strided(np.asarray(wf["base_stride"], int))))
     rows, coverage, walked, succs = [], {}, {}, {}
     for lab, g in grids:
         succ = cached_successors(out / "successors", params, g, actions, heights,

@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from compassgait.experiments import discretisation
+from compassgait.mdp import Grid
 
 
 def test_tiny_run_writes_a_consistent_summary(tmp_path):
@@ -134,8 +135,6 @@ def test_config_errors_name_the_field(capsys):
 
 
 def test_exit_sides_per_step_by_hand():
-    from compassgait.mdp import Grid
-
     g = Grid([0.0, 1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])
     x = np.array([[-0.5, 0.5, 0.5, 0.5],   # X1 below
                   [0.5, 0.5, 1.0, 0.5],    # X3 at its last value: above (upper edge exclusive)
@@ -164,7 +163,7 @@ def test_long_walk_records_exit_sides_and_end_rate():
     from compassgait.control.heuristic import heuristic_actions
     from compassgait.model.params import ModelParams
 
-    g = discretisation._strided([6, 3, 4, 4])
+    g = Grid.strided([6, 3, 4, 4])
     params = ModelParams(max_step_time=1.5)
     actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, [0.0, 1.0], np.deg2rad([25.0, 30.0]))
     heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
