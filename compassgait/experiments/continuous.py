@@ -42,7 +42,7 @@ from compassgait.cache import cached_phase
 from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
 from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
 from compassgait.experiment import COUNT, NONNEG, POSITIVE, SEED, UNIT, parse_config
-from compassgait.io import write_json
+from compassgait.io import from_jsonable, write_json
 from compassgait.mdp.grid import Grid
 from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.successors import cached_successors
@@ -312,6 +312,11 @@ def main(argv=None) -> dict:
     k_ch = jax.random.fold_in(key, KEY_CHAIN)
     t0 = time.perf_counter()
     entries, walks = [], []
+    # what every cached piece below depends on besides its own settings (+ the code version)
+    base_key = {"grid": grid.to_dict(), "seed": cfg["seed"], "sigma": cfg["sigma"],
+                "p": float(cfg["max_step_time_s"]),
+                "actions": [cfg["step_sizes_deg"], cfg["heuristic_weights"]],
+                "vi": [cfg["gamma"], cfg["tol"]], "km": km}
     for b, pol in enumerate(pols[:-1]):
         def evaluate(pol=pol):
             pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
@@ -320,10 +325,7 @@ def main(argv=None) -> dict:
 
         # one file per triple (content-keyed: grid, weights, settings): a stopped run resumes
         r = cached_phase(out / "phases", f"triple_{b:03d}", {
-            "grid": grid.to_dict(), "weights": triples[b], "seed": cfg["seed"],
-            "sigma": cfg["sigma"], "p": float(cfg["max_step_time_s"]),
-            "actions": [cfg["step_sizes_deg"], cfg["heuristic_weights"]],
-            "vi": [cfg["gamma"], cfg["tol"]], "km": km, "closed_loop": cfg["closed_loop"],
+            **base_key, "weights": triples[b], "closed_loop": cfg["closed_loop"],
             "chain": cfg["chain"]}, evaluate, label=f"continuous triple {b}")
         c, m = r["closed_loop"], r["chain"]
         entries.append({"weights": [float(v) for v in triples[b]], "closed_loop": c,
@@ -338,26 +340,37 @@ def main(argv=None) -> dict:
 
     # --- 4. controllers on the same terrain draws --------------------------------------------
     t0 = time.perf_counter()
-    rob = evaluate_policy(k_cl, pols[-1], _evaluators(cfg, k_cl, k_ch), **common)
-    best, fixed_pol, fixed_info = _fixed_action(
-        cfg, jax.random.fold_in(key, KEY_FIXED), params, grid, x0, probs, heights, steps_rad,
-        km, {"params": params, "x0": x0, "target_m": km})
-    fixed = evaluate_policy(k_cl, fixed_pol, _evaluators(cfg, k_cl, None, chain=False),
-                            params=params, x0=x0, target_m=km)
+
+    def compare():
+        rob = evaluate_policy(k_cl, pols[-1], _evaluators(cfg, k_cl, k_ch), **common)
+        _, fixed_pol, fixed_info = _fixed_action(
+            cfg, jax.random.fold_in(key, KEY_FIXED), params, grid, x0, probs, heights,
+            steps_rad, km, {"params": params, "x0": x0, "target_m": km})
+        fixed = evaluate_policy(k_cl, fixed_pol, _evaluators(cfg, k_cl, None, chain=False),
+                                params=params, x0=x0, target_m=km)
+        return {"robustness": closed_loop_entry(rob["closed_loop"]),
+                "best_fixed_action": closed_loop_entry(fixed["closed_loop"]),
+                "fixed_info": fixed_info}
+
+    cmp = cached_phase(out / "phases", "controllers", {
+        **base_key, "closed_loop": cfg["closed_loop"], "chain": cfg["chain"],
+        "fixed_action": cfg["fixed_action"]}, compare, label="continuous controllers")
+    fixed_info = cmp["fixed_info"]
     controllers = {"hierarchical": entries[0]["closed_loop"],
-                   "robustness": closed_loop_entry(rob["closed_loop"]),
-                   "best_fixed_action": closed_loop_entry(fixed["closed_loop"])}
+                   "robustness": cmp["robustness"],
+                   "best_fixed_action": cmp["best_fixed_action"]}
     timings["controllers_s"] = time.perf_counter() - t0
 
-    # --- 5. Fig. 5.6 on the continuous model --------------------------------------------------
+    # --- 5. Fig. 5.6 on the continuous model (one cached piece per sigma) ----------------------
     t0 = time.perf_counter()
     fig56 = _fig5_6(cfg, jax.random.fold_in(key, KEY_FIG56), succ, actions, op, idx, w,
-                    params, x0, heights)
+                    params, x0, heights, out=out, base_key=base_key)
     timings["fig5_6_s"] = time.perf_counter() - t0
 
-    # --- 6. spread over terrain seeds ---------------------------------------------------------
+    # --- 6. spread over terrain seeds (one cached piece per seed) -----------------------------
     t0 = time.perf_counter()
-    spread = _seed_spread(cfg, jax.random.fold_in(key, KEY_SPREAD), pols, common)
+    spread = _seed_spread(cfg, jax.random.fold_in(key, KEY_SPREAD), pols, common, out=out,
+                          base_key=base_key)
     timings["spread_s"] = time.perf_counter() - t0
 
     sp = np.array([e["closed_loop"]["speed_mps"] or np.nan for e in entries])
@@ -390,9 +403,11 @@ def main(argv=None) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights) -> dict:
+def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
+            base_key: dict) -> dict:
     """The robustness policy's MFPT [steps] at each sigma (None: infinite) from four
-    evaluators (module docstring); the closed loops' counted falls beside them."""
+    evaluators (module docstring); the closed loops' counted falls beside them. Each sigma is
+    one cached piece (``<out>/phases/fig5_6_<i>.json``), so a stopped run resumes there."""
     fc = cfg["fig5_6"]
     sigmas = np.linspace(float(fc["start"]), float(fc["stop"]), int(fc["num"]))
     op_near = succ.operator("nearest", "stop")
@@ -407,27 +422,36 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights) -> dict:
     common = {"params": params, "x0": x0, "table": table, "successors": succ,
               "target_m": float("inf")}
     for i, s in enumerate(sigmas):
-        p = terrain.gaussian(float(s), heights)
-        near = solve_policies(succ, actions, p, robustness=True, rule="nearest",
-                              gamma=cfg["gamma"], tol=cfg["tol"], operator=op_near)[0]
-        simp = solve_policies(succ, actions, p, robustness=True, gamma=cfg["gamma"],
-                              tol=cfg["tol"], operator=op)[0]
-        k = jax.random.fold_in(key, i)
-        r_near = evaluate_policy(k, near, [Chain(kind="tensor", **one)], **common)
-        r = evaluate_policy(k, simp, [Chain(kind="interpolated", **one),
-                                      Chain(kind="successor_lookup", **one), ClosedLoop(**cl)],
-                            weights=(idx, w), operator=op, **common)
-        r_c = evaluate_policy(jax.random.fold_in(k, 1), simp,
-                              [ClosedLoop(**cl, continuous_sigma=float(s))], **common)
-        vals = (r_near["tensor"], r["interpolated"], r["successor_lookup"], r["closed_loop"],
-                r_c["closed_loop"])
-        for name, v in zip(names, vals, strict=True):
-            cols[name].append(_finite(v.mfpt_steps))
-        for name, v in (("closed_loop_binned", r["closed_loop"]),
-                        ("closed_loop_continuous", r_c["closed_loop"])):
-            detail[name].append({"falls": v.falls, "steps": v.steps,
-                                 "mfpt_ci95": [_finite(x) for x in v.mfpt_ci95],
-                                 "mfpt_method": v.mfpt_method})
+        def one_sigma(i=i, s=s):
+            p = terrain.gaussian(float(s), heights)
+            near = solve_policies(succ, actions, p, robustness=True, rule="nearest",
+                                  gamma=cfg["gamma"], tol=cfg["tol"], operator=op_near)[0]
+            simp = solve_policies(succ, actions, p, robustness=True, gamma=cfg["gamma"],
+                                  tol=cfg["tol"], operator=op)[0]
+            k = jax.random.fold_in(key, i)
+            r_near = evaluate_policy(k, near, [Chain(kind="tensor", **one)], **common)
+            r = evaluate_policy(k, simp, [Chain(kind="interpolated", **one),
+                                          Chain(kind="successor_lookup", **one),
+                                          ClosedLoop(**cl)],
+                                weights=(idx, w), operator=op, **common)
+            r_c = evaluate_policy(jax.random.fold_in(k, 1), simp,
+                                  [ClosedLoop(**cl, continuous_sigma=float(s))], **common)
+            vals = (r_near["tensor"], r["interpolated"], r["successor_lookup"],
+                    r["closed_loop"], r_c["closed_loop"])
+            return {"mfpt": {n: _finite(v.mfpt_steps) for n, v in zip(names, vals, strict=True)},
+                    "detail": {n: {"falls": v.falls, "steps": v.steps,
+                                   "mfpt_ci95": [_finite(x) for x in v.mfpt_ci95],
+                                   "mfpt_method": v.mfpt_method}
+                               for n, v in (("closed_loop_binned", r["closed_loop"]),
+                                            ("closed_loop_continuous", r_c["closed_loop"]))}}
+
+        piece = cached_phase(out / "phases", f"fig5_6_{i:02d}", {
+            **base_key, "fig5_6": fc, "sigma_i": float(s)}, one_sigma,
+            label=f"continuous fig 5.6 sigma {i}")
+        for name in names:
+            cols[name].append(piece["mfpt"][name])
+        for name in detail:
+            detail[name].append(piece["detail"][name])
         print(f"[continuous] fig 5.6 sigma {s:.5f} m: MFPT nearest {cols['nearest_chain'][-1]}"
               f", simplex {cols['simplex_chain'][-1]}, successor lookup "
               f"{cols['best_chain'][-1]}, closed loop {cols['closed_loop_binned'][-1]} / "
@@ -443,11 +467,12 @@ def _finite(v):
     return float(v) if v is not None and np.isfinite(v) else None
 
 
-def _seed_spread(cfg, key, pols, common) -> dict:
+def _seed_spread(cfg, key, pols, common, *, out, base_key: dict) -> dict:
     """The headline closed-loop numbers over ``spread.n_seeds`` terrain seeds: the thesis
     triple's and the robustness policy's speed, SCT and completion (``spread.n_walkers``
     walkers), and with ``spread.fig6_1_walkers`` walkers per triple the Fig. 6.1 points'
-    per-triple sd (mean over triples), walking fraction and operating-point count."""
+    per-triple sd (mean over triples), walking fraction and operating-point count. Each seed
+    is one cached piece (``<out>/phases/spread_<seed>.json``)."""
     sc = cfg["spread"]
     vals = {k: [] for k in ("thesis_triple.speed_mps", "thesis_triple.sct_3g",
                             "thesis_triple.completed_1km", "robustness.speed_mps",
@@ -458,22 +483,34 @@ def _seed_spread(cfg, key, pols, common) -> dict:
     if n_fig == 0:
         del vals["fig6_1.n_operating_points"], vals["fig6_1.walking_fraction"]
     for seed in range(int(sc["n_seeds"])):
-        k = jax.random.fold_in(key, seed)
-        for b, name in ((0, "thesis_triple"), (len(pols) - 1, "robustness")):
-            r = evaluate_policy(k, pols[b], _evaluators(cfg, k, None, chain=False,
-                                                        walkers=sc["n_walkers"]),
-                                **common)["closed_loop"]
-            vals[f"{name}.speed_mps"].append(r.speed_mps)
-            vals[f"{name}.sct_3g"].append(r.sct_3g)
-            vals[f"{name}.completed_1km"].append(r.completed_1km)
+        def one_seed(seed=seed):
+            k = jax.random.fold_in(key, seed)
+            got = {}
+            for b, name in ((0, "thesis_triple"), (len(pols) - 1, "robustness")):
+                r = evaluate_policy(k, pols[b], _evaluators(cfg, k, None, chain=False,
+                                                            walkers=sc["n_walkers"]),
+                                    **common)["closed_loop"]
+                got[name] = [r.speed_mps, r.sct_3g, r.completed_1km]
+            row = [] if n_fig else None
+            for pol in pols[:-1] if n_fig else ():
+                r = evaluate_policy(k, pol, _evaluators(cfg, k, None, chain=False,
+                                                        walkers=n_fig),
+                                    **common)["closed_loop"]
+                row.append((r.speed_mps, r.sct_3g, r.completed_1km))
+            return {"controllers": got, "fig6_1": row}
+
+        # numbers only: from_jsonable gives back the NaN / inf that the JSON file holds as
+        # null / 1e308, so a resumed run reads the values it first computed
+        piece = from_jsonable(cached_phase(out / "phases", f"spread_{seed}", {
+            **base_key, "spread": sc, "closed_loop": cfg["closed_loop"], "seed_i": seed},
+            one_seed, label=f"continuous spread seed {seed}"))
+        for name, (speed, sct, done) in piece["controllers"].items():
+            vals[f"{name}.speed_mps"].append(speed)
+            vals[f"{name}.sct_3g"].append(sct)
+            vals[f"{name}.completed_1km"].append(done)
         if n_fig == 0:
             continue
-        row = []
-        for pol in pols[:-1]:
-            r = evaluate_policy(k, pol, _evaluators(cfg, k, None, chain=False, walkers=n_fig),
-                                **common)["closed_loop"]
-            row.append((r.speed_mps, r.sct_3g, r.completed_1km))
-        a = np.array(row, np.float64)
+        a = np.array(piece["fig6_1"], np.float64)
         ok = a[:, 2] >= COMPLETE
         _, cen = operating_points(np.where(ok, a[:, 0], np.nan), np.where(ok, a[:, 1], np.nan))
         vals["fig6_1.n_operating_points"].append(int(cen.shape[0]))

@@ -98,5 +98,13 @@ def test_a_rerun_reuses_every_triple_and_repeats_the_record(run, capsys):
     again = continuous.main(["--tiny", "--out", str(out)])
     log = capsys.readouterr().out
     assert all(f"[continuous triple {b}] reused" in log for b in range(n))
+    # and so is every later piece: the controllers, each sigma of Fig. 5.6, each spread seed
+    n_sigma = len(s["record"]["fig5_6"]["sigma_m"])
+    assert "[continuous controllers] reused" in log
+    assert all(f"[continuous fig 5.6 sigma {i}] reused" in log for i in range(n_sigma))
+    assert "[continuous spread seed 0] reused" in log
     assert again["record"]["triples"] == s["record"]["triples"]
     assert again["record"]["controllers"] == s["record"]["controllers"]
+    assert again["record"]["fig5_6"] == s["record"]["fig5_6"]
+    assert again["record"]["spread"] == s["record"]["spread"]
+    assert again["fixed_action"] == s["fixed_action"]
