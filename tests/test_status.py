@@ -148,8 +148,9 @@ def test_one_heights_validator_rejects_duplicates(h):
         step(ModelParams(), X61, _walking(), np.array(h))
     with pytest.raises(ValueError, match="distinct"):
         terrain.check_heights(np.array(h))
-    step_module = importlib.import_module("compassgait.step")  # the attribute is the function
-    assert step_module.check_heights is terrain.check_heights
+    # the step's validator is the terrain's (``compassgait.step`` the attribute is the function)
+    step_core = importlib.import_module("compassgait.step.core")
+    assert step_core.check_heights is terrain.check_heights
 
 
 def test_counts_and_names():
