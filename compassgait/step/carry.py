@@ -250,7 +250,7 @@ def swing_status(crossed, resolved, valid, x_event, work, below, lifted):
 def step_energy(impulse_energy, hip_work, status, params: ModelParams | None = None):
     """Energy [K] of a step [J]: impulse_energy (scalar) + hip_work [K] (digest §2), and 0 where
     the status is non-physical (input or outcome, codes 3-7): such steps are not walking steps,
-    and their raw energies can be absurd (1e36 J with leg masses of 1e-4 kg, issue 14)."""
+    and their raw energies can be absurd (1e36 J with leg masses of 1e-4 kg)."""
     bad = (status == st.NONPHYSICAL_INPUT) | st.is_nonphysical_outcome(status)
     if params is not None and params.mechanics.variant != "table":
         # StepToStepGetEnergy / StepToStepGOA: every height's energy, fallen or not
