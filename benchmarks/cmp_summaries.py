@@ -13,11 +13,13 @@ import math
 import sys
 from pathlib import Path
 
-TIME_KEYS = ("wall", "seconds", "_s", "time", "per_second", "rate", "compile")
+TIME_KEYS = ("wall", "seconds", "time", "per_second", "rate", "compile")
+"""Substrings of a key that holds a time or a rate; a key ending in ``_s`` is one too (but not
+e.g. ``thesis_stop``, which only contains ``_s``)."""
 
 
 def is_time(key: str) -> bool:
-    return any(t in key for t in TIME_KEYS) and key != "max_step_time_s"
+    return (any(t in key for t in TIME_KEYS) or key.endswith("_s")) and key != "max_step_time_s"
 
 
 def diff(a, b, path: str, out: list) -> None:

@@ -150,6 +150,12 @@ def async_value_iteration(key, table: TransitionTable, probs, cost, n_steps: int
                        v0, n_steps // record_every, int(record_every), bool(record_policies))
 
 
+def _check_stop_rule(n_checks, rel_tol) -> None:
+    if int(n_checks) < 2 or not 0 <= float(rel_tol) < 1:
+        raise ValueError(f"n_checks={n_checks}, rel_tol={rel_tol}: need n_checks >= 2 and "
+                         "0 <= rel_tol < 1")
+
+
 def stable_window_end(values, n_checks: int = thesis.MFPT_STOP_CHECKS,
                       rel_tol: float = thesis.MFPT_STOP_REL_TOL) -> int:
     """Index of the first check at which the last ``n_checks`` values [R] are finite and vary
@@ -159,9 +165,7 @@ def stable_window_end(values, n_checks: int = thesis.MFPT_STOP_CHECKS,
     v = np.asarray(values, np.float64)
     if v.ndim != 1:
         raise ValueError(f"values: expected a vector [R], got shape {v.shape}")
-    if int(n_checks) < 2 or not 0 <= float(rel_tol) < 1:
-        raise ValueError(f"n_checks={n_checks}, rel_tol={rel_tol}: need n_checks >= 2 and "
-                         "0 <= rel_tol < 1")
+    _check_stop_rule(n_checks, rel_tol)
     n = int(n_checks)
     for i in range(n - 1, v.size):
         win = v[i - n + 1:i + 1]
@@ -205,7 +209,7 @@ def async_vi_thesis_stop(key, table: TransitionTable, probs, cost, max_steps: in
         raise ValueError(f"max_steps={max_steps}, check_every={check_every}: need "
                          "check_every >= 1 and max_steps >= check_every")
     n_steps = int(max_steps) // int(check_every) * int(check_every)
-    stable_window_end(np.zeros(0), n_checks, rel_tol)  # validates n_checks, rel_tol first
+    _check_stop_rule(n_checks, rel_tol)  # before the learning run
     a = async_value_iteration(key, table, probs, cost, n_steps, gamma=gamma,
                               start_state=start_state, record_every=int(check_every),
                               record_policies=True)
@@ -215,8 +219,7 @@ def async_vi_thesis_stop(key, table: TransitionTable, probs, cost, max_steps: in
     stop = -1
     for i in range(steps.size):
         vals.append(float(mfpt(table, probs, pols[i]).mfpt))
-        if i + 1 >= int(n_checks) and stable_window_end(vals[-int(n_checks):], n_checks,
-                                                        rel_tol) >= 0:
+        if stable_window_end(vals[-int(n_checks):], n_checks, rel_tol) >= 0:
             stop = i
             break
     last = stop if stop >= 0 else steps.size - 1
