@@ -277,3 +277,12 @@ def test_budget_picks_the_largest_level_that_fits():
         costmodel.choose(-60.0, names)
     # the model's units: the full ch6 grid is the 25,651-state Table 5.1 grid
     assert costmodel.n_states([1, 1, 1, 1]) == 19 * 10 * 15 * 9 + 1
+
+
+def test_every_experiment_has_a_row_builder_in_run_order():
+    """reproduce runs EXPERIMENTS; report writes their rows from ROW_BUILDERS: one list."""
+    from compassgait import report
+
+    assert tuple(report.ROW_BUILDERS) == rp.EXPERIMENTS
+    with pytest.raises(ValueError, match="no row builder"):
+        report.experiment_rows("ch7", {})
