@@ -10,6 +10,11 @@ a child process killed after ``--direct-timeout`` seconds (its fill-in, not its 
 is what grows).
 
     python benchmarks/mfpt_solvers.py [--shape 30 20 20 4] [--json PATH]
+
+``auto`` (the default every caller gets) is timed beside the two: it factorises only chains
+of at most ``DIRECT_MAX_STATES`` states with at most ``DIRECT_MAX_ROW_ENTRIES`` entries per
+row. ``--shape 16 16 15 4 --successors 48`` is a chain below the state limit with an
+interpolated chain's row width (~45 entries per row), where ``auto`` now takes BiCGSTAB.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from compassgait.mdp.mfpt import mfpt_matrices
+from compassgait.mdp.mfpt import direct_fits, mfpt_matrices
 
 
 def lattice_chain(shape, successors: int, spread: int, seed: int = 0):
@@ -78,17 +83,20 @@ def main(argv=None):
     rec = {"states": int(q.shape[0]), "nnz": int(q.nnz), "shape": a.shape,
            "successors": a.successors, "spread": a.spread,
            "krylov": run(chain, "krylov", a.direct_timeout),
-           "direct": run(chain, "direct", a.direct_timeout)}
+           "direct": run(chain, "direct", a.direct_timeout),
+           "auto": run(chain, "auto", a.direct_timeout),
+           "auto_path": "direct" if direct_fits(q) else "krylov"}
     k, d = rec["krylov"], rec["direct"]
     if k["seconds"] is not None and d["seconds"] is not None:
         rec["mfpt_rel_diff"] = abs(k["mfpt"] - d["mfpt"]) / d["mfpt"]
     print(f"{'solver':8s} {'seconds':>10s} {'MFPT':>14s}  ({rec['states']} states, "
           f"{rec['nnz']} nonzeros)")
-    for name in ("krylov", "direct"):
+    for name in ("krylov", "direct", "auto"):
         r = rec[name]
         sec = f"{r['seconds']:.2f}" if r["seconds"] is not None else \
             f"> {r['timed_out_after_s']:.0f}"
-        print(f"{name:8s} {sec:>10s} {r.get('mfpt', float('nan')):14.6g}")
+        print(f"{name:8s} {sec:>10s} {r.get('mfpt', float('nan')):14.6g}"
+              + (f"  (path: {rec['auto_path']})" if name == "auto" else ""))
     if a.json:
         from compassgait.io import write_json
 

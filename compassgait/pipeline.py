@@ -48,17 +48,21 @@ from compassgait.policy import Policy
 SOLVE_BATCH = 8
 """Costs solved per :func:`operator_value_iteration` call in :func:`solve_policies` (bounds
 the [B, S, A] Q held at once: 8 x 41,616 x 54 float64 = 144 MB)."""
+SWEEP_MASS_BYTES = 1 << 30
+"""Bound on the per-terrain entry masses [nnz, B] that :func:`solve_robustness_sweep` holds
+at once (each terrain of a sweep has its own masses: 8 bytes per operator entry)."""
 
 
 def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness: bool = False,
                    rule: str = "simplex", gamma: float = 0.9, tol: float = 1e-10,
-                   operator=None, batch_size: int = SOLVE_BATCH) -> list[Policy]:
+                   operator=None, table=None, batch_size: int = SOLVE_BATCH) -> list[Policy]:
     """Value iteration on the ``rule`` operator of ``succ`` (successors off the grid count as
     falls) for each weight triple of ``weights`` [B, 3] (Eq. 6.1), then the robustness cost
     (Eq. 5.3) if ``robustness``; ``actions``: the stacked action set [A] the successors were
     simulated with; probs [K] over ``succ.heights``. Returns one
     :class:`~compassgait.policy.Policy` per cost (weights first), with Q [S, A], looked up
-    with ``rule``. ``operator``: ``succ.operator(rule, "stop")`` when the caller has it."""
+    with ``rule``. ``operator``: ``succ.operator(rule, "stop")`` and ``table``:
+    ``succ.table("stop")``, when the caller has them (a sweep then builds neither again)."""
     if not isinstance(succ, Successors):
         raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
     w = np.zeros((0, 3)) if weights is None else check_tradeoff_weights(weights)
@@ -69,11 +73,11 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     n_act = check_controller(actions, "actions", stacked=True)
     if n_act != succ.shape[1]:
         raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
-    table = succ.table("stop")
     p = jnp.asarray(probs, jnp.float64)
     if p.shape != np.shape(succ.heights):
         raise ValueError(f"probs: expected [K] = [{np.size(succ.heights)}] like the "
                          f"successors' heights, got {p.shape}")
+    table = succ.table("stop") if table is None else table
     op = succ.operator(rule, "stop") if operator is None else operator
     terms = expected_cost_terms(table, p)
     costs = [weighted_cost_bar(terms, jnp.asarray(t)) for t in w]
@@ -91,6 +95,48 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
                               heights=jnp.asarray(succ.heights), probs=p, interpolation=rule,
                               table_spec_hash=succ.spec_hash,
                               info=_json({**info[lo + b], "gamma": gamma,
+                                          "iterations": int(np.asarray(r.iterations)[b])})))
+        del r
+    return out
+
+
+def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "simplex",
+                           gamma: float = 0.9, tol: float = 1e-10, operator=None, table=None,
+                           batch_size: int | None = None) -> list[Policy]:
+    """The robustness policy (Eq. 5.3) for each terrain of a sweep, probs [B, K] over
+    ``succ.heights`` (e.g. Fig. 5.6's roughness values): value iteration on the ``rule``
+    operator of ``succ``, up to ``batch_size`` terrains per call sharing one pass over the
+    operator per sweep (default: :data:`SOLVE_BATCH`, fewer where their entry masses would
+    pass :data:`SWEEP_MASS_BYTES`). Policy b is the one :func:`solve_policies` gives for
+    ``probs[b]`` alone (each problem stops at its own convergence). ``operator`` and
+    ``table``: as in :func:`solve_policies`."""
+    if not isinstance(succ, Successors):
+        raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
+    if batch_size is not None and int(batch_size) < 1:
+        raise ValueError(f"batch_size={batch_size}: must be >= 1")
+    n_act = check_controller(actions, "actions", stacked=True)
+    if n_act != succ.shape[1]:
+        raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
+    p = jnp.asarray(probs, jnp.float64)
+    if p.ndim != 2 or p.shape[1] != np.size(succ.heights) or p.shape[0] == 0:
+        raise ValueError(f"probs: expected [B, K] with K = {np.size(succ.heights)} like the "
+                         f"successors' heights, got {tuple(p.shape)}")
+    table = succ.table("stop") if table is None else table
+    op = succ.operator(rule, "stop") if operator is None else operator
+    g = robustness_cost(table)
+    if batch_size is None:
+        batch_size = max(1, min(SOLVE_BATCH, SWEEP_MASS_BYTES // (8 * max(op.n_entries, 1))))
+    out = []
+    for lo in range(0, p.shape[0], int(batch_size)):
+        pb = p[lo:lo + int(batch_size)]
+        costs = jnp.stack([expected_cost(g, pk) for pk in pb])
+        r = operator_value_iteration(op, pb, costs, gamma=gamma, tol=tol)
+        for b in range(pb.shape[0]):
+            out.append(Policy(policy=jnp.asarray(r.policy[b], jnp.int32), values=r.values[b],
+                              q=r.q[b], grid=succ.grid, actions=actions,
+                              heights=jnp.asarray(succ.heights), probs=pb[b],
+                              interpolation=rule, table_spec_hash=succ.spec_hash,
+                              info=_json({"cost": "robustness", "gamma": gamma,
                                           "iterations": int(np.asarray(r.iterations)[b])})))
         del r
     return out
@@ -185,5 +231,6 @@ def chain_entry(r: EvaluationResult) -> dict:
             "end_mass_fall": _num(fall), "end_mass_grid_exit": _num(exits)}
 
 
-__all__ = ["SOLVE_BATCH", "chain_entry", "closed_loop_entry", "fit_to_walks",
-           "fixed_action_policy", "solve_policies", "walked_states"]
+__all__ = ["SOLVE_BATCH", "SWEEP_MASS_BYTES", "chain_entry", "closed_loop_entry", "fit_to_walks",
+           "fixed_action_policy", "solve_policies", "solve_robustness_sweep",
+           "walked_states"]

@@ -19,6 +19,7 @@ from compassgait.pipeline import (
     fit_to_walks,
     fixed_action_policy,
     solve_policies,
+    solve_robustness_sweep,
 )
 
 PARAMS = ModelParams(max_step_time=1.5)
@@ -69,6 +70,36 @@ def test_simplex_vi_matches_a_dense_bellman_solve(succ):
         # operator's VI stops at a 1e-12 sup-norm change, so values agree to ~1e-10
         np.testing.assert_allclose(np.asarray(pol.values)[1:], val[1:], atol=1e-9, rtol=0)
         np.testing.assert_allclose(np.asarray(pol.q)[1:], q[1:], atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("rule", ["simplex", "nearest"])
+def test_robustness_sweep_matches_dense_solves_per_terrain(succ, rule):
+    """One batched VI over a roughness sweep (one terrain per problem, batch of 2 so the
+    3 terrains take two calls) against the dense Bellman oracle at each sigma, and the same
+    policy as solving that sigma alone."""
+    sigmas = (0.004, 0.008, 0.0125)
+    probs = np.stack([terrain.gaussian(s, HEIGHTS) for s in sigmas])
+    sweep = solve_robustness_sweep(succ, ACTIONS, probs, rule=rule, tol=1e-12, batch_size=2)
+    assert len(sweep) == len(sigmas)
+    idx, w = (np.asarray(v) for v in succ.weights(rule, "stop"))
+    ok = np.asarray(succ.table("stop").next_index) != FALL_STATE
+    for pol, pk in zip(sweep, probs, strict=True):
+        np.testing.assert_array_equal(np.asarray(pol.probs), pk)
+        c = np.einsum("sak,k->sa", np.where(ok, -1.0, 0.0), pk)
+        val, _ = _dense_vi(idx, w, c, pk, 0.9)
+        # as above: the sweep stops at a 1e-12 sup-norm change, values agree to ~1e-10
+        np.testing.assert_allclose(np.asarray(pol.values)[1:], val[1:], atol=1e-9, rtol=0)
+        alone = solve_policies(succ, ACTIONS, pk, robustness=True, rule=rule, tol=1e-12)[0]
+        np.testing.assert_array_equal(np.asarray(pol.policy), np.asarray(alone.policy))
+        np.testing.assert_allclose(np.asarray(pol.values), np.asarray(alone.values),
+                                   atol=1e-12, rtol=0)
+
+
+def test_robustness_sweep_refuses_bad_probs(succ):
+    with pytest.raises(ValueError, match=r"probs: expected \[B, K\]"):
+        solve_robustness_sweep(succ, ACTIONS, PROBS)  # one terrain [K], not [B, K]
+    with pytest.raises(ValueError, match="batch_size"):
+        solve_robustness_sweep(succ, ACTIONS, PROBS[None], batch_size=0)
 
 
 def test_fixed_action_closed_loop_equals_a_hand_loop_of_step():

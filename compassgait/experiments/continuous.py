@@ -53,6 +53,7 @@ from compassgait.pipeline import (
     fit_to_walks,
     fixed_action_policy,
     solve_policies,
+    solve_robustness_sweep,
 )
 from compassgait.rows import Rows, get_path
 
@@ -421,13 +422,23 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
           "off_grid": "nearest", "final_x": False}
     common = {"params": params, "x0": x0, "table": table, "successors": succ,
               "target_m": float("inf")}
+    probs = np.stack([np.asarray(terrain.gaussian(float(s), heights)) for s in sigmas])
+    solved = {}
+
+    def policies(i):
+        """(nearest, simplex) robustness policies at sigma i; the first sigma that is not
+        cached solves every sigma at once (one batched VI per rule)."""
+        if not solved:
+            kw = {"gamma": cfg["gamma"], "tol": cfg["tol"], "table": table}
+            solved["nearest"] = solve_robustness_sweep(
+                succ, actions, probs, rule="nearest", operator=op_near, **kw)
+            solved["simplex"] = solve_robustness_sweep(
+                succ, actions, probs, operator=op, **kw)
+        return solved["nearest"][i], solved["simplex"][i]
+
     for i, s in enumerate(sigmas):
         def one_sigma(i=i, s=s):
-            p = terrain.gaussian(float(s), heights)
-            near = solve_policies(succ, actions, p, robustness=True, rule="nearest",
-                                  gamma=cfg["gamma"], tol=cfg["tol"], operator=op_near)[0]
-            simp = solve_policies(succ, actions, p, robustness=True, gamma=cfg["gamma"],
-                                  tol=cfg["tol"], operator=op)[0]
+            near, simp = policies(i)
             k = jax.random.fold_in(key, i)
             r_near = evaluate_policy(k, near, [Chain(kind="tensor", **one)], **common)
             r = evaluate_policy(k, simp, [Chain(kind="interpolated", **one),

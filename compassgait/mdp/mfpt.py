@@ -16,10 +16,11 @@ cancellation). The expected number of steps until the fall from every state (cou
 step that falls) solves (I - Q) m = 1 with the same factorisation. States from which the
 walker never falls with positive probability get m = inf; then lambda2 = 1 and MFPT = inf.
 
-Chains of more than :data:`DIRECT_MAX_STATES` states are solved without a factorisation:
-SuperLU's fill-in on a chain whose successors scatter over a 4-D grid (a successor-lookup
-chain on a walk-fitted grid) grows towards dense, and one 47,312-state chain ran for more
-than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its transpose) to a
+Chains of more than :data:`DIRECT_MAX_STATES` states, or with more than
+:data:`DIRECT_MAX_ROW_ENTRIES` entries per row, are solved without a factorisation:
+SuperLU's fill-in on a chain whose successors scatter over a 4-D grid (an interpolated or
+successor-lookup chain on a walk-fitted grid) grows towards dense, and one 47,312-state chain
+ran for more than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its transpose) to a
 relative residual of :data:`KRYLOV_RTOL` (SuperLU after all if it does not converge, as on a
 chain whose MFPT is beyond ~1e13), followed by the same refinement, and the inverse
 iteration of nu, warm-started from its previous iterate, stops at :data:`QSD_TOL_KRYLOV`
@@ -54,9 +55,27 @@ REFINE_STEPS = 3
 DIRECT_MAX_STATES = 30_000
 """Largest chain (finite states) factorised by SuperLU; larger ones are solved by BiCGSTAB.
 Above Table 5.1's 25,651 states, so every tensor-grid chain of the thesis stays direct."""
+DIRECT_MAX_ROW_ENTRIES = 24.0
+"""... and the most entries per row (on average) SuperLU gets: a nearest-bin (tensor) chain
+has at most one per terrain height (17 for the thesis's heights) and its factors stay
+sparse. An interpolated, successor-lookup or mesh chain has up to 5 per height, and SuperLU
+fills its factors ~35-fold: measured on a 15,445-state successor-lookup chain of the
+full-size continuous run (738,864 entries; 25.6 M in L + U), SuperLU's MFPT took 38 s and
+BiCGSTAB's 0.25 s, the two MFPTs equal to 10 digits (docs/mdp.md, MFPT)."""
 KRYLOV_RTOL = 1e-13
 """Relative residual of each BiCGSTAB solve (float64 leaves about 1e-16 per operation)."""
-KRYLOV_MAXITER = 20_000
+KRYLOV_MAXITER = 2_000
+"""BiCGSTAB's iteration cap: a chain it solves at all converges within a few hundred (0.03 s
+on the 15,445-state chain of :data:`DIRECT_MAX_ROW_ENTRIES`); one singular to float64 only
+stagnates, and each further 1,000 iterations on a 47,311-state chain cost ~3.5 s before the
+factorisation takes over."""
+FALLBACK_SPLU = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0,
+                 "options": {"SymmetricMode": True}}
+"""SuperLU's settings where BiCGSTAB does not converge: a minimum-degree ordering of
+A^T + A and no row pivoting (I - Q is row diagonally dominant, so elimination without
+pivoting is stable). Measured on a 47,311-state simplex chain of the full-size Fig. 5.6
+(1.86 M entries, MFPT 3.7e17): 42 s to factorise against 293 s with SuperLU's default
+(COLAMD, partial pivoting), the QSD MFPT equal to 8 digits."""
 QSD_TOL_KRYLOV = 1e-11
 """Inverse-iteration stop (L1 change of nu) on the BiCGSTAB path: each solve is accurate to
 about KRYLOV_RTOL times the conditioning, so QSD_TOL itself is below its noise floor."""
@@ -87,7 +106,7 @@ class _Krylov:
                                         maxiter=KRYLOV_MAXITER)
         if info == 0 and np.all(np.isfinite(x)):
             return x
-        self.lu = spla.splu(self.a.tocsc())
+        self.lu = spla.splu(self.a.tocsc(), **FALLBACK_SPLU)
         return self.lu.solve(b, trans=trans)
 
 
@@ -155,6 +174,14 @@ def _apply_i_minus_q(q: sp.csr_matrix, f: np.ndarray, m: np.ndarray) -> np.ndarr
     return f * m + np.bincount(rows, weights=terms, minlength=q.shape[0])
 
 
+def direct_fits(q: sp.csr_matrix) -> bool:
+    """``solver='auto'``'s choice for the finite part Q [N, N] of a chain: True (SuperLU) for
+    one small and sparse enough (:data:`DIRECT_MAX_STATES`, :data:`DIRECT_MAX_ROW_ENTRIES`),
+    False (BiCGSTAB) otherwise."""
+    n = q.shape[0]
+    return n <= DIRECT_MAX_STATES and q.nnz <= DIRECT_MAX_ROW_ENTRIES * n
+
+
 def mfpt_numpy(next_pi, probs) -> dict:
     """Host implementation of :func:`mfpt` on the policy chain ``next_pi [S, K]``."""
     return mfpt_matrices(*chain_matrices(next_pi, probs))
@@ -164,7 +191,8 @@ def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray, solver: str = "auto") -> dict
     """:func:`mfpt_numpy` for any substochastic chain: Q [N, N] (CSR, without the fall state)
     and its one-step fall probabilities f [N] (e.g. an interpolated operator's chain).
     ``solver``: 'direct' (SuperLU), 'krylov' (BiCGSTAB) or 'auto' (direct up to
-    :data:`DIRECT_MAX_STATES` finite states; see the module doc)."""
+    :data:`DIRECT_MAX_STATES` finite states with at most :data:`DIRECT_MAX_ROW_ENTRIES` entries
+    per row; see the module doc)."""
     if solver not in SOLVERS:
         raise ValueError(f"solver={solver!r}: must be one of {SOLVERS}")
     q = sp.csr_matrix(q)
@@ -182,7 +210,7 @@ def mfpt_matrices(q: sp.csr_matrix, f: np.ndarray, solver: str = "auto") -> dict
         idx = np.flatnonzero(fin)
         q_ff = q[idx][:, idx].tocsr()
         a = (sp.identity(idx.size, format="csc") - q_ff).tocsc()
-        krylov = solver == "krylov" or (solver == "auto" and idx.size > DIRECT_MAX_STATES)
+        krylov = solver == "krylov" or (solver == "auto" and not direct_fits(q_ff))
         lu = _Krylov(a) if krylov else spla.splu(a)
         ones = np.ones(idx.size)
         m = lu.solve(ones)
@@ -322,6 +350,7 @@ def mfpt_batch(table: TransitionTable, probs, policies) -> MFPTResult:
                       iterations=jnp.asarray([r["iterations"] for r in out], jnp.int32))
 
 
-__all__ = ["DIRECT_MAX_STATES", "KRYLOV_RTOL", "MFPTResult", "QSD_TOL_KRYLOV", "SOLVERS",
-           "chain_matrices", "chain_mfpt", "mfpt", "mfpt_batch",
-           "mfpt_from_chain", "mfpt_matrices", "mfpt_numpy", "policy_chain"]
+__all__ = ["DIRECT_MAX_ROW_ENTRIES", "DIRECT_MAX_STATES", "FALLBACK_SPLU", "KRYLOV_MAXITER",
+           "KRYLOV_RTOL", "MFPTResult", "QSD_TOL_KRYLOV", "SOLVERS", "chain_matrices",
+           "chain_mfpt", "direct_fits", "mfpt", "mfpt_batch", "mfpt_from_chain",
+           "mfpt_matrices", "mfpt_numpy", "policy_chain"]

@@ -348,7 +348,9 @@ iterations [B], residual [B], converged [B]."""
 def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
                              max_iters: int = 10_000) -> OperatorVIResult:
     """Synchronous VI (Eq. 5.1, V(fall) = 0) on ``op`` for expected costs cost_bar [S, A] or
-    [B, S, A] (all B problems share ``probs`` [K]).
+    [B, S, A], under ``probs`` [K] (shared by all B problems) or [B, K] (one terrain per
+    problem, e.g. a roughness sweep: the B problems still share one pass over the operator's
+    indices per sweep).
 
     The same core as :func:`value_iteration` (the B problems
     swept together, each frozen at its own convergence,
@@ -366,11 +368,13 @@ def operator_value_iteration(op, probs, cost_bar, gamma=0.9, tol=1e-10,
     if not 0.0 <= float(gamma) < 1.0:
         raise ValueError(f"gamma={gamma}: must lie in [0, 1)")
     p = jnp.asarray(probs, c.dtype)
-    if p.shape != (op.n_heights,):
-        raise ValueError(f"probs: expected [K] = [{op.n_heights}], got {tuple(p.shape)}")
+    if p.shape != (op.n_heights,) and p.shape != (c.shape[0], op.n_heights):
+        raise ValueError(f"probs: expected [K] = [{op.n_heights}] or [B, K] = "
+                         f"[{c.shape[0]}, {op.n_heights}], got {tuple(p.shape)}")
     op.check_probs_support(np.asarray(p))
+    p = jnp.atleast_2d(p)  # [B', K], B' = 1 (shared) or B
     mass = None if op.single_height else op.entry_probs(p, c.dtype)
-    return _vi_jit(op, c, p[None], mass, jnp.asarray(gamma, c.dtype), jnp.asarray(tol, c.dtype),
+    return _vi_jit(op, c, p, mass, jnp.asarray(gamma, c.dtype), jnp.asarray(tol, c.dtype),
                    jnp.asarray(max_iters, jnp.int32),
                    jnp.zeros((c.shape[0], op.n_states), c.dtype))
 

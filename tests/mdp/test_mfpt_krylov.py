@@ -3,7 +3,7 @@
 Chains above ``DIRECT_MAX_STATES`` states are solved without SuperLU. On chains small enough
 for a dense eigen-solve and a dense linear solve (the oracles, NumPy's LAPACK), both solver
 paths must give the same MFPT, lambda2, per-state expected steps and quasi-stationary
-distribution; ``'auto'`` must switch path at the documented size.
+distribution; ``'auto'`` must switch path at the documented size and row width.
 """
 
 import numpy as np
@@ -65,6 +65,26 @@ def test_auto_switches_to_krylov_above_the_direct_limit(monkeypatch):
     assert calls == [q.shape] and np.isfinite(r["mfpt"])  # no factorisation above the limit
 
 
+def test_auto_switches_to_krylov_for_dense_rows(monkeypatch):
+    """Two chains of the same 256 states: 9 successors per row (a nearest-bin chain's width)
+    are factorised, 40 per row (an interpolated chain's: ~5 per height) are not."""
+    calls = []
+    real = mfpt_mod.spla.splu
+    monkeypatch.setattr(mfpt_mod.spla, "splu", lambda a: calls.append(a.shape) or real(a))
+    q, f = _local_chain(3, n_side=4, k=9)
+    assert q.nnz <= mfpt_mod.DIRECT_MAX_ROW_ENTRIES * q.shape[0]
+    mfpt_matrices(q, f)
+    assert calls == [q.shape]
+    q, f = _local_chain(3, n_side=4, k=40)
+    assert q.nnz > mfpt_mod.DIRECT_MAX_ROW_ENTRIES * q.shape[0]
+    direct = mfpt_matrices(q, f, solver="direct")
+    calls.clear()
+    r = mfpt_matrices(q, f)
+    assert calls == []  # BiCGSTAB, no factorisation
+    # both paths to the Krylov path's accuracy (QSD_TOL_KRYLOV = 1e-11 on nu's L1 change)
+    assert r["mfpt"] == pytest.approx(direct["mfpt"], rel=1e-9)
+
+
 def test_unknown_solver_is_refused():
     q, f = _local_chain(0, n_side=3)
     with pytest.raises(ValueError, match="solver='lu': must be one of"):
@@ -79,10 +99,13 @@ def test_a_solve_that_does_not_converge_falls_back_to_the_factorisation(monkeypa
     direct = mfpt_matrices(q, f, solver="direct")
     calls = []
     real = mfpt_mod.spla.splu
-    monkeypatch.setattr(mfpt_mod.spla, "splu", lambda a: calls.append(a.shape) or real(a))
+    monkeypatch.setattr(mfpt_mod.spla, "splu",
+                        lambda a, **kw: calls.append((a.shape, kw)) or real(a, **kw))
     monkeypatch.setattr(mfpt_mod, "KRYLOV_MAXITER", 2)
     kr = mfpt_matrices(q, f, solver="krylov")
-    assert calls == [q.shape]  # factorised once, then reused for every later solve
-    # the same factors as the direct path; only the QSD stop differs (QSD_TOL_KRYLOV)
+    # factorised once (with the fallback's ordering), then reused for every later solve
+    assert calls == [(q.shape, mfpt_mod.FALLBACK_SPLU)]
+    # an exact factorisation like the direct path's, in another ordering: the two agree to
+    # round-off (float64, refined); only the QSD stop differs (QSD_TOL_KRYLOV)
     assert kr["mfpt"] == pytest.approx(direct["mfpt"], rel=1e-9)
     np.testing.assert_allclose(kr["per_state"], direct["per_state"], rtol=1e-12)
