@@ -61,21 +61,22 @@ has at most one per terrain height (17 for the thesis's heights) and its factors
 sparse. An interpolated, successor-lookup or mesh chain has up to 5 per height, and SuperLU
 fills its factors ~35-fold: measured on a 15,445-state successor-lookup chain of the
 full-size continuous run (738,864 entries; 25.6 M in L + U), SuperLU's MFPT took 38 s and
-BiCGSTAB's 0.25 s, the two MFPTs equal to 10 digits (docs/mdp.md, MFPT)."""
+BiCGSTAB's 0.40 s, the two MFPTs equal to 15 digits (docs/mdp.md, MFPT;
+benchmarks/mfpt_saved_chains.py)."""
 KRYLOV_RTOL = 1e-13
 """Relative residual of each BiCGSTAB solve (float64 leaves about 1e-16 per operation)."""
 KRYLOV_MAXITER = 2_000
 """BiCGSTAB's iteration cap: a chain it solves at all converges within a few hundred (0.03 s
-on the 15,445-state chain of :data:`DIRECT_MAX_ROW_ENTRIES`); one singular to float64 only
-stagnates, and each further 1,000 iterations on a 47,311-state chain cost ~3.5 s before the
-factorisation takes over."""
+per solve on the 15,445-state chain of :data:`DIRECT_MAX_ROW_ENTRIES`); one singular to
+float64 only stagnates, and each further 1,000 iterations on a 47,311-state chain cost
+~3.5 s before the factorisation takes over."""
 FALLBACK_SPLU = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0,
                  "options": {"SymmetricMode": True}}
 """SuperLU's settings where BiCGSTAB does not converge: a minimum-degree ordering of
 A^T + A and no row pivoting (I - Q is row diagonally dominant, so elimination without
 pivoting is stable). Measured on a 47,311-state simplex chain of the full-size Fig. 5.6
-(1.86 M entries, MFPT 3.7e17): 42 s to factorise against 293 s with SuperLU's default
-(COLAMD, partial pivoting), the QSD MFPT equal to 8 digits."""
+(1.86 M entries, MFPT 3.7e17): 42 s to factorise against ~240 s with SuperLU's default
+(COLAMD, partial pivoting); the whole MFPT 59 s against 294 s, equal to 13 digits."""
 QSD_TOL_KRYLOV = 1e-11
 """Inverse-iteration stop (L1 change of nu) on the BiCGSTAB path: each solve is accurate to
 about KRYLOV_RTOL times the conditioning, so QSD_TOL itself is below its noise floor."""
