@@ -17,7 +17,6 @@ entries, seconds and MFPT per solver.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import sys
 import time
 from pathlib import Path
@@ -26,6 +25,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from compassgait.mdp import mfpt as mfpt_mod
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mfpt_solvers import run_child  # noqa: E402  (the sibling benchmark's child runner)
 
 
 def save_chain(path, q, f) -> None:
@@ -72,16 +74,7 @@ def _timed(path, solver, out):
 
 
 def run(path, solver, timeout):
-    ctx = mp.get_context("spawn")
-    out = ctx.Queue()
-    p = ctx.Process(target=_timed, args=(path, solver, out))
-    p.start()
-    p.join(timeout)
-    if p.is_alive():
-        p.kill()
-        p.join()
-        return {"seconds": None, "timed_out_after_s": timeout}
-    return out.get()
+    return run_child(_timed, (path, solver), timeout)
 
 
 def time_chains(paths, solvers, timeout, json_path=None) -> list[dict]:

@@ -59,8 +59,14 @@ def _timed(args, solver, out):
 
 
 def run(args, solver, timeout):
+    return run_child(_timed, (args, solver), timeout)
+
+
+def run_child(target, args: tuple, timeout: float) -> dict:
+    """``target(*args, queue)`` in a spawned child; its dict, or ``{"seconds": None,
+    "timed_out_after_s": timeout}`` when it is killed after ``timeout`` seconds."""
     out = mp.get_context("spawn").Queue()
-    p = mp.get_context("spawn").Process(target=_timed, args=(args, solver, out))
+    p = mp.get_context("spawn").Process(target=target, args=(*args, out))
     p.start()
     p.join(timeout)
     if p.is_alive():
