@@ -11,7 +11,9 @@ Two steps:
 chain it solves is saved first (``DIR/cNNN.npz``: Q [N, N] as CSR arrays and f [N]), with
 the experiment's own solve time printed. ``time`` solves saved chains with each solver, one
 child process per solve (killed after ``--timeout`` seconds), and prints and writes states,
-entries, seconds and MFPT per solver.
+entries, seconds, the QSD MFPT and the largest finite per-state expected steps per solver
+(for a chain that mixes, the two are close: the per-state solve resolves the chain only
+where they are).
 """
 
 from __future__ import annotations
@@ -69,8 +71,11 @@ def _timed(path, solver, out):
     q, f = load_chain(path)
     t0 = time.perf_counter()
     r = mfpt_mod.mfpt_matrices(q, f, solver=solver)
+    per = np.asarray(r["per_state"])[1:]
+    per = per[np.isfinite(per)]
     out.put({"seconds": time.perf_counter() - t0, "mfpt": float(r["mfpt"]),
-             "iterations": int(r["iterations"])})
+             "iterations": int(r["iterations"]),
+             "per_state_max": float(per.max()) if per.size else None})
 
 
 def run(path, solver, timeout):
