@@ -73,11 +73,6 @@ def main(argv=None) -> dict:
     cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY)
 
-    import jax
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
@@ -110,9 +105,38 @@ def main(argv=None) -> dict:
         print(f"sigma {s:.5f} m: MFPT {m:.4g} steps")
     print(f"batched VI + MFPT over {sigmas.size} sigmas: {sweep_s:.1f} s")
 
-    # the thesis's own convergence rule (§5.4) for every sigma: asynchronous on-trajectory
-    # learning, the MFPT every check_every steps, stopped when the last three vary by < 5 %
-    ts = cfg["thesis_stop"]
+    # the thesis's own convergence rule (§5.4) for every sigma
+    ts_rec, ts_mf = _thesis_stop(cfg["thesis_stop"], table, sigmas, probs_all, cost, gamma)
+    _fig5_6(out / "fig5_6_mfpt_vs_sigma.png", sigmas, mf, ts_mf, cfg)
+    asy = _async_curve(out / "learning_curve.png", cfg["async"], table, cost, gamma, tol,
+                       cfg["quick"])
+    walk_summary = _walk_check(cfg["walk"], table, sigmas, pol)
+    summary = {
+        "quick": cfg["quick"],
+        "table_shape": list(table.next_index.shape), "table_seconds": build_s,
+        "table_spec_hash": table.spec_hash,
+        "fraction_fallen_steps": float(np.asarray(table.fallen)[1:].mean()),
+        "fraction_fall_state_successors": float((np.asarray(table.next_index)[1:] == 0).mean()),
+        "sigmas_m": sigmas, "mfpt_steps": mf, "one_minus_lambda2": oml,
+        "lambda2": 1.0 - oml, "vi_iterations": np.asarray(iters),
+        "vi_residual": np.asarray(resid), "sweep_seconds": sweep_s,
+        "async": asy,
+        "thesis_stop": ts_rec,
+        "walk": walk_summary,
+        "thesis_statement": THESIS_STATEMENT,
+    }
+    write_json(out / "summary.json", summary)
+    print(f"wrote {out}")
+    return summary
+
+
+def _thesis_stop(ts: dict, table, sigmas, probs_all, cost, gamma: float):
+    """The thesis's stopping rule (§5.4) at every sigma: asynchronous on-trajectory
+    learning, the MFPT every ``check_every`` steps, stopped when the last three vary by
+    < 5 %. Returns (the record's ``thesis_stop`` entry, the MFPTs [B] at the stops)."""
+    import jax
+    import numpy as np
+
     ts_rec: dict = {"enabled": bool(ts["enabled"])}
     ts_mf = np.full(sigmas.size, np.nan)
     if ts["enabled"]:
@@ -133,8 +157,18 @@ def main(argv=None) -> dict:
         for s, r in zip(sigmas, runs, strict=True):
             print(f"sigma {s:.5f} m, thesis's stop rule: MFPT {r.mfpt_steps:.4g} steps at "
                   f"step {r.stop_step}" + ("" if r.converged else " (rule never fired)"))
+    return ts_rec, ts_mf
 
-    # Fig. 5.6
+
+def _fig5_6(path, sigmas, mf, ts_mf, cfg: dict) -> None:
+    """Fig. 5.6: the QSD MFPT per sigma, the thesis-stop MFPTs, the thesis's statement."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ts = cfg["thesis_stop"]
     fig, ax = plt.subplots(figsize=(7.5, 5.4))
     finite = np.isfinite(mf)
     both = np.concatenate([mf[finite], ts_mf[np.isfinite(ts_mf)]])
@@ -180,11 +214,20 @@ def main(argv=None) -> dict:
     # the thesis's statement as a caption below the axes (not on top of its own line)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.text(0.01, 0.01, THESIS_STATEMENT, fontsize=7, va="bottom", ha="left")
-    fig.savefig(out / "fig5_6_mfpt_vs_sigma.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
-    # asynchronous learning curve vs synchronous VI
-    ac = cfg["async"]
+
+def _async_curve(path, ac: dict, table, cost, gamma: float, tol: float, quick: bool) -> dict:
+    """The asynchronous learning curve against synchronous VI at ``ac["sigma"]`` (figure at
+    ``path``); the record's ``async`` entry."""
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
     p_async = terrain.gaussian(float(ac["sigma"]))
     sync = value_iteration(table, p_async, cost, gamma=gamma, tol=tol)
     sync_m = mfpt(table, p_async, sync.policy)
@@ -206,7 +249,7 @@ def main(argv=None) -> dict:
         ax1.axhline(float(sync_m.mfpt), color="C1", label="synchronous VI")
     ax1.set_ylabel("MFPT [steps]")
     ax1.set_title(f"Learning curve at sigma = {ac['sigma']} m"
-                  + (" [quick]" if cfg["quick"] else ""))
+                  + (" [quick]" if quick else ""))
     ax1.legend(fontsize=8)
     res_ = np.asarray(a.curve_residual, float)
     pos = res_[np.isfinite(res_) & (res_ > 0)]
@@ -222,11 +265,21 @@ def main(argv=None) -> dict:
     ax2.set_xlabel("learning steps")
     ax2.set_ylabel("Bellman residual max|TV - V|")
     fig.tight_layout()
-    fig.savefig(out / "learning_curve.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+    return {"sigma": float(ac["sigma"]), "steps": steps, "mfpt": curve_mfpt,
+            "falls": np.asarray(a.curve_falls),
+            "bellman_residual": np.asarray(a.curve_residual),
+            "sync_mfpt": float(sync_m.mfpt), "sync_iterations": int(sync.iterations),
+            "thesis_rule_converged_at_step": thesis_stop,
+            "seconds": async_s}
 
-    # Monte Carlo walk check at the roughest sigma, walkers started from the QSD
-    wc = cfg["walk"]
+
+def _walk_check(wc: dict, table, sigmas, pol) -> dict:
+    """Monte Carlo walk check at the roughest sigma, walkers started from the QSD."""
+    import jax
+    import numpy as np
+
     p_w = terrain.gaussian(float(sigmas[-1]))
     mw = mfpt(table, p_w, pol[-1])
     walk_summary = {"sigma": float(sigmas[-1]), "mfpt": float(mw.mfpt)}
@@ -246,29 +299,7 @@ def main(argv=None) -> dict:
             mfpt_monte_carlo_censored_mle=float(st.sum() / fell.sum()) if fell.any() else None,
             seconds=time.perf_counter() - t0)
         print(f"walk check: {walk_summary}")
-
-    summary = {
-        "quick": cfg["quick"],
-        "table_shape": list(table.next_index.shape), "table_seconds": build_s,
-        "table_spec_hash": table.spec_hash,
-        "fraction_fallen_steps": float(np.asarray(table.fallen)[1:].mean()),
-        "fraction_fall_state_successors": float((np.asarray(table.next_index)[1:] == 0).mean()),
-        "sigmas_m": sigmas, "mfpt_steps": mf, "one_minus_lambda2": oml,
-        "lambda2": 1.0 - oml, "vi_iterations": np.asarray(iters),
-        "vi_residual": np.asarray(resid), "sweep_seconds": sweep_s,
-        "async": {"sigma": float(ac["sigma"]), "steps": steps, "mfpt": curve_mfpt,
-                  "falls": np.asarray(a.curve_falls),
-                  "bellman_residual": np.asarray(a.curve_residual),
-                  "sync_mfpt": float(sync_m.mfpt), "sync_iterations": int(sync.iterations),
-                  "thesis_rule_converged_at_step": thesis_stop,
-                  "seconds": async_s},
-        "thesis_stop": ts_rec,
-        "walk": walk_summary,
-        "thesis_statement": THESIS_STATEMENT,
-    }
-    write_json(out / "summary.json", summary)
-    print(f"wrote {out}")
-    return summary
+    return walk_summary
 
 
 def report_rows(s: dict) -> list[dict]:

@@ -22,35 +22,24 @@ import json
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from compassgait import terrain, thesis
 from compassgait.analysis.animation import animate_walk, plot_state_trajectory
-from compassgait.analysis.walks import (
-    POINT_TOL,
-    edge_fractions,
-    kmeans_points,
-    off_box_fractions,
-    operating_points,
-    representative,
-    successor_counts,
-    walk_summary,
-)
 from compassgait.cache import cached_phase, key_hash
-from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks, run_closed_loop
-from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
+from compassgait.closed_loop import run_closed_loop
+from compassgait.control.heuristic import heuristic_actions
 from compassgait.experiment import parse_config
 from compassgait.io import JSON_INF, write_json
 from compassgait.mdp import build_table
 from compassgait.mdp.grid import Grid
-from compassgait.mdp.learning import learn_on_trajectory
-from compassgait.mdp.mfpt import mfpt
-from compassgait.mdp.operator import TransitionOperator
-from compassgait.mdp.value_iteration import solve_weights
-from compassgait.mdp.walk import chain_walks
 from compassgait.model.params import ModelParams
-from compassgait.optimize.tuner import descend, evaluate_bounds
 from compassgait.rows import Rows, fmt_value, get_path
+from compassgait.thesis_pipeline import learn_and_walk, sweep_action_set, tune_at_table_6_1
+
+ANIMATION_KEY = 5
+"""PRNG seed of the animated closed-loop walk."""
 
 CONFIG = {
     "seed": 0,
@@ -114,13 +103,6 @@ def main(argv=None) -> dict:
 
     cfg, out = parse_config("ch6_walking", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                             tiny=TINY)
-
-    import jax
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     t_start = time.perf_counter()
     label = " [quick: coarse grid]" if cfg["quick"] else ""
     params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
@@ -132,48 +114,17 @@ def main(argv=None) -> dict:
     x0 = thesis.state_si(thesis.WALK_START_STATE)
     s0 = int(grid.bin(x0))
     probs = terrain.gaussian(float(cfg["sigma"]))
-    t61 = thesis.TABLE_6_1
-    x61 = thesis.state_si(t61["state"])
-    a61 = np.deg2rad(t61["alpha_des_deg"])
-    printed = np.asarray(thesis.TABLE_6_2_BOUNDS)
     timings = {}
 
     # --- 1. tuning at Table 6.1 -----------------------------------------------------------
-    def tune():
-        res = {}
-        ch4 = cfg["tune"]["ch4_summary"]
-        d61 = None
-        if ch4 and Path(ch4).exists():
-            d61 = json.loads(Path(ch4).read_text()).get("descent", {}).get("table_6_1")
-        if d61 is not None:
-            res["tuned_bounds"], res["tuned_source"] = d61["bounds"], str(ch4)
-        else:
-            d = descend(params, x61, a61, t61["terrain_m"],
-                        max_iterations=int(cfg["tune"]["max_iterations"]))
-            res["tuned_bounds"], res["tuned_source"] = d.bounds.tolist(), "descend here"
-        df = descend(params, x61, a61, t61["terrain_m"], kp_base=FLAT_KP_SI, kd_base=FLAT_KD_SI,
-                     max_iterations=int(cfg["tune"]["max_iterations"]))
-        res["flat_bounds"] = df.bounds.tolist()
-        for name, b, kp, kd in (("printed", printed, None, None),
-                                ("tuned", res["tuned_bounds"], None, None),
-                                ("flat", res["flat_bounds"], FLAT_KP_SI, FLAT_KD_SI)):
-            kw = {} if kp is None else {"kp_base": kp, "kd_base": kd}
-            c, m = evaluate_bounds(params, np.asarray(b)[None], x61, a61, t61["terrain_m"],
-                                   **kw)
-            res[f"curve_{name}"] = {"speed": np.asarray(c.speed[0]),
-                                    "sct_thesis_3g": np.asarray(c.sct[0]),
-                                    "sct_total_mass": np.asarray(c.sct_total_mass[0]),
-                                    "fallen": np.asarray(c.fallen[0]),
-                                    "metric": float(m.value[0])}
-        return res
-
     t0 = time.perf_counter()
     ch4_path = Path(str(cfg["tune"].get("ch4_summary") or ""))
     tune_key = {"p": float(cfg["max_step_time_s"]), "t": cfg["tune"],
                 # the ch4 descent it reads, by content (a rerun of ch4 invalidates this phase)
                 "ch4": key_hash(json.loads(ch4_path.read_text())) if ch4_path.is_file()
                 else None}
-    tuned = cached_phase(out / "phases", "tune", tune_key, tune)
+    tuned = cached_phase(out / "phases", "tune", tune_key, lambda: tune_at_table_6_1(
+        params, cfg["tune"]["max_iterations"], cfg["tune"]["ch4_summary"]))
     timings["tune_s"] = time.perf_counter() - t0
 
     # --- 2-3. tables, sweep, walks --------------------------------------------------------
@@ -181,70 +132,15 @@ def main(argv=None) -> dict:
     triples = np.concatenate([np.asarray(cfg["weights"], float)[None],
                               rng.uniform(0, 1, (int(cfg["sweep"]["n_random"]), 3))])
     hw = np.asarray(cfg["heuristic_weights"], float)
+    printed = np.asarray(thesis.TABLE_6_2_BOUNDS)
     variants = {"printed": (printed, hw), "tuned": (np.asarray(tuned["tuned_bounds"]), hw)}
     if int(cfg["fine_weights"]) > 0:
         variants["fine"] = (printed, np.linspace(0, 1, int(cfg["fine_weights"])))
     km = float(cfg["km_m"])
     cw, cl = cfg["chain_walk"], cfg["closed_loop"]
+    walk = {"params": params, "x0": x0, "start_index": s0, "km": km, "chain_walk": cw,
+            "closed_loop": cl}
     results, action_sets = {}, {}
-
-    def ab_gap(a, b, mfpt_a, mode):
-        """Closed loop (b) minus chain (a): speed, SCT (3g) and MFPT [steps]."""
-        return {"off_grid": mode, "speed_mps": b["speed_mps"] - a["speed_mps"],
-                "sct_thesis_3g": b["sct_thesis_3g"] - a["sct_thesis_3g"],
-                "mfpt_steps": b["mfpt_censored_mle"] - mfpt_a,
-                "chain": {"speed_mps": a["speed_mps"], "sct_thesis_3g": a["sct_thesis_3g"],
-                          "mfpt_steps": mfpt_a},
-                "closed_loop": {"speed_mps": b["speed_mps"],
-                                "sct_thesis_3g": b["sct_thesis_3g"],
-                                "mfpt_censored_mle": b["mfpt_censored_mle"]}}
-
-    def grid_decides(table, acts, pols, chain, chain_edges, off_box, res, lab, sp, sc, cen):
-        """Issue 10 item 3 for one action set: grid-edge fraction of the chain's successors,
-        the closed loop's off-box fraction per axis, and the closed-loop-minus-chain gap under
-        both off-grid rules, for the thesis triple and every operating point."""
-        nop = int(cl.get("op_walkers", 0))
-        out = {"thesis_triple": {
-            "chain_successor_edges": chain_edges[0], "closed_loop_off_box": off_box,
-            "gap": {m: ab_gap(chain[0], res[f"closed_loop_{m}"],
-                           res["chain_mfpt_thesis_triple"], m) for m in OFF_GRID_MODES}},
-            "chain_edge_any_per_triple": [e["any"] for e in chain_edges],
-            "chain_x3_low_per_triple": [e["x3"]["low"] for e in chain_edges],
-            "operating_points": []}
-        ok = np.isfinite(sp) & np.isfinite(sc) & np.array(
-            [c["completed_fraction"] > 0 for c in chain])
-        reps = representative(lab, np.where(ok, sp, np.nan), np.where(ok, sc, np.nan), cen)
-        for c, b in enumerate(reps):
-            m_b = float(mfpt(table, probs, pols[b]).mfpt)
-            pt = {"point": c, "triple_index": b, "weights": triples[b],
-                  "centre": np.asarray(cen)[c], "members": int(np.sum(lab == c)),
-                  "chain_successor_edges": chain_edges[b], "chain_mfpt": m_b,
-                  "closed_loop_off_box": {}, "gap": {}}
-            for mode in OFF_GRID_MODES if nop > 0 else ():
-                res_cl = run_closed_loop(jax.random.PRNGKey(400 + b), params, table.grid,
-                                         acts, pols[b], x0, probs, nop,
-                                         heights=table.heights, target_m=km,
-                                         max_steps=int(cl["max_steps"]), off_grid=mode,
-                                         record=True)
-                st, rec = res_cl.stats, res_cl.records
-                pt["closed_loop_off_box"][mode] = off_box_fractions(table.grid, rec.x,
-                                                                    rec.active)
-                pt["gap"][mode] = ab_gap(chain[b], walk_summary(st, params, km), m_b, mode)
-                del rec, res_cl
-            out["operating_points"].append(pt)
-        if reps:
-            f = int(np.argmax(np.asarray(cen)[:, 0]))
-            p = out["operating_points"][f]
-            out["fastest_point"] = {
-                "point": f, "speed_mps": float(np.asarray(cen)[f, 0]),
-                "x3_first_value_rad_s": float(np.asarray(table.grid.x3)[0]),
-                "chain_successors_at_x3_first": p["chain_successor_edges"]["x3"]["low"],
-                "closed_loop_at_x3_first": {
-                    m: v["x3"]["edge_low"] for m, v in p["closed_loop_off_box"].items()},
-                "closed_loop_below_x3_box": {
-                    m: v["x3"]["low"] for m, v in p["closed_loop_off_box"].items()}}
-        return out
-
     for vi, (name, (bounds, ws)) in enumerate(variants.items()):
         acts = heuristic_actions(bounds, ws, steps_rad)
         action_sets[name] = acts
@@ -254,80 +150,11 @@ def main(argv=None) -> dict:
         timings[f"table_{name}_s"] = time.perf_counter() - t0
 
         def run_variant(table=table, acts=acts, name=name, vi=vi, bounds=bounds, ws=ws):
-            res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
-                   "bounds": np.asarray(bounds), "heuristic_weights": ws}
-            t1 = time.perf_counter()
-            # every weight triple in one batched call (one operator, batches of bs per jitted
-            # solve); return_q=False drops each batch's [bs, S, A] Q at once, so only policies,
-            # values and iterations are kept (the full [B, S, A] Q was ~0.8 GB at 99 actions)
-            bs = int(cfg["sweep"]["batch_size"])
-            support = terrain.discrete(np.asarray(probs), np.asarray(table.heights)) > 0
-            op = TransitionOperator.from_table(table, support=support)
-            sol = solve_weights(table, probs, triples, batch_size=bs, operator=op,
-                                return_q=False)
-            pols = np.asarray(sol.policy)
-            res["vi_iterations"] = np.asarray(sol.iterations)
-            del sol, op
-            res["vi_seconds"] = time.perf_counter() - t1
-            res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
-            t1 = time.perf_counter()
-            chain, chain_edges = [], []
-            for b in range(triples.shape[0]):
-                st, succ = chain_walks(jax.random.PRNGKey(100 + b), table, probs, pols[b],
-                                       s0, int(cw["n_walkers"]), target_m=km,
-                                       max_steps=int(cw["max_steps"]), record=True)
-                chain.append(walk_summary(st, params, km))
-                chain_edges.append(edge_fractions(table.grid,
-                                                  successor_counts(succ, table.n_states)))
-                del succ
-            res["chain_seconds"] = time.perf_counter() - t1
-            res["chain"] = chain
-            m = mfpt(table, probs, pols[0])
-            res["chain_mfpt_thesis_triple"] = float(m.mfpt)
-            res["chain_mfpt_from_start"] = float(np.asarray(m.per_state)[s0])
-            t1 = time.perf_counter()
-            off_box = {}
-            for mode in OFF_GRID_MODES:
-                res_cl = run_closed_loop(jax.random.PRNGKey(7), params, table.grid, acts,
-                                         pols[0], x0, probs, int(cl["n_walkers"]),
-                                         heights=table.heights,
-                                         target_m=km, max_steps=int(cl["max_steps"]),
-                                         off_grid=mode, record=True)
-                st, rec = res_cl.stats, res_cl.records
-                res[f"closed_loop_{mode}"] = walk_summary(st, params, km)
-                off_box[mode] = off_box_fractions(table.grid, rec.x, rec.active)
-                del rec, res_cl
-            res["closed_loop_seconds"] = time.perf_counter() - t1
-            res["closed_loop_walker_steps"] = sum(
-                res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"])
-                for m_ in OFF_GRID_MODES)
-            nsw = int(cl["sweep_walkers"])
-            if vi == 0 and nsw > 0:
-                sweep_cl = []
-                for b in range(triples.shape[0]):
-                    st = closed_loop_walks(jax.random.PRNGKey(200 + b), params, table.grid,
-                                                   acts, pols[b], x0, probs, nsw,
-                                                   heights=table.heights, target_m=km,
-                                                   max_steps=int(cl["max_steps"]),
-                                                   off_grid="nearest")
-                    sweep_cl.append(walk_summary(st, params, km))
-                res["closed_loop_sweep_nearest"] = sweep_cl
-            sp = np.array([c["speed_mps"] for c in chain])
-            sc = np.array([c["sct_thesis_3g"] for c in chain])
-            ok = np.array([c["completed_fraction"] > 0 for c in chain])
-            lab, cen = operating_points(np.where(ok, sp, np.nan),
-                                                np.where(ok, sc, np.nan))
-            res["operating_points"] = {"n": int(cen.shape[0]), "centres": cen,
-                                       "labels": lab,
-                                       "normalization": "thesis_3g", "tol": POINT_TOL}
-            klab, kcen = kmeans_points(np.where(ok, sp, np.nan),
-                                               np.where(ok, sc, np.nan), 3, int(cfg["seed"]))
-            res["kmeans3"] = {"centres": kcen, "labels": klab}
-            res["grid_decides"] = grid_decides(
-                table, acts, pols, chain, chain_edges, off_box, res, lab, sp, sc, cen)
-            res["policy_thesis_triple_actions_used"] = int(np.unique(pols[0][1:]).size)
-            np.save(out / f"policy_{name}.npy", pols[0])
-            return res
+            return sweep_action_set(
+                table, acts, triples, probs, **walk, batch_size=cfg["sweep"]["batch_size"],
+                closed_loop_sweep=vi == 0, seed=int(cfg["seed"]),
+                policy_path=out / f"policy_{name}.npy",
+                info={"bounds": np.asarray(bounds), "heuristic_weights": ws})
 
         key = {"table": table.spec_hash, "triples": triples, "sigma": cfg["sigma"], "cw": cw,
                "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"], "seed": cfg["seed"]}
@@ -342,38 +169,63 @@ def main(argv=None) -> dict:
     lc = cfg["learn"]
     printed_table = build_table(params, grid, action_sets["printed"],
                                 path=out / "table_printed.npz", chunk_size=int(cfg["chunk_size"]))
-
-    def learn():
-        table = printed_table
-        t1 = time.perf_counter()
-        r = learn_on_trajectory(jax.random.PRNGKey(int(cfg["seed"]) + 11), table,
-                                        probs, cfg["weights"], max_steps=int(lc["max_steps"]),
-                                        params=params, km_m=km, max_km=int(lc["max_km"]))
-        n = int(r.n_km)
-        res = {"steps": int(r.steps), "falls": int(r.falls), "n_km": n,
-               "converged": bool(r.converged), "seconds": time.perf_counter() - t1,
-               "km_speed": np.asarray(r.km_speed[:n]), "km_sct": np.asarray(r.km_sct[:n]),
-               "km_fell_before": np.asarray(r.km_fell_before[:n])}
-        st = chain_walks(jax.random.PRNGKey(300), table, probs, r.policy, s0,
-                                 int(cw["n_walkers"]), target_m=km,
-                                 max_steps=int(cw["max_steps"]))
-        res["chain"] = walk_summary(st, params, km)
-        st = closed_loop_walks(jax.random.PRNGKey(301), params, table.grid,
-                                       action_sets["printed"], r.policy, x0, probs,
-                                       int(cl["n_walkers"]), heights=table.heights,
-                                       target_m=km,
-                                       max_steps=int(cl["max_steps"]), off_grid="nearest")
-        res["closed_loop_nearest"] = walk_summary(st, params, km)
-        return res
-
     t0 = time.perf_counter()
     learned = cached_phase(out / "phases", "learn",
                            {"table": printed_table.spec_hash, "lc": lc, "w": cfg["weights"],
                             "km": km, "sigma": cfg["sigma"], "seed": cfg["seed"],
-                            "cw": cw, "cl": cl}, learn)
+                            "cw": cw, "cl": cl},
+                           lambda: learn_and_walk(printed_table, action_sets["printed"], probs,
+                                                  cfg["weights"], seed=int(cfg["seed"]),
+                                                  learn=lc, **walk))
     timings["learn_s"] = time.perf_counter() - t0
 
     # --- 5. figures ------------------------------------------------------------------------
+    _fig6_1(out / "fig6_1_energy_speed.png", tuned, results, triples, cfg, label)
+    _learning_fig(out / "learning_loop.png", learned, km, label)
+    _animation(out, cfg, params, printed_table, action_sets["printed"], x0, probs, km, label)
+
+    pr = results["printed"]
+    a_ = pr["chain"][0]
+    b_ = pr["closed_loop_stop"]
+    gap = {k: b_[k] - a_[k] for k in ("speed_mps", "sct_total_mass", "sct_thesis_3g",
+                                       "falls_per_km", "energy_per_step_j", "mean_steps")}
+    summary = {
+        "quick": cfg["quick"], "thesis": THESIS,
+        "units": {"speed": "m/s", "sct_total_mass": "E/(M g D), M = 6 kg",
+                  "sct_thesis_3g": "E/(3 g D) (the thesis's figures)", "energy": "J"},
+        "grid_shape": list(grid.shape), "start_state_index": s0,
+        "weights_thesis": cfg["weights"], "triples": triples,
+        "tune": tuned, "variants": results, "learn": learned,
+        "thesis_triple": {"chain_a": a_, "closed_loop_b_stop": b_,
+                          "closed_loop_b_nearest": pr["closed_loop_nearest"],
+                          "gap_b_minus_a_stop": gap,
+                          "chain_mfpt": pr["chain_mfpt_thesis_triple"],
+                          "chain_mfpt_from_start": pr["chain_mfpt_from_start"],
+                          "closed_loop_mfpt_censored_mle_stop": b_["mfpt_censored_mle"],
+                          "closed_loop_mfpt_censored_mle_nearest":
+                              pr["closed_loop_nearest"]["mfpt_censored_mle"]},
+        "n_operating_points": {k: v["operating_points"]["n"] for k, v in results.items()},
+        "grid_decides": {k: v["grid_decides"] for k, v in results.items()},
+        "timings_s": {**timings, "total": time.perf_counter() - t_start},
+    }
+    write_json(out / "summary.json", summary)
+    (out / "grid_decides.md").write_text(grid_decides_table(summary["grid_decides"]))
+    print(f"[ch6] thesis triple: chain (a) speed {a_['speed_mps']:.3f} m/s, SCT(6 kg) "
+          f"{a_['sct_total_mass']:.3f}; closed loop (b) speed {b_['speed_mps']:.3f}, SCT "
+          f"{b_['sct_total_mass']:.3f}, falls/km {b_['falls_per_km']:.3g}")
+    print(f"[ch6] distinct operating points: {summary['n_operating_points']}")
+    print(f"[ch6] wrote {out} in {summary['timings_s']['total']:.0f} s")
+    return summary
+
+
+def _fig6_1(path: Path, tuned: dict, results: dict, triples, cfg: dict, label: str) -> None:
+    """Fig. 6.1: the single-step curves at Table 6.1, each action set's 1 km chain walks, the
+    printed set's closed-loop sweep and its k-means centres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for name, style in (("printed", "k--"), ("tuned", "C2-"), ("flat", "C7:")):
         c = tuned[f"curve_{name}"]
@@ -411,8 +263,16 @@ def main(argv=None) -> dict:
         ax.text(0.01, 0.99, "no chain walk completed 1 km: " + ", ".join(no_walks),
                 transform=ax.transAxes, ha="left", va="top", fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "fig6_1_energy_speed.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _learning_fig(path: Path, learned: dict, km: float, label: str) -> None:
+    """Per-km speed and SCT of the walks finished during the on-trajectory learning."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     ks = np.arange(len(learned["km_speed"]))
@@ -425,14 +285,18 @@ def main(argv=None) -> dict:
                  f"stopping rule {'met' if learned['converged'] else 'NOT met'}{label}",
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "learning_loop.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
+
+def _animation(out: Path, cfg: dict, params, table, acts, x0, probs, km: float,
+               label: str) -> None:
+    """walk.gif and state_trajectory.png: a short closed-loop walk of the printed set's
+    thesis-triple policy (saved by the sweep as ``policy_printed.npy``)."""
     ac = cfg["animation"]
     pol = np.load(out / "policy_printed.npy")
-    acts = action_sets["printed"]
-    rec = run_closed_loop(jax.random.PRNGKey(5), params, printed_table.grid, acts, pol, x0,
-                          probs, 1, heights=printed_table.heights, target_m=km,
+    rec = run_closed_loop(jax.random.PRNGKey(ANIMATION_KEY), params, table.grid, acts, pol, x0,
+                          probs, 1, heights=table.heights, target_m=km,
                           max_steps=int(ac["steps"]), record=True,
                           off_grid="nearest").records
     active = np.asarray(rec.active[0])
@@ -446,39 +310,6 @@ def main(argv=None) -> dict:
                        f"{cfg['sigma']} m{label}")
     plot_state_trajectory(out / "state_trajectory.png", params, xs, hs, step_acts,
                           title=f"State trajectory of the animated closed-loop walk{label}")
-
-    pr = results["printed"]
-    a_ = pr["chain"][0]
-    b_ = pr["closed_loop_stop"]
-    gap = {k: b_[k] - a_[k] for k in ("speed_mps", "sct_total_mass", "sct_thesis_3g",
-                                       "falls_per_km", "energy_per_step_j", "mean_steps")}
-    summary = {
-        "quick": cfg["quick"], "thesis": THESIS,
-        "units": {"speed": "m/s", "sct_total_mass": "E/(M g D), M = 6 kg",
-                  "sct_thesis_3g": "E/(3 g D) (the thesis's figures)", "energy": "J"},
-        "grid_shape": list(grid.shape), "start_state_index": s0,
-        "weights_thesis": cfg["weights"], "triples": triples,
-        "tune": tuned, "variants": results, "learn": learned,
-        "thesis_triple": {"chain_a": a_, "closed_loop_b_stop": b_,
-                          "closed_loop_b_nearest": pr["closed_loop_nearest"],
-                          "gap_b_minus_a_stop": gap,
-                          "chain_mfpt": pr["chain_mfpt_thesis_triple"],
-                          "chain_mfpt_from_start": pr["chain_mfpt_from_start"],
-                          "closed_loop_mfpt_censored_mle_stop": b_["mfpt_censored_mle"],
-                          "closed_loop_mfpt_censored_mle_nearest":
-                              pr["closed_loop_nearest"]["mfpt_censored_mle"]},
-        "n_operating_points": {k: v["operating_points"]["n"] for k, v in results.items()},
-        "grid_decides": {k: v["grid_decides"] for k, v in results.items()},
-        "timings_s": {**timings, "total": time.perf_counter() - t_start},
-    }
-    write_json(out / "summary.json", summary)
-    (out / "grid_decides.md").write_text(grid_decides_table(summary["grid_decides"]))
-    print(f"[ch6] thesis triple: chain (a) speed {a_['speed_mps']:.3f} m/s, SCT(6 kg) "
-          f"{a_['sct_total_mass']:.3f}; closed loop (b) speed {b_['speed_mps']:.3f}, SCT "
-          f"{b_['sct_total_mass']:.3f}, falls/km {b_['falls_per_km']:.3g}")
-    print(f"[ch6] distinct operating points: {summary['n_operating_points']}")
-    print(f"[ch6] wrote {out} in {summary['timings_s']['total']:.0f} s")
-    return summary
 
 
 def _pct(v) -> str:
