@@ -232,6 +232,82 @@ def _second_state_ga(cfg, params, tab):
             "n_runs": int(ok.size), "n_validated": int(ok.sum())}
 
 
+def _span(curve) -> tuple[float, float]:
+    """(speed range [m/s], lowest SCT) of a curve's steps that did not fall."""
+    ok = ~np.asarray(curve["fallen"], bool)
+    s = np.asarray(curve["speeds"])[ok]
+    c = np.asarray(curve["scts"])[ok]
+    return (float(s.max() - s.min()) if ok.any() else 0.0,
+            float(c.min()) if ok.any() else float("nan"))
+
+
+def _figures(out_dir: Path, cfg: dict, plt, summary: dict, tuned: dict, d41: dict,
+             gradient_history, ga_pts, second) -> None:
+    """Figs. 4.18-4.20 and the tuners' cost comparison."""
+    norm = cfg["metric_normalization"]
+    ylab = "SCT = E/(3 g D) (thesis normalisation)" if norm == "thesis_3g" else \
+        "SCT = E/(M g D), M = 6 kg"
+
+    def curve_plot(fname, title, series, pts=None, pts_key="sct", extra=None):
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        if pts is not None and len(pts["speed"]):
+            ax.plot(pts["speed"], pts[pts_key], "b.", alpha=0.6, label="GA points")
+        for label, cur, style in series:
+            ok = ~np.asarray(cur["fallen"], bool)
+            s, c = np.asarray(cur["speeds"]), np.asarray(cur["scts"])
+            ax.plot(s[ok], c[ok], style, label=label)
+        if extra is not None:  # the thesis's reference for this figure
+            extra(ax)
+        ax.set_xlabel("step speed [m/s]")
+        ax.set_ylabel(ylab)
+        ax.set_title(title + (" [quick]" if cfg["quick"] else ""))
+        ax.legend(fontsize=8)
+        ax.grid(True)
+        fig.tight_layout()
+        fig.savefig(out_dir / fname, dpi=120)
+        plt.close(fig)
+
+    def thesis_frontier(ax):
+        # the thesis's GA frontier (its Fig. 3.3 fit, E/(3 g D)), which Fig. 4.18's tuned curve
+        # "closely approximates"; halved for the M = 6 kg normalisation
+
+        c = np.asarray(CH3["fig3_3_fit_coefficients"]) * (1.0 if norm == "thesis_3g" else 0.5)
+        sx = np.linspace(0.33, 1.25, 50)
+        ax.plot(sx, np.polyval(c, sx), "k--", lw=1.5, label="thesis: GA frontier (Fig. 3.3 fit)")
+
+    def thesis_ratio(ax):
+        ax.text(0.02, 0.97, f"thesis: ramped speed range about "
+                f"{THESIS['ramped_vs_flat_speed_range_ratio']:g}x the flat one's, flat lowest "
+                f"SCT +{THESIS['flat_extra_min_sct']:g} (3 g)", transform=ax.transAxes,
+                va="top", fontsize=7, bbox={"facecolor": "white", "alpha": 0.8})
+
+    curve_plot("fig4_18_tuned_vs_ga.png", "Fig. 4.18: tuned heuristic vs GA (Table 4.1)",
+               [("tuned heuristic (descent)", d41["curve"], "r.-"),
+                ("tuned heuristic (gradient)", summary["gradient_tuner"]["curve"], "m.--")],
+               ga_pts, extra=thesis_frontier)
+    if second is not None:
+        key = "sct_thesis_3g" if norm == "thesis_3g" else "sct"
+        curve_plot("fig4_19_second_state.png", "Fig. 4.19: tuned heuristic vs GA (Table 4.3)",
+                   [("tuned heuristic", tuned["table_4_3"]["curve"], "r.-")], second, key)
+    curve_plot("fig4_20_ramped_vs_flat.png", "Fig. 4.20: ramped vs flat profile (Table 4.1)",
+               [("ramped", d41["curve"], "r.-"), ("flat", summary["flat_curve"], "k.-")],
+               extra=thesis_ratio)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(np.arange(len(d41["history_metric"])) * 640, d41["history_metric"], "r.-",
+            label="64-probe descent")
+    ax.plot(np.arange(len(gradient_history)) * 10, gradient_history, "m.-",
+            label="gradient (Adam, forward-mode)")
+    ax.set_xlabel("steps simulated")
+    ax.set_ylabel("tradeoff metric P (Eq. 4.4)")
+    ax.set_title("Tuner cost: metric vs steps (Table 4.1)" + (" [quick]" if cfg["quick"] else ""))
+    ax.legend()
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out_dir / "tuner_comparison.png", dpi=120)
+    plt.close(fig)
+
+
+
 def main(argv=None) -> int:
 
     cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
@@ -285,15 +361,8 @@ def main(argv=None) -> int:
                              "metric": float(fm.value[0]), "iterations": fres.iterations,
                              "steps": fres.steps}
 
-    def span(curve):
-        ok = ~np.asarray(curve["fallen"], bool)
-        s = np.asarray(curve["speeds"])[ok]
-        c = np.asarray(curve["scts"])[ok]
-        return (float(s.max() - s.min()) if ok.any() else 0.0,
-                float(c.min()) if ok.any() else float("nan"))
-
-    r_rng, r_min = span(tuned.get("table_4_1", tuned[first])["curve"])
-    f_rng, f_min = span(summary["flat_curve"])
+    r_rng, r_min = _span(tuned.get("table_4_1", tuned[first])["curve"])
+    f_rng, f_min = _span(summary["flat_curve"])
     summary["ramped_vs_flat"] = {
         "ramped_speed_range": r_rng, "flat_speed_range": f_rng,
         "speed_range_ratio": r_rng / f_rng if f_rng > 0 else None,
@@ -332,66 +401,7 @@ def main(argv=None) -> int:
         second = _second_state_ga(cfg, params, thesis.TABLE_4_3)
         summary["ga_points_table_4_3"] = second
 
-    ylab = "SCT = E/(3 g D) (thesis normalisation)" if norm == "thesis_3g" else \
-        "SCT = E/(M g D), M = 6 kg"
-
-    def curve_plot(fname, title, series, pts=None, pts_key="sct", extra=None):
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        if pts is not None and len(pts["speed"]):
-            ax.plot(pts["speed"], pts[pts_key], "b.", alpha=0.6, label="GA points")
-        for label, cur, style in series:
-            ok = ~np.asarray(cur["fallen"], bool)
-            s, c = np.asarray(cur["speeds"]), np.asarray(cur["scts"])
-            ax.plot(s[ok], c[ok], style, label=label)
-        if extra is not None:  # the thesis's reference for this figure
-            extra(ax)
-        ax.set_xlabel("step speed [m/s]")
-        ax.set_ylabel(ylab)
-        ax.set_title(title + (" [quick]" if cfg["quick"] else ""))
-        ax.legend(fontsize=8)
-        ax.grid(True)
-        fig.tight_layout()
-        fig.savefig(out_dir / fname, dpi=120)
-        plt.close(fig)
-
-    def thesis_frontier(ax):
-        # the thesis's GA frontier (its Fig. 3.3 fit, E/(3 g D)), which Fig. 4.18's tuned curve
-        # "closely approximates"; halved for the M = 6 kg normalisation
-
-        c = np.asarray(CH3["fig3_3_fit_coefficients"]) * (1.0 if norm == "thesis_3g" else 0.5)
-        sx = np.linspace(0.33, 1.25, 50)
-        ax.plot(sx, np.polyval(c, sx), "k--", lw=1.5, label="thesis: GA frontier (Fig. 3.3 fit)")
-
-    def thesis_ratio(ax):
-        ax.text(0.02, 0.97, f"thesis: ramped speed range about "
-                f"{THESIS['ramped_vs_flat_speed_range_ratio']:g}x the flat one's, flat lowest "
-                f"SCT +{THESIS['flat_extra_min_sct']:g} (3 g)", transform=ax.transAxes,
-                va="top", fontsize=7, bbox={"facecolor": "white", "alpha": 0.8})
-
-    curve_plot("fig4_18_tuned_vs_ga.png", "Fig. 4.18: tuned heuristic vs GA (Table 4.1)",
-               [("tuned heuristic (descent)", d41["curve"], "r.-"),
-                ("tuned heuristic (gradient)", summary["gradient_tuner"]["curve"], "m.--")],
-               ga_pts, extra=thesis_frontier)
-    if second is not None:
-        key = "sct_thesis_3g" if norm == "thesis_3g" else "sct"
-        curve_plot("fig4_19_second_state.png", "Fig. 4.19: tuned heuristic vs GA (Table 4.3)",
-                   [("tuned heuristic", tuned["table_4_3"]["curve"], "r.-")], second, key)
-    curve_plot("fig4_20_ramped_vs_flat.png", "Fig. 4.20: ramped vs flat profile (Table 4.1)",
-               [("ramped", d41["curve"], "r.-"), ("flat", summary["flat_curve"], "k.-")],
-               extra=thesis_ratio)
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    ax.plot(np.arange(len(d41["history_metric"])) * 640, d41["history_metric"], "r.-",
-            label="64-probe descent")
-    ax.plot(np.arange(len(gres.history_metric)) * 10, gres.history_metric, "m.-",
-            label="gradient (Adam, forward-mode)")
-    ax.set_xlabel("steps simulated")
-    ax.set_ylabel("tradeoff metric P (Eq. 4.4)")
-    ax.set_title("Tuner cost: metric vs steps (Table 4.1)" + (" [quick]" if cfg["quick"] else ""))
-    ax.legend()
-    ax.grid(True)
-    fig.tight_layout()
-    fig.savefig(out_dir / "tuner_comparison.png", dpi=120)
-    plt.close(fig)
+    _figures(out_dir, cfg, plt, summary, tuned, d41, gres.history_metric, ga_pts, second)
 
     summary["wall_s"] = time.perf_counter() - t_all
     write_json(out_dir / "summary.json", summary)
