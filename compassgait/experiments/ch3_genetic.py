@@ -97,19 +97,8 @@ def _run_chunks(cfg, out_dir: Path):
     return merged, gcfg
 
 
-def main(argv=None) -> int:
-
-    cfg, out_dir = parse_config("ch3_genetic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
-                                tiny=TINY)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t0 = time.perf_counter()
-    h, gcfg = _run_chunks(cfg, out_dir)
-    wall = time.perf_counter() - t0
-    units = ga.genome_thesis_units(h["genome"])
+def _point_records(h: dict, units: dict) -> list[dict]:
+    """One JSON-able record per GA run (weights, seed, validation statistics, genome)."""
     val = h["val_validated"].astype(bool)
     speed = h["val_speed_mean"]
     sct6 = h["val_sct_mean"]
@@ -134,6 +123,112 @@ def main(argv=None) -> int:
             "n_generations": int(h["n_generations"][i]), "converged": bool(h["converged"][i]),
             "final_cost": float(h["best_cost"][i, -1]),
         })
+    return points
+
+
+def _figures(out_dir: Path, plt, summary: dict, s, c3, front, imp, kp_pd, kd_pd,
+             tag: str) -> None:
+    """Figs. 3.3, 4.1-4.3 and 4.12 from the validated points: speed s [m/s], SCT (3g) c3,
+    the frontier's indices, impulse [N s] and the gain profiles per sector [N m/deg]."""
+    xs = np.linspace(s.min(), s.max(), 100)
+    # Fig. 3.3
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(s, c3, "b.", label="GA points (validated)")
+    fq = summary["quadratic_fit_thesis_3g"]
+    ax.plot(xs, np.polyval(fq["coefficients"], xs), "b-",
+            label=f"quadratic fit, R²={fq['r2']:.4f}")
+    ax.plot(s[front], c3[front], "g--", label="frontier")
+    tc = THESIS["fig3_3_fit_coefficients"]
+    xt = np.linspace(0.33, 1.25, 100)
+    ax.plot(xt, np.polyval(tc, xt), "k:", label="thesis fit (R²=0.9924)")
+    ax.set_xlabel("step speed [m/s]")
+    ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
+    ax.set_title("Fig. 3.3: GA solutions in energy-speed space" + tag)
+    ax.legend(fontsize=8)
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig3_3_tradeoff.png", dpi=120)
+    plt.close(fig)
+
+    # Fig. 4.1-4.3
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(s, imp, "g.")
+    fi = summary["impulse_fit"]
+    ax.plot(xs, np.polyval(fi["coefficients"], xs), "k-",
+            label=f"linear fit, R²={fi['r2']:.4f} (thesis 0.9736)")
+    ax.set_xlabel("step speed [m/s]")
+    ax.set_ylabel("push-off impulse [N·s]")
+    ax.set_title("Fig. 4.1: impulse vs speed" + tag)
+    ax.legend()
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig4_1_impulse.png", dpi=120)
+    plt.close(fig)
+    for name, arr, unit, fname in (("KP", kp_pd, "N·m/deg", "fig4_2_kp.png"),
+                                   ("KD", kd_pd, "N·m·s/deg", "fig4_3_kd.png")):
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for k in range(10):
+            ax.plot(s, arr[:, k], ".", label=f"sector {k}")
+        ax.set_xlabel("step speed [m/s]")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.set_title(f"Fig. 4.{2 if name == 'KP' else 3}: {name} schedule vs speed{tag}")
+        ax.legend(fontsize=6, ncol=2)
+        ax.grid(True)
+        fig.tight_layout()
+        fig.savefig(out_dir / fname, dpi=120)
+        plt.close(fig)
+
+    # Fig. 4.12
+    lower = [-1.25] + list(thesis.SECTOR_BOUNDS)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(lower, kp_pd.mean(0), "bo-", label="KP, this run's mean")
+    ax.plot(lower, kd_pd.mean(0), "ro-", label="KD, this run's mean")
+    ax.plot(lower, thesis.RAMPED_KP_PER_DEG, "b^:", label="KP, thesis Fig. 4.12")
+    ax.plot(lower, thesis.RAMPED_KD_PER_DEG, "r^:", label="KD, thesis Fig. 4.12")
+    ax.set_xlabel("sector lower bound of alpha / alpha_des (first sector: below -1)")
+    ax.set_ylabel("gain [N·m/deg] or [N·m·s/deg]")
+    ax.set_title(f"Fig. 4.12: mean gain profile of {kp_pd.shape[0]} GA runs{tag}")
+    ax.legend(fontsize=8)
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig4_12_profile.png", dpi=120)
+    plt.close(fig)
+
+
+
+def _few_points_figure(out_dir: Path, plt, speed, sct3, tag: str) -> None:
+    """Fig. 3.3 with too few validated points for the fits: the points alone, labelled."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(speed, sct3, "b.", label="GA points (validated)")
+    ax.set_title(f"Fig. 3.3: {np.size(speed)} validated GA points, too few for the "
+                 f"quadratic fit{tag}", fontsize=9)
+    ax.set_xlabel("step speed [m/s]")
+    ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
+    ax.legend(fontsize=8)
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig3_3_tradeoff.png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+
+    cfg, out_dir = parse_config("ch3_genetic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = time.perf_counter()
+    h, gcfg = _run_chunks(cfg, out_dir)
+    wall = time.perf_counter() - t0
+    units = ga.genome_thesis_units(h["genome"])
+    val = h["val_validated"].astype(bool)
+    speed = h["val_speed_mean"]
+    sct6 = h["val_sct_mean"]
+    sct3 = h["val_sct_thesis_3g_mean"]
+    points = _point_records(h, units)
     summary = {"points": points, "n_points": len(points), "n_validated": int(val.sum()),
                "units": {"speed": "m/s", "energy": "J", "impulse": "N·s", "kp": "N·m/rad",
                          "kd": "N·m·s/rad", "sct": "E/(M g D), M = 6 kg",
@@ -168,84 +263,11 @@ def main(argv=None) -> int:
         summary["thesis_profile_per_deg"] = {"kp": list(thesis.RAMPED_KP_PER_DEG),
                                              "kd": list(thesis.RAMPED_KD_PER_DEG)}
 
-        # Fig. 3.3
-        tag = " [quick]" if cfg["quick"] else ""
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        ax.plot(s, c3, "b.", label="GA points (validated)")
-        xs = np.linspace(s.min(), s.max(), 100)
-        fq = summary["quadratic_fit_thesis_3g"]
-        ax.plot(xs, np.polyval(fq["coefficients"], xs), "b-",
-                label=f"quadratic fit, R²={fq['r2']:.4f}")
-        ax.plot(s[front], c3[front], "g--", label="frontier")
-        tc = THESIS["fig3_3_fit_coefficients"]
-        xt = np.linspace(0.33, 1.25, 100)
-        ax.plot(xt, np.polyval(tc, xt), "k:", label="thesis fit (R²=0.9924)")
-        ax.set_xlabel("step speed [m/s]")
-        ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
-        ax.set_title("Fig. 3.3: GA solutions in energy-speed space" + tag)
-        ax.legend(fontsize=8)
-        ax.grid(True)
-        fig.tight_layout()
-        fig.savefig(out_dir / "fig3_3_tradeoff.png", dpi=120)
-        plt.close(fig)
-
-        # Fig. 4.1-4.3
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        ax.plot(s, imp, "g.")
-        fi = summary["impulse_fit"]
-        ax.plot(xs, np.polyval(fi["coefficients"], xs), "k-",
-                label=f"linear fit, R²={fi['r2']:.4f} (thesis 0.9736)")
-        ax.set_xlabel("step speed [m/s]")
-        ax.set_ylabel("push-off impulse [N·s]")
-        ax.set_title("Fig. 4.1: impulse vs speed" + tag)
-        ax.legend()
-        ax.grid(True)
-        fig.tight_layout()
-        fig.savefig(out_dir / "fig4_1_impulse.png", dpi=120)
-        plt.close(fig)
-        for name, arr, unit, fname in (("KP", kp_pd, "N·m/deg", "fig4_2_kp.png"),
-                                       ("KD", kd_pd, "N·m·s/deg", "fig4_3_kd.png")):
-            fig, ax = plt.subplots(figsize=(6, 4.5))
-            for k in range(10):
-                ax.plot(s, arr[:, k], ".", label=f"sector {k}")
-            ax.set_xlabel("step speed [m/s]")
-            ax.set_ylabel(f"{name} [{unit}]")
-            ax.set_title(f"Fig. 4.{2 if name == 'KP' else 3}: {name} schedule vs speed{tag}")
-            ax.legend(fontsize=6, ncol=2)
-            ax.grid(True)
-            fig.tight_layout()
-            fig.savefig(out_dir / fname, dpi=120)
-            plt.close(fig)
-
-        # Fig. 4.12
-        lower = [-1.25] + list(thesis.SECTOR_BOUNDS)
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        ax.plot(lower, kp_pd.mean(0), "bo-", label="KP, this run's mean")
-        ax.plot(lower, kd_pd.mean(0), "ro-", label="KD, this run's mean")
-        ax.plot(lower, thesis.RAMPED_KP_PER_DEG, "b^:", label="KP, thesis Fig. 4.12")
-        ax.plot(lower, thesis.RAMPED_KD_PER_DEG, "r^:", label="KD, thesis Fig. 4.12")
-        ax.set_xlabel("sector lower bound of alpha / alpha_des (first sector: below -1)")
-        ax.set_ylabel("gain [N·m/deg] or [N·m·s/deg]")
-        ax.set_title(f"Fig. 4.12: mean gain profile of {int(val.sum())} GA runs{tag}")
-        ax.legend(fontsize=8)
-        ax.grid(True)
-        fig.tight_layout()
-        fig.savefig(out_dir / "fig4_12_profile.png", dpi=120)
-        plt.close(fig)
-
+        _figures(out_dir, plt, summary, s, c3, front, imp, kp_pd, kd_pd,
+                 " [quick]" if cfg["quick"] else "")
     else:  # too few validated points for the fits: still draw what there is (labelled)
-        tag = " [quick]" if cfg["quick"] else ""
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        ax.plot(speed[val], sct3[val], "b.", label="GA points (validated)")
-        ax.set_title(f"Fig. 3.3: {int(val.sum())} validated GA points, too few for the "
-                     f"quadratic fit{tag}", fontsize=9)
-        ax.set_xlabel("step speed [m/s]")
-        ax.set_ylabel("SCT = E/(3 g D) (thesis normalisation)")
-        ax.legend(fontsize=8)
-        ax.grid(True)
-        fig.tight_layout()
-        fig.savefig(out_dir / "fig3_3_tradeoff.png", dpi=120)
-        plt.close(fig)
+        _few_points_figure(out_dir, plt, speed[val], sct3[val],
+                           " [quick]" if cfg["quick"] else "")
 
     # a representative run's history for the selection-pressure analysis of ch4
     atomic_savez(out_dir / "ga_history.npz", best_genome=h["best_genome"],
