@@ -96,6 +96,105 @@ def ramp_slopes(kp, kd) -> tuple[float, float]:
     return out[0], out[1]
 
 
+def _model_row(info: dict, ok, speed, sct, units: dict, common_speeds) -> dict:
+    """One model's record: its validated GA gaits (speed [m/s], SCT), mean gain profiles
+    per sector [N m/deg], their ramp slopes and correlation with the thesis's Fig. 4.12,
+    the frontier and its quadratic fit, and the impulse-speed line (Fig. 4.1)."""
+    row = dict(info, n_runs=int(ok.size), n_validated=int(ok.sum()),
+               speeds=speed[ok].tolist(), scts=sct[ok].tolist())
+    if ok.sum() >= 1:
+        kp = units["kp"][ok].mean(0)
+        kd = units["kd"][ok].mean(0)
+        s_kp, s_kd = ramp_slopes(kp, kd)
+        row.update(
+            kp_profile_per_deg=kp.tolist(), kd_profile_per_deg=kd.tolist(),
+            kp_ramp_slope_rel=s_kp, kd_ramp_slope_rel=s_kd,
+            ramped=bool(s_kp > 0 and s_kd < 0),
+            kp_corr_thesis=float(np.corrcoef(kp, thesis.RAMPED_KP_PER_DEG)[0, 1])
+            if np.std(kp) > 0 else None,
+            kd_corr_thesis=float(np.corrcoef(kd, thesis.RAMPED_KD_PER_DEG)[0, 1])
+            if np.std(kd) > 0 else None,
+            speed_range=[float(speed[ok].min()), float(speed[ok].max())],
+            min_sct=float(sct[ok].min()))
+        front = pareto_front(speed[ok], sct[ok])
+        row["pareto_front"] = [[float(speed[ok][i]), float(sct[ok][i])] for i in front]
+    if ok.sum() >= 4:
+        q = quadratic_fit(speed[ok], sct[ok])
+        row["frontier_fit"] = q
+        lo, hi = row["speed_range"]
+        row["sct_at_common_speeds"] = {
+            str(v): float(np.polyval(q["coefficients"], v)) if lo <= v <= hi else None
+            for v in common_speeds}
+        lf = linear_fit(speed[ok], units["impulse"][ok])
+        row["impulse_speed_fit"] = {"slope_ns_per_mps": lf["coefficients"][0],
+                                    "intercept_ns": lf["coefficients"][1], "r2": lf["r2"]}
+    return row
+
+
+def _figure(path, plt, rows: list, fams: list, validated, speed, impulse, quick: bool) -> None:
+    """Per family: the gaits and their fits, the mean KP and KD profiles, impulse vs speed."""
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for fi, fam in enumerate(fams):
+        fr = [r for r in rows if r["family"] == fam]
+        for j, r in enumerate(fr):
+            col = cmap(j / max(len(fr) - 1, 1))
+            lab = f"r={r['ratio']:.2g}"
+            if r["n_validated"] == 0:
+                continue
+            axes[fi, 0].plot(r["speeds"], r["scts"], "o", color=col, ms=3, label=lab)
+            if "frontier_fit" in r:
+                xs = np.linspace(*r["speed_range"], 50)
+                axes[fi, 0].plot(xs, np.polyval(r["frontier_fit"]["coefficients"], xs),
+                                 color=col)
+            axes[fi, 1].plot(r["kp_profile_per_deg"], "-o", color=col, ms=3, label=lab)
+            axes[fi, 2].plot(r["kd_profile_per_deg"], "-o", color=col, ms=3, label=lab)
+            m = rows.index(r)
+            ok = validated[m]
+            axes[fi, 3].plot(speed[m][ok], impulse[m][ok], "o", color=col, ms=3,
+                             label=lab)
+        axes[fi, 1].plot(thesis.RAMPED_KP_PER_DEG, "k--", label="thesis")
+        axes[fi, 2].plot(thesis.RAMPED_KD_PER_DEG, "k--", label="thesis")
+        sector = "controller sector (1-8: alpha / alpha_des in [-1, 1); 9: past the target)"
+        for a, (xl, yl, tl) in zip(axes[fi], [
+                ("speed [m/s]", "SCT = E / (M g D), M = the model's total mass [-]",
+                 "validated GA gaits and their quadratic fit"),
+                (sector, "mean KP [N·m/deg]", "mean KP profile (thesis: Fig. 4.12)"),
+                (sector, "mean KD [N·m·s/deg]", "mean KD profile (thesis: Fig. 4.12)"),
+                ("speed [m/s]", "impulse P [N·s]", "impulse vs speed (thesis: Fig. 4.1)")],
+                strict=True):
+            a.set_xlabel(xl, fontsize=8)
+            a.set_ylabel(yl, fontsize=8)
+            a.set_title(f"{fam.replace('_', ' ')}: {tl}", fontsize=8)
+        axes[fi, 1].legend(fontsize=7)
+    fig.suptitle("Chapter-3 GA sweep at leg-to-hip mass ratios r = m / m_h"
+                 + (" [quick]" if quick else ""), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+
+def _answer(rows: list, fams: list) -> dict:
+    """Per family, per ratio: ramped or not, the ramp slopes, lowest SCT, speed range and
+    the impulse-speed fit."""
+    answer = {}
+    for fam in fams:
+        fr = [r for r in rows if r["family"] == fam and "kp_ramp_slope_rel" in r]
+        answer[fam] = {
+            "ratios": [r["ratio"] for r in fr],
+            "ramped": [r["ramped"] for r in fr],
+            "kp_ramp_slope_rel": [r["kp_ramp_slope_rel"] for r in fr],
+            "kd_ramp_slope_rel": [r["kd_ramp_slope_rel"] for r in fr],
+            "min_sct": [r["min_sct"] for r in fr],
+            "speed_range": [r["speed_range"] for r in fr],
+            "impulse_speed_r2": [r.get("impulse_speed_fit", {}).get("r2") for r in fr],
+            "impulse_speed_slope": [r.get("impulse_speed_fit", {}).get("slope_ns_per_mps")
+                                    for r in fr],
+        }
+    return answer
+
+
 def main(argv=None) -> dict:
 
     cfg, out_dir = parse("mass_ratio", __doc__, CONFIG, QUICK, TINY, argv)
@@ -127,96 +226,13 @@ def main(argv=None) -> dict:
     sct = np.asarray(res.validation.sct_mean)
     ramp_ref = ramp_slopes(np.asarray(thesis.RAMPED_KP_PER_DEG),
                            np.asarray(thesis.RAMPED_KD_PER_DEG))
-    rows = []
-    for m, info in enumerate(meta):
-        ok = validated[m]
-        row = dict(info, n_runs=int(ok.size), n_validated=int(ok.sum()),
-                   speeds=speed[m][ok].tolist(), scts=sct[m][ok].tolist())
-        if ok.sum() >= 1:
-            kp = units["kp"][m][ok].mean(0)
-            kd = units["kd"][m][ok].mean(0)
-            s_kp, s_kd = ramp_slopes(kp, kd)
-            row.update(
-                kp_profile_per_deg=kp.tolist(), kd_profile_per_deg=kd.tolist(),
-                kp_ramp_slope_rel=s_kp, kd_ramp_slope_rel=s_kd,
-                ramped=bool(s_kp > 0 and s_kd < 0),
-                kp_corr_thesis=float(np.corrcoef(kp, thesis.RAMPED_KP_PER_DEG)[0, 1])
-                if np.std(kp) > 0 else None,
-                kd_corr_thesis=float(np.corrcoef(kd, thesis.RAMPED_KD_PER_DEG)[0, 1])
-                if np.std(kd) > 0 else None,
-                speed_range=[float(speed[m][ok].min()), float(speed[m][ok].max())],
-                min_sct=float(sct[m][ok].min()))
-            front = pareto_front(speed[m][ok], sct[m][ok])
-            row["pareto_front"] = [[float(speed[m][ok][i]), float(sct[m][ok][i])]
-                                   for i in front]
-        if ok.sum() >= 4:
-            q = quadratic_fit(speed[m][ok], sct[m][ok])
-            row["frontier_fit"] = q
-            lo, hi = row["speed_range"]
-            row["sct_at_common_speeds"] = {
-                str(v): float(np.polyval(q["coefficients"], v)) if lo <= v <= hi else None
-                for v in cfg["common_speeds"]}
-            lf = linear_fit(speed[m][ok], units["impulse"][m][ok])
-            row["impulse_speed_fit"] = {"slope_ns_per_mps": lf["coefficients"][0],
-                                        "intercept_ns": lf["coefficients"][1],
-                                        "r2": lf["r2"]}
-        rows.append(row)
-
+    rows = [_model_row(info, validated[m], speed[m], sct[m],
+                       {k: v[m] for k, v in units.items()}, cfg["common_speeds"])
+             for m, info in enumerate(meta)]
     fams = ["constant_total_mass", "constant_hip_mass"]
-    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5), squeeze=False)
-    cmap = plt.get_cmap("viridis")
-    for fi, fam in enumerate(fams):
-        fr = [r for r in rows if r["family"] == fam]
-        for j, r in enumerate(fr):
-            col = cmap(j / max(len(fr) - 1, 1))
-            lab = f"r={r['ratio']:.2g}"
-            if r["n_validated"] == 0:
-                continue
-            axes[fi, 0].plot(r["speeds"], r["scts"], "o", color=col, ms=3, label=lab)
-            if "frontier_fit" in r:
-                xs = np.linspace(*r["speed_range"], 50)
-                axes[fi, 0].plot(xs, np.polyval(r["frontier_fit"]["coefficients"], xs),
-                                 color=col)
-            axes[fi, 1].plot(r["kp_profile_per_deg"], "-o", color=col, ms=3, label=lab)
-            axes[fi, 2].plot(r["kd_profile_per_deg"], "-o", color=col, ms=3, label=lab)
-            m = rows.index(r)
-            ok = validated[m]
-            axes[fi, 3].plot(speed[m][ok], units["impulse"][m][ok], "o", color=col, ms=3,
-                             label=lab)
-        axes[fi, 1].plot(thesis.RAMPED_KP_PER_DEG, "k--", label="thesis")
-        axes[fi, 2].plot(thesis.RAMPED_KD_PER_DEG, "k--", label="thesis")
-        sector = "controller sector (1-8: alpha / alpha_des in [-1, 1); 9: past the target)"
-        for a, (xl, yl, tl) in zip(axes[fi], [
-                ("speed [m/s]", "SCT = E / (M g D), M = the model's total mass [-]",
-                 "validated GA gaits and their quadratic fit"),
-                (sector, "mean KP [N·m/deg]", "mean KP profile (thesis: Fig. 4.12)"),
-                (sector, "mean KD [N·m·s/deg]", "mean KD profile (thesis: Fig. 4.12)"),
-                ("speed [m/s]", "impulse P [N·s]", "impulse vs speed (thesis: Fig. 4.1)")],
-                strict=True):
-            a.set_xlabel(xl, fontsize=8)
-            a.set_ylabel(yl, fontsize=8)
-            a.set_title(f"{fam.replace('_', ' ')}: {tl}", fontsize=8)
-        axes[fi, 1].legend(fontsize=7)
-    fig.suptitle("Chapter-3 GA sweep at leg-to-hip mass ratios r = m / m_h"
-                 + (" [quick]" if cfg["quick"] else ""), fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out_dir / "mass_ratio.png", dpi=110)
-    plt.close(fig)
-
-    answer = {}
-    for fam in fams:
-        fr = [r for r in rows if r["family"] == fam and "kp_ramp_slope_rel" in r]
-        answer[fam] = {
-            "ratios": [r["ratio"] for r in fr],
-            "ramped": [r["ramped"] for r in fr],
-            "kp_ramp_slope_rel": [r["kp_ramp_slope_rel"] for r in fr],
-            "kd_ramp_slope_rel": [r["kd_ramp_slope_rel"] for r in fr],
-            "min_sct": [r["min_sct"] for r in fr],
-            "speed_range": [r["speed_range"] for r in fr],
-            "impulse_speed_r2": [r.get("impulse_speed_fit", {}).get("r2") for r in fr],
-            "impulse_speed_slope": [r.get("impulse_speed_fit", {}).get("slope_ns_per_mps")
-                                    for r in fr],
-        }
+    _figure(out_dir / "mass_ratio.png", plt, rows, fams, validated, speed, units["impulse"],
+            cfg["quick"])
+    answer = _answer(rows, fams)
     summary = {"quick": cfg["quick"], "wall_s": wall, "n_models": len(models),
                "runs_per_model": int(we.size),
                "thesis_profile_ramp_slopes_rel": {"kp": ramp_ref[0], "kd": ramp_ref[1]},
