@@ -436,6 +436,84 @@ def plot_figures(summary: dict, out_dir) -> list:
     return paths
 
 
+def claim_rows(tuner_runs: dict, ga_runs: dict, alone_tuner: dict, alone_ga: dict,
+               mfpt_cols: dict, alone_mfpt: dict, cfg: dict) -> list[dict]:
+    """One row per claim: the thesis's value, each column's, the switches one at a time, the
+    verdicts and why a column has no finite value."""
+    def tuned_minus_ga(col):
+        return tuner_runs[col]["tuned_lowest_sct"] - ga_runs[col]["ga_lowest_sct"]
+
+    rows = []
+
+    def reasons(claim, col):
+        """Why column ``col`` of ``claim`` has no finite value (None if it has one)."""
+        parts = {"tuned_minus_ga_lowest_sct": [tuner_runs[col]["not_measurable"].get(
+                     "tuned_lowest_sct"), ga_runs[col]["not_measurable"].get("ga_lowest_sct")],
+                 "fig3_3_quadratic": [ga_runs[col]["not_measurable"].get(claim)]}.get(
+            claim, [tuner_runs[col]["not_measurable"].get(claim)]
+            if claim != "mfpt_sigma_0_01" else [])
+        return "; ".join(p for p in parts if p) or None
+
+    def row(claim, measure, values, alone, how, mech_label):
+        r = {"claim": claim, "thesis": THESIS[claim], **values, "measured_by": how,
+             "appendix_mechanics": mech_label,
+             "one_at_a_time": alone,
+             "not_measurable": {c: reasons(claim, c) for c in COLUMNS if reasons(claim, c)}}
+        r.update(verdict(claim, values))
+        r.update(switch_verdict(r))
+        rows.append(r)
+
+    for claim in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct",
+                  "table_6_2_bounds"):
+        row(claim, None, {c: tuner_runs[c][claim] for c in COLUMNS},
+            {n: v[claim] for n, v in alone_tuner.items()},
+            "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1",
+            f"AppendixMechanics.full({TUNER_VARIANT!r})")
+        rows[-1]["dynamics_only_text_settings"] = tuner_runs.get("dynamics_only", {}).get(claim)
+        rows[-1]["walking_goa_text_settings"] = tuner_runs.get("walking_goa", {}).get(claim)
+    row("tuned_minus_ga_lowest_sct", None, {c: tuned_minus_ga(c) for c in COLUMNS},
+        {n: alone_tuner[n]["tuned_lowest_sct"] - alone_ga[n]["ga_lowest_sct"]
+         for n in alone_ga if n in alone_tuner},
+        "tuned ramped curve (Table 4.1) lowest SCT minus GA sweep lowest validated SCT",
+        f"tuner AppendixMechanics.full({TUNER_VARIANT!r}), "
+        f"GA AppendixMechanics.full({GA_VARIANT!r})")
+    rows[-1]["dynamics_only_text_settings"] = (tuned_minus_ga("dynamics_only")
+                                               if cfg["dynamics_column"] else None)
+    row("fig3_3_quadratic", None, {c: ga_runs[c]["fig3_3_quadratic"] for c in COLUMNS},
+        {n: v["fig3_3_quadratic"] for n, v in alone_ga.items()},
+        "ga.run_many sweep on the Table 3.2 box, quadratic fit of validated (speed, SCT 3g)",
+        f"AppendixMechanics.full({GA_VARIANT!r})")
+    rows[-1]["dynamics_only_text_settings"] = ga_runs.get("dynamics_only", {}).get(
+        "fig3_3_quadratic")
+    secondary = {c: ga_secondary(ga_runs[c]) for c in COLUMNS}
+    for claim in GA_SECONDARY:
+        row(claim, None, {c: secondary[c][claim] for c in COLUMNS},
+            {n: ga_secondary(v)[claim] for n, v in alone_ga.items()},
+            "the Fig. 3.3 GA sweep's validated points (fit R², slowest/fastest point) and "
+            "their impulses (Fig. 4.1 line)", f"AppendixMechanics.full({GA_VARIANT!r})")
+        rows[-1]["not_measurable"] = {c: secondary[c]["not_measurable"][claim] for c in COLUMNS
+                                      if claim in secondary[c]["not_measurable"]}
+    row("mfpt_sigma_0_01", None, {c: mfpt_cols[c] for c in COLUMNS}, alone_mfpt,
+        f"build_table (Grid.strided({cfg['mfpt']['grid_stride']}), 9 PD actions) + "
+        "robustness VI + MFPT",
+        "AppendixMechanics.full()")
+    rows[-1]["dynamics_only_text_settings"] = mfpt_cols.get("dynamics_only")
+
+    return rows
+
+
+def _print_rows(rows: list[dict], quick: bool) -> None:
+    tag = " (quick)" if quick else ""
+    print(f"claims audit{tag}:")
+    for r in rows:
+        vals = "; ".join(f"{c} {_fmt(r[c])}" for c in COLUMNS)
+        print(f"- {r['claim']}: thesis {_fmt(r['thesis'])}; {vals} -> {r['verdict']} "
+              f"({r['fraction_of_gap_closed']:.0%} of the gap, {r['closest_column']})"
+              + (f"; best switch alone {r['best_single_switch']['switch']} "
+                 f"{_fmt(r['best_single_switch']['value'])} ({r['switch_verdict']})"
+                 if "best_single_switch" in r else ""))
+
+
 def main(argv=None) -> dict:
 
     cfg, out_dir = parse_config("claims", __doc__.splitlines()[0], CONFIG, QUICK, argv,
@@ -539,65 +617,7 @@ def main(argv=None) -> dict:
     timing["mfpt_s"] = time.perf_counter() - t0
     print(f"[claims] MFPT: {timing['mfpt_s']:.1f} s")
 
-    # --- rows ---------------------------------------------------------------------------------
-    def tuned_minus_ga(col):
-        return tuner_runs[col]["tuned_lowest_sct"] - ga_runs[col]["ga_lowest_sct"]
-
-    rows = []
-
-    def reasons(claim, col):
-        """Why column ``col`` of ``claim`` has no finite value (None if it has one)."""
-        parts = {"tuned_minus_ga_lowest_sct": [tuner_runs[col]["not_measurable"].get(
-                     "tuned_lowest_sct"), ga_runs[col]["not_measurable"].get("ga_lowest_sct")],
-                 "fig3_3_quadratic": [ga_runs[col]["not_measurable"].get(claim)]}.get(
-            claim, [tuner_runs[col]["not_measurable"].get(claim)]
-            if claim != "mfpt_sigma_0_01" else [])
-        return "; ".join(p for p in parts if p) or None
-
-    def row(claim, measure, values, alone, how, mech_label):
-        r = {"claim": claim, "thesis": THESIS[claim], **values, "measured_by": how,
-             "appendix_mechanics": mech_label,
-             "one_at_a_time": alone,
-             "not_measurable": {c: reasons(claim, c) for c in COLUMNS if reasons(claim, c)}}
-        r.update(verdict(claim, values))
-        r.update(switch_verdict(r))
-        rows.append(r)
-
-    for claim in ("ramped_vs_flat_speed_range", "flat_minus_ramped_min_sct",
-                  "table_6_2_bounds"):
-        row(claim, None, {c: tuner_runs[c][claim] for c in COLUMNS},
-            {n: v[claim] for n, v in alone_tuner.items()},
-            "tuner.descend at Table 4.1 (ramped, flat) / Table 6.1",
-            f"AppendixMechanics.full({TUNER_VARIANT!r})")
-        rows[-1]["dynamics_only_text_settings"] = tuner_runs.get("dynamics_only", {}).get(claim)
-        rows[-1]["walking_goa_text_settings"] = tuner_runs.get("walking_goa", {}).get(claim)
-    row("tuned_minus_ga_lowest_sct", None, {c: tuned_minus_ga(c) for c in COLUMNS},
-        {n: alone_tuner[n]["tuned_lowest_sct"] - alone_ga[n]["ga_lowest_sct"]
-         for n in alone_ga if n in alone_tuner},
-        "tuned ramped curve (Table 4.1) lowest SCT minus GA sweep lowest validated SCT",
-        f"tuner AppendixMechanics.full({TUNER_VARIANT!r}), "
-        f"GA AppendixMechanics.full({GA_VARIANT!r})")
-    rows[-1]["dynamics_only_text_settings"] = (tuned_minus_ga("dynamics_only")
-                                               if cfg["dynamics_column"] else None)
-    row("fig3_3_quadratic", None, {c: ga_runs[c]["fig3_3_quadratic"] for c in COLUMNS},
-        {n: v["fig3_3_quadratic"] for n, v in alone_ga.items()},
-        "ga.run_many sweep on the Table 3.2 box, quadratic fit of validated (speed, SCT 3g)",
-        f"AppendixMechanics.full({GA_VARIANT!r})")
-    rows[-1]["dynamics_only_text_settings"] = ga_runs.get("dynamics_only", {}).get(
-        "fig3_3_quadratic")
-    secondary = {c: ga_secondary(ga_runs[c]) for c in COLUMNS}
-    for claim in GA_SECONDARY:
-        row(claim, None, {c: secondary[c][claim] for c in COLUMNS},
-            {n: ga_secondary(v)[claim] for n, v in alone_ga.items()},
-            "the Fig. 3.3 GA sweep's validated points (fit R², slowest/fastest point) and "
-            "their impulses (Fig. 4.1 line)", f"AppendixMechanics.full({GA_VARIANT!r})")
-        rows[-1]["not_measurable"] = {c: secondary[c]["not_measurable"][claim] for c in COLUMNS
-                                      if claim in secondary[c]["not_measurable"]}
-    row("mfpt_sigma_0_01", None, {c: mfpt_cols[c] for c in COLUMNS}, alone_mfpt,
-        f"build_table (Grid.strided({m['grid_stride']}), 9 PD actions) + robustness VI + MFPT",
-        "AppendixMechanics.full()")
-    rows[-1]["dynamics_only_text_settings"] = mfpt_cols.get("dynamics_only")
-
+    rows = claim_rows(tuner_runs, ga_runs, alone_tuner, alone_ga, mfpt_cols, alone_mfpt, cfg)
     summary = {"quick": cfg["quick"], "rows": rows, "dynamics_switches": list(DYNAMICS),
                "tuner": tuner_runs, "tuner_one_at_a_time": alone_tuner, "ga": ga_runs,
                "ga_one_at_a_time": {k: {kk: vv for kk, vv in v.items()
@@ -608,15 +628,7 @@ def main(argv=None) -> dict:
                "normalization": "SCT = E / (3 g D) in every column (thesis and today)"}
     summary["figures"] = [p.name for p in plot_figures(summary, out_dir)]
     write_json(out_dir / "summary.json", summary)
-    tag = " (quick)" if cfg["quick"] else ""
-    print(f"claims audit{tag}:")
-    for r in rows:
-        vals = "; ".join(f"{c} {_fmt(r[c])}" for c in COLUMNS)
-        print(f"- {r['claim']}: thesis {_fmt(r['thesis'])}; {vals} -> {r['verdict']} "
-              f"({r['fraction_of_gap_closed']:.0%} of the gap, {r['closest_column']})"
-              + (f"; best switch alone {r['best_single_switch']['switch']} "
-                 f"{_fmt(r['best_single_switch']['value'])} ({r['switch_verdict']})"
-                 if "best_single_switch" in r else ""))
+    _print_rows(rows, cfg["quick"])
     print(f"wrote {out_dir / 'summary.json'} ({summary['wall_s']:.1f} s)")
     return summary
 
