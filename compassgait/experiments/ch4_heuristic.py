@@ -307,7 +307,6 @@ def _figures(out_dir: Path, cfg: dict, plt, summary: dict, tuned: dict, d41: dic
     plt.close(fig)
 
 
-
 def main(argv=None) -> int:
 
     cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
