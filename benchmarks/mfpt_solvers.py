@@ -11,10 +11,11 @@ is what grows).
 
     python benchmarks/mfpt_solvers.py [--shape 30 20 20 4] [--json PATH]
 
-``auto`` (the default every caller gets) is timed beside the two: it factorises only chains
-of at most ``DIRECT_MAX_STATES`` states with at most ``DIRECT_MAX_ROW_ENTRIES`` entries per
-row. ``--shape 16 16 15 4 --successors 48`` is a chain below the state limit with an
-interpolated chain's row width (~45 entries per row), where ``auto`` now takes BiCGSTAB.
+``auto_path`` says which of the two ``auto`` (the default every caller gets) takes: it
+factorises only chains of at most ``DIRECT_MAX_STATES`` states with at most
+``DIRECT_MAX_ROW_ENTRIES`` entries per row. ``--shape 16 16 15 4 --successors 48`` is a
+chain below the state limit with an interpolated chain's row width (~45 entries per row),
+where ``auto`` takes BiCGSTAB.
 """
 
 from __future__ import annotations
@@ -90,19 +91,18 @@ def main(argv=None):
            "successors": a.successors, "spread": a.spread,
            "krylov": run(chain, "krylov", a.direct_timeout),
            "direct": run(chain, "direct", a.direct_timeout),
-           "auto": run(chain, "auto", a.direct_timeout),
            "auto_path": "direct" if direct_fits(q) else "krylov"}
     k, d = rec["krylov"], rec["direct"]
     if k["seconds"] is not None and d["seconds"] is not None:
         rec["mfpt_rel_diff"] = abs(k["mfpt"] - d["mfpt"]) / d["mfpt"]
     print(f"{'solver':8s} {'seconds':>10s} {'MFPT':>14s}  ({rec['states']} states, "
           f"{rec['nnz']} nonzeros)")
-    for name in ("krylov", "direct", "auto"):
+    for name in ("krylov", "direct"):
         r = rec[name]
         sec = f"{r['seconds']:.2f}" if r["seconds"] is not None else \
             f"> {r['timed_out_after_s']:.0f}"
         print(f"{name:8s} {sec:>10s} {r.get('mfpt', float('nan')):14.6g}"
-              + (f"  (path: {rec['auto_path']})" if name == "auto" else ""))
+              + ("  (the 'auto' path)" if name == rec["auto_path"] else ""))
     if a.json:
         from compassgait.io import write_json
 

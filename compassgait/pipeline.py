@@ -53,6 +53,39 @@ SWEEP_MASS_BYTES = 1 << 30
 at once (each terrain of a sweep has its own masses: 8 bytes per operator entry)."""
 
 
+def _check_solve(succ, actions, batch_size) -> None:
+    """The checks :func:`solve_policies` and :func:`solve_robustness_sweep` share."""
+    if not isinstance(succ, Successors):
+        raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
+    if batch_size is not None and int(batch_size) < 1:
+        raise ValueError(f"batch_size={batch_size}: must be >= 1")
+    n_act = check_controller(actions, "actions", stacked=True)
+    if n_act != succ.shape[1]:
+        raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
+
+
+def _solve(succ: Successors, actions, op, probs, costs, info, *, rule: str, gamma: float,
+           tol: float, batch_size: int) -> list[Policy]:
+    """One :class:`~compassgait.policy.Policy` per cost [S, A] of ``costs``, solved
+    ``batch_size`` at a time on ``op``; probs [K] (shared) or [B, K] (one per cost)."""
+    per_cost = np.ndim(probs) == 2
+    out = []
+    for lo in range(0, len(costs), int(batch_size)):
+        hi = min(lo + int(batch_size), len(costs))
+        pb = probs[lo:hi] if per_cost else probs
+        r = operator_value_iteration(op, pb, jnp.stack(costs[lo:hi]), gamma=gamma, tol=tol)
+        for b in range(hi - lo):
+            out.append(Policy(policy=jnp.asarray(r.policy[b], jnp.int32), values=r.values[b],
+                              q=r.q[b], grid=succ.grid, actions=actions,
+                              heights=jnp.asarray(succ.heights),
+                              probs=pb[b] if per_cost else probs, interpolation=rule,
+                              table_spec_hash=succ.spec_hash,
+                              info=_json({**info[lo + b], "gamma": gamma,
+                                          "iterations": int(np.asarray(r.iterations)[b])})))
+        del r
+    return out
+
+
 def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness: bool = False,
                    rule: str = "simplex", gamma: float = 0.9, tol: float = 1e-10,
                    operator=None, table=None, batch_size: int = SOLVE_BATCH) -> list[Policy]:
@@ -63,16 +96,10 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     :class:`~compassgait.policy.Policy` per cost (weights first), with Q [S, A], looked up
     with ``rule``. ``operator``: ``succ.operator(rule, "stop")`` and ``table``:
     ``succ.table("stop")``, when the caller has them (a sweep then builds neither again)."""
-    if not isinstance(succ, Successors):
-        raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
+    _check_solve(succ, actions, batch_size)
     w = np.zeros((0, 3)) if weights is None else check_tradeoff_weights(weights)
     if w.shape[0] == 0 and not robustness:
         raise ValueError("solve_policies: give weights [B, 3] and/or robustness=True")
-    if int(batch_size) < 1:
-        raise ValueError(f"batch_size={batch_size}: must be >= 1")
-    n_act = check_controller(actions, "actions", stacked=True)
-    if n_act != succ.shape[1]:
-        raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
     p = jnp.asarray(probs, jnp.float64)
     if p.shape != np.shape(succ.heights):
         raise ValueError(f"probs: expected [K] = [{np.size(succ.heights)}] like the "
@@ -85,19 +112,8 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     if robustness:
         costs.append(expected_cost(robustness_cost(table), p))
         info.append({"cost": "robustness"})
-    out = []
-    for lo in range(0, len(costs), int(batch_size)):
-        r = operator_value_iteration(op, p, jnp.stack(costs[lo:lo + int(batch_size)]),
-                                     gamma=gamma, tol=tol)
-        for b in range(np.shape(r.policy)[0]):
-            out.append(Policy(policy=jnp.asarray(r.policy[b], jnp.int32), values=r.values[b],
-                              q=r.q[b], grid=succ.grid, actions=actions,
-                              heights=jnp.asarray(succ.heights), probs=p, interpolation=rule,
-                              table_spec_hash=succ.spec_hash,
-                              info=_json({**info[lo + b], "gamma": gamma,
-                                          "iterations": int(np.asarray(r.iterations)[b])})))
-        del r
-    return out
+    return _solve(succ, actions, op, p, costs, info, rule=rule, gamma=gamma, tol=tol,
+                  batch_size=batch_size)
 
 
 def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "simplex",
@@ -110,13 +126,7 @@ def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "sim
     pass :data:`SWEEP_MASS_BYTES`). Policy b is the one :func:`solve_policies` gives for
     ``probs[b]`` alone (each problem stops at its own convergence). ``operator`` and
     ``table``: as in :func:`solve_policies`."""
-    if not isinstance(succ, Successors):
-        raise ValueError("succ: expected compassgait.mdp.Successors (simulate_successors)")
-    if batch_size is not None and int(batch_size) < 1:
-        raise ValueError(f"batch_size={batch_size}: must be >= 1")
-    n_act = check_controller(actions, "actions", stacked=True)
-    if n_act != succ.shape[1]:
-        raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
+    _check_solve(succ, actions, batch_size)
     p = jnp.asarray(probs, jnp.float64)
     if p.ndim != 2 or p.shape[1] != np.size(succ.heights) or p.shape[0] == 0:
         raise ValueError(f"probs: expected [B, K] with K = {np.size(succ.heights)} like the "
@@ -126,20 +136,9 @@ def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "sim
     g = robustness_cost(table)
     if batch_size is None:
         batch_size = max(1, min(SOLVE_BATCH, SWEEP_MASS_BYTES // (8 * max(op.n_entries, 1))))
-    out = []
-    for lo in range(0, p.shape[0], int(batch_size)):
-        pb = p[lo:lo + int(batch_size)]
-        costs = jnp.stack([expected_cost(g, pk) for pk in pb])
-        r = operator_value_iteration(op, pb, costs, gamma=gamma, tol=tol)
-        for b in range(pb.shape[0]):
-            out.append(Policy(policy=jnp.asarray(r.policy[b], jnp.int32), values=r.values[b],
-                              q=r.q[b], grid=succ.grid, actions=actions,
-                              heights=jnp.asarray(succ.heights), probs=pb[b],
-                              interpolation=rule, table_spec_hash=succ.spec_hash,
-                              info=_json({"cost": "robustness", "gamma": gamma,
-                                          "iterations": int(np.asarray(r.iterations)[b])})))
-        del r
-    return out
+    return _solve(succ, actions, op, p, [expected_cost(g, pk) for pk in p],
+                  [{"cost": "robustness"}] * p.shape[0], rule=rule, gamma=gamma, tol=tol,
+                  batch_size=batch_size)
 
 
 def _json(d: dict) -> str:

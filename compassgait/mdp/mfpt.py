@@ -20,11 +20,12 @@ Chains of more than :data:`DIRECT_MAX_STATES` states, or with more than
 :data:`DIRECT_MAX_ROW_ENTRIES` entries per row, are solved without a factorisation:
 SuperLU's fill-in on a chain whose successors scatter over a 4-D grid (an interpolated or
 successor-lookup chain on a walk-fitted grid) grows towards dense, and one 47,312-state chain
-ran for more than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its transpose) to a
-relative residual of :data:`KRYLOV_RTOL` (SuperLU after all if it does not converge, as on a
-chain whose MFPT is beyond ~1e13), followed by the same refinement, and the inverse
-iteration of nu, warm-started from its previous iterate, stops at :data:`QSD_TOL_KRYLOV`
-(1 - lambda2 is then accurate to about that, relative; ``solver=`` picks either path).
+ran for more than 5 min at 16 GiB. There every solve is BiCGSTAB on (I - Q) (or its
+transpose) to a relative residual of :data:`KRYLOV_RTOL` (SuperLU after all, with
+:data:`FALLBACK_SPLU`, if it does not converge, as on a chain whose MFPT is beyond ~1e14),
+followed by the same refinement, and the inverse iteration of nu, warm-started from its
+previous iterate, stops at :data:`QSD_TOL_KRYLOV` (1 - lambda2 is then accurate to about
+that, relative; ``solver=`` picks either path).
 
 :func:`mfpt` is traceable (a ``jax.pure_callback`` into SciPy), so it ``vmap``s over
 terrain probabilities and policies (the callback runs sequentially per batch element).
