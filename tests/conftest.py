@@ -8,6 +8,19 @@ with ``-p no:cacheprovider`` a temporary folder keyed by the xdist run), so a pr
 compiled by one worker or one module is loaded by the others, by the processes the tests
 start (the variable below is set for them) and by the next run;
 ``COMPASSGAIT_JAX_CACHE=<dir>`` or ``=off`` overrides it (compassgait.compile_cache).
+
+The suite's programs are tiny (a few states, a few walkers), so compiling them costs more
+than running them: XLA is asked for its cheapest code generation
+(``jax_disable_most_optimizations``: LLVM at -O0 and no expensive LLVM passes; the HLO
+optimisation pipeline is unchanged), here and, through ``JAX_DISABLE_MOST_OPTIMIZATIONS``, in
+the processes the tests start. Measured on the tiny claims run (cold 426 s -> 321 s, warm
+131 s -> 120 s; docs/performance.md). Results differ from the optimised build in the last bits
+only (a tiny table's distances by <= 1.1e-15 m, its energies by <= 4.3e-14 J; its successor
+indices and fall flags are identical), far inside every tolerance here.
+``JAX_DISABLE_MOST_OPTIMIZATIONS=0`` runs the suite on the optimised build. A test that
+asserts two *different* programs agree bit for bit takes the ``optimised_codegen`` fixture:
+its programs are compiled as a user's are (at -O0 one of two programs with the same loop body
+rounded a convergence height 1 ulp apart, which the optimised build does not).
 """
 
 import os
@@ -19,6 +32,9 @@ import pytest
 from hypothesis import settings
 
 jax.config.update("jax_enable_x64", True)
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+CHEAP_CODEGEN = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true", "yes")
+jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
 
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 settings.register_profile("dev", derandomize=False, deadline=None)
@@ -46,6 +62,14 @@ def pytest_configure(config):
     # the processes the tests start (the CLI, the examples, the experiments' scripts) inherit
     # the folder, so they load what the workers and each other compiled
     os.environ[ENV_VAR] = path
+
+
+@pytest.fixture
+def optimised_codegen():
+    """XLA's optimised code generation for one test (see the module docstring)."""
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
 
 
 @pytest.fixture(autouse=True, scope="module")

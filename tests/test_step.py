@@ -147,7 +147,7 @@ class StepVmapVariantsTest(chex.TestCase):
                                    step(p, x, actions[1], HEIGHTS))
 
 
-def test_early_stop_never_changes_outcome():
+def test_early_stop_never_changes_outcome(optimised_codegen):
     params = ModelParams(max_step_time=2.0)
     xs = _grid_sample(8, seed=1)
     xs[0] = [0.0, 0.16, -5 * thesis.DEG, 0.0]  # slow: falls backward / times out

@@ -257,15 +257,11 @@ def check_walk(args) -> None:
 
 def run_walk(args) -> int:
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from compassgait import thesis
     from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
     from compassgait.io import write_json
-    from compassgait.mdp.interpolated import solve_tradeoff_interpolated
-    from compassgait.mdp.successors import successors_for_table
-    from compassgait.policy import Policy
 
     lookup_rule = check_chain_lookup(args)
     end_rate = bool(getattr(args, "end_rate", False))
@@ -294,8 +290,64 @@ def run_walk(args) -> int:
     t0 = time.perf_counter()
     chain_key = jax.random.PRNGKey(args.seed + 1)
     chain_steps = max(args.max_steps, 10)
+    policy, kind, successors = _walk_policy(args, params, acts, table, probs, loaded, interp,
+                                            lookup_rule)
+    evaluators = [Chain(kind=kind, n_walkers=args.chain_walkers, max_steps=chain_steps,
+                        key=chain_key),
+                  ClosedLoop(n_walkers=args.walkers, max_steps=args.max_steps,
+                             off_grid=args.off_grid, end_rate=end_rate,
+                             key=jax.random.PRNGKey(args.seed + 2))]
+    evaluators += [Chain(kind="mesh", radius=float(r), n_walkers=args.chain_walkers,
+                         max_steps=chain_steps, key=jax.random.fold_in(chain_key, 11))
+                   for r in mesh_r or []]
+    ev = evaluate_policy(jax.random.PRNGKey(args.seed), policy, evaluators, params=params,
+                         x0=x0, table=table, successors=successors, target_m=target,
+                         probs=probs, heights=table.heights)
+    if kind == "successor_lookup":
+        print(f"successor-lookup chain: {ev[kind].extra['pairs']} reachable (state, action) "
+              "pairs")
+    a, b = ev[kind].summary, ev["closed_loop"].summary
+    rate = ev["closed_loop"].extra.get("end_rate")
+    exits = _exit_sides(table.grid, ev["closed_loop"].extra["final_x"],
+                        ev["closed_loop"].stats.left_grid)
+    meshes = [{k: v for k, v in ev[e.name].extra.items() if k != "lambda2"}
+              for e in evaluators[2:]] or None
+    wall = time.perf_counter() - t0
+    _print_evaluation(ev, kind, exits, rate, meshes)
+    profile_walk = None
+    if profile is not None:
+        profile_walk = _profile_walk(args, params, table, acts, policy, x0, profile, target)
+    print(f"walks: {wall:.1f} s")
+    if args.json:
+        write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
+                               "closed_loop": b, "closed_loop_exit_sides": exits,
+                               "closed_loop_end_rate": rate, "mesh_chains": meshes,
+                               "off_grid": args.off_grid,
+                               "interpolation": interp, "chain_lookup": lookup_rule,
+                               "terrain_samples": getattr(args, "terrain_samples", None),
+                               "policy_file": getattr(args, "policy", None),
+                               "profile_walk": profile_walk,
+                               "evaluation": ev.to_record()})
+    if args.figure:
+        _animate(args, params, acts, table, probs, np.asarray(policy.policy), steps=20,
+                 gif=None, plot=args.figure)
+    return 0
+
+
+def _walk_policy(args, params, acts, table, probs, loaded, interp: str, lookup_rule: str):
+    """The policy ``walk`` evaluates: ``(Policy, chain kind, successors or None)``. A saved
+    policy (``loaded``) is checked against the table, not re-solved; otherwise the
+    nearest-bin VI of the table (``interp`` 'nearest'), or the interpolated-Q solve of the
+    table's successors."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from compassgait.mdp.interpolated import solve_tradeoff_interpolated
+    from compassgait.mdp.successors import successors_for_table
+    from compassgait.policy import Policy
+
     successors = None
-    if loaded is not None:  # a saved policy: checked against the table, not re-solved
+    if loaded is not None:
         loaded.check_matches(table=table, actions=acts, interpolation=interp,
                              name=f"--policy {args.policy}")
         print(f"policy {args.policy} ({loaded.meta}) walked without re-solving")
@@ -322,27 +374,14 @@ def run_walk(args) -> int:
                     q=None if q is None else jnp.asarray(q), grid=table.grid, actions=acts,
                     heights=table.heights, probs=jnp.asarray(probs), interpolation=interp,
                     table_spec_hash=table.spec_hash)
-    evaluators = [Chain(kind=kind, n_walkers=args.chain_walkers, max_steps=chain_steps,
-                        key=chain_key),
-                  ClosedLoop(n_walkers=args.walkers, max_steps=args.max_steps,
-                             off_grid=args.off_grid, end_rate=end_rate,
-                             key=jax.random.PRNGKey(args.seed + 2))]
-    evaluators += [Chain(kind="mesh", radius=float(r), n_walkers=args.chain_walkers,
-                         max_steps=chain_steps, key=jax.random.fold_in(chain_key, 11))
-                   for r in mesh_r or []]
-    ev = evaluate_policy(jax.random.PRNGKey(args.seed), policy, evaluators, params=params,
-                         x0=x0, table=table, successors=successors, target_m=target,
-                         probs=probs, heights=table.heights)
-    if kind == "successor_lookup":
-        print(f"successor-lookup chain: {ev[kind].extra['pairs']} reachable (state, action) "
-              "pairs")
+    return policy, kind, successors
+
+
+def _print_evaluation(ev, kind: str, exits: dict, rate, meshes) -> None:
+    """The chain (a) beside the closed loop (b), their falls and grid exits, the closed
+    loop's end rate and the mesh chains, as ``walk`` prints them."""
     a, b = ev[kind].summary, ev["closed_loop"].summary
     cl = ev["closed_loop"]
-    rate = cl.extra.get("end_rate")
-    exits = _exit_sides(table.grid, cl.extra["final_x"], cl.stats.left_grid)
-    meshes = [{k: v for k, v in ev[e.name].extra.items() if k != "lambda2"}
-              for e in evaluators[2:]] or None
-    wall = time.perf_counter() - t0
     keys = ("completed_fraction", "speed_mps", "sct_total_mass", "sct_thesis_3g",
             "mean_steps", "falls_per_km", "energy_per_step_j", "mfpt_censored_mle")
     print(f"{'quantity':<22}{'chain (a)':>14}{'closed loop (b)':>18}")
@@ -361,34 +400,25 @@ def run_walk(args) -> int:
         print(f"mesh chain (radius {mesh['radius']:g} cells, {mesh['points']} points): MFPT "
               f"{mesh['mfpt_qsd']:.4g} steps (from the start {mesh['mfpt_from_start']:.4g}); "
               f"snap / move {mesh['snap_over_move_qsd']:.2f}")
-    profile_walk = None
-    if profile is not None:
-        from compassgait.closed_loop import STOP_REASONS, closed_loop_walks, stop_reasons
 
-        st = closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts,
-                               policy, x0, None, 1, profile=profile, target_m=target,
-                               max_steps=args.max_steps, off_grid=args.off_grid)
-        profile_walk = {"profile": args.profile, "profile_steps": int(profile.size),
-                        "steps": int(st.steps[0]), "distance_m": float(st.distance[0]),
-                        "energy_j": float(st.energy[0]),
-                        "stopped": STOP_REASONS[int(stop_reasons(st, args.max_steps,
-                                                                 profile.size)[0])]}
-        print(f"profile {args.profile}: {profile_walk['steps']} of {profile.size} steps, "
-              f"{profile_walk['distance_m']:.3f} m, stopped: {profile_walk['stopped']}")
-    print(f"walks: {wall:.1f} s")
-    if args.json:
-        write_json(args.json, {"weights": args.weights, "sigma": args.sigma, "chain": a,
-                               "closed_loop": b, "closed_loop_exit_sides": exits,
-                               "closed_loop_end_rate": rate, "mesh_chains": meshes,
-                               "off_grid": args.off_grid,
-                               "interpolation": interp, "chain_lookup": lookup_rule,
-                               "terrain_samples": getattr(args, "terrain_samples", None),
-                               "policy_file": getattr(args, "policy", None),
-                               "profile_walk": profile_walk,
-                               "evaluation": ev.to_record()})
-    if args.figure:
-        _animate(args, params, acts, table, probs, pol, steps=20, gif=None, plot=args.figure)
-    return 0
+
+def _profile_walk(args, params, table, acts, policy, x0, profile, target: float) -> dict:
+    """One closed-loop walk over the ``--profile`` terrain samples (its steps, distance,
+    energy and why it stopped), printed and returned for the JSON."""
+    import jax
+
+    from compassgait.closed_loop import STOP_REASONS, closed_loop_walks, stop_reasons
+
+    st = closed_loop_walks(jax.random.PRNGKey(args.seed + 3), params, table.grid, acts,
+                           policy, x0, None, 1, profile=profile, target_m=target,
+                           max_steps=args.max_steps, off_grid=args.off_grid)
+    walk = {"profile": args.profile, "profile_steps": int(profile.size),
+            "steps": int(st.steps[0]), "distance_m": float(st.distance[0]),
+            "energy_j": float(st.energy[0]),
+            "stopped": STOP_REASONS[int(stop_reasons(st, args.max_steps, profile.size)[0])]}
+    print(f"profile {args.profile}: {walk['steps']} of {profile.size} steps, "
+          f"{walk['distance_m']:.3f} m, stopped: {walk['stopped']}")
+    return walk
 
 
 def _exit_sides(grid, x_end, left_grid) -> dict:

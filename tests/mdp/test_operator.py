@@ -1,6 +1,7 @@
 """TransitionOperator: the sparse backup against a dense [S, A, K] gather written here in
 NumPy (an independent oracle), for tables and for generic weighted successors."""
 
+import equinox as eqx
 import numpy as np
 import pytest
 from conftest import synthetic_table
@@ -10,6 +11,14 @@ from compassgait.mdp.operator import TransitionOperator
 
 # float64 sums of <= K * V products of O(10) values: differences are summation order only
 TIGHT = 1e-12
+
+
+@eqx.filter_jit
+def call(op, method: str, *args, **kwargs):
+    """``op.<method>(*args, **kwargs)`` compiled as one program, as the solvers run it (inside
+    their jit); called eagerly, each of the sweep's slices and gathers would compile a program
+    of its own (hundreds per operator)."""
+    return getattr(op, method)(*args, **kwargs)
 
 
 def dense_expected_next(index, weight, probs, values):
@@ -43,13 +52,13 @@ def test_table_backup_matches_dense_gather(seed):
     cbar = rng.normal(size=(t.n_states, t.n_actions))
     for support in (None, probs > 0):
         op = TransitionOperator.from_table(t, support=support)
-        mass = op.entry_probs(probs)
-        ev = np.asarray(op.expected_next(values[:, None], mass))[:, 0]
+        mass = call(op, "entry_probs", probs)
+        ev = np.asarray(call(op, "expected_next", values[:, None], mass))[:, 0]
         np.testing.assert_allclose(ev.reshape(ref.shape), ref, rtol=0, atol=TIGHT)
         if op.single_height:
-            v_new, q = op.backup_1d(values, cbar, 0.9, probs=probs)
+            v_new, q = call(op, "backup_1d", values, cbar, 0.9, probs=probs)
         else:
-            v_new, q = op.backup_1d(values, cbar, 0.9, mass=mass[:, 0])
+            v_new, q = call(op, "backup_1d", values, cbar, 0.9, mass=mass[:, 0])
         np.testing.assert_allclose(np.asarray(q), cbar + 0.9 * ref, rtol=0, atol=TIGHT)
         np.testing.assert_allclose(np.asarray(v_new), (cbar + 0.9 * ref).min(axis=1), atol=TIGHT)
     # the support drops the zero-probability heights' entries from the layout
@@ -65,10 +74,11 @@ def test_simulated_table_is_single_height_and_matches_dense(tiny_table):
     rng = np.random.default_rng(3)
     values = _values(rng, tiny_table.n_states)
     ref = dense_expected_next(nxt[..., None], np.ones(nxt.shape + (1,)), probs, values)
-    ev = np.asarray(op.expected_next(values[:, None], op.entry_probs(probs)))[:, 0]
+    mass = call(op, "entry_probs", probs)
+    ev = np.asarray(call(op, "expected_next", values[:, None], mass))[:, 0]
     np.testing.assert_allclose(ev.reshape(ref.shape), ref, atol=TIGHT)
     if op.single_height:
-        ev1 = np.asarray(op.expected_next_1d(values, probs=probs))
+        ev1 = np.asarray(call(op, "expected_next_1d", values, probs=probs))
         np.testing.assert_allclose(ev1.reshape(ref.shape), ref, atol=TIGHT)
     # merged entries = distinct (s, a, j) among non-fall successors of grid states
     keep = nxt != 0
@@ -89,7 +99,7 @@ def test_weighted_successors_match_dense_and_merge():
     for probs in (np.array([0.1, 0.2, 0.3, 0.4]), np.array([[0.25] * 4, [0.0, 0.5, 0.5, 0.0]])):
         p2 = np.atleast_2d(probs)
         vals = np.stack([_values(rng, s_n) for _ in range(p2.shape[0])], axis=1)
-        ev = np.asarray(op.expected_next(vals, op.entry_probs(probs)))
+        ev = np.asarray(call(op, "expected_next", vals, call(op, "entry_probs", probs)))
         for b in range(p2.shape[0]):
             ref = dense_expected_next(index, weight, p2[b], vals[:, b])
             np.testing.assert_allclose(ev[:, b].reshape(s_n, a_n), ref, atol=TIGHT)
@@ -99,8 +109,9 @@ def test_weighted_successors_match_dense_and_merge():
     b = TransitionOperator.from_successors(idx1, np.ones(idx1.shape))
     vals = _values(rng, s_n)[:, None]
     p = np.array([0.1, 0.2, 0.3, 0.4])
-    np.testing.assert_array_equal(np.asarray(a.expected_next(vals, a.entry_probs(p))),
-                                  np.asarray(b.expected_next(vals, b.entry_probs(p))))
+    ev_a = call(a, "expected_next", vals, call(a, "entry_probs", p))
+    ev_b = call(b, "expected_next", vals, call(b, "entry_probs", p))
+    np.testing.assert_array_equal(np.asarray(ev_a), np.asarray(ev_b))
 
 
 def test_bad_successors():
@@ -134,11 +145,11 @@ def test_sweep_min_equals_min_of_dense_q(weighted):
     ref = (cbar + 0.9 * dense_expected_next(index, weight, probs, values)).min(axis=1)
     op = TransitionOperator.from_successors(index, weight if weighted else None,
                                             layout="buckets")
-    consts = op.sweep_constants(cbar)
+    consts = call(op, "sweep_constants", cbar)
     if op.single_height:
-        got = op.sweep_min(values, consts, 0.9, probs=probs)
+        got = call(op, "sweep_min", values, consts, 0.9, probs=probs)
     else:
-        got = op.sweep_min(values, consts, 0.9, mass=op.entry_probs(probs)[:, 0])
+        got = call(op, "sweep_min", values, consts, 0.9, mass=call(op, "entry_probs", probs)[:, 0])
     np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=TIGHT)
     # the min stage's padding: one column per state, one row per non-empty row of the state
     # with the most, padded with R (the +inf past the results), which every all-fall state
@@ -169,10 +180,10 @@ def test_segment_layout_matches_dense(weighted):
                                                 layout=layout)
         assert op.layout == layout
         kw = ({"probs": probs} if op.single_height
-              else {"mass": op.entry_probs(probs)[:, 0]})
-        v_new, q = op.backup_1d(values, cbar, 0.9, **kw)
+              else {"mass": call(op, "entry_probs", probs)[:, 0]})
+        v_new, q = call(op, "backup_1d", values, cbar, 0.9, **kw)
         np.testing.assert_allclose(np.asarray(q), q_ref, rtol=0, atol=TIGHT)
-        got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, **kw)
+        got = call(op, "sweep_min", values, call(op, "sweep_constants", cbar), 0.9, **kw)
         np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
     with pytest.raises(ValueError, match="layout"):
         TransitionOperator.from_successors(index, layout="csr")
@@ -212,12 +223,12 @@ def test_padded_layout_pads_and_matches_dense(weighted):
     er = np.asarray(op.entry_row)
     assert op.n_entries > exact.n_entries and np.sum(er >= 0) == exact.n_entries
     assert np.all(np.asarray(op.entry_col)[er < 0] == 0)
-    kw = ({"probs": probs} if op.single_height else {"mass": op.entry_probs(probs)[:, 0]})
+    kw = ({"probs": probs} if op.single_height else {"mass": call(op, "entry_probs", probs)[:, 0]})
     if not op.single_height:
         assert np.all(np.asarray(kw["mass"])[er < 0] == 0.0)
-    v_new, q = op.backup_1d(values, cbar, 0.9, **kw)
+    v_new, q = call(op, "backup_1d", values, cbar, 0.9, **kw)
     np.testing.assert_allclose(np.asarray(q), q_ref, rtol=0, atol=TIGHT)
-    got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, **kw)
+    got = call(op, "sweep_min", values, call(op, "sweep_constants", cbar), 0.9, **kw)
     np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
 
 
@@ -238,7 +249,7 @@ def test_constant_slot_heights_read_the_probability_as_a_scalar():
     full = [b for b in op.buckets if b.width == k_n]
     assert full and full[0].slot_heights == tuple(range(k_n))
     assert any(-1 in b.slot_heights for b in op.buckets)  # some slot mixes heights
-    got = op.sweep_min(values, op.sweep_constants(cbar), 0.9, probs=probs)
+    got = call(op, "sweep_min", values, call(op, "sweep_constants", cbar), 0.9, probs=probs)
     np.testing.assert_allclose(np.asarray(got), q_ref.min(axis=1), rtol=0, atol=TIGHT)
 
 
@@ -257,12 +268,12 @@ def test_batched_sweep_matches_dense_per_problem(weighted, layout):
     cbar = rng.normal(size=(b_n, s_n, a_n))
     op = TransitionOperator.from_successors(index, weight if weighted else None,
                                             layout=layout)
-    consts = op.sweep_constants(cbar)
+    consts = call(op, "sweep_constants", cbar)
     assert consts[0].shape == (op.n_results + 1, b_n) and consts[1].shape == (s_n, b_n)
     for shared in (False, True):
         pr = probs[:1] if shared else probs
-        kw = ({"probs": pr.T} if op.single_height else {"mass": op.entry_probs(pr)})
-        got = np.asarray(op.sweep_min(values, consts, 0.9, **kw))
+        kw = ({"probs": pr.T} if op.single_height else {"mass": call(op, "entry_probs", pr)})
+        got = np.asarray(call(op, "sweep_min", values, consts, 0.9, **kw))
         assert got.shape == (s_n, b_n)
         for b in range(b_n):
             p_b = pr[0 if shared else b]
@@ -301,12 +312,15 @@ def test_slots_layout_matches_dense(use_support):
     cbar = rng.normal(size=(b_n, s_n, a_n))
     refs = [cbar[b] + 0.9 * dense_expected_next(index, ones, probs[b], values[:, b])
             for b in range(b_n)]
-    got = np.asarray(op.sweep_min(values, op.sweep_constants(cbar), 0.9, probs=probs.T))
+    consts = call(op, "sweep_constants", cbar)
+    got = np.asarray(call(op, "sweep_min", values, consts, 0.9, probs=probs.T))
     for b in range(b_n):
         np.testing.assert_allclose(got[:, b], refs[b].min(axis=1), rtol=0, atol=TIGHT)
-        v1 = op.sweep_min(values[:, b], op.sweep_constants(cbar[b]), 0.9, probs=probs[b])
+        consts_b = call(op, "sweep_constants", cbar[b])
+        v1 = call(op, "sweep_min", values[:, b], consts_b, 0.9, probs=probs[b])
         np.testing.assert_allclose(np.asarray(v1), refs[b].min(axis=1), rtol=0, atol=TIGHT)
-        _, q = op.backup_1d(values[:, b], cbar[b], 0.9, mass=op.entry_probs(probs[b])[:, 0])
+        mass_b = call(op, "entry_probs", probs[b])[:, 0]
+        _, q = call(op, "backup_1d", values[:, b], cbar[b], 0.9, mass=mass_b)
         np.testing.assert_allclose(np.asarray(q), refs[b], rtol=0, atol=TIGHT)
     # the flat entries are the non-fall successors of grid states, once each
     keep = index[..., 0] != 0
