@@ -14,6 +14,7 @@ from compassgait.model.kinematics import swing_foot_position
 from compassgait.model.params import stack_params
 from compassgait.step import step_unchecked
 from compassgait.step.core import _advance
+from tests.conftest import CHEAP_CODEGEN
 from tests.refdata import drake, drake_to_thesis, octave
 
 HEIGHTS = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
@@ -145,6 +146,24 @@ class StepVmapVariantsTest(chex.TestCase):
         for i, p in enumerate(plist):
             _assert_outcomes_equal(jax.tree_util.tree_map(lambda v, i=i: v[i], batched),
                                    step(p, x, actions[1], HEIGHTS))
+
+
+def test_cheap_codegen_matches_the_optimised_build():
+    """The suite compiles with XLA's cheap code generation (tests/conftest.py): the same step
+    program compiled both ways gives the same integer outcomes and floats within FUSION_TOL
+    (instruction selection, e.g. FMA contraction, only rounds differently)."""
+    params = ModelParams(max_step_time=1.5)
+    action = Action.ramped(25 * thesis.DEG, 3.0, 1.0, 1.0)
+    xs = _grid_sample(8, seed=2)
+    out = {}
+    try:
+        for cheap in (True, False):
+            jax.config.update("jax_disable_most_optimizations", cheap)
+            run = jax.jit(jax.vmap(lambda x: step_unchecked(params, x, action, HEIGHTS)))
+            out[cheap] = run(xs)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
+    _assert_outcomes_equal(out[True], out[False])
 
 
 def test_early_stop_never_changes_outcome(optimised_codegen):
