@@ -64,16 +64,18 @@ def _check_solve(succ, actions, batch_size) -> None:
         raise ValueError(f"actions: {n_act} actions, but the successors hold {succ.shape[1]}")
 
 
-def _solve(succ: Successors, actions, op, probs, costs, info, *, rule: str, gamma: float,
+def _solve(succ: Successors, actions, op, probs, cost_batch, info, *, rule: str, gamma: float,
            tol: float, batch_size: int) -> list[Policy]:
-    """One :class:`~compassgait.policy.Policy` per cost [S, A] of ``costs``, solved
-    ``batch_size`` at a time on ``op``; probs [K] (shared) or [B, K] (one per cost)."""
+    """One :class:`~compassgait.policy.Policy` per entry of ``info``, solved ``batch_size``
+    at a time on ``op``: ``cost_batch(lo, hi)`` gives the costs [hi - lo, S, A] of problems
+    lo..hi-1, formed per batch (a sweep never holds every terrain's costs at once: 245 MB for
+    12 terrains on the 47,312-state grid); probs [K] (shared) or [B, K] (one per problem)."""
     per_cost = np.ndim(probs) == 2
     out = []
-    for lo in range(0, len(costs), int(batch_size)):
-        hi = min(lo + int(batch_size), len(costs))
+    for lo in range(0, len(info), int(batch_size)):
+        hi = min(lo + int(batch_size), len(info))
         pb = probs[lo:hi] if per_cost else probs
-        r = operator_value_iteration(op, pb, jnp.stack(costs[lo:hi]), gamma=gamma, tol=tol)
+        r = operator_value_iteration(op, pb, cost_batch(lo, hi), gamma=gamma, tol=tol)
         for b in range(hi - lo):
             out.append(Policy(policy=jnp.asarray(r.policy[b], jnp.int32), values=r.values[b],
                               q=r.q[b], grid=succ.grid, actions=actions,
@@ -112,8 +114,8 @@ def solve_policies(succ: Successors, actions, probs, *, weights=None, robustness
     if robustness:
         costs.append(expected_cost(robustness_cost(table), p))
         info.append({"cost": "robustness"})
-    return _solve(succ, actions, op, p, costs, info, rule=rule, gamma=gamma, tol=tol,
-                  batch_size=batch_size)
+    return _solve(succ, actions, op, p, lambda lo, hi: jnp.stack(costs[lo:hi]), info,
+                  rule=rule, gamma=gamma, tol=tol, batch_size=batch_size)
 
 
 def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "simplex",
@@ -136,7 +138,8 @@ def solve_robustness_sweep(succ: Successors, actions, probs, *, rule: str = "sim
     g = robustness_cost(table)
     if batch_size is None:
         batch_size = max(1, min(SOLVE_BATCH, SWEEP_MASS_BYTES // (8 * max(op.n_entries, 1))))
-    return _solve(succ, actions, op, p, [expected_cost(g, pk) for pk in p],
+    return _solve(succ, actions, op, p,
+                  lambda lo, hi: jnp.stack([expected_cost(g, pk) for pk in p[lo:hi]]),
                   [{"cost": "robustness"}] * p.shape[0], rule=rule, gamma=gamma, tol=tol,
                   batch_size=batch_size)
 
