@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 import time
 import traceback
 from pathlib import Path
+
+from compassgait.io import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 EVENT = "/jax/core/compile/backend_compile_duration"
@@ -89,10 +90,7 @@ def main(argv=None) -> dict:
         for k, (c, s) in _top(census.rows, key, args.top):
             print(f"{s:8.1f} {c:6d}  {k}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        tmp.replace(args.json)
+        write_json(args.json, res)  # atomic
     return res
 
 

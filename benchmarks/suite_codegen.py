@@ -20,7 +20,6 @@ failing selection raises. CPU time does not grow when other jobs share the cores
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import subprocess
@@ -28,6 +27,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from compassgait.io import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SELECTION = ["tests/mdp/test_operator.py", "tests/test_appendix.py",
@@ -78,10 +79,7 @@ def main(argv=None) -> dict:
     for run, r in res["ratio_optimised_over_cheap"].items():
         print(f"optimised / cheap_codegen, {run}: wall {r['wall_s']:.2f}x, CPU {r['cpu_s']:.2f}x")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        tmp.replace(args.json)
+        write_json(args.json, res)  # atomic
     return res
 
 
