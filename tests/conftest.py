@@ -13,10 +13,11 @@ The suite's programs are tiny (a few states, a few walkers), so compiling them c
 than running them: XLA is asked for its cheapest code generation
 (``jax_disable_most_optimizations``: LLVM at -O0 and no expensive LLVM passes; the HLO
 optimisation pipeline is unchanged), here and, through ``JAX_DISABLE_MOST_OPTIMIZATIONS``, in
-the processes the tests start. Measured on the tiny claims run (cold 426 s -> 321 s, warm
-131 s -> 120 s; docs/performance.md). Results differ from the optimised build in the last bits
-only (a tiny table's distances by <= 1.1e-15 m, its energies by <= 4.3e-14 J; its successor
-indices and fall flags are identical), far inside every tolerance here.
+the processes the tests start. Measured (benchmarks/suite_codegen.py,
+docs/performance.md): cold runs 1.15x faster on tests/mdp/test_operator.py +
+tests/test_appendix.py, warm ones 0.89x. Results differ from the optimised build in the last
+bits only (a tiny table's distances by <= 1.1e-15 m, its energies by <= 4.3e-14 J; its
+successor indices and fall flags are identical), far inside every tolerance here.
 ``JAX_DISABLE_MOST_OPTIMIZATIONS=0`` runs the suite on the optimised build. A test that
 asserts two *different* programs agree bit for bit takes the ``optimised_codegen`` fixture:
 its programs are compiled as a user's are (at -O0 one of two programs with the same loop body
