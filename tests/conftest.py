@@ -16,8 +16,8 @@ optimisation pipeline is unchanged), here and, through ``JAX_DISABLE_MOST_OPTIMI
 the processes the tests start. Measured (benchmarks/suite_codegen.py,
 docs/performance.md): cold runs 1.15x faster on tests/mdp/test_operator.py +
 tests/test_appendix.py, warm ones 0.89x. Results differ from the optimised build in the last
-bits only (a tiny table's distances by <= 1.1e-15 m, its energies by <= 4.3e-14 J; its
-successor indices and fall flags are identical), far inside every tolerance here.
+bits only (tests/test_step.py::test_cheap_codegen_matches_the_optimised_build), far inside
+every tolerance here.
 ``JAX_DISABLE_MOST_OPTIMIZATIONS=0`` runs the suite on the optimised build. A test that
 asserts two *different* programs agree bit for bit takes the ``optimised_codegen`` fixture:
 its programs are compiled as a user's are (at -O0 one of two programs with the same loop body
