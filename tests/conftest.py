@@ -24,6 +24,7 @@ its programs are compiled as a user's are (at -O0 one of two programs with the s
 rounded a convergence height 1 ulp apart, which the optimised build does not).
 """
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -65,12 +66,22 @@ def pytest_configure(config):
     os.environ[ENV_VAR] = path
 
 
+@contextlib.contextmanager
+def codegen(cheap: bool):
+    """Programs compiled inside use the cheap (True) or the optimised (False) code
+    generation; the suite's setting is restored on exit (see the module docstring)."""
+    jax.config.update("jax_disable_most_optimizations", bool(cheap))
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
+
+
 @pytest.fixture
 def optimised_codegen():
     """XLA's optimised code generation for one test (see the module docstring)."""
-    jax.config.update("jax_disable_most_optimizations", False)
-    yield
-    jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
+    with codegen(False):
+        yield
 
 
 @pytest.fixture(autouse=True, scope="module")

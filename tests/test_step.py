@@ -14,7 +14,7 @@ from compassgait.model.kinematics import swing_foot_position
 from compassgait.model.params import stack_params
 from compassgait.step import step_unchecked
 from compassgait.step.core import _advance
-from tests.conftest import CHEAP_CODEGEN
+from tests.conftest import codegen
 from tests.refdata import drake, drake_to_thesis, octave
 
 HEIGHTS = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
@@ -156,13 +156,10 @@ def test_cheap_codegen_matches_the_optimised_build():
     action = Action.ramped(25 * thesis.DEG, 3.0, 1.0, 1.0)
     xs = _grid_sample(8, seed=2)
     out = {}
-    try:
-        for cheap in (True, False):
-            jax.config.update("jax_disable_most_optimizations", cheap)
+    for cheap in (True, False):
+        with codegen(cheap):
             run = jax.jit(jax.vmap(lambda x: step_unchecked(params, x, action, HEIGHTS)))
             out[cheap] = run(xs)
-    finally:
-        jax.config.update("jax_disable_most_optimizations", CHEAP_CODEGEN)
     _assert_outcomes_equal(out[True], out[False])
 
 
