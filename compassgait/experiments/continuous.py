@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -39,13 +40,14 @@ import numpy as np
 from compassgait import terrain, thesis
 from compassgait.analysis.walks import operating_points
 from compassgait.cache import cached_phase
+from compassgait.control.action import Action
 from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI, heuristic_actions
 from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
 from compassgait.experiment import COUNT, NONNEG, POSITIVE, SEED, UNIT, parse_config
 from compassgait.io import from_jsonable, write_json
 from compassgait.mdp.grid import Grid
 from compassgait.mdp.operator import TransitionOperator
-from compassgait.mdp.successors import cached_successors
+from compassgait.mdp.successors import Successors, cached_successors
 from compassgait.model.params import ModelParams
 from compassgait.pipeline import (
     chain_entry,
@@ -139,6 +141,35 @@ KEY_GRID, KEY_WALK, KEY_CHAIN, KEY_FIXED, KEY_FIG56, KEY_SPREAD = range(6)
 others)."""
 
 
+class _Run(NamedTuple):
+    """What every stage of one run shares: its config, output folder and model setup."""
+
+    cfg: dict
+    out: Path
+    params: ModelParams
+    actions: Action
+    steps_rad: np.ndarray | None
+    heights: np.ndarray
+    probs: jax.Array
+    x0: jax.Array
+    km: float
+    key: jax.Array
+
+
+def _setup(cfg: dict, out: Path) -> _Run:
+    """The model, action set, terrain, start state and seed key of a run."""
+    steps_rad = (None if cfg["step_sizes_deg"] is None
+                 else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    return _Run(cfg=cfg, out=out, params=ModelParams(max_step_time=float(cfg["max_step_time_s"])),
+                actions=heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"],
+                                          steps_rad),
+                steps_rad=steps_rad, heights=heights,
+                probs=terrain.gaussian(float(cfg["sigma"]), heights),
+                x0=thesis.state_si(thesis.WALK_START_STATE), km=float(cfg["km_m"]),
+                key=jax.random.PRNGKey(int(cfg["seed"])))
+
+
 def _triples(cfg) -> tuple[np.ndarray, list | None, dict | None]:
     """(triples [B, 3], the thesis pipeline's per-triple columns or None, ch6's single-step
     curves or None) from ch6's summary (same triples), else the thesis triple + ``n_random``
@@ -161,17 +192,21 @@ def _triples(cfg) -> tuple[np.ndarray, list | None, dict | None]:
                            rng.uniform(0, 1, (int(cfg["n_random"]), 3))]), None, None
 
 
-def _fit_grid(cfg, out, key, params, actions, heights, probs, x0, triples) -> tuple[Grid, dict]:
-    gc = cfg["grid"]
+def _fit_grid(run: _Run, triples) -> tuple[Grid, dict]:
+    """The grid fitted to the closed-loop walks of the base grid's simplex policies (a cached
+    phase) and its fitting info."""
+    cfg, gc = run.cfg, run.cfg["grid"]
     base = Grid.strided(np.asarray(gc["base_stride"], int))
 
-    def run():
-        succ = cached_successors(out / "successors", params, base, actions, heights,
-                                 chunk_size=int(cfg["chunk_size"]), label="base grid")
-        pols = solve_policies(succ, actions, probs, weights=triples, robustness=True,
+    def fit():
+        succ = cached_successors(run.out / "successors", run.params, base, run.actions,
+                                 run.heights, chunk_size=int(cfg["chunk_size"]),
+                                 label="base grid")
+        pols = solve_policies(succ, run.actions, run.probs, weights=triples, robustness=True,
                               gamma=cfg["gamma"], tol=cfg["tol"])
         # refine divides the base grid's own spacing (Table 5.1's at stride 1)
-        g, info = fit_to_walks(key, pols, params, x0, heights, n_walkers=int(gc["n_walkers"]),
+        g, info = fit_to_walks(jax.random.fold_in(run.key, KEY_GRID), pols, run.params, run.x0,
+                               run.heights, n_walkers=int(gc["n_walkers"]),
                                max_steps=int(gc["max_steps"]), base=base, refine=gc["refine"],
                                coverage=float(gc["coverage"]))
         return {"axes": g.to_dict(), "info": {**info, "base_shape": list(base.shape)}}
@@ -180,8 +215,53 @@ def _fit_grid(cfg, out, key, params, actions, heights, probs, x0, triples) -> tu
              "sigma": cfg["sigma"], "actions": [cfg["step_sizes_deg"],
                                                 cfg["heuristic_weights"]],
              "vi": [cfg["gamma"], cfg["tol"]], "seed": cfg["seed"]}
-    r = cached_phase(out / "phases", "grid", key_d, run, label="continuous grid")
+    r = cached_phase(run.out / "phases", "grid", key_d, fit, label="continuous grid")
     return Grid.from_dict(r["axes"]), r["info"]
+
+
+class _Solved(NamedTuple):
+    """The fitted grid, its successors, the simplex operator and the policies (one per
+    triple, then the robustness policy)."""
+
+    grid: Grid
+    grid_info: dict
+    succ: Successors
+    weights: tuple  # the simplex (indices, weights) of every successor
+    op: TransitionOperator
+    pols: list
+
+
+def _grid_and_policies(run: _Run, triples) -> _Solved:
+    """Stages 1-2: the fitted grid, its successors and the simplex policies."""
+    cfg = run.cfg
+    grid, grid_info = _fit_grid(run, triples)
+    succ = cached_successors(run.out / "successors", run.params, grid, run.actions, run.heights,
+                             chunk_size=int(cfg["chunk_size"]), label="fitted grid")
+    idx, w = succ.weights("simplex", "stop")
+    op = TransitionOperator.from_successors(idx, w)
+    pols = solve_policies(succ, run.actions, run.probs, weights=triples, robustness=True,
+                          gamma=cfg["gamma"], tol=cfg["tol"], operator=op)
+    print(f"[continuous] fitted grid {grid.shape} = {grid.n_states} states; successors "
+          f"inside its box {succ.inside_fraction(run.probs):.4f}")
+    return _Solved(grid, grid_info, succ, (idx, w), op, pols)
+
+
+def _recipe(cfg) -> str:
+    """The record's one-line account of how the grid and the policies were made."""
+    return (f"fit_walk_axes (refine {list(cfg['grid']['refine'])}, coverage "
+            f"{cfg['grid']['coverage']}) to closed-loop walks of the simplex policies of "
+            f"Table 5.1 at stride {list(cfg['grid']['base_stride'])} (every triple and the "
+            "robustness cost); simplex VI on the fitted grid (off-grid successors = falls)")
+
+
+def _base_key(run: _Run, grid: Grid) -> dict:
+    """What every cached piece after the grid depends on besides its own settings (and the
+    code version)."""
+    cfg = run.cfg
+    return {"grid": grid.to_dict(), "seed": cfg["seed"], "sigma": cfg["sigma"],
+            "p": float(cfg["max_step_time_s"]),
+            "actions": [cfg["step_sizes_deg"], cfg["heuristic_weights"]],
+            "vi": [cfg["gamma"], cfg["tol"]], "km": run.km}
 
 
 def _evaluators(cfg, k_cl, k_ch, *, chain: bool = True, walkers=None):
@@ -204,28 +284,93 @@ def _walks(pev) -> dict:
                                                                0.0)}
 
 
-def _fixed_action(cfg, key, params, grid, x0, probs, heights, steps_rad, km, common):
+def _walk_keys(run: _Run) -> tuple[jax.Array, jax.Array]:
+    """(closed-loop key, chain key): one closed-loop key, so that every controller walks the
+    same terrain draws."""
+    return jax.random.fold_in(run.key, KEY_WALK), jax.random.fold_in(run.key, KEY_CHAIN)
+
+
+def _common(run: _Run, s: _Solved) -> dict:
+    """``evaluate_policy``'s keyword arguments shared by the triples and the spread."""
+    return {"params": run.params, "x0": run.x0, "successors": s.succ, "target_m": run.km,
+            "weights": s.weights, "operator": s.op}
+
+
+def _evaluate_triples(run: _Run, s: _Solved, triples, thesis_cols, base_key: dict):
+    """Stage 3: every triple's closed loop and successor-lookup chain (one cached piece per
+    triple, content-keyed, so a stopped run resumes) -> (record entries, per-walker walks)."""
+    cfg = run.cfg
+    k_cl, k_ch = _walk_keys(run)
+    common = _common(run, s)
+    entries, walks = [], []
+    for b, pol in enumerate(s.pols[:-1]):
+        def evaluate(pol=pol):
+            pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
+            return {"closed_loop": closed_loop_entry(pev["closed_loop"]),
+                    "chain": chain_entry(pev["successor_lookup"]), "walks": _walks(pev)}
+
+        r = cached_phase(run.out / "phases", f"triple_{b:03d}", {
+            **base_key, "weights": triples[b], "closed_loop": cfg["closed_loop"],
+            "chain": cfg["chain"]}, evaluate, label=f"continuous triple {b}")
+        c, m = r["closed_loop"], r["chain"]
+        entries.append({"weights": [float(v) for v in triples[b]], "closed_loop": c,
+                        "chain": m, "thesis_pipeline": None if thesis_cols is None
+                        else thesis_cols[b]})
+        walks.append({k: np.asarray(v) for k, v in r["walks"].items()})
+        print(f"[continuous] triple {b}: closed loop done {c['completed_1km']:.2f} falls "
+              f"{c['falls']} exits {c['grid_exits']} v {c['speed_mps'] or 0:.3f} SCT "
+              f"{c['sct_3g'] or 0:.3f} | chain v {m['speed_mps'] or 0:.3f} SCT "
+              f"{m['sct_3g'] or 0:.3f} MFPT {m['mfpt_steps']}")
+    return entries, walks
+
+
+def _fixed_action(run: _Run, key, grid: Grid):
     """The best single fixed action of the flat-gain library (screened with few walkers:
     most completed walks, then fewest falls, then lowest SCT), evaluated like the others."""
-    lib = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], steps_rad,
+    cfg = run.cfg
+    lib = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], run.steps_rad,
                             kp_base=FLAT_KP_SI, kd_base=FLAT_KD_SI)
+    common = {"params": run.params, "x0": run.x0, "target_m": run.km}
     n_act = int(np.shape(lib.alpha_des)[0])
     screen = []
     for a in range(n_act):
-        pol = fixed_action_policy(grid, lib, a, heights, probs)
+        pol = fixed_action_policy(grid, lib, a, run.heights, run.probs)
         r = evaluate_policy(key, pol, _evaluators(cfg, key, None, chain=False,
                                                   walkers=cfg["fixed_action"]["screen_walkers"]),
                             **common)["closed_loop"]
         sct = r.sct_3g if np.isfinite(r.sct_3g) else np.inf
         screen.append((-r.completed_1km, r.falls, sct, a))
     best = min(screen)[3]
-    pol = fixed_action_policy(grid, lib, best, heights, probs)
+    pol = fixed_action_policy(grid, lib, best, run.heights, run.probs)
     return best, pol, {"library": "flat gains (FLAT_KP/KD), Table 6.2 bounds, "
                                   f"{n_act} actions (step size x heuristic w)",
                        "action": int(best),
                        "alpha_des_rad": float(np.asarray(lib.alpha_des)[best]),
                        "screen": [{"action": s[3], "completed_1km": -s[0], "falls": s[1]}
                                   for s in screen]}
+
+
+def _compare_controllers(run: _Run, s: _Solved, hierarchical: dict, base_key: dict):
+    """Stage 4: the robustness policy and the best fixed action on the thesis triple's
+    terrain draws (one cached piece) -> (controllers, the fixed action's screening info)."""
+    cfg = run.cfg
+    k_cl, k_ch = _walk_keys(run)
+
+    def compare():
+        rob = evaluate_policy(k_cl, s.pols[-1], _evaluators(cfg, k_cl, k_ch), **_common(run, s))
+        _, fixed_pol, fixed_info = _fixed_action(run, jax.random.fold_in(run.key, KEY_FIXED),
+                                                 s.grid)
+        fixed = evaluate_policy(k_cl, fixed_pol, _evaluators(cfg, k_cl, None, chain=False),
+                                params=run.params, x0=run.x0, target_m=run.km)
+        return {"robustness": closed_loop_entry(rob["closed_loop"]),
+                "best_fixed_action": closed_loop_entry(fixed["closed_loop"]),
+                "fixed_info": fixed_info}
+
+    cmp = cached_phase(run.out / "phases", "controllers", {
+        **base_key, "closed_loop": cfg["closed_loop"], "chain": cfg["chain"],
+        "fixed_action": cfg["fixed_action"]}, compare, label="continuous controllers")
+    return ({"hierarchical": hierarchical, "robustness": cmp["robustness"],
+             "best_fixed_action": cmp["best_fixed_action"]}, cmp["fixed_info"])
 
 
 def _answer(ctrl: dict) -> dict:
@@ -271,129 +416,52 @@ def _spread(vals: dict) -> dict:
                 else 0.0, "n_seeds": len(v)} for k, v in vals.items()}
 
 
+def _timed(timings: dict, name: str, fn, *args):
+    """``fn(*args)``, its wall time stored as ``timings[name]``."""
+    t0 = time.perf_counter()
+    r = fn(*args)
+    timings[name] = time.perf_counter() - t0
+    return r
+
+
 def main(argv=None) -> dict:
     """Run the experiment (``--tiny``: the TINY settings, for tests)."""
     cfg, out = parse_config("continuous", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                             tiny=TINY, rules=RULES)
     t_start = time.perf_counter()
     timings = {}
-    params = ModelParams(max_step_time=float(cfg["max_step_time_s"]))
-    steps_rad = (None if cfg["step_sizes_deg"] is None
-                 else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
-    actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], steps_rad)
-    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
-    probs = terrain.gaussian(float(cfg["sigma"]), heights)
-    x0 = thesis.state_si(thesis.WALK_START_STATE)
-    km = float(cfg["km_m"])
-    key = jax.random.PRNGKey(int(cfg["seed"]))
+    run = _setup(cfg, out)
     triples, thesis_cols, curves = _triples(cfg)
 
-    # --- 1-2. the grid and the policies -------------------------------------------------------
-    t0 = time.perf_counter()
-    grid, grid_info = _fit_grid(cfg, out, jax.random.fold_in(key, KEY_GRID), params, actions,
-                                heights, probs, x0, triples)
-    succ = cached_successors(out / "successors", params, grid, actions, heights,
-                             chunk_size=int(cfg["chunk_size"]), label="fitted grid")
-    idx, w = succ.weights("simplex", "stop")
-    op = TransitionOperator.from_successors(idx, w)
-    pols = solve_policies(succ, actions, probs, weights=triples, robustness=True,
-                          gamma=cfg["gamma"], tol=cfg["tol"], operator=op)
-    timings["grid_and_policies_s"] = time.perf_counter() - t0
-    recipe = (f"fit_walk_axes (refine {list(cfg['grid']['refine'])}, coverage "
-              f"{cfg['grid']['coverage']}) to closed-loop walks of the simplex policies of "
-              f"Table 5.1 at stride {list(cfg['grid']['base_stride'])} (every triple and the "
-              "robustness cost); simplex VI on the fitted grid (off-grid successors = falls)")
-    print(f"[continuous] fitted grid {grid.shape} = {grid.n_states} states; successors "
-          f"inside its box {succ.inside_fraction(probs):.4f}")
-
-    # --- 3. every triple: closed loop + successor-lookup chain -------------------------------
-    common = {"params": params, "x0": x0, "successors": succ, "target_m": km,
-              "weights": (idx, w), "operator": op}
-    k_cl = jax.random.fold_in(key, KEY_WALK)  # one key: every controller on the same draws
-    k_ch = jax.random.fold_in(key, KEY_CHAIN)
-    t0 = time.perf_counter()
-    entries, walks = [], []
-    # what every cached piece below depends on besides its own settings (+ the code version)
-    base_key = {"grid": grid.to_dict(), "seed": cfg["seed"], "sigma": cfg["sigma"],
-                "p": float(cfg["max_step_time_s"]),
-                "actions": [cfg["step_sizes_deg"], cfg["heuristic_weights"]],
-                "vi": [cfg["gamma"], cfg["tol"]], "km": km}
-    for b, pol in enumerate(pols[:-1]):
-        def evaluate(pol=pol):
-            pev = evaluate_policy(k_cl, pol, _evaluators(cfg, k_cl, k_ch), **common)
-            return {"closed_loop": closed_loop_entry(pev["closed_loop"]),
-                    "chain": chain_entry(pev["successor_lookup"]), "walks": _walks(pev)}
-
-        # one file per triple (content-keyed: grid, weights, settings): a stopped run resumes
-        r = cached_phase(out / "phases", f"triple_{b:03d}", {
-            **base_key, "weights": triples[b], "closed_loop": cfg["closed_loop"],
-            "chain": cfg["chain"]}, evaluate, label=f"continuous triple {b}")
-        c, m = r["closed_loop"], r["chain"]
-        entries.append({"weights": [float(v) for v in triples[b]], "closed_loop": c,
-                        "chain": m, "thesis_pipeline": None if thesis_cols is None
-                        else thesis_cols[b]})
-        walks.append({k: np.asarray(v) for k, v in r["walks"].items()})
-        print(f"[continuous] triple {b}: closed loop done {c['completed_1km']:.2f} falls "
-              f"{c['falls']} exits {c['grid_exits']} v {c['speed_mps'] or 0:.3f} SCT "
-              f"{c['sct_3g'] or 0:.3f} | chain v {m['speed_mps'] or 0:.3f} SCT "
-              f"{m['sct_3g'] or 0:.3f} MFPT {m['mfpt_steps']}")
-    timings["triples_s"] = time.perf_counter() - t0
-
-    # --- 4. controllers on the same terrain draws --------------------------------------------
-    t0 = time.perf_counter()
-
-    def compare():
-        rob = evaluate_policy(k_cl, pols[-1], _evaluators(cfg, k_cl, k_ch), **common)
-        _, fixed_pol, fixed_info = _fixed_action(
-            cfg, jax.random.fold_in(key, KEY_FIXED), params, grid, x0, probs, heights,
-            steps_rad, km, {"params": params, "x0": x0, "target_m": km})
-        fixed = evaluate_policy(k_cl, fixed_pol, _evaluators(cfg, k_cl, None, chain=False),
-                                params=params, x0=x0, target_m=km)
-        return {"robustness": closed_loop_entry(rob["closed_loop"]),
-                "best_fixed_action": closed_loop_entry(fixed["closed_loop"]),
-                "fixed_info": fixed_info}
-
-    cmp = cached_phase(out / "phases", "controllers", {
-        **base_key, "closed_loop": cfg["closed_loop"], "chain": cfg["chain"],
-        "fixed_action": cfg["fixed_action"]}, compare, label="continuous controllers")
-    fixed_info = cmp["fixed_info"]
-    controllers = {"hierarchical": entries[0]["closed_loop"],
-                   "robustness": cmp["robustness"],
-                   "best_fixed_action": cmp["best_fixed_action"]}
-    timings["controllers_s"] = time.perf_counter() - t0
-
-    # --- 5. Fig. 5.6 on the continuous model (one cached piece per sigma) ----------------------
-    t0 = time.perf_counter()
-    fig56 = _fig5_6(cfg, jax.random.fold_in(key, KEY_FIG56), succ, actions, op, idx, w,
-                    params, x0, heights, out=out, base_key=base_key)
-    timings["fig5_6_s"] = time.perf_counter() - t0
-
-    # --- 6. spread over terrain seeds (one cached piece per seed) -----------------------------
-    t0 = time.perf_counter()
-    spread = _seed_spread(cfg, jax.random.fold_in(key, KEY_SPREAD), pols, common, out=out,
-                          base_key=base_key)
-    timings["spread_s"] = time.perf_counter() - t0
+    s = _timed(timings, "grid_and_policies_s", _grid_and_policies, run, triples)
+    base_key = _base_key(run, s.grid)
+    entries, walks = _timed(timings, "triples_s", _evaluate_triples, run, s, triples,
+                            thesis_cols, base_key)
+    controllers, fixed_info = _timed(timings, "controllers_s", _compare_controllers, run, s,
+                                     entries[0]["closed_loop"], base_key)
+    fig56 = _timed(timings, "fig5_6_s", _fig5_6, run, s, base_key)
+    spread = _timed(timings, "spread_s", _seed_spread, run, s, base_key)
 
     sp = np.array([e["closed_loop"]["speed_mps"] or np.nan for e in entries])
     sc = np.array([e["closed_loop"]["sct_3g"] or np.nan for e in entries])
     ok = np.array([e["closed_loop"]["completed_1km"] >= COMPLETE for e in entries])
     lab, cen = operating_points(np.where(ok, sp, np.nan), np.where(ok, sc, np.nan))
     record = {
-        "grid": {"states": int(grid.n_states), "recipe": recipe},
+        "grid": {"states": int(s.grid.n_states), "recipe": _recipe(cfg)},
         "triples": entries, "controllers": controllers, "fig5_6": fig56, "spread": spread,
     }
     summary = {
         "experiment": "continuous", "quick": cfg["quick"], "sigma": cfg["sigma"],
         "record": record,
-        "grid": {**grid_info, "axes_si": grid.to_dict(),
-                 "successors_inside_box": succ.inside_fraction(probs)},
+        "grid": {**s.grid_info, "axes_si": s.grid.to_dict(),
+                 "successors_inside_box": s.succ.inside_fraction(run.probs)},
         "operating_points": {"n": int(cen.shape[0]), "centres": cen, "labels": lab,
                              "from": f"closed-loop walks of triples completing >= {COMPLETE}"},
         "fixed_action": fixed_info, "answer": _answer(controllers),
         "targets": _targets(entries),
         "timings_s": {**timings, "total": time.perf_counter() - t_start},
     }
-    _fig6_1(out / "fig6_1_continuous.png", entries, walks, cen, cfg, km, curves)
+    _fig6_1(out / "fig6_1_continuous.png", entries, walks, cen, cfg, run.km, curves)
     _plot_fig5_6(out / "fig5_6_continuous.png", fig56, cfg)
     write_json(out / "summary.json", summary)
     tt = summary["targets"]
@@ -404,12 +472,13 @@ def main(argv=None) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
-            base_key: dict) -> dict:
+def _fig5_6(run: _Run, sol: _Solved, base_key: dict) -> dict:
     """The robustness policy's MFPT [steps] at each sigma (None: infinite) from four
     evaluators (module docstring); the closed loops' counted falls beside them. Each sigma is
     one cached piece (``<out>/phases/fig5_6_<i>.json``), so a stopped run resumes there."""
-    fc = cfg["fig5_6"]
+    cfg, fc = run.cfg, run.cfg["fig5_6"]
+    key = jax.random.fold_in(run.key, KEY_FIG56)
+    succ, op, out = sol.succ, sol.op, run.out
     sigmas = np.linspace(float(fc["start"]), float(fc["stop"]), int(fc["num"]))
     op_near = succ.operator("nearest", "stop")
     table = succ.table("stop")
@@ -420,9 +489,9 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
     one = {"n_walkers": 1, "max_steps": 1}  # a chain's MFPT is exact: its walks are not used
     cl = {"n_walkers": int(fc["n_walkers"]), "max_steps": int(fc["max_steps"]),
           "off_grid": "nearest", "final_x": False}
-    common = {"params": params, "x0": x0, "table": table, "successors": succ,
+    common = {"params": run.params, "x0": run.x0, "table": table, "successors": succ,
               "target_m": float("inf")}
-    probs = np.stack([np.asarray(terrain.gaussian(float(s), heights)) for s in sigmas])
+    probs = np.stack([np.asarray(terrain.gaussian(float(sg), run.heights)) for sg in sigmas])
     solved = {}
 
     def policies(i):
@@ -431,9 +500,9 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
         if not solved:
             kw = {"gamma": cfg["gamma"], "tol": cfg["tol"], "table": table}
             solved["nearest"] = solve_robustness_sweep(
-                succ, actions, probs, rule="nearest", operator=op_near, **kw)
+                succ, run.actions, probs, rule="nearest", operator=op_near, **kw)
             solved["simplex"] = solve_robustness_sweep(
-                succ, actions, probs, operator=op, **kw)
+                succ, run.actions, probs, operator=op, **kw)
         return solved["nearest"][i], solved["simplex"][i]
 
     for i, s in enumerate(sigmas):
@@ -444,7 +513,7 @@ def _fig5_6(cfg, key, succ, actions, op, idx, w, params, x0, heights, *, out,
             r = evaluate_policy(k, simp, [Chain(kind="interpolated", **one),
                                           Chain(kind="successor_lookup", **one),
                                           ClosedLoop(**cl)],
-                                weights=(idx, w), operator=op, **common)
+                                weights=sol.weights, operator=op, **common)
             r_c = evaluate_policy(jax.random.fold_in(k, 1), simp,
                                   [ClosedLoop(**cl, continuous_sigma=float(s))], **common)
             vals = (r_near["tensor"], r["interpolated"], r["successor_lookup"],
@@ -478,12 +547,14 @@ def _finite(v):
     return float(v) if v is not None and np.isfinite(v) else None
 
 
-def _seed_spread(cfg, key, pols, common, *, out, base_key: dict) -> dict:
+def _seed_spread(run: _Run, sol: _Solved, base_key: dict) -> dict:
     """The headline closed-loop numbers over ``spread.n_seeds`` terrain seeds: the thesis
     triple's and the robustness policy's speed, SCT and completion (``spread.n_walkers``
     walkers), and with ``spread.fig6_1_walkers`` walkers per triple the Fig. 6.1 points'
     per-triple sd (mean over triples), walking fraction and operating-point count. Each seed
     is one cached piece (``<out>/phases/spread_<seed>.json``)."""
+    cfg, pols, common = run.cfg, sol.pols, _common(run, sol)
+    key, out = jax.random.fold_in(run.key, KEY_SPREAD), run.out
     sc = cfg["spread"]
     vals = {k: [] for k in ("thesis_triple.speed_mps", "thesis_triple.sct_3g",
                             "thesis_triple.completed_1km", "robustness.speed_mps",
