@@ -81,6 +81,13 @@ def _samples_probs(option: str, path, heights):
 
 
 def register(sub) -> None:
+    """Add ``table``, ``solve`` and ``sweep-roughness`` to the CLI's subparsers."""
+    _register_table(sub)
+    _register_solve(sub)
+    _register_sweep(sub)
+
+
+def _register_table(sub) -> None:
     p = sub.add_parser("table", help="build (or resume) an MDP transition table and save it",
                        description="Simulate every grid state x action x terrain height and "
                                    "save the transition table (.npz + .json). An interrupted "
@@ -123,6 +130,8 @@ def register(sub) -> None:
                         "with one line instead of waiting for it and reusing its table")
     p.set_defaults(func=run_table, check=check_table)
 
+
+def _register_solve(sub) -> None:
     p = sub.add_parser("solve", help="value iteration + MFPT on a saved table (JSON out)",
                        description="Solve value iteration (Eq. 5.1) on a saved transition table "
                                    "for one terrain roughness, with the Eq. 5.3 robustness or "
@@ -168,6 +177,8 @@ def register(sub) -> None:
                         "vertex chain's (default %(default)s: the vertex chain only)")
     p.set_defaults(func=run_solve, check=_check_solve_args)
 
+
+def _register_sweep(sub) -> None:
     p = sub.add_parser("sweep-roughness", help="MFPT vs sigma (one vmapped VI + MFPT call)",
                        description="For each terrain roughness sigma, solve the Eq. 5.3 "
                                    "robustness value iteration on a saved table and the MFPT "

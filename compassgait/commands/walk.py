@@ -43,6 +43,13 @@ def _add_common(p) -> None:
 
 
 def register(sub) -> None:
+    """Add ``walk``, ``animate`` and ``reproduce`` to the CLI's subparsers."""
+    _register_walk(sub)
+    _register_animate(sub)
+    _register_reproduce(sub)
+
+
+def _register_walk(sub) -> None:
     p = sub.add_parser("walk", help="learn a ch. 6 policy (Eq. 6.1 VI) and walk 1 km on the "
                                     "chain and closed loop on the continuous model",
                        description="Build/reuse the transition table, solve Eq. 6.1 value "
@@ -87,6 +94,8 @@ def register(sub) -> None:
                    help="PNG file of the closed-loop state trajectory (default: none)")
     p.set_defaults(func=run_walk, check=check_walk)
 
+
+def _register_animate(sub) -> None:
     p = sub.add_parser("animate", help="stick-figure GIF of a closed-loop walk",
                        description="Build/reuse the transition table, solve Eq. 6.1 value "
                                    "iteration for the weights, walk closed loop on the "
@@ -104,6 +113,8 @@ def register(sub) -> None:
                    help="also save the state-trajectory PNG to this file (default: none)")
     p.set_defaults(func=run_animate, check=check_animate)
 
+
+def _register_reproduce(sub) -> None:
     p = sub.add_parser("reproduce", help="run every experiment (ch. 3-6) and write summary.md",
                        description="Runs the experiments ch3..ch6 in order (reusing complete "
                                    "ones with the same arguments and code, so an interrupted run "

@@ -71,6 +71,7 @@ import collections
 import hashlib
 import threading
 import weakref
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -279,134 +280,52 @@ class TransitionOperator(eqx.Module):
     def _build(cls, row, col, hk, cw, unit, n_s, n_a, n_k, support,
                layout="auto") -> TransitionOperator:
         n_rows = n_s * n_a
-        key = row * n_s + col
-        uniq, inverse = np.unique(key, return_inverse=True)
-        inverse = inverse.ravel()
-        single = uniq.size == key.size
-        del key
-        e_row = uniq // n_s
-        e_col = (uniq % n_s).astype(np.int32)
-        width = np.bincount(e_row, minlength=n_rows)
-        starts = np.concatenate([[0], np.cumsum(width)[:-1]])
-        slot = np.arange(uniq.size) - starts[e_row]
+        en = _entries(row, col, hk, cw, n_s, n_rows)
+        width = en.width
         sup_h = np.flatnonzero(np.asarray(support, bool))  # the heights kept, in order
-        n_nonempty = int(np.count_nonzero(width))
-        slots_ok = single and unit and uniq.size > 0
-        if layout == "slots" and not slots_ok:
-            raise ValueError("layout='slots': needs unit weights with one height per entry (a "
-                             "nearest-bin table whose heights never share a successor); use "
-                             "'auto'")
-        if layout == "auto":
-            n_terms_exact = int(np.unique(width[width > 0]).sum())
-            if slots_ok and sup_h.size * n_nonempty <= SLOTS_MAX_PAD * uniq.size:
-                layout = "slots"
-            else:
-                layout = "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"
+        layout = _choose_layout(layout, en, unit, sup_h)
         # bucket width of each row: its own width, or (padded) its width class
         bwidth = width_classes(width) if layout == "padded" else width
-        padded = layout == "padded"
-        if single:  # one contribution per entry: its height and weight, in entry order
-            e_h = np.empty(uniq.size, HEIGHT_DTYPE)
-            e_h[inverse] = hk
-            e_w = np.empty(uniq.size)
-            e_w[inverse] = cw
-        buckets, flat_pos = [], np.empty(uniq.size, np.int64)
+        buckets, flat_pos = [], np.empty(en.uniq.size, np.int64)
         out_pos = np.full(n_rows, -1, np.int64)
         entry_row, entry_col = [], []
         offset, done_rows = 0, 0
         if layout == "slots":
-            # one bucket, rows in (s, a) order, slot i = kept height sup_h[i]; a row without
-            # a successor at that height points to state n_s, the zero row the sweep appends
-            rows = np.flatnonzero(width > 0)
-            nr = rows.size
-            local = np.full(n_rows, -1, np.int64)
-            local[rows] = np.arange(nr)
-            slot_of_h = np.full(n_k, -1, np.int64)
-            slot_of_h[sup_h] = np.arange(sup_h.size)
-            lin = slot_of_h[e_h.astype(np.int64)] * nr + local[e_row]
-            cols = np.full(sup_h.size * nr, n_s, np.int64)
-            cols[lin] = e_col
-            flat_pos[:] = lin
-            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(sup_h.size, nr),
-                                                   col_dtype(n_s + 1)),
-                                  heights=None, weights=None, offset=0, n_rows=int(nr),
-                                  width=int(sup_h.size),
-                                  slot_heights=tuple(int(x) for x in sup_h)))
-            er = np.full(sup_h.size * nr, -1, np.int32)
-            er[lin] = e_row
+            bucket, er, ec, lin, rows = _slots_bucket(en, sup_h, n_s, n_k, n_rows)
+            buckets.append(bucket)
             entry_row.append(er)
-            entry_col.append(np.where(er >= 0, cols, 0))
-            out_pos[rows] = np.arange(nr)
-            offset, done_rows = sup_h.size * nr, nr
+            entry_col.append(ec)
+            flat_pos[:] = lin
+            out_pos[rows] = np.arange(rows.size)
+            offset, done_rows = sup_h.size * rows.size, rows.size
         # the slots layout holds every row in its one block: no width buckets
         bucket_widths = [] if layout == "slots" else np.unique(bwidth[width > 0])
         for wb in (int(x) for x in bucket_widths):
-            rows = np.flatnonzero((bwidth == wb) & (width > 0))
-            nr = rows.size
-            local = np.full(n_rows, -1, np.int64)
-            local[rows] = np.arange(nr)
-            sel = np.flatnonzero(bwidth[e_row] == wb)
-            lin = slot[sel] * nr + local[e_row[sel]]  # slot-major position in the bucket
-            # slots past a row's own width (padded layout) are padding: successor 0, mass 0
-            cols = np.zeros(nr * wb, np.int32)
-            cols[lin] = e_col[sel]
-            heights = weights = None
-            slot_h = ()
-            if single:
-                h = np.zeros(nr * wb, HEIGHT_DTYPE)
-                h[lin] = e_h[sel]
-                h = h.reshape(wb, nr)
-                slot_h = tuple(int(hs[0]) if np.all(hs == hs[0]) else -1 for hs in h)
-                heights = jnp.asarray(h)
-                if not unit or padded:  # a padding slot needs weight 0
-                    ww = np.zeros(nr * wb)
-                    ww[lin] = e_w[sel]
-                    weights = jnp.asarray(ww.reshape(wb, nr), _float())
-            flat_pos[sel] = offset + lin
-            buckets.append(Bucket(cols=jnp.asarray(cols.reshape(wb, nr), col_dtype(n_s)),
-                                  heights=heights, weights=weights, offset=offset,
-                                  n_rows=int(nr), width=wb, slot_heights=slot_h))
-            er = np.full(nr * wb, -1, np.int32)
-            er[lin] = e_row[sel]
+            bucket, er, ec, pos, sel, rows = _width_bucket(
+                en, wb, bwidth, n_s=n_s, n_rows=n_rows, unit=unit, padded=layout == "padded",
+                offset=offset)
+            buckets.append(bucket)
             entry_row.append(er)
-            entry_col.append(cols)
-            out_pos[rows] = done_rows + np.arange(nr)
-            offset += nr * wb
-            done_rows += nr
+            entry_col.append(ec)
+            flat_pos[sel] = pos
+            out_pos[rows] = done_rows + np.arange(rows.size)
+            offset += rows.size * wb
+            done_rows += rows.size
         row_empty = out_pos < 0
         result_row, min_pad, min_valid = _min_stage(row_empty, out_pos, n_s, n_a, done_rows,
                                                     slots=layout == "slots")
         seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
-        if layout == "segments":  # flat entries sorted by their row's result position
-            f_row = np.concatenate([np.tile(np.flatnonzero(width == b.width), b.width)
-                                    for b in buckets]) if buckets else np.zeros(0, np.int64)
-            f_col = np.zeros(offset, np.int32)
-            f_col[flat_pos] = e_col
-            pos = out_pos[f_row]
-            order_e = np.argsort(pos, kind="stable")
-            seg["seg_perm"] = jnp.asarray(order_e, INDEX_DTYPE)
-            seg["seg_cols"] = jnp.asarray(f_col[order_e], col_dtype(n_s))
-            seg["seg_ids"] = jnp.asarray(pos[order_e], jnp.int32)
-            if single:
-                f_h = np.zeros(offset, HEIGHT_DTYPE)
-                f_h[flat_pos] = e_h
-                seg["seg_heights"] = jnp.asarray(f_h[order_e])
-                if not unit:
-                    f_w = np.zeros(offset)
-                    f_w[flat_pos] = e_w
-                    seg["seg_weights"] = jnp.asarray(f_w[order_e], _float())
-            buckets = [Bucket(cols=jnp.zeros((0, 0), INDEX_DTYPE), heights=None, weights=None,
-                              offset=b.offset, n_rows=b.n_rows, width=b.width)
-                       for b in buckets]  # sizes only (no unrolled sweep)
+        if layout == "segments":
+            seg, buckets = _segments(en, buckets, flat_pos=flat_pos, out_pos=out_pos,
+                                     n_entries=offset, n_s=n_s, unit=unit)
         out_pos[row_empty] = done_rows  # rows without entries: the zero row
-        out_order = out_pos
-        c_entry = flat_pos[inverse]
+        c_entry = flat_pos[en.inverse]
         order = np.argsort(c_entry, kind="stable")
 
         def cat(xs):
             return np.concatenate(xs).astype(np.int32) if xs else np.zeros(0, np.int32)
 
-        return cls(buckets=tuple(buckets), out_order=jnp.asarray(out_order, INDEX_DTYPE),
+        return cls(buckets=tuple(buckets), out_order=jnp.asarray(out_pos, INDEX_DTYPE),
                    contrib_entry=jnp.asarray(c_entry[order], jnp.int32),
                    contrib_height=jnp.asarray(hk[order], INDEX_DTYPE),
                    contrib_weight=jnp.asarray(cw[order], _float()),
@@ -415,7 +334,7 @@ class TransitionOperator(eqx.Module):
                    row_empty=jnp.asarray(row_empty), min_pad=jnp.asarray(min_pad, INDEX_DTYPE),
                    min_valid=min_valid,
                    n_states=int(n_s), n_actions=int(n_a), n_heights=int(n_k),
-                   n_entries=int(offset), single_height=bool(single), support=support,
+                   n_entries=int(offset), single_height=bool(en.single), support=support,
                    n_results=int(done_rows), layout=layout)
 
     # --- sizes ---------------------------------------------------------------------------
@@ -574,6 +493,141 @@ class TransitionOperator(eqx.Module):
         """Q [S, A, B] = cost_bar [S, A, B] + gamma * expected_next (values [S, B])."""
         ev = self.expected_next(values, mass).reshape(self.n_states, self.n_actions, -1)
         return cost_bar + gamma * ev
+
+
+class _Entries(NamedTuple):
+    """The operator's entries, one per distinct (row, successor) pair, in sorted order."""
+
+    uniq: np.ndarray  # row * n_s + successor of each entry [E]
+    inverse: np.ndarray  # entry of each contribution [C]
+    single: bool  # one contribution per entry (no two heights share a successor)
+    row: np.ndarray  # row (s * A + a) of each entry [E]
+    col: np.ndarray  # successor of each entry [E]
+    width: np.ndarray  # entries per row [S * A]
+    slot: np.ndarray  # each entry's position within its row [E]
+    height: np.ndarray | None  # each entry's height index, when single [E]
+    weight: np.ndarray | None  # each entry's weight, when single [E]
+
+
+def _entries(row, col, hk, cw, n_s: int, n_rows: int) -> _Entries:
+    """Merge contributions (row, col, height hk, weight cw) [C] into entries."""
+    key = row * n_s + col
+    uniq, inverse = np.unique(key, return_inverse=True)
+    inverse = inverse.ravel()
+    single = uniq.size == key.size
+    del key
+    e_row = uniq // n_s
+    width = np.bincount(e_row, minlength=n_rows)
+    starts = np.concatenate([[0], np.cumsum(width)[:-1]])
+    e_h = e_w = None
+    if single:  # one contribution per entry: its height and weight, in entry order
+        e_h = np.empty(uniq.size, HEIGHT_DTYPE)
+        e_h[inverse] = hk
+        e_w = np.empty(uniq.size)
+        e_w[inverse] = cw
+    return _Entries(uniq=uniq, inverse=inverse, single=single, row=e_row,
+                    col=(uniq % n_s).astype(np.int32), width=width,
+                    slot=np.arange(uniq.size) - starts[e_row], height=e_h, weight=e_w)
+
+
+def _choose_layout(layout: str, en: _Entries, unit: bool, sup_h) -> str:
+    """The layout ``"auto"`` resolves to (or ``layout``, checked): ``slots`` where unit
+    weights with one height per entry pad to at most SLOTS_MAX_PAD x the entries, else
+    ``buckets`` up to MAX_UNROLLED_TERMS distinct row widths, else ``padded``."""
+    width = en.width
+    slots_ok = en.single and unit and en.uniq.size > 0
+    if layout == "slots" and not slots_ok:
+        raise ValueError("layout='slots': needs unit weights with one height per entry (a "
+                         "nearest-bin table whose heights never share a successor); use "
+                         "'auto'")
+    if layout != "auto":
+        return layout
+    n_nonempty = int(np.count_nonzero(width))
+    if slots_ok and sup_h.size * n_nonempty <= SLOTS_MAX_PAD * en.uniq.size:
+        return "slots"
+    n_terms_exact = int(np.unique(width[width > 0]).sum())
+    return "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"
+
+
+def _slots_bucket(en: _Entries, sup_h, n_s: int, n_k: int, n_rows: int):
+    """The ``slots`` layout's one bucket: rows in (s, a) order, slot i = kept height
+    sup_h[i]; a row without a successor at that height points to state n_s, the zero row the
+    sweep appends -> (bucket, entry rows, entry columns, entry positions, rows)."""
+    rows = np.flatnonzero(en.width > 0)
+    nr = rows.size
+    local = np.full(n_rows, -1, np.int64)
+    local[rows] = np.arange(nr)
+    slot_of_h = np.full(n_k, -1, np.int64)
+    slot_of_h[sup_h] = np.arange(sup_h.size)
+    lin = slot_of_h[en.height.astype(np.int64)] * nr + local[en.row]
+    cols = np.full(sup_h.size * nr, n_s, np.int64)
+    cols[lin] = en.col
+    bucket = Bucket(cols=jnp.asarray(cols.reshape(sup_h.size, nr), col_dtype(n_s + 1)),
+                    heights=None, weights=None, offset=0, n_rows=int(nr),
+                    width=int(sup_h.size), slot_heights=tuple(int(x) for x in sup_h))
+    er = np.full(sup_h.size * nr, -1, np.int32)
+    er[lin] = en.row
+    return bucket, er, np.where(er >= 0, cols, 0), lin, rows
+
+
+def _width_bucket(en: _Entries, wb: int, bwidth, *, n_s: int, n_rows: int, unit: bool,
+                  padded: bool, offset: int):
+    """The bucket of the rows of bucket width ``wb`` (slot-major), starting at entry
+    ``offset`` -> (bucket, entry rows, entry columns, entry positions, entries, rows)."""
+    width = en.width
+    rows = np.flatnonzero((bwidth == wb) & (width > 0))
+    nr = rows.size
+    local = np.full(n_rows, -1, np.int64)
+    local[rows] = np.arange(nr)
+    sel = np.flatnonzero(bwidth[en.row] == wb)
+    lin = en.slot[sel] * nr + local[en.row[sel]]  # slot-major position in the bucket
+    # slots past a row's own width (padded layout) are padding: successor 0, mass 0
+    cols = np.zeros(nr * wb, np.int32)
+    cols[lin] = en.col[sel]
+    heights = weights = None
+    slot_h = ()
+    if en.single:
+        h = np.zeros(nr * wb, HEIGHT_DTYPE)
+        h[lin] = en.height[sel]
+        h = h.reshape(wb, nr)
+        slot_h = tuple(int(hs[0]) if np.all(hs == hs[0]) else -1 for hs in h)
+        heights = jnp.asarray(h)
+        if not unit or padded:  # a padding slot needs weight 0
+            ww = np.zeros(nr * wb)
+            ww[lin] = en.weight[sel]
+            weights = jnp.asarray(ww.reshape(wb, nr), _float())
+    bucket = Bucket(cols=jnp.asarray(cols.reshape(wb, nr), col_dtype(n_s)), heights=heights,
+                    weights=weights, offset=offset, n_rows=int(nr), width=wb,
+                    slot_heights=slot_h)
+    er = np.full(nr * wb, -1, np.int32)
+    er[lin] = en.row[sel]
+    return bucket, er, cols, offset + lin, sel, rows
+
+
+def _segments(en: _Entries, buckets: list, *, flat_pos, out_pos, n_entries: int, n_s: int,
+              unit: bool):
+    """The ``segments`` layout: flat entries sorted by their row's result position -> (the
+    ``seg_*`` fields, buckets reduced to their sizes: no unrolled sweep)."""
+    f_row = np.concatenate([np.tile(np.flatnonzero(en.width == b.width), b.width)
+                            for b in buckets]) if buckets else np.zeros(0, np.int64)
+    f_col = np.zeros(n_entries, np.int32)
+    f_col[flat_pos] = en.col
+    pos = out_pos[f_row]
+    order_e = np.argsort(pos, kind="stable")
+    seg = dict.fromkeys(("seg_perm", "seg_cols", "seg_ids", "seg_heights", "seg_weights"))
+    seg["seg_perm"] = jnp.asarray(order_e, INDEX_DTYPE)
+    seg["seg_cols"] = jnp.asarray(f_col[order_e], col_dtype(n_s))
+    seg["seg_ids"] = jnp.asarray(pos[order_e], jnp.int32)
+    if en.single:
+        f_h = np.zeros(n_entries, HEIGHT_DTYPE)
+        f_h[flat_pos] = en.height
+        seg["seg_heights"] = jnp.asarray(f_h[order_e])
+        if not unit:
+            f_w = np.zeros(n_entries)
+            f_w[flat_pos] = en.weight
+            seg["seg_weights"] = jnp.asarray(f_w[order_e], _float())
+    return seg, [Bucket(cols=jnp.zeros((0, 0), INDEX_DTYPE), heights=None, weights=None,
+                        offset=b.offset, n_rows=b.n_rows, width=b.width) for b in buckets]
 
 
 def _put(x: np.ndarray):
