@@ -171,6 +171,64 @@ def git_commit(root: Path = REPO_ROOT) -> tuple[str | None, bool | None]:
 
 # --- the run ---------------------------------------------------------------------------------
 
+def _check_args(names: list, overrides: dict, record) -> None:
+    """``only``, ``overrides`` and ``record``, before any work."""
+    bad = [n for n in names if n not in EXPERIMENTS]
+    if bad:
+        raise ValueError(f"only={bad}: unknown experiments; choose from {EXPERIMENTS}")
+    bad = [n for n in overrides if n not in EXPERIMENTS]
+    if bad:
+        raise ValueError(f"overrides={bad}: unknown experiments; choose from {EXPERIMENTS}")
+    if record is not None:
+        from compassgait.io import check_output_path
+
+        check_output_path(Path(record), "--record", suffix=".json")
+
+
+def _run_phase(name: str, main, argv: list, out: Path, counter: str, pred: float,
+               progress: bool) -> dict:
+    """Run one experiment's ``main(argv)`` with its progress bar and peak-memory reading;
+    write its completion marker -> its status entry."""
+    from compassgait.experiment import release_compiled
+    from compassgait.io import write_json
+
+    print(f"[reproduce] {counter} {name}: running {' '.join(argv)} (predicted {pred:.0f} s)")
+    release_compiled()  # the previous phase's compiled programs and their constants
+    exact = telemetry.reset_peak_rss()
+    bar = telemetry.PhaseProgress(name, pred, progress and pred > 0)
+    t0 = time.perf_counter()
+    try:
+        main(argv)
+    finally:
+        bar.close()
+    dt = time.perf_counter() - t0
+    rss = telemetry.peak_rss_gib(exact)
+    missing = [f for f in EXPECTED_FILES[name] if not (out / name / f).exists()]
+    if missing:
+        raise RuntimeError(f"experiment {name} finished without writing {missing}")
+    write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt,
+                                     "peak_rss_gib": rss,
+                                     "rss_method": "VmHWM" if exact else "ru_maxrss"})
+    print(f"[reproduce] {name}: done in {dt:.0f} s, peak RSS {rss:.2f} GiB")
+    if rss > MEMORY_LIMIT_GIB:
+        print(f"[reproduce] WARNING: {name} peaked at {rss:.2f} GiB, above the "
+              f"{MEMORY_LIMIT_GIB:g} GiB the full run is meant to stay under")
+    return {"status": "ran", "seconds": dt, "peak_rss_gib": rss}
+
+
+def _publish(out: Path, dest: Path, mode: str) -> None:
+    """Copy :data:`PUBLISHED_FIGURES` to ``dest`` as ``<figure>_<mode>.png``."""
+    import shutil
+
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in PUBLISHED_FIGURES:
+        src_f = out / f
+        if src_f.exists():
+            target = dest / f"{src_f.stem}_{mode}{src_f.suffix}"
+            shutil.copyfile(src_f, target)
+            print(f"[reproduce] published {src_f} -> {target}")
+
+
 def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
               only=None, force: bool = False, mains: dict | None = None,
               progress: bool = True, overrides: dict | None = None,
@@ -189,25 +247,13 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     Returns {name: {"status": "ran" | "reused", "seconds": s, "peak_rss_gib": g}} (for a
     reused phase, what was measured when it ran).
     """
-    from compassgait.io import write_json
-
     names = list(EXPERIMENTS if only is None else only)
-    bad = [n for n in names if n not in EXPERIMENTS]
-    if bad:
-        raise ValueError(f"only={bad}: unknown experiments; choose from {EXPERIMENTS}")
     overrides = dict(overrides or {})
-    bad = [n for n in overrides if n not in EXPERIMENTS]
-    if bad:
-        raise ValueError(f"overrides={bad}: unknown experiments; choose from {EXPERIMENTS}")
-    if record is not None:
-        from compassgait.io import check_output_path
-
-        check_output_path(Path(record), "--record", suffix=".json")
+    _check_args(names, overrides, record)
     mode = run_mode(quick, tiny)
     out = default_out(quick, tiny) if out is None else Path(out)
     _claim_folder(out, mode)
     status = {}
-    exact = None
     todo = [n for n in names if force or completed_record(
         out, n, experiment_argv(n, out, quick, tiny, overrides.get(n))) is None]
     if todo and (mains is None or not set(todo) & set(mains)):
@@ -226,32 +272,8 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
                   f"code), reused (ran in {status[name]['seconds']:.0f} s)")
             continue
         main = (mains or {}).get(name) or load_main(name)
-        pred = _predicted(name, quick, tiny, overrides.get(name))
-        print(f"[reproduce] {i + 1}/{len(names)} {name}: running {' '.join(argv)} "
-              f"(predicted {pred:.0f} s)")
-        from compassgait.experiment import release_compiled
-
-        release_compiled()  # the previous phase's compiled programs and their constants
-        exact = telemetry.reset_peak_rss()
-        bar = telemetry.PhaseProgress(name, pred, progress and pred > 0)
-        t0 = time.perf_counter()
-        try:
-            main(argv)
-        finally:
-            bar.close()
-        dt = time.perf_counter() - t0
-        rss = telemetry.peak_rss_gib(exact)
-        missing = [f for f in EXPECTED_FILES[name] if not (out / name / f).exists()]
-        if missing:
-            raise RuntimeError(f"experiment {name} finished without writing {missing}")
-        write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt,
-                                         "peak_rss_gib": rss,
-                                         "rss_method": "VmHWM" if exact else "ru_maxrss"})
-        status[name] = {"status": "ran", "seconds": dt, "peak_rss_gib": rss}
-        print(f"[reproduce] {name}: done in {dt:.0f} s, peak RSS {rss:.2f} GiB")
-        if rss > MEMORY_LIMIT_GIB:
-            print(f"[reproduce] WARNING: {name} peaked at {rss:.2f} GiB, above the "
-                  f"{MEMORY_LIMIT_GIB:g} GiB the full run is meant to stay under")
+        status[name] = _run_phase(name, main, argv, out, f"{i + 1}/{len(names)}",
+                                  _predicted(name, quick, tiny, overrides.get(name)), progress)
     write_summary_md(out, quick=quick or tiny, status=status, budget=budget)
     rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget)
     if record is not None:
@@ -261,16 +283,7 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
         shutil.copyfile(rec_path, record)
         print(f"[reproduce] record copied to {record}")
     if publish_figures is not None:
-        import shutil
-
-        dest = Path(publish_figures)
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in PUBLISHED_FIGURES:
-            src_f = out / f
-            if src_f.exists():
-                target = dest / f"{src_f.stem}_{mode}{src_f.suffix}"
-                shutil.copyfile(src_f, target)
-                print(f"[reproduce] published {src_f} -> {target}")
+        _publish(out, Path(publish_figures), mode)
     return status
 
 

@@ -79,6 +79,8 @@ def _names(names, flags):
 
 
 def _selection(cfg, params, out_dir, plt):
+    """Section 4.3's selection study: a GA run past convergence, its genome history against
+    random-walk percentile bands (pre and post convergence) -> summary dict; figures."""
     import jax
 
     gcfg = ga.GAConfig.thesis(cfg["sel_w_energy"], max_generations=cfg["sel_generations"],
@@ -116,6 +118,16 @@ def _selection(cfg, params, out_dir, plt):
         "post_convergence_p_stagnant": dict(zip(names, np.asarray(post.p_stagnant).tolist(),
                                                 strict=True)),
     }
+    _selection_figures(out_dir, plt, cfg, key, H, bands, frac, conv)
+    return out
+
+
+def _selection_figures(out_dir, plt, cfg, key, H, bands, frac, conv) -> None:
+    """Figs. 4.4-4.11: random-walk bands, the sample run's impulse and gain histories and
+    their drifts against the walks (H [G, 21] in thesis units; conv: the fitness convergence
+    generation, -1 for none)."""
+    G = H.shape[0]
+    c0 = conv if conv >= 0 else G - 1
     gens = np.arange(G)
     pct = selection.PERCENTILES
 
@@ -198,7 +210,6 @@ def _selection(cfg, params, out_dir, plt):
         fig.tight_layout()
         fig.savefig(out_dir / f"fig4_{fig_no[1]}_{name.lower()}_drift.png", dpi=120)
         plt.close(fig)
-    return out
 
 
 def _second_state_ga(cfg, params, tab):
@@ -307,6 +318,63 @@ def _figures(out_dir: Path, cfg: dict, plt, summary: dict, tuned: dict, d41: dic
     plt.close(fig)
 
 
+def _descents(cfg, params, norm: str, progress) -> dict:
+    """The Section 4.4 descent at every state of ``cfg["states"]`` -> {state: bounds, metric,
+    iterations, history and single-step curve}."""
+    tuned = {}
+    for name in progress(cfg["states"], desc="descent per state"):
+        tab = getattr(thesis, STATES[name])
+        x = thesis.state_si(tab["state"])
+        alpha = tab["alpha_des_deg"] * thesis.DEG
+        res = tuner.descend(params, x, alpha, tab["terrain_m"],
+                            max_iterations=cfg["descent_iterations"], normalization=norm)
+        c, m = tuner.evaluate_bounds(params, res.bounds[None], x, alpha, tab["terrain_m"],
+                                     normalization=norm)
+        tuned[name] = {"bounds": res.bounds.tolist(), "metric": float(m.value[0]),
+                       "iterations": res.iterations, "converged_on_revisit": res.converged,
+                       "steps": res.steps, "wall_s": res.wall_s,
+                       "history_metric": res.history_metric.tolist(),
+                       "curve": _curve_dict(c)}
+    return tuned
+
+
+def _flat_descent(cfg, params, norm: str) -> dict:
+    """The flat-profile descent at Table 4.1 (Fig. 4.20) and its single-step curve."""
+    tab = thesis.TABLE_4_1
+    x = thesis.state_si(tab["state"])
+    alpha = tab["alpha_des_deg"] * thesis.DEG
+    kp_f, kd_f = base_profile("flat")
+    fres = tuner.descend(params, x, alpha, tab["terrain_m"], kp_base=kp_f, kd_base=kd_f,
+                         max_iterations=cfg["descent_iterations"], normalization=norm)
+    fc, fm = tuner.evaluate_bounds(params, fres.bounds[None], x, alpha, tab["terrain_m"],
+                                   kp_base=kp_f, kd_base=kd_f, normalization=norm)
+    return {**_curve_dict(fc), "bounds": fres.bounds.tolist(), "metric": float(fm.value[0]),
+            "iterations": fres.iterations, "steps": fres.steps}
+
+
+def _gradient(cfg, params, norm: str, d41: dict):
+    """The gradient tuner at Table 4.1 against the descent there (``d41``) -> (summary entry,
+    metric history)."""
+    tab = thesis.TABLE_4_1
+    x = thesis.state_si(tab["state"])
+    alpha = tab["alpha_des_deg"] * thesis.DEG
+    gres = tuner.gradient_tune(params, x, alpha, tab["terrain_m"],
+                               iterations=cfg["gradient_iterations"],
+                               learning_rate=cfg["gradient_learning_rate"], normalization=norm)
+    gc, gm = tuner.evaluate_bounds(params, gres.bounds[None], x, alpha, tab["terrain_m"],
+                                   normalization=norm)
+    return {
+        "bounds": gres.bounds.tolist(), "metric": float(gm.value[0]),
+        "history_metric": gres.history_metric.tolist(),
+        "history_smoothed": gres.history_smoothed.tolist(), "iterations": gres.iterations,
+        "steps": gres.steps, "tangents_per_step": 6, "wall_s": gres.wall_s,
+        "curve": _curve_dict(gc),
+        "descent_metric": d41["metric"], "descent_steps": d41["steps"],
+        "descent_wall_s": d41["wall_s"],
+        "winner": "gradient" if float(gm.value[0]) < d41["metric"] else "descent",
+    }, gres.history_metric
+
+
 def main(argv=None) -> int:
 
     cfg, out_dir = parse_config("ch4_heuristic", __doc__.splitlines()[0], CONFIG, QUICK, argv,
@@ -325,40 +393,14 @@ def main(argv=None) -> int:
                          "scts_total_mass": "E/(M g D), M = 6 kg"}}
     summary["selection_pressure"] = _selection(cfg, params, out_dir, plt)
 
-    tuned, curves = {}, {}
-    for name in tqdm(cfg["states"], desc="descent per state"):
-        tab = getattr(thesis, STATES[name])
-        x = thesis.state_si(tab["state"])
-        alpha = tab["alpha_des_deg"] * thesis.DEG
-        res = tuner.descend(params, x, alpha, tab["terrain_m"],
-                            max_iterations=cfg["descent_iterations"], normalization=norm)
-        c, m = tuner.evaluate_bounds(params, res.bounds[None], x, alpha, tab["terrain_m"],
-                                     normalization=norm)
-        tuned[name] = {"bounds": res.bounds.tolist(), "metric": float(m.value[0]),
-                       "iterations": res.iterations, "converged_on_revisit": res.converged,
-                       "steps": res.steps, "wall_s": res.wall_s,
-                       "history_metric": res.history_metric.tolist(),
-                       "curve": _curve_dict(c)}
-        curves[name] = c
+    tuned = _descents(cfg, params, norm, tqdm)
     first = cfg["states"][0]
     summary["tuned_bounds"] = tuned[first]["bounds"]
     summary["tuned_state"] = first
     summary["tuned_curve"] = tuned[first]["curve"]
     summary["tuned_metric"] = tuned[first]["metric"]
     summary["descent"] = tuned
-
-    # flat profile, same start/state (Fig. 4.20)
-    tab = thesis.TABLE_4_1
-    x = thesis.state_si(tab["state"])
-    alpha = tab["alpha_des_deg"] * thesis.DEG
-    kp_f, kd_f = base_profile("flat")
-    fres = tuner.descend(params, x, alpha, tab["terrain_m"], kp_base=kp_f, kd_base=kd_f,
-                         max_iterations=cfg["descent_iterations"], normalization=norm)
-    fc, fm = tuner.evaluate_bounds(params, fres.bounds[None], x, alpha, tab["terrain_m"],
-                                   kp_base=kp_f, kd_base=kd_f, normalization=norm)
-    summary["flat_curve"] = {**_curve_dict(fc), "bounds": fres.bounds.tolist(),
-                             "metric": float(fm.value[0]), "iterations": fres.iterations,
-                             "steps": fres.steps}
+    summary["flat_curve"] = _flat_descent(cfg, params, norm)
 
     r_rng, r_min = _span(tuned.get("table_4_1", tuned[first])["curve"])
     f_rng, f_min = _span(summary["flat_curve"])
@@ -368,23 +410,8 @@ def main(argv=None) -> int:
         "ramped_min_sct": r_min, "flat_min_sct": f_min, "flat_minus_ramped_min_sct":
             f_min - r_min, "thesis_speed_range_ratio": 4.0, "thesis_flat_extra_min_sct": 0.4}
 
-    # gradient tuner at Table 4.1
-    gres = tuner.gradient_tune(params, x, alpha, tab["terrain_m"],
-                               iterations=cfg["gradient_iterations"],
-                               learning_rate=cfg["gradient_learning_rate"], normalization=norm)
-    gc, gm = tuner.evaluate_bounds(params, gres.bounds[None], x, alpha, tab["terrain_m"],
-                                   normalization=norm)
     d41 = tuned.get("table_4_1", tuned[first])
-    summary["gradient_tuner"] = {
-        "bounds": gres.bounds.tolist(), "metric": float(gm.value[0]),
-        "history_metric": gres.history_metric.tolist(),
-        "history_smoothed": gres.history_smoothed.tolist(), "iterations": gres.iterations,
-        "steps": gres.steps, "tangents_per_step": 6, "wall_s": gres.wall_s,
-        "curve": _curve_dict(gc),
-        "descent_metric": d41["metric"], "descent_steps": d41["steps"],
-        "descent_wall_s": d41["wall_s"],
-        "winner": "gradient" if float(gm.value[0]) < d41["metric"] else "descent",
-    }
+    summary["gradient_tuner"], gradient_history = _gradient(cfg, params, norm, d41)
 
     # GA points: Table 3.2 box from ch3, second state from a sweep here
     ga_pts = None
@@ -400,7 +427,7 @@ def main(argv=None) -> int:
         second = _second_state_ga(cfg, params, thesis.TABLE_4_3)
         summary["ga_points_table_4_3"] = second
 
-    _figures(out_dir, cfg, plt, summary, tuned, d41, gres.history_metric, ga_pts, second)
+    _figures(out_dir, cfg, plt, summary, tuned, d41, gradient_history, ga_pts, second)
 
     summary["wall_s"] = time.perf_counter() - t_all
     write_json(out_dir / "summary.json", summary)
