@@ -98,6 +98,65 @@ THESIS = {
 }
 
 
+def _tune(cfg, out: Path, params: ModelParams) -> dict:
+    """Stage 1, the tuning at Table 6.1 (a cached phase, keyed by the chapter-4 descent it
+    reads, by content: a rerun of ch4 invalidates it)."""
+    ch4_path = Path(str(cfg["tune"].get("ch4_summary") or ""))
+    tune_key = {"p": float(cfg["max_step_time_s"]), "t": cfg["tune"],
+                "ch4": key_hash(json.loads(ch4_path.read_text())) if ch4_path.is_file()
+                else None}
+    return cached_phase(out / "phases", "tune", tune_key, lambda: tune_at_table_6_1(
+        params, cfg["tune"]["max_iterations"], cfg["tune"]["ch4_summary"]))
+
+
+def _sweep_variants(cfg, out: Path, variants: dict, steps_rad, triples, probs, walk: dict,
+                    timings: dict):
+    """Stages 2-3 for every action-set variant: its table, the VI over the triples, the walks
+    and the operating points (one cached phase per variant) -> (results, action sets)."""
+    cw, cl, km = walk["chain_walk"], walk["closed_loop"], walk["km"]
+    results, action_sets = {}, {}
+    for vi, (name, (bounds, ws)) in enumerate(variants.items()):
+        acts = heuristic_actions(bounds, ws, steps_rad)
+        action_sets[name] = acts
+        t0 = time.perf_counter()
+        table = build_table(walk["params"], Grid.strided(cfg["grid_stride"]), acts,
+                            path=out / f"table_{name}.npz", chunk_size=int(cfg["chunk_size"]))
+        timings[f"table_{name}_s"] = time.perf_counter() - t0
+
+        def run_variant(table=table, acts=acts, name=name, vi=vi, bounds=bounds, ws=ws):
+            return sweep_action_set(
+                table, acts, triples, probs, **walk, batch_size=cfg["sweep"]["batch_size"],
+                closed_loop_sweep=vi == 0, seed=int(cfg["seed"]),
+                policy_path=out / f"policy_{name}.npy",
+                info={"bounds": np.asarray(bounds), "heuristic_weights": ws})
+
+        key = {"table": table.spec_hash, "triples": triples, "sigma": cfg["sigma"], "cw": cw,
+               "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"], "seed": cfg["seed"]}
+        t0 = time.perf_counter()
+        results[name] = cached_phase(out / "phases", f"walks_{name}", key, run_variant)
+        timings[f"walks_{name}_s"] = time.perf_counter() - t0
+        # Memory: one table resident at a time (the 99-action one is ~1.3 GB at full size);
+        # the printed table is loaded again from its file for the learning loop below.
+        del table, run_variant
+    return results, action_sets
+
+
+def _thesis_triple(pr: dict) -> dict:
+    """The thesis triple's chain (a) and closed loop (b) of the printed action set's sweep
+    ``pr``, with the gap b - a (off-grid rule ``stop``) and both MFPTs."""
+    a_, b_ = pr["chain"][0], pr["closed_loop_stop"]
+    gap = {k: b_[k] - a_[k] for k in ("speed_mps", "sct_total_mass", "sct_thesis_3g",
+                                       "falls_per_km", "energy_per_step_j", "mean_steps")}
+    return {"chain_a": a_, "closed_loop_b_stop": b_,
+            "closed_loop_b_nearest": pr["closed_loop_nearest"],
+            "gap_b_minus_a_stop": gap,
+            "chain_mfpt": pr["chain_mfpt_thesis_triple"],
+            "chain_mfpt_from_start": pr["chain_mfpt_from_start"],
+            "closed_loop_mfpt_censored_mle_stop": b_["mfpt_censored_mle"],
+            "closed_loop_mfpt_censored_mle_nearest":
+                pr["closed_loop_nearest"]["mfpt_censored_mle"]}
+
+
 def main(argv=None) -> dict:
     """Run the experiment (``--tiny``: the TINY settings, for tests)."""
 
@@ -118,13 +177,7 @@ def main(argv=None) -> dict:
 
     # --- 1. tuning at Table 6.1 -----------------------------------------------------------
     t0 = time.perf_counter()
-    ch4_path = Path(str(cfg["tune"].get("ch4_summary") or ""))
-    tune_key = {"p": float(cfg["max_step_time_s"]), "t": cfg["tune"],
-                # the ch4 descent it reads, by content (a rerun of ch4 invalidates this phase)
-                "ch4": key_hash(json.loads(ch4_path.read_text())) if ch4_path.is_file()
-                else None}
-    tuned = cached_phase(out / "phases", "tune", tune_key, lambda: tune_at_table_6_1(
-        params, cfg["tune"]["max_iterations"], cfg["tune"]["ch4_summary"]))
+    tuned = _tune(cfg, out, params)
     timings["tune_s"] = time.perf_counter() - t0
 
     # --- 2-3. tables, sweep, walks --------------------------------------------------------
@@ -140,30 +193,8 @@ def main(argv=None) -> dict:
     cw, cl = cfg["chain_walk"], cfg["closed_loop"]
     walk = {"params": params, "x0": x0, "start_index": s0, "km": km, "chain_walk": cw,
             "closed_loop": cl}
-    results, action_sets = {}, {}
-    for vi, (name, (bounds, ws)) in enumerate(variants.items()):
-        acts = heuristic_actions(bounds, ws, steps_rad)
-        action_sets[name] = acts
-        t0 = time.perf_counter()
-        table = build_table(params, grid, acts, path=out / f"table_{name}.npz",
-                            chunk_size=int(cfg["chunk_size"]))
-        timings[f"table_{name}_s"] = time.perf_counter() - t0
-
-        def run_variant(table=table, acts=acts, name=name, vi=vi, bounds=bounds, ws=ws):
-            return sweep_action_set(
-                table, acts, triples, probs, **walk, batch_size=cfg["sweep"]["batch_size"],
-                closed_loop_sweep=vi == 0, seed=int(cfg["seed"]),
-                policy_path=out / f"policy_{name}.npy",
-                info={"bounds": np.asarray(bounds), "heuristic_weights": ws})
-
-        key = {"table": table.spec_hash, "triples": triples, "sigma": cfg["sigma"], "cw": cw,
-               "cl": cl, "km": km, "bs": cfg["sweep"]["batch_size"], "seed": cfg["seed"]}
-        t0 = time.perf_counter()
-        results[name] = cached_phase(out / "phases", f"walks_{name}", key, run_variant)
-        timings[f"walks_{name}_s"] = time.perf_counter() - t0
-        # Memory: one table resident at a time (the 99-action one is ~1.3 GB at full size);
-        # the printed table is loaded again from its file for the learning loop below.
-        del table, run_variant
+    results, action_sets = _sweep_variants(cfg, out, variants, steps_rad, triples, probs, walk,
+                                           timings)
 
     # --- 4. the thesis's learning loop ----------------------------------------------------
     lc = cfg["learn"]
@@ -184,11 +215,8 @@ def main(argv=None) -> dict:
     _learning_fig(out / "learning_loop.png", learned, km, label)
     _animation(out, cfg, params, printed_table, action_sets["printed"], x0, probs, km, label)
 
-    pr = results["printed"]
-    a_ = pr["chain"][0]
-    b_ = pr["closed_loop_stop"]
-    gap = {k: b_[k] - a_[k] for k in ("speed_mps", "sct_total_mass", "sct_thesis_3g",
-                                       "falls_per_km", "energy_per_step_j", "mean_steps")}
+    thesis_triple = _thesis_triple(results["printed"])
+    a_, b_ = thesis_triple["chain_a"], thesis_triple["closed_loop_b_stop"]
     summary = {
         "quick": cfg["quick"], "thesis": THESIS,
         "units": {"speed": "m/s", "sct_total_mass": "E/(M g D), M = 6 kg",
@@ -196,14 +224,7 @@ def main(argv=None) -> dict:
         "grid_shape": list(grid.shape), "start_state_index": s0,
         "weights_thesis": cfg["weights"], "triples": triples,
         "tune": tuned, "variants": results, "learn": learned,
-        "thesis_triple": {"chain_a": a_, "closed_loop_b_stop": b_,
-                          "closed_loop_b_nearest": pr["closed_loop_nearest"],
-                          "gap_b_minus_a_stop": gap,
-                          "chain_mfpt": pr["chain_mfpt_thesis_triple"],
-                          "chain_mfpt_from_start": pr["chain_mfpt_from_start"],
-                          "closed_loop_mfpt_censored_mle_stop": b_["mfpt_censored_mle"],
-                          "closed_loop_mfpt_censored_mle_nearest":
-                              pr["closed_loop_nearest"]["mfpt_censored_mle"]},
+        "thesis_triple": thesis_triple,
         "n_operating_points": {k: v["operating_points"]["n"] for k, v in results.items()},
         "grid_decides": {k: v["grid_decides"] for k, v in results.items()},
         "timings_s": {**timings, "total": time.perf_counter() - t_start},
@@ -314,8 +335,6 @@ def _animation(out: Path, cfg: dict, params, table, acts, x0, probs, km: float,
 
 def _pct(v) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{100 * v:.1f} %"
-
-
 
 
 def _num(v, fmt: str) -> str:
