@@ -50,6 +50,7 @@ half of the gap by itself.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -514,108 +515,127 @@ def _print_rows(rows: list[dict], quick: bool) -> None:
                  if "best_single_switch" in r else ""))
 
 
-def main(argv=None) -> dict:
+_PART_NAMES = {"tuner": "tuner claims", "ga": "GA claims", "mfpt": "MFPT"}
+"""Progress names of the three parts."""
+COMBOS = {"text": ("text", "text"), "mechanics": ("app", "text"),
+          "settings": ("text", "appendix"), "both": ("app", "appendix")}
+"""The four columns: (mechanics, settings), each the text's or the appendix's."""
 
+
+class _Units:
+    """The study's units of work. Each is cached as ``<out>/phases/<kind>_<name>.json`` under
+    a key of everything it reads (its config section, seed, mechanics, settings; the
+    package's code version is added by ``cached_phase``), so a crashed or stopped run resumes
+    at the first unfinished unit; the compiled programs are dropped after each unit."""
+
+    def __init__(self, cfg: dict, out_dir: Path, key):
+        import jax
+
+        self.cfg, self.phases = cfg, out_dir / "phases"
+        it = cfg["tuner"]["iterations"]
+        self.tun = {"text": tuner.DescentSettings.thesis(max_iterations=it),
+                    "appendix": tuner.DescentSettings.appendix(max_iterations=it)}
+        self.gas = {"text": ga.GAConfig.thesis, "appendix": ga.GAConfig.appendix}
+        self.ga_key = jax.random.fold_in(key, 3)
+        m, h = cfg["mfpt"], np.asarray(thesis_heights())
+        self.probs = {"text": terrain.gaussian(m["sigma"], h),
+                      "appendix": monte_carlo_probs(jax.random.fold_in(key, 5), m["sigma"], h,
+                                                    n_samples=m["mc_samples"])}
+
+    def unit(self, kind: str, name: str, mechanics, settings, fn):
+        key = {"unit": f"{kind}/{name}", "cfg": self.cfg[kind], "seed": self.cfg["seed"],
+               "mechanics": repr(mechanics), "settings": settings}
+        value = cached_phase(self.phases, f"{kind}_{name}".replace("=", "_"), key, fn,
+                             label=f"claims {kind} {name}")
+        release_compiled()
+        return from_jsonable(value)
+
+    def tuner(self, name, mechanics, sett):
+        return self.unit("tuner", name, mechanics, sett,
+                         lambda: tuner_claims(ModelParams(mechanics=mechanics), self.tun[sett]))
+
+    def ga(self, name, mechanics, sett):
+        return self.unit("ga", name, mechanics, sett, lambda: ga_claims(
+            self.ga_key, ModelParams(mechanics=mechanics), self.gas[sett], self.cfg))
+
+    def mfpt(self, name, mechanics, setts):
+        """One table (built once) solved under each terrain setting in ``setts``."""
+        def fn():
+            table = build(ModelParams(mechanics=mechanics), self.cfg)
+            return {sett: mfpt_claim(table, self.probs[sett]) for sett in setts}
+        return self.unit("mfpt", name, mechanics, list(setts), fn)
+
+
+def _tuner_columns(u: _Units, dyn) -> tuple[dict, dict]:
+    """The tuner's claims in every column, the dynamics-only columns, and one switch at a
+    time -> (columns, one at a time)."""
+    cfg, app = u.cfg, AppendixMechanics.full(TUNER_VARIANT)
+    runs = {col: u.tuner(col, app if mech == "app" else "text", sett)
+            for col, (mech, sett) in COMBOS.items()}
+    # the nine impact/swing switches alone, with the text outputs (the previous audit's column)
+    if cfg["dynamics_column"]:
+        runs["dynamics_only"] = u.tuner("dynamics_only", dyn, "text")
+        runs["walking_goa"] = u.tuner("walking_goa", AppendixMechanics.full(TUNER_ALT_VARIANT),
+                                      "text")
+    alone = {}
+    if cfg["one_at_a_time"]["tuner"]:
+        for name in DYNAMICS:
+            alone[name] = u.tuner(f"only_{name}", AppendixMechanics.only(name), "text")
+        alone[f"variant={TUNER_VARIANT}"] = u.tuner(
+            f"variant={TUNER_VARIANT}", AppendixMechanics(variant=TUNER_VARIANT), "text")
+    return runs, alone
+
+
+def _ga_columns(u: _Units, dyn) -> tuple[dict, dict]:
+    """The GA's claims in every column -> (columns, one at a time)."""
+    cfg, app = u.cfg, AppendixMechanics.full(GA_VARIANT)
+    runs = {col: u.ga(col, app if mech == "app" else "text", sett)
+            for col, (mech, sett) in COMBOS.items()}
+    if cfg["dynamics_column"]:
+        runs["dynamics_only"] = u.ga("dynamics_only", dyn, "text")
+    alone = {}
+    if cfg["one_at_a_time"]["ga"]:
+        for name in DYNAMICS:
+            alone[name] = u.ga(f"only_{name}", AppendixMechanics.only(name), "text")
+        alone[f"variant={GA_VARIANT}"] = u.ga(
+            f"variant={GA_VARIANT}", AppendixMechanics(variant=GA_VARIANT), "text")
+    return runs, alone
+
+
+def _mfpt_columns(u: _Units, dyn) -> tuple[dict, dict]:
+    """The MFPT claim in every column (one table per mechanics, solved under both terrain
+    settings) -> (columns, one switch at a time)."""
+    cfg = u.cfg
+    by_mech = {mech: u.mfpt(mech, "appendix" if mech == "app" else "text",
+                            ("text", "appendix")) for mech in ("text", "app")}
+    cols = {col: by_mech[mech][sett] for col, (mech, sett) in COMBOS.items()}
+    alone = {}
+    if cfg["one_at_a_time"]["mfpt"]:
+        for name in switch_names():
+            alone[name] = u.mfpt(f"only_{name}", AppendixMechanics.only(name), ("text",))["text"]
+    if cfg["mfpt"]["dynamics_only"]:
+        cols["dynamics_only"] = u.mfpt("dynamics_only", dyn, ("text",))["text"]
+    return cols, alone
+
+
+def main(argv=None) -> dict:
+    """Run the audit (``--tiny``: the TINY settings, for tests)."""
     cfg, out_dir = parse_config("claims", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY, rules=RULES)
     import jax
 
     t_all = time.perf_counter()
-    key = jax.random.PRNGKey(cfg["seed"])
+    u = _Units(cfg, out_dir, jax.random.PRNGKey(cfg["seed"]))
     dyn = dynamics_mechanics()
-    tuner_app = AppendixMechanics.full(TUNER_VARIANT)
-    ga_app = AppendixMechanics.full(GA_VARIANT)
-    it = cfg["tuner"]["iterations"]
-    tun = {"text": tuner.DescentSettings.thesis(max_iterations=it),
-           "appendix": tuner.DescentSettings.appendix(max_iterations=it)}
-    gas = {"text": ga.GAConfig.thesis, "appendix": ga.GAConfig.appendix}
-    combos = {"text": ("text", "text"), "mechanics": ("app", "text"),
-              "settings": ("text", "appendix"), "both": ("app", "appendix")}
     timing = {}
-    phases = out_dir / "phases"
-
-    def unit(kind: str, name: str, mechanics, settings, fn):
-        """One unit of work, cached as ``<out>/phases/<kind>_<name>.json`` under a key of
-        everything it reads (its config section, seed, mechanics, settings; the package's
-        code version is added by ``cached_phase``), so a crashed or stopped run resumes at
-        the first unfinished unit; the compiled programs are dropped after each unit."""
-        key = {"unit": f"{kind}/{name}", "cfg": cfg[kind], "seed": cfg["seed"],
-               "mechanics": repr(mechanics), "settings": settings}
-        value = cached_phase(phases, f"{kind}_{name}".replace("=", "_"), key, fn,
-                             label=f"claims {kind} {name}")
-        release_compiled()
-        return from_jsonable(value)
-
-    def tuner_unit(name, mechanics, sett):
-        return unit("tuner", name, mechanics, sett,
-                    lambda: tuner_claims(ModelParams(mechanics=mechanics), tun[sett]))
-
-    def ga_unit(name, mechanics, sett):
-        return unit("ga", name, mechanics, sett, lambda: ga_claims(
-            ga_key, ModelParams(mechanics=mechanics), gas[sett], cfg))
-
-    # --- tuner claims -----------------------------------------------------------------------
-    t0 = time.perf_counter()
-    tuner_runs = {}
-    for col, (mech, sett) in combos.items():
-        tuner_runs[col] = tuner_unit(col, tuner_app if mech == "app" else "text", sett)
-    # the nine impact/swing switches alone, with the text outputs (the previous audit's column)
-    if cfg["dynamics_column"]:
-        tuner_runs["dynamics_only"] = tuner_unit("dynamics_only", dyn, "text")
-        tuner_runs["walking_goa"] = tuner_unit(
-            "walking_goa", AppendixMechanics.full(TUNER_ALT_VARIANT), "text")
-    alone_tuner = {}
-    if cfg["one_at_a_time"]["tuner"]:
-        for name in DYNAMICS:
-            alone_tuner[name] = tuner_unit(f"only_{name}", AppendixMechanics.only(name), "text")
-        alone_tuner[f"variant={TUNER_VARIANT}"] = tuner_unit(
-            f"variant={TUNER_VARIANT}", AppendixMechanics(variant=TUNER_VARIANT), "text")
-    timing["tuner_s"] = time.perf_counter() - t0
-    print(f"[claims] tuner claims: {timing['tuner_s']:.1f} s")
-
-    # --- GA claims --------------------------------------------------------------------------
-    t0 = time.perf_counter()
-    ga_key = jax.random.fold_in(key, 3)
-    ga_runs = {col: ga_unit(col, ga_app if mech == "app" else "text", sett)
-               for col, (mech, sett) in combos.items()}
-    if cfg["dynamics_column"]:
-        ga_runs["dynamics_only"] = ga_unit("dynamics_only", dyn, "text")
-    alone_ga = {}
-    if cfg["one_at_a_time"]["ga"]:
-        for name in DYNAMICS:
-            alone_ga[name] = ga_unit(f"only_{name}", AppendixMechanics.only(name), "text")
-        alone_ga[f"variant={GA_VARIANT}"] = ga_unit(
-            f"variant={GA_VARIANT}", AppendixMechanics(variant=GA_VARIANT), "text")
-    timing["ga_s"] = time.perf_counter() - t0
-    print(f"[claims] GA claims: {timing['ga_s']:.1f} s")
-
-    # --- MFPT -------------------------------------------------------------------------------
-    t0 = time.perf_counter()
-    m = cfg["mfpt"]
-    h = np.asarray(thesis_heights())
-    probs = {"text": terrain.gaussian(m["sigma"], h),
-             "appendix": monte_carlo_probs(jax.random.fold_in(key, 5), m["sigma"], h,
-                                           n_samples=m["mc_samples"])}
-
-    def mfpt_unit(name, mechanics, setts):
-        """One table (built once) solved under each terrain setting in ``setts``."""
-        def fn():
-            table = build(ModelParams(mechanics=mechanics), cfg)
-            return {sett: mfpt_claim(table, probs[sett]) for sett in setts}
-        return unit("mfpt", name, mechanics, list(setts), fn)
-
-    by_mech = {mech: mfpt_unit(mech, "appendix" if mech == "app" else "text",
-                               ("text", "appendix")) for mech in ("text", "app")}
-    mfpt_cols = {col: by_mech[mech][sett] for col, (mech, sett) in combos.items()}
-    alone_mfpt = {}
-    if cfg["one_at_a_time"]["mfpt"]:
-        for name in switch_names():
-            alone_mfpt[name] = mfpt_unit(f"only_{name}", AppendixMechanics.only(name),
-                                         ("text",))["text"]
-    if m["dynamics_only"]:
-        mfpt_cols["dynamics_only"] = mfpt_unit("dynamics_only", dyn, ("text",))["text"]
-    timing["mfpt_s"] = time.perf_counter() - t0
-    print(f"[claims] MFPT: {timing['mfpt_s']:.1f} s")
+    cols = {}
+    for part, fn in (("tuner", _tuner_columns), ("ga", _ga_columns), ("mfpt", _mfpt_columns)):
+        t0 = time.perf_counter()
+        cols[part] = fn(u, dyn)
+        timing[f"{part}_s"] = time.perf_counter() - t0
+        print(f"[claims] {_PART_NAMES[part]}: {timing[f'{part}_s']:.1f} s")
+    (tuner_runs, alone_tuner), (ga_runs, alone_ga), (mfpt_cols, alone_mfpt) = (
+        cols["tuner"], cols["ga"], cols["mfpt"])
 
     rows = claim_rows(tuner_runs, ga_runs, alone_tuner, alone_ga, mfpt_cols, alone_mfpt, cfg)
     summary = {"quick": cfg["quick"], "rows": rows, "dynamics_switches": list(DYNAMICS),
