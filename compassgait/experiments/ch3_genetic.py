@@ -195,7 +195,6 @@ def _figures(out_dir: Path, plt, summary: dict, s, c3, front, imp, kp_pd, kd_pd,
     plt.close(fig)
 
 
-
 def _few_points_figure(out_dir: Path, plt, speed, sct3, tag: str) -> None:
     """Fig. 3.3 with too few validated points for the fits: the points alone, labelled."""
     fig, ax = plt.subplots(figsize=(6, 4.5))

@@ -69,7 +69,7 @@ THESIS_STATEMENT = ("Thesis (ch. 5/6): at sigma = 0.01 m the walker covers on th
 
 
 def main(argv=None) -> dict:
-
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
     cfg, out = parse_config("ch5_robustness", __doc__.splitlines()[0], CONFIG, QUICK, argv,
                                 tiny=TINY)
 

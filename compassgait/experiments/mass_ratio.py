@@ -174,7 +174,6 @@ def _figure(path, plt, rows: list, fams: list, validated, speed, impulse, quick:
     plt.close(fig)
 
 
-
 def _answer(rows: list, fams: list) -> dict:
     """Per family, per ratio: ramped or not, the ramp slopes, lowest SCT, speed range and
     the impulse-speed fit."""
@@ -196,7 +195,7 @@ def _answer(rows: list, fams: list) -> dict:
 
 
 def main(argv=None) -> dict:
-
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
     cfg, out_dir = parse("mass_ratio", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
     import matplotlib

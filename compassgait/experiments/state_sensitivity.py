@@ -125,8 +125,63 @@ def greedy_sets(matrix, max_sets: int) -> list[dict]:
     return out
 
 
-def main(argv=None) -> dict:
+def _states(cfg, params, metric, start) -> np.ndarray:
+    """The states [N, 4]: Table 6.1's first, then seeded Table 5.1 grid states that are
+    physical and that the start bounds walk for at least ``min_run`` steps."""
+    pool = Grid.thesis().states()
+    rng = np.random.default_rng(cfg["seed"])
+    n = int(cfg["n_states"])
+    cand = pool[rng.choice(pool.shape[0], size=n * int(cfg["candidate_factor"]),
+                           replace=False)]
+    physical = []
+    for x in cand:
+        try:
+            check_states(params, x)
+            physical.append(x)
+        except ValueError:
+            pass
+    cand = np.asarray(physical)
+    _, _, length = metric(np.broadcast_to(start, (cand.shape[0], 1, 6)), cand)
+    keep = np.asarray(length)[:, 0] >= int(cfg["min_run"])
+    x61 = thesis.state_si(thesis.TABLE_6_1["state"])
+    return np.concatenate([x61[None], cand[keep][: n - 1]])
 
+
+def _figure(path, plt, bounds, states, loss_61, sets, quick: bool) -> None:
+    """The tuned bounds per state, the Table 6.1 bounds' loss at each state, and the loss with
+    k bound sets as actions."""
+    N = states.shape[0]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    units = ["[N·s]" if n.startswith("bI") else "[-]" for n in BOUND_NAMES]
+    axes[0].boxplot([bounds[:, i] for i in range(6)],
+                    tick_labels=[f"{n} {u}" for n, u in zip(BOUND_NAMES, units, strict=True)])
+    axes[0].plot(range(1, 7), bounds[0], "r*", label="Table 6.1 state")
+    axes[0].set_ylabel("tuned bound (bI: impulse [N·s]; bP, bD: gain scaling [-])")
+    axes[0].set_title(f"Heuristic bounds tuned at {N} states", fontsize=9)
+    axes[0].legend()
+    sc = axes[1].scatter(thesis.state_thesis_units(states)[:, 2], loss_61,
+                         c=states[:, 1], cmap="viridis")
+    fig.colorbar(sc, ax=axes[1], label="X2 [m]")
+    axes[1].set_xlabel("X3 [deg/s]")
+    axes[1].set_ylabel("P(Table 6.1 bounds) - P(local bounds)")
+    axes[1].set_title("Loss of the Table-6.1 bounds at each state\n(tuner metric P, lower is "
+                      "better)", fontsize=9)
+    ks = [0] + [s["k"] for s in sets]
+    losses = [float(loss_61.mean())] + [s["mean_loss_vs_local"] for s in sets]
+    axes[2].plot(ks, losses, "o-")
+    axes[2].set_xticks(ks, ["6.1"] + [str(k) for k in ks[1:]])
+    axes[2].set_xlabel("bound sets used as actions (6.1 = Table 6.1 bounds only)")
+    axes[2].set_ylabel("mean P(best of the sets) - P(local bounds)")
+    axes[2].set_title("A few bound sets as actions", fontsize=9)
+    fig.suptitle("Initial-state sensitivity of the Table 6.2 heuristic bounds (64-probe "
+                 "descent)" + (" [quick]" if quick else ""), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
     cfg, out_dir = parse("state_sensitivity", __doc__, CONFIG, QUICK, TINY, argv)
     import matplotlib
 
@@ -142,26 +197,8 @@ def main(argv=None) -> dict:
     start = np.asarray(thesis.TABLE_4_2_START_BOUNDS)
     deltas = np.asarray(thesis.TABLE_4_2_DELTAS)
 
-    # --- choose states: Table 6.1 first, then seeded grid states the start bounds can walk
-    grid = Grid.thesis()
-    pool = grid.states()
-    rng = np.random.default_rng(cfg["seed"])
-    n = int(cfg["n_states"])
-    cand = pool[rng.choice(pool.shape[0], size=n * int(cfg["candidate_factor"]),
-                           replace=False)]
-    physical = []
-    for x in cand:
-        try:
-            check_states(params, x)
-            physical.append(x)
-        except ValueError:
-            pass
-    cand = np.asarray(physical)
     t0 = time.perf_counter()
-    _, _, length = metric(np.broadcast_to(start, (cand.shape[0], 1, 6)), cand)
-    keep = np.asarray(length)[:, 0] >= int(cfg["min_run"])
-    x61 = thesis.state_si(t61["state"])
-    states = np.concatenate([x61[None], cand[keep][: n - 1]])
+    states = _states(cfg, params, metric, start)
 
     # --- the batched descent
     bounds, val, iters, conv = batched_descent(metric, states, start, deltas,
@@ -192,33 +229,8 @@ def main(argv=None) -> dict:
                    "loss_table61": float(loss_61[i]), "iterations": int(iters[i]),
                    "converged": bool(conv[i])} for i in range(N)]
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    units = ["[N·s]" if n.startswith("bI") else "[-]" for n in BOUND_NAMES]
-    axes[0].boxplot([bounds[:, i] for i in range(6)],
-                    tick_labels=[f"{n} {u}" for n, u in zip(BOUND_NAMES, units, strict=True)])
-    axes[0].plot(range(1, 7), bounds[0], "r*", label="Table 6.1 state")
-    axes[0].set_ylabel("tuned bound (bI: impulse [N·s]; bP, bD: gain scaling [-])")
-    axes[0].set_title(f"Heuristic bounds tuned at {N} states", fontsize=9)
-    axes[0].legend()
-    sc = axes[1].scatter(thesis.state_thesis_units(states)[:, 2], loss_61,
-                         c=states[:, 1], cmap="viridis")
-    fig.colorbar(sc, ax=axes[1], label="X2 [m]")
-    axes[1].set_xlabel("X3 [deg/s]")
-    axes[1].set_ylabel("P(Table 6.1 bounds) - P(local bounds)")
-    axes[1].set_title("Loss of the Table-6.1 bounds at each state\n(tuner metric P, lower is "
-                      "better)", fontsize=9)
-    ks = [0] + [s["k"] for s in sets]
-    losses = [float(loss_61.mean())] + [s["mean_loss_vs_local"] for s in sets]
-    axes[2].plot(ks, losses, "o-")
-    axes[2].set_xticks(ks, ["6.1"] + [str(k) for k in ks[1:]])
-    axes[2].set_xlabel("bound sets used as actions (6.1 = Table 6.1 bounds only)")
-    axes[2].set_ylabel("mean P(best of the sets) - P(local bounds)")
-    axes[2].set_title("A few bound sets as actions", fontsize=9)
-    fig.suptitle("Initial-state sensitivity of the Table 6.2 heuristic bounds (64-probe "
-                 "descent)" + (" [quick]" if cfg["quick"] else ""), fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out_dir / "state_sensitivity.png", dpi=110)
-    plt.close(fig)
+    _figure(out_dir / "state_sensitivity.png", plt, bounds, states, loss_61, sets,
+            cfg["quick"])
 
     summary = {
         "quick": cfg["quick"], "wall_s": wall, "descent_wall_s": t_descent,
