@@ -170,32 +170,15 @@ def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
     return res, policy
 
 
-def main(argv=None) -> dict:
-
-    cfg, out_dir = parse("env_baselines", __doc__, CONFIG, QUICK, TINY, argv)
+def _train_cma(cfg, env_c, k_train):
+    """evosax CMA-ES on a linear continuous policy, trained on ``train_steps``-step episodes
+    -> (the mean parameters [10], (mean, best) return per generation, train wall time [s])."""
     import dataclasses
 
     import jax
     import jax.numpy as jnp
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from evosax.algorithms import CMA_ES
 
-    t_all = time.perf_counter()
-    env, grid, model, table = make_env(cfg)
-    env_c = dataclasses.replace(env, action_mode="continuous")
-    key = jax.random.PRNGKey(cfg["seed"])
-    _, k_train = jax.random.split(key)
-    keys = eval_keys(cfg)
-    T = int(cfg["eval_steps"])
-
-    results = {}
-    results["random"] = random_baseline(env, keys, T)
-    results["vi"], _ = vi_baseline(env, grid, model, table, keys, T, cfg["table_cache"])
-
-    # --- evosax CMA-ES on a linear continuous policy
     Tt, E = int(cfg["train_steps"]), int(cfg["train_episodes"])
     env_t = dataclasses.replace(env_c, max_steps=Tt)
     pol = lambda th, k, obs, idx: linear_policy(th, k, obs, idx, env_t)
@@ -228,14 +211,11 @@ def main(argv=None) -> dict:
     st, (mean_ret, best_ret) = train(k_train)
     jax.block_until_ready(st.mean)
     t_train = time.perf_counter() - t0
-    theta = st.mean
-    pol_eval = lambda th, k, obs, idx: linear_policy(th, k, obs, idx, env_c)
-    results["es_cma"] = evaluate(env_c, pol_eval, theta, keys, T)
-    results["es_cma"].update(train_wall_s=t_train,
-                             train_env_steps=int(cfg["train_generations"])
-                             * int(cfg["train_population"]) * E * Tt,
-                             theta=np.asarray(theta).tolist())
+    return st.mean, (mean_ret, best_ret), t_train
 
+
+def _training_figure(path, plt, mean_ret, best_ret, Tt: int) -> None:
+    """CMA-ES training: the population's mean and best return per generation."""
     fig, ax = plt.subplots(figsize=(5, 3.2))
     g = np.arange(1, len(mean_ret) + 1)
     ax.plot(g, np.asarray(mean_ret), label="population mean")
@@ -244,8 +224,45 @@ def main(argv=None) -> dict:
     ax.set_ylabel(f"mean return ({Tt}-step episodes)")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "es_training.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    """Run the baselines (``--tiny``: the TINY settings, for tests)."""
+    cfg, out_dir = parse("env_baselines", __doc__, CONFIG, QUICK, TINY, argv)
+    import dataclasses
+
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_all = time.perf_counter()
+    env, grid, model, table = make_env(cfg)
+    env_c = dataclasses.replace(env, action_mode="continuous")
+    key = jax.random.PRNGKey(cfg["seed"])
+    _, k_train = jax.random.split(key)
+    keys = eval_keys(cfg)
+    T = int(cfg["eval_steps"])
+
+    results = {}
+    results["random"] = random_baseline(env, keys, T)
+    results["vi"], _ = vi_baseline(env, grid, model, table, keys, T, cfg["table_cache"])
+
+    # --- evosax CMA-ES on a linear continuous policy
+    theta, (mean_ret, best_ret), t_train = _train_cma(cfg, env_c, k_train)
+    pol_eval = lambda th, k, obs, idx: linear_policy(th, k, obs, idx, env_c)
+    results["es_cma"] = evaluate(env_c, pol_eval, theta, keys, T)
+    results["es_cma"].update(train_wall_s=t_train,
+                             train_env_steps=int(cfg["train_generations"])
+                             * int(cfg["train_population"]) * int(cfg["train_episodes"])
+                             * int(cfg["train_steps"]),
+                             theta=np.asarray(theta).tolist())
+
+    _training_figure(out_dir / "es_training.png", plt, mean_ret, best_ret,
+                     int(cfg["train_steps"]))
 
     summary = {"quick": cfg["quick"], "wall_s": time.perf_counter() - t_all,
                "sigma_m": cfg["sigma"], "eval_steps": T,

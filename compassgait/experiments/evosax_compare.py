@@ -88,8 +88,70 @@ def _cma_runs(params, keys, configs, population: int, generations: int, std_init
     return jax.jit(jax.vmap(one))(keys, configs)
 
 
-def main(argv=None) -> dict:
+def _side(hist, v, c, i: int, P: int) -> dict:
+    """One optimiser's run i: generations and evaluations to converge, its winner's
+    validation cost and validation numbers."""
+    sg = ga.first_convergence(hist[i], CONVERGENCE_WINDOW, CONVERGENCE_TOL)
+    return {"generations_to_converge": sg,
+            "evaluations_to_converge": (sg + 1) * P if sg >= 0 else None,
+            "final_cost_validation": float(c[i]),
+            "validated": bool(v.validated[i]), "n_failed": int(v.n_failed[i]),
+            "speed": float(v.speed_mean[i]), "sct": float(v.sct_mean[i]),
+            "energy_j": float(v.energy_mean[i])}
 
+
+def _runs(we, ws, S: int, P: int, ga_side, cma_side) -> list:
+    """One row per run (ratio x seed): both optimisers' :func:`_side` (each side given as
+    (best-cost history [R, G], validation, validation cost [R]))."""
+    return [{"ratio": float(we[i] / ws[i]), "w_energy": float(we[i]), "w_speed": float(ws[i]),
+             "seed": int(i % S), "ga": _side(*ga_side, i, P), "cma_es": _side(*cma_side, i, P)}
+            for i in range(we.size)]
+
+
+def _per_ratio(rows: list, r, S: int) -> list:
+    """Medians over each ratio's seeds, and how many runs converged."""
+    per_ratio = []
+    for j, rr in enumerate(r):
+        sel = rows[j * S:(j + 1) * S]
+
+        def agg(side, field, sel=sel):
+            vals = [s[side][field] for s in sel if s[side][field] is not None
+                    and s[side][field] != -1]
+            return float(np.median(vals)) if vals else None
+
+        per_ratio.append({
+            "ratio": float(rr),
+            **{f"{side}_{f}": agg(side, f) for side in ("ga", "cma_es")
+               for f in ("final_cost_validation", "generations_to_converge", "speed", "sct")},
+            "ga_converged_runs": sum(s["ga"]["generations_to_converge"] >= 0 for s in sel),
+            "cma_converged_runs": sum(s["cma_es"]["generations_to_converge"] >= 0 for s in sel),
+        })
+    return per_ratio
+
+
+def _figure(path, plt, r, S: int, P: int, ga_hist, cma_hist) -> None:
+    """Best cost per generation against cost evaluations, one panel per ratio."""
+    G = ga_hist.shape[1]
+    fig, axes = plt.subplots(1, len(r), figsize=(4 * len(r), 3.2), squeeze=False)
+    for j, rr in enumerate(r):
+        ax = axes[0, j]
+        for i in range(j * S, (j + 1) * S):
+            ax.plot(np.arange(1, G + 1) * P, ga_hist[i], "C0", alpha=0.7,
+                    label="GA" if i == j * S else None)
+            ax.plot(np.arange(1, G + 1) * P, cma_hist[i], "C1", alpha=0.7,
+                    label="CMA-ES (evosax)" if i == j * S else None)
+        ax.set_yscale("log")
+        ax.set_title(f"w_E:w_S = {rr:.3g}")
+        ax.set_xlabel("cost evaluations")
+        ax.set_ylabel("best cost of generation")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    """Run the experiment (``--tiny``: the TINY settings, for tests)."""
     cfg, out_dir = parse("evosax_compare", __doc__, CONFIG, QUICK, TINY, argv)
     import jax
     import matplotlib
@@ -127,62 +189,10 @@ def main(argv=None) -> dict:
         k, params, g[None], eqx_replace_n(c, cfg["n_validation"]))[0]))
     c_ga, c_cma = score(vkeys, res.genome, configs), score(vkeys, cma_sol, configs)
 
-    ga_hist = np.asarray(res.best_cost)
-    cma_hist = np.asarray(cma_best)
-    rows = []
-    for i in range(we.size):
-        sg = ga.first_convergence(ga_hist[i], CONVERGENCE_WINDOW, CONVERGENCE_TOL)
-        sc = ga.first_convergence(cma_hist[i], CONVERGENCE_WINDOW, CONVERGENCE_TOL)
-        rows.append({
-            "ratio": float(we[i] / ws[i]), "w_energy": float(we[i]), "w_speed": float(ws[i]),
-            "seed": int(i % S),
-            "ga": {"generations_to_converge": sg,
-                   "evaluations_to_converge": (sg + 1) * P if sg >= 0 else None,
-                   "final_cost_validation": float(c_ga[i]),
-                   "validated": bool(v_ga.validated[i]), "n_failed": int(v_ga.n_failed[i]),
-                   "speed": float(v_ga.speed_mean[i]), "sct": float(v_ga.sct_mean[i]),
-                   "energy_j": float(v_ga.energy_mean[i])},
-            "cma_es": {"generations_to_converge": sc,
-                       "evaluations_to_converge": (sc + 1) * P if sc >= 0 else None,
-                       "final_cost_validation": float(c_cma[i]),
-                       "validated": bool(v_cma.validated[i]),
-                       "n_failed": int(v_cma.n_failed[i]),
-                       "speed": float(v_cma.speed_mean[i]), "sct": float(v_cma.sct_mean[i]),
-                       "energy_j": float(v_cma.energy_mean[i])},
-        })
-    per_ratio = []
-    for j, rr in enumerate(r):
-        sel = rows[j * S:(j + 1) * S]
-
-        def agg(side, field, sel=sel):
-            vals = [s[side][field] for s in sel if s[side][field] is not None
-                    and s[side][field] != -1]
-            return float(np.median(vals)) if vals else None
-
-        per_ratio.append({
-            "ratio": float(rr),
-            **{f"{side}_{f}": agg(side, f) for side in ("ga", "cma_es")
-               for f in ("final_cost_validation", "generations_to_converge", "speed", "sct")},
-            "ga_converged_runs": sum(s["ga"]["generations_to_converge"] >= 0 for s in sel),
-            "cma_converged_runs": sum(s["cma_es"]["generations_to_converge"] >= 0 for s in sel),
-        })
-
-    fig, axes = plt.subplots(1, len(r), figsize=(4 * len(r), 3.2), squeeze=False)
-    for j, rr in enumerate(r):
-        ax = axes[0, j]
-        for i in range(j * S, (j + 1) * S):
-            ax.plot(np.arange(1, G + 1) * P, ga_hist[i], "C0", alpha=0.7,
-                    label="GA" if i == j * S else None)
-            ax.plot(np.arange(1, G + 1) * P, cma_hist[i], "C1", alpha=0.7,
-                    label="CMA-ES (evosax)" if i == j * S else None)
-        ax.set_yscale("log")
-        ax.set_title(f"w_E:w_S = {rr:.3g}")
-        ax.set_xlabel("cost evaluations")
-        ax.set_ylabel("best cost of generation")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out_dir / "convergence.png", dpi=120)
-    plt.close(fig)
+    ga_hist, cma_hist = np.asarray(res.best_cost), np.asarray(cma_best)
+    rows = _runs(we, ws, S, P, (ga_hist, v_ga, c_ga), (cma_hist, v_cma, c_cma))
+    per_ratio = _per_ratio(rows, r, S)
+    _figure(out_dir / "convergence.png", plt, r, S, P, ga_hist, cma_hist)
 
     summary = {
         "quick": cfg["quick"],

@@ -10,6 +10,8 @@ go to ``docs/fidelity.md``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -81,31 +83,23 @@ def summarize(params, x_out, fallen, energy, duration):
             "sct_total_mass": np.round(sct, 4).tolist()}
 
 
-def main(argv=None) -> dict:
-    cfg, out_dir = parse_config("fidelity_step", __doc__.splitlines()[0], CONFIG, QUICK, argv,
-                                tiny=TINY)
-    params = ModelParams(max_step_time=cfg["appendix_window_s"] - 1e-3)  # 1499 updates
-    heights = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
-    action = heuristic(cfg)
-    x = jnp.asarray(thesis.state_si(cfg["state_thesis_units"]))
-    q_pre, _ = joint_state_unchecked(params, x)
-    leg_angle_deg = float(np.rad2deg(q_pre[0]))
+class _Reference(NamedTuple):
+    """The project's step from the walking state, that every defect is measured against."""
 
-    def run(q_post, e_imp):
-        sw, traj = jax.jit(swing_with_trajectory)(params, q_post, action, heights)
-        return sw, traj, float(e_imp)
+    params: ModelParams
+    action: Action
+    heights: jax.Array
+    q_pre: jax.Array
+    ref_imp: object  # the impact's result
+    ref: object  # the swing's result [17 heights]
+    traj: jax.Array  # the swing's trajectory
+    e_imp: float  # the impulse's energy [J]
+    run: object  # (q_post, impulse energy) -> (swing, trajectory, energy)
 
-    ref_imp = impact(params, q_pre, action.impulse)
-    ref, traj, e_imp = run(ref_imp.q_post, ref_imp.impulse_energy)
-    ref_energy = np.asarray(sw_energy := e_imp + np.asarray(ref.hip_work))
-    results = {"step": {"state_thesis_units": cfg["state_thesis_units"],
-                        "alpha_des_deg": cfg["alpha_des_deg"], "w": cfg["w"],
-                        "impulse_Ns": float(action.impulse),
-                        "trailing_leg_angle_deg": leg_angle_deg},
-               "project": summarize(params, ref.next_state, ref.fallen, sw_energy,
-                                    ref.duration)}
-    rows = []
 
+def _impact_defects(cfg, r: _Reference, results: dict, rows: list) -> None:
+    """Defects 1-2: the push-off direction and the interleg rate after the swap."""
+    params, action, heights, q_pre, ref_imp, ref, traj, e_imp, run = r
     # 1. push-off direction from another frame
     q1, e1 = impact_variant(params, q_pre, action.impulse,
                             push_angle=np.deg2rad(cfg["appendix_pushoff_angle_deg"]))
@@ -130,6 +124,11 @@ def main(argv=None) -> dict:
                  f"time (delta=0) {float(ref.duration[8]):.3f} -> {float(v2.duration[8]):.3f} s; "
                  f"falls {int(np.sum(v2.fallen))} of 17"))
 
+
+def _reporting_defects(cfg, r: _Reference, results: dict, rows: list) -> None:
+    """Defects 3-5: the reported state, the distance and the energy."""
+    params, action, heights, q_pre, ref_imp, ref, traj, e_imp, run = r
+    ref_energy = np.asarray(e_imp + np.asarray(ref.hip_work))
     # 3. states one sample before the crossing
     n = np.asarray(ref.crossing_updates)
     ok = n > 0
@@ -165,6 +164,10 @@ def main(argv=None) -> dict:
                  f"{window_energy:.3f} J for every row vs {ref_energy.min():.3f}-"
                  f"{ref_energy.max():.3f} J (impulse + |hip work| to each crossing)"))
 
+
+def _time_limit(cfg, r: _Reference, results: dict, rows: list) -> None:
+    """Defect 6: the appendix's 1.5 s step window against the text's 5 s."""
+    params, action, heights, q_pre, ref_imp, ref, traj, e_imp, run = r
     # 6. the appendix's shorter window (1.5 s) vs the text's 5 s
     long = ModelParams()
     sw5 = jax.jit(lambda q: swing_finalize(long, jax.lax.while_loop(
@@ -175,6 +178,35 @@ def main(argv=None) -> dict:
                              "falls_5s": int(np.sum(sw5.fallen))}
     rows.append(("max step time 1.5 s (appendix) vs 5 s (text)",
                  f"falls {int(np.sum(ref.fallen))} vs {int(np.sum(sw5.fallen))} of 17"))
+
+
+def main(argv=None) -> dict:
+    cfg, out_dir = parse_config("fidelity_step", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                                tiny=TINY)
+    params = ModelParams(max_step_time=cfg["appendix_window_s"] - 1e-3)  # 1499 updates
+    heights = jnp.asarray(thesis.TERRAIN_HEIGHTS_M)
+    action = heuristic(cfg)
+    x = jnp.asarray(thesis.state_si(cfg["state_thesis_units"]))
+    q_pre, _ = joint_state_unchecked(params, x)
+    leg_angle_deg = float(np.rad2deg(q_pre[0]))
+
+    def run(q_post, e_imp):
+        sw, traj = jax.jit(swing_with_trajectory)(params, q_post, action, heights)
+        return sw, traj, float(e_imp)
+
+    ref_imp = impact(params, q_pre, action.impulse)
+    ref, traj, e_imp = run(ref_imp.q_post, ref_imp.impulse_energy)
+    sw_energy = e_imp + np.asarray(ref.hip_work)
+    results = {"step": {"state_thesis_units": cfg["state_thesis_units"],
+                        "alpha_des_deg": cfg["alpha_des_deg"], "w": cfg["w"],
+                        "impulse_Ns": float(action.impulse),
+                        "trailing_leg_angle_deg": leg_angle_deg},
+               "project": summarize(params, ref.next_state, ref.fallen, sw_energy,
+                                    ref.duration)}
+    r = _Reference(params, action, heights, q_pre, ref_imp, ref, traj, e_imp, run)
+    rows = []
+    for defects in (_impact_defects, _reporting_defects, _time_limit):
+        defects(cfg, r, results, rows)
     results["table"] = [{"defect": a, "effect": b} for a, b in rows]
     write_json(out_dir / "summary.json", results)
     print(f"walking step X = {cfg['state_thesis_units']} (thesis units), alpha_des = "
