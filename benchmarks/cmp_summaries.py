@@ -19,7 +19,9 @@ e.g. ``thesis_stop``, which only contains ``_s``)."""
 
 
 def is_time(key: str) -> bool:
-    return (any(t in key for t in TIME_KEYS) or key.endswith("_s")) and key != "max_step_time_s"
+    """A time or rate entry (``s`` alone is one too: the discretisation study's stage times)."""
+    return ((any(t in key for t in TIME_KEYS) or key.endswith("_s") or key == "s")
+            and key != "max_step_time_s")
 
 
 def diff(a, b, path: str, out: list) -> None:

@@ -26,13 +26,17 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from compassgait import terrain, thesis
 from compassgait.analysis.end_rate import closed_loop_end_rate
 from compassgait.analysis.walks import exit_side_counts, walk_summary
 from compassgait.closed_loop import run_closed_loop
+from compassgait.control.action import Action
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.evaluate import Chain, ClosedLoop, evaluate_policy
 from compassgait.experiment import CONFIG_RULES, parse_config
@@ -65,7 +69,8 @@ from compassgait.mdp.successor_chain import (
     successor_chain_walks,
     vertex_disagreement,
 )
-from compassgait.mdp.successors import cached_successors
+from compassgait.mdp.successors import Successors, cached_successors
+from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.value_iteration import operator_value_iteration
 from compassgait.model.params import ModelParams
 from compassgait.policy import Policy
@@ -309,6 +314,198 @@ def long_ratio_bound(mfpt_chain: float, long: dict | None) -> float:
     return float(mfpt_chain) / float(long["mfpt_lower_95"])
 
 
+class _Study(NamedTuple):
+    """The model, action set, terrain and start state of one run."""
+
+    cfg: dict
+    out: Path
+    params: ModelParams
+    actions: Action
+    heights: np.ndarray
+    probs: jax.Array
+    x0: jax.Array
+
+    def successors(self, grid: Grid, label: str) -> Successors:
+        """The grid's successors, cached under ``<out>/successors`` by content."""
+        return cached_successors(self.out / "successors", self.params, grid, self.actions,
+                                 self.heights, chunk_size=self.cfg["chunk_size"], label=label)
+
+    def evaluate(self, label: str, succ: Successors, key):
+        """:func:`evaluate_grid` on this run's settings."""
+        return evaluate_grid(self.cfg, label, succ, self.params, self.actions, self.x0,
+                             self.probs, key)
+
+
+def _setup(cfg: dict, out: Path) -> _Study:
+    sizes = (None if cfg["step_sizes_deg"] is None
+             else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
+    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
+    return _Study(cfg, out, ModelParams(max_step_time=cfg["max_step_time_s"]),
+                  heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], sizes),
+                  heights, terrain.gaussian(cfg["sigma"], heights),
+                  thesis.state_si(thesis.WALK_START_STATE))
+
+
+class _GridRun(NamedTuple):
+    """What every row of one simulated grid shares."""
+
+    cfg: dict
+    label: str
+    succ: Successors
+    table: TransitionTable
+    heights: np.ndarray
+    probs: jax.Array
+    params: ModelParams
+    actions: Action
+    x0: jax.Array
+
+    @property
+    def grid(self) -> Grid:
+        return self.table.grid
+
+
+def _low_sigma_mfpts(g: _GridRun, rule: str, idx, w, op) -> dict:
+    """The robustness policy's chain MFPT at each of ``low_sigmas`` (is MFPT = inf an artefact
+    of the binning?)."""
+    cfg, table = g.cfg, g.table
+    low = {}
+    for s_low in cfg["low_sigmas"]:
+        p_low = jnp.asarray(terrain.gaussian(s_low, g.heights))
+        r_low = operator_value_iteration(op, p_low, expected_cost(robustness_cost(table), p_low),
+                                         gamma=cfg["gamma"], tol=cfg["tol"])
+        m_low = chain_mfpt(operator_chain(
+            g.grid, idx, w, table, np.asarray(p_low), np.asarray(r_low.policy[0]), rule=rule,
+            fall=np.asarray(fall_mass(idx, w, p_low)), operator=op))
+        low[f"{s_low:g}"] = float(m_low.mfpt)
+    return low
+
+
+def _extra_walks(g: _GridRun, keys, *, rule: str, q, pol, closed: dict, vertex_qsd, weights,
+                 policy_arg):
+    """The row's optional stages: long closed-loop walks (where the 1 km walks ended none),
+    the successor-lookup chain and the mesh chains -> (long, successor row, mesh rows)."""
+    cfg, (k_a, k_b) = g.cfg, keys
+    long = None
+    lw_grids = cfg["long_walk"]["grids"]
+    if (cfg["long_walk"]["n_walkers"] > 0 and closed["falls"] + closed["left_grid"] == 0
+            and (lw_grids is None or g.label in lw_grids)):
+        # a key of its own (not from the split chain), so every other number of the study is
+        # unchanged by this stage
+        long = long_walk(cfg, jax.random.fold_in(k_b, 1), g.params, g.grid, g.actions,
+                         policy_arg, g.x0, g.probs, g.heights, rule)
+    succ_row = None
+    if rule != "nearest" and cfg["successor_chain"]:
+        succ_row = successor_lookup(g, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY), rule=rule,
+                                    q=q, policy=pol, weights=weights, closed=closed, long=long,
+                                    vertex_qsd=vertex_qsd)
+    mesh_rows = None
+    mg = cfg["mesh_chain"]["grids"]
+    if cfg["mesh_chain"]["radii"] and (mg is None or g.label in mg):
+        mesh_rows = mesh_lookup(g, jax.random.fold_in(k_a, MESH_WALK_KEY), rule=rule, q=q,
+                                closed=closed, long=long)
+    return long, succ_row, mesh_rows
+
+
+def _print_row(label, rule, cost, a, bb, mfpt, long, succ_row) -> None:
+    print(f"[discretisation] {label:>14} {rule:>8} {cost:>10}: chain v="
+          f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
+          f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
+          f"{bb['left_grid']} | MFPT chain {mfpt:.4g} closed {bb['mfpt_censored_mle']:.4g}"
+          + ("" if long is None else
+             f" long {long['mfpt_censored_mle']:.4g} ({long['falls']} falls, "
+             f"{long['left_grid']} exits in {long['steps']} steps)")
+          + ("" if succ_row is None else
+             f" | successor lookup v={succ_row['walks']['speed_mps']:.3f} MFPT "
+             f"{succ_row['mfpt_qsd']:.4g} ({succ_row['pairs']} pairs)"))
+
+
+def _evaluate_row(g: _GridRun, keys, *, rule: str, cost: str, vi, b: int, idx, w, op,
+                  low: dict, times: dict):
+    """One (rule, cost) row: the operator's chain (every vertex takes its own action), the
+    1 km closed loop and the optional stages -> (row, (policy, chain QSD, Q)) of
+    ``vi``'s ``b``-th cost."""
+    cfg, grid = g.cfg, g.grid
+    k_a, k_b = keys
+    pol = np.asarray(vi.policy[b])
+    policy = Policy(policy=jnp.asarray(pol, jnp.int32), values=vi.values[b], q=vi.q[b],
+                    grid=grid, actions=g.actions, heights=jnp.asarray(g.heights),
+                    probs=g.probs, interpolation=rule, table_spec_hash=g.table.spec_hash)
+    common = {"params": g.params, "x0": g.x0, "table": g.table, "successors": g.succ,
+              "target_m": float(cfg["km_m"]), "weights": (idx, w), "operator": op}
+    t0 = time.perf_counter()
+    ev_a = evaluate_policy(k_a, policy, [Chain(
+        kind="interpolated", n_walkers=cfg["chain_walk"]["n_walkers"],
+        max_steps=cfg["chain_walk"]["max_steps"], key=k_a)], **common)
+    t_a = time.perf_counter() - t0
+    m = ev_a.mfpt["interpolated"]
+    a = ev_a["interpolated"].summary
+    xi, xw = state_weights(grid, jnp.asarray(g.x0), rule)
+    m_start = float(interpolate(jnp.asarray(m.per_state), xi, xw))
+    t0 = time.perf_counter()
+    ev_b = evaluate_policy(k_b, policy, [ClosedLoop(
+        n_walkers=cfg["closed_loop"]["n_walkers"], max_steps=cfg["closed_loop"]["max_steps"],
+        off_grid="stop", final_x=False, key=k_b)], **common)
+    bb = ev_b["closed_loop"].summary
+    t_b = time.perf_counter() - t0
+    long, succ_row, mesh_rows = _extra_walks(g, keys, rule=rule, q=vi.q[b], pol=pol, closed=bb,
+                                             vertex_qsd=m.qsd, weights=(idx, w),
+                                             policy_arg=policy.lookup)
+    mfpt = float(m.mfpt)
+    row = {
+        "grid": g.label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
+        "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
+        "operator_entries": int(np.sum(np.asarray(op.entry_row) >= 0)), **times,
+        "chain_s": t_a, "closed_loop_s": t_b,
+        "mfpt_chain_qsd": mfpt, "mfpt_chain_from_start": m_start,
+        "mfpt_closed_loop_mle": bb["mfpt_censored_mle"],
+        "mfpt_ratio_chain_over_closed": _mfpt_ratio(m.mfpt, bb),
+        "closed_loop_long": long,
+        "mfpt_ratio_chain_over_long": _mfpt_ratio(m.mfpt, long),
+        # no fall in the long walks either: the closed loop's MFPT is at least its 95 % bound,
+        # so the ratio is at most this (95 %)
+        "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(mfpt, long),
+        "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(mfpt, long),
+        "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
+        "chain": a, "closed_loop": bb, "successor_chain": succ_row, "mesh_chain": mesh_rows,
+        "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
+        "sct_gap_rel": _rel(a["sct_total_mass"], bb["sct_total_mass"]),
+        "completed_gap": float(bb["completed_fraction"] - a["completed_fraction"]),
+    }
+    _print_row(g.label, rule, cost, a, bb, mfpt, long, succ_row)
+    return row, (pol, np.asarray(m.qsd), np.asarray(vi.q[b]))
+
+
+def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
+    """Every rule x cost on one simulated grid -> (list of result dicts, {(rule, cost):
+    (policy [S], chain QSD [S], Q [S, A])})."""
+    table = succ.table("stop")
+    g = _GridRun(cfg, label, succ, table, np.asarray(table.heights), jnp.asarray(probs), params,
+                 actions, x0)
+    cost_t = weighted_cost_bar(expected_cost_terms(table, g.probs), jnp.asarray(cfg["weights"]))
+    cost_r = expected_cost(robustness_cost(table), g.probs)
+    rows, walked = [], {}
+    for rule in cfg["rules"]:
+        t0 = time.perf_counter()
+        idx, w = succ.weights(rule, "stop")
+        op = succ.operator(rule, "stop")
+        t_op = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        vi = operator_value_iteration(op, g.probs, jnp.stack([cost_t, cost_r]),
+                                      gamma=cfg["gamma"], tol=cfg["tol"])
+        t_vi = time.perf_counter() - t0
+        low = _low_sigma_mfpts(g, rule, idx, w, op)
+        for b, cost in enumerate(COSTS):
+            k_a, k_b, key = jax.random.split(key, 3)
+            row, walked[(rule, cost)] = _evaluate_row(
+                g, (k_a, k_b), rule=rule, cost=cost, vi=vi, b=b, idx=idx, w=w, op=op, low=low,
+                times={"operator_build_s": t_op, "vi_s": t_vi})
+            rows.append(row)
+        # this rule's weights and operator go before the next rule's are built (two
+        # interpolated operators of a 46,240-state grid do not fit beside each other in 23 GB)
+        del idx, w, op, vi
+    return rows, walked
+
+
 SUCCESSOR_WALK_KEY = 7
 """``fold_in`` of a row's chain-walk key for the successor-lookup chain's walks (so every
 other number of the row is unchanged by them)."""
@@ -320,12 +517,14 @@ def _mfpt_ratio(mfpt_chain: float, closed: dict | None) -> float:
             else float("nan"))
 
 
-def successor_lookup(cfg, key, params, succ, idx, w, table, probs, q, policy, x0, rule,
-                     closed, long, vertex_qsd):
+def successor_lookup(g: _GridRun, key, *, rule: str, q, policy, weights, closed: dict,
+                     long: dict | None, vertex_qsd) -> dict:
     """The successor-lookup chain of the greedy policy of ``q`` [S, A]
     (:mod:`compassgait.mdp.successor_chain`: the closed loop's lookup inside the chain):
     its MFPT, its 1 km walks and their gaps to the closed loop ``closed`` (and ``long``)."""
 
+    cfg, params, succ, table, probs, x0 = g.cfg, g.params, g.succ, g.table, g.probs, g.x0
+    idx, w = weights
     t0 = time.perf_counter()
     grid = succ.grid
     ch = successor_chain(grid, idx, w, table, np.asarray(q), np.asarray(probs), x0, rule)
@@ -371,12 +570,14 @@ MESH_WALK_KEY = 11
 """``fold_in`` of a row's chain-walk key for the mesh chains' walks."""
 
 
-def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, closed, long):
+def mesh_lookup(g: _GridRun, key, *, rule: str, q, closed: dict, long: dict | None) -> list:
     """The row's closed-loop policy (greedy on ``q`` [S, A] under ``rule``) on a Saglam & Byl
     mesh of the states it reaches, for each of ``mesh_chain.radii``
     (:mod:`compassgait.mdp.mesh`): its MFPT, its 1 km walks and their gaps to the closed
     loop ``closed`` (and ``long``). A mesh over ``max_points`` is recorded as refused."""
 
+    cfg, params, grid, actions, heights, probs, x0 = (g.cfg, g.params, g.grid, g.actions,
+                                                      g.heights, g.probs, g.x0)
     mc = cfg["mesh_chain"]
     target = float(cfg["km_m"])
     out = []
@@ -408,127 +609,6 @@ def mesh_lookup(cfg, key, params, grid, actions, heights, probs, q, x0, rule, cl
     return out
 
 
-def evaluate_grid(cfg, label, succ, params, actions, x0, probs, key):
-    """Every rule x cost on one simulated grid -> list of result dicts."""
-    import jax
-    import jax.numpy as jnp
-
-    def operator_mfpt(op, idx, w, rule, p, pol, fall):
-        # the low-sigma robustness MFPT of the operator's chain of ``pol``
-        return chain_mfpt(operator_chain(grid, idx, w, table, np.asarray(p), pol, rule=rule,
-                                         fall=fall, operator=op))
-
-    table = succ.table("stop")
-    grid = table.grid
-    heights = np.asarray(table.heights)
-    probs = jnp.asarray(probs)
-    cost_t = weighted_cost_bar(expected_cost_terms(table, probs), jnp.asarray(cfg["weights"]))
-    cost_r = expected_cost(robustness_cost(table), probs)
-    target = float(cfg["km_m"])
-    rows, walked = [], {}
-    for rule in cfg["rules"]:
-        t0 = time.perf_counter()
-        idx, w = succ.weights(rule, "stop")
-        op = succ.operator(rule, "stop")
-        t_op = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        vi = operator_value_iteration(op, probs, jnp.stack([cost_t, cost_r]),
-                                      gamma=cfg["gamma"], tol=cfg["tol"])
-        t_vi = time.perf_counter() - t0
-        xi, xw = state_weights(grid, jnp.asarray(x0), rule)
-        low = {}
-        for s_low in cfg["low_sigmas"]:
-            p_low = jnp.asarray(terrain.gaussian(s_low, heights))
-            r_low = operator_value_iteration(op, p_low, expected_cost(robustness_cost(table),
-                                                                      p_low),
-                                             gamma=cfg["gamma"], tol=cfg["tol"])
-            m_low = operator_mfpt(op, idx, w, rule, p_low, np.asarray(r_low.policy[0]),
-                                  np.asarray(fall_mass(idx, w, p_low)))
-            low[f"{s_low:g}"] = float(m_low.mfpt)
-        for b, cost in enumerate(COSTS):
-            pol = np.asarray(vi.policy[b])
-            k_a, k_b, key = jax.random.split(key, 3)
-            policy = Policy(policy=jnp.asarray(pol, jnp.int32), values=vi.values[b], q=vi.q[b],
-                            grid=grid, actions=actions, heights=jnp.asarray(heights),
-                            probs=probs, interpolation=rule, table_spec_hash=table.spec_hash)
-            common = {"params": params, "x0": x0, "table": table, "successors": succ,
-                      "target_m": target, "weights": (idx, w), "operator": op}
-            t0 = time.perf_counter()  # the operator's chain: every vertex takes its own action
-            ev_a = evaluate_policy(k_a, policy, [Chain(
-                kind="interpolated", n_walkers=cfg["chain_walk"]["n_walkers"],
-                max_steps=cfg["chain_walk"]["max_steps"], key=k_a)], **common)
-            t_a = time.perf_counter() - t0
-            m = ev_a.mfpt["interpolated"]
-            a = ev_a["interpolated"].summary
-            walked[(rule, cost)] = (pol, np.asarray(m.qsd), np.asarray(vi.q[b]))
-            m_start = float(interpolate(jnp.asarray(m.per_state), xi, xw))
-            t0 = time.perf_counter()
-            policy_arg = policy.lookup
-            ev_b = evaluate_policy(k_b, policy, [ClosedLoop(
-                n_walkers=cfg["closed_loop"]["n_walkers"],
-                max_steps=cfg["closed_loop"]["max_steps"], off_grid="stop", final_x=False,
-                key=k_b)], **common)
-            bb = ev_b["closed_loop"].summary
-            t_b = time.perf_counter() - t0
-            mc = bb["mfpt_censored_mle"]
-            long = None
-            lw_grids = cfg["long_walk"]["grids"]
-            if (cfg["long_walk"]["n_walkers"] > 0 and bb["falls"] + bb["left_grid"] == 0
-                    and (lw_grids is None or label in lw_grids)):
-                # a key of its own (not from the split chain), so every other number of the
-                # study is unchanged by this stage
-                long = long_walk(cfg, jax.random.fold_in(k_b, 1), params, grid, actions,
-                                 policy_arg, x0, probs, heights, rule)
-            succ_row = None
-            if rule != "nearest" and cfg["successor_chain"]:
-                succ_row = successor_lookup(cfg, jax.random.fold_in(k_a, SUCCESSOR_WALK_KEY),
-                                            params, succ, idx, w, table, probs, vi.q[b], pol,
-                                            x0, rule, bb, long, m.qsd)
-            mesh_rows = None
-            mg = cfg["mesh_chain"]["grids"]
-            if cfg["mesh_chain"]["radii"] and (mg is None or label in mg):
-                mesh_rows = mesh_lookup(cfg, jax.random.fold_in(k_a, MESH_WALK_KEY), params,
-                                        grid, actions, heights, probs, vi.q[b], x0, rule, bb,
-                                        long)
-            row = {
-                "grid": label, "n_grid": grid.n_grid, "shape": list(grid.shape), "rule": rule,
-                "cost": cost, "vi_iterations": int(np.max(np.asarray(vi.iterations))),
-                "operator_entries": int(np.sum(np.asarray(op.entry_row) >= 0)),
-                "operator_build_s": t_op,
-                "vi_s": t_vi, "chain_s": t_a, "closed_loop_s": t_b,
-                "mfpt_chain_qsd": float(m.mfpt), "mfpt_chain_from_start": m_start,
-                "mfpt_closed_loop_mle": mc,
-                "mfpt_ratio_chain_over_closed": _mfpt_ratio(m.mfpt, bb),
-                "closed_loop_long": long,
-                "mfpt_ratio_chain_over_long": _mfpt_ratio(m.mfpt, long),
-                # no fall in the long walks either: the closed loop's MFPT is at least its
-                # 95 % bound, so the ratio is at most this (95 %)
-                "mfpt_ratio_chain_over_long_max_95": long_ratio_bound(float(m.mfpt), long),
-                "mfpt_ratio_chain_over_long_end_rate": end_rate_ratio(float(m.mfpt), long),
-                "low_sigma_mfpt_robustness": low if cost == "robustness" else None,
-                "chain": a, "closed_loop": bb, "successor_chain": succ_row,
-                "mesh_chain": mesh_rows,
-                "speed_gap_rel": _rel(a["speed_mps"], bb["speed_mps"]),
-                "sct_gap_rel": _rel(a["sct_total_mass"], bb["sct_total_mass"]),
-                "completed_gap": float(bb["completed_fraction"] - a["completed_fraction"]),
-            }
-            rows.append(row)
-            print(f"[discretisation] {label:>14} {rule:>8} {cost:>10}: chain v="
-                  f"{a['speed_mps']:.3f} done={a['completed_fraction']:.2f} | closed v="
-                  f"{bb['speed_mps']:.3f} done={bb['completed_fraction']:.2f} left="
-                  f"{bb['left_grid']} | MFPT chain {float(m.mfpt):.4g} closed {mc:.4g}"
-                  + ("" if long is None else
-                     f" long {long['mfpt_censored_mle']:.4g} ({long['falls']} falls, "
-                     f"{long['left_grid']} exits in {long['steps']} steps)")
-                  + ("" if succ_row is None else
-                     f" | successor lookup v={succ_row['walks']['speed_mps']:.3f} MFPT "
-                     f"{succ_row['mfpt_qsd']:.4g} ({succ_row['pairs']} pairs)"))
-        # this rule's weights and operator go before the next rule's are built (two
-        # interpolated operators of a 46,240-state grid do not fit beside each other in 23 GB)
-        del idx, w, op, vi
-    return rows, walked
-
-
 def _policy_cloud(succ, probs, walked):
     """Equal-weight mixture of the QSD-weighted successor clouds of every (rule, cost) policy
     (where the walker goes on that grid)."""
@@ -548,13 +628,13 @@ WALK_FIT_KEY = 11
 of the study is unchanged by it."""
 
 
-def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, x0, probs):
+def _walk_fit(study: _Study, base_succ: Successors, base_walked: dict):
     """The walk-fitted grid (CONFIG["walk_fit"]): record closed-loop walks of the base grid's
     simplex policy, fit_walk_axes to their states, evaluate that grid; then (``iterations``
     > 1) walk that grid's own policy, fit again, ... -> (info, rows). Intermediate grids are
     labelled walkfit1, walkfit2, ..., the last one walkfit."""
-    import jax
-
+    cfg, params, actions, heights, x0, probs = (study.cfg, study.params, study.actions,
+                                                study.heights, study.x0, study.probs)
     wf = cfg["walk_fit"]
     n_it = int(wf["iterations"])
     key0 = jax.random.fold_in(jax.random.PRNGKey(cfg["seed"]), WALK_FIT_KEY)
@@ -588,9 +668,8 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
                         "n_grid": g.n_grid, "visited_states": int(visited.shape[0]),
                         "recording_falls": int(np.sum(np.asarray(st.fell))),
                         "recording_left_grid": int(np.sum(np.asarray(st.left_grid)))})
-        succ = cached_successors(out / "successors", params, g, actions, heights,
-                                 chunk_size=cfg["chunk_size"], label=label)
-        r, walked = evaluate_grid(cfg, label, succ, params, actions, x0, probs, k_eval)
+        succ = study.successors(g, label)
+        r, walked = study.evaluate(label, succ, k_eval)
         rows += r
         src = label
     info = {
@@ -602,10 +681,7 @@ def _walk_fit(cfg, out: Path, base_succ, base_walked, params, actions, heights, 
         "recording_falls": history[-1]["recording_falls"],
         "recording_left_grid": history[-1]["recording_left_grid"],
         "shape": list(g.shape), "n_grid": g.n_grid, "axes_si": g.to_dict(),
-        "axes_thesis_units": {
-            "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
-            "x3_degps": list(map(float, np.rad2deg(g.x3))),
-            "x4_degps": list(map(float, np.rad2deg(g.x4)))},
+        "axes_thesis_units": _thesis_units(g),
         "coverage_of_successors": succ.inside_fraction(probs)}
     return info, rows
 
@@ -759,99 +835,71 @@ def _figure(path: Path, rows):
     plt.close(fig)
 
 
-def main(argv=None) -> dict:
-
-    CONFIG_RULES.setdefault("discretisation", {**RULES, "__check__": _check})
-    cfg, out = parse_config("discretisation", __doc__.splitlines()[0], CONFIG, QUICK, argv,
-                            tiny=TINY)
-
-    import jax
-
-    t_start = time.perf_counter()
-    params = ModelParams(max_step_time=cfg["max_step_time_s"])
-    sizes = (None if cfg["step_sizes_deg"] is None
-             else np.deg2rad(np.asarray(cfg["step_sizes_deg"], float)))
-    actions = heuristic_actions(thesis.TABLE_6_2_BOUNDS, cfg["heuristic_weights"], sizes)
-    heights = np.asarray(thesis.TERRAIN_HEIGHTS_M)
-    probs = terrain.gaussian(cfg["sigma"], heights)
-    x0 = thesis.state_si(thesis.WALK_START_STATE)
-    key = jax.random.PRNGKey(cfg["seed"])
-
+def _strided_grids(cfg) -> list:
+    """(label, grid) of every stride, then the fitted and walk-fitted grids' base strides
+    where they are not among them."""
     grids = [(_label(s), Grid.strided(np.asarray(s, int))) for s in cfg["strides"]]
-    fc = cfg["fitted"]
+    for part in ("fitted", "walk_fit"):
+        c = cfg[part]
+        lab = _label(c["base_stride"])
+        if c["enabled"] and lab not in [g for g, _ in grids]:
+            grids.append((lab, Grid.strided(np.asarray(c["base_stride"], int))))
+    return grids
+
+
+def _thesis_units(g: Grid) -> dict:
+    return {"x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
+            "x3_degps": list(map(float, np.rad2deg(g.x3))),
+            "x4_degps": list(map(float, np.rad2deg(g.x4)))}
+
+
+def _qsd_fit(st: _Study, base_succ: Successors, walked: dict, coverage: dict, key):
+    """The QSD-fitted grid (CONFIG["fitted"]): fit to where the walker goes, the successors of
+    the base grid's policies weighted by their quasi-stationary distributions (both rules, both
+    costs), iterated on the fitted grid's own policies -> (info, rows, key)."""
+    probs, fc = st.probs, st.cfg["fitted"]
     base_label = _label(fc["base_stride"])
-    if fc["enabled"] and base_label not in [lab for lab, _ in grids]:
-        grids.append((base_label, Grid.strided(np.asarray(fc["base_stride"], int))))
-    wf = cfg["walk_fit"]
-    walk_label = _label(wf["base_stride"])
-    if wf["enabled"] and walk_label not in [lab for lab, _ in grids]:
-        grids.append((walk_label, Grid.strided(np.asarray(wf["base_stride"], int))))
-    rows, coverage, walked, succs = [], {}, {}, {}
-    for lab, g in grids:
-        succ = cached_successors(out / "successors", params, g, actions, heights,
-                                 chunk_size=cfg["chunk_size"], label=lab)
-        coverage[lab] = succ.inside_fraction(probs)
-        key, k = jax.random.split(key)
-        r, walked[lab] = evaluate_grid(cfg, lab, succ, params, actions, x0, probs, k)
-        rows += r
-        if lab in (base_label, walk_label):
-            succs[lab] = succ
-
-    fit_info = None
-    if fc["enabled"]:
-        # Fit to where the walker goes: the successors of the base grid's policies, weighted by
-        # their quasi-stationary distributions (both rules, both costs); iterate on the fitted
-        # grid's own policies.
-        base_succ, base_g = succs[base_label], succs[base_label].grid
-        x_all, w_all = base_succ.cloud(probs)
-        g_all = fit_axes(x_all, w_all, base=Grid.thesis(), coverage=fc["coverage"],
-                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
-        succ, lab_prev, history = base_succ, base_label, []
-        for it in range(int(fc["iterations"])):
-            xs, ws = _policy_cloud(succ, probs, walked[lab_prev])
-            history.append({"grid": lab_prev, "n_grid": succ.grid.n_grid,
-                            "shape": list(succ.grid.shape),
-                            "policy_cloud_inside": _inside(succ.grid, xs, ws)})
-            g = fit_axes(xs, ws, base=base_g, coverage=fc["coverage"],
-                         max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
-            lab_prev = "fitted" if it == int(fc["iterations"]) - 1 else f"fitted{it + 1}"
-            succ = cached_successors(out / "successors", params, g, actions, heights,
-                                     chunk_size=cfg["chunk_size"], label=lab_prev)
-            coverage[lab_prev] = succ.inside_fraction(probs)
-            key, k = jax.random.split(key)
-            r, walked[lab_prev] = evaluate_grid(cfg, lab_prev, succ, params, actions, x0,
-                                                probs, k)
-            rows += r
+    base_g = base_succ.grid
+    x_all, w_all = base_succ.cloud(probs)
+    g_all = fit_axes(x_all, w_all, base=Grid.thesis(), coverage=fc["coverage"],
+                     max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
+    succ, lab_prev, history, rows = base_succ, base_label, [], []
+    for it in range(int(fc["iterations"])):
         xs, ws = _policy_cloud(succ, probs, walked[lab_prev])
-        history.append({"grid": lab_prev, "n_grid": g.n_grid, "shape": list(g.shape),
-                        "policy_cloud_inside": _inside(g, xs, ws)})
-        fit_info = {
-            "rule": "fit_axes to the QSD-weighted successors of the base grid's policies",
-            "history": history, "axes_si": g.to_dict(), "n_grid": g.n_grid,
-            "table_5_1_n_grid": Grid.thesis().n_grid,
-            "axes_thesis_units": {
-                "x1_m": list(map(float, g.x1)), "x2_m": list(map(float, g.x2)),
-                "x3_degps": list(map(float, np.rad2deg(g.x3))),
-                "x4_degps": list(map(float, np.rad2deg(g.x4)))},
-            "all_actions_cloud": {
-                "note": "every non-fallen successor of every base-grid state x action "
-                        "(not simulated): the grid covering 99.9 % of it at Table 5.1 spacing",
-                "inside_base_grid": coverage[base_label], "shape": list(g_all.shape),
-                "n_grid": g_all.n_grid,
-                "x4_max_degps": float(np.rad2deg(np.max(g_all.x4)))}}
-        print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
-              f"(Table 5.1: 25,650); history {history}")
-
-    walk_info = None
-    if wf["enabled"]:
-        walk_info, r = _walk_fit(cfg, out, succs[walk_label], walked[walk_label], params,
-                                 actions, heights, x0, probs)
+        history.append({"grid": lab_prev, "n_grid": succ.grid.n_grid,
+                        "shape": list(succ.grid.shape),
+                        "policy_cloud_inside": _inside(succ.grid, xs, ws)})
+        g = fit_axes(xs, ws, base=base_g, coverage=fc["coverage"],
+                     max_gap_mass=fc["max_gap_mass"], max_added=fc["max_added"])
+        lab_prev = "fitted" if it == int(fc["iterations"]) - 1 else f"fitted{it + 1}"
+        succ = st.successors(g, lab_prev)
+        coverage[lab_prev] = succ.inside_fraction(probs)
+        key, k = jax.random.split(key)
+        r, walked[lab_prev] = st.evaluate(lab_prev, succ, k)
         rows += r
+    xs, ws = _policy_cloud(succ, probs, walked[lab_prev])
+    history.append({"grid": lab_prev, "n_grid": g.n_grid, "shape": list(g.shape),
+                    "policy_cloud_inside": _inside(g, xs, ws)})
+    info = {
+        "rule": "fit_axes to the QSD-weighted successors of the base grid's policies",
+        "history": history, "axes_si": g.to_dict(), "n_grid": g.n_grid,
+        "table_5_1_n_grid": Grid.thesis().n_grid, "axes_thesis_units": _thesis_units(g),
+        "all_actions_cloud": {
+            "note": "every non-fallen successor of every base-grid state x action "
+                    "(not simulated): the grid covering 99.9 % of it at Table 5.1 spacing",
+            "inside_base_grid": coverage[base_label], "shape": list(g_all.shape),
+            "n_grid": g_all.n_grid,
+            "x4_max_degps": float(np.rad2deg(np.max(g_all.x4)))}}
+    print(f"[discretisation] fitted grid {g.shape} = {g.n_grid} states "
+          f"(Table 5.1: 25,650); history {history}")
+    return info, rows, key
 
-    fig = out / "fig_discretisation_gap.png"
-    _figure(fig, rows)
 
-    def best(rule, lookup):  # most closed-loop 1 km walks completed, then the smallest gap
+def _best_targets(cfg, rows) -> dict:
+    """The targets on the best grid of each rule and lookup: most closed-loop 1 km walks
+    completed, then the smallest speed gap (tradeoff cost)."""
+
+    def best(rule, lookup):
         sel = [r for r in rows if r["rule"] == rule and r["cost"] == "tradeoff"
                and (lookup == "vertex" or _chain_gaps(r, lookup) is not None)]
         return min(sel, key=lambda r: (-r["closed_loop"]["completed_fraction"],
@@ -867,12 +915,45 @@ def main(argv=None) -> dict:
                 targets[name] = {**_targets(r, _chain_gaps(r, lookup)),
                                  **({"mesh_radius": _finest_mesh(r)["radius"]}
                                     if lookup == "mesh" else {})}
+    return targets
+
+
+def main(argv=None) -> dict:
+    """Run the study (``--tiny``: the TINY settings, for tests)."""
+    CONFIG_RULES.setdefault("discretisation", {**RULES, "__check__": _check})
+    cfg, out = parse_config("discretisation", __doc__.splitlines()[0], CONFIG, QUICK, argv,
+                            tiny=TINY)
+    t_start = time.perf_counter()
+    st = _setup(cfg, out)
+    key = jax.random.PRNGKey(cfg["seed"])
+    base_label, walk_label = (_label(cfg[p]["base_stride"]) for p in ("fitted", "walk_fit"))
+    rows, coverage, walked, succs = [], {}, {}, {}
+    for lab, g in _strided_grids(cfg):
+        succ = st.successors(g, lab)
+        coverage[lab] = succ.inside_fraction(st.probs)
+        key, k = jax.random.split(key)
+        r, walked[lab] = st.evaluate(lab, succ, k)
+        rows += r
+        if lab in (base_label, walk_label):
+            succs[lab] = succ
+
+    fit_info = None
+    if cfg["fitted"]["enabled"]:
+        fit_info, r, key = _qsd_fit(st, succs[base_label], walked, coverage, key)
+        rows += r
+    walk_info = None
+    if cfg["walk_fit"]["enabled"]:
+        walk_info, r = _walk_fit(st, succs[walk_label], walked[walk_label])
+        rows += r
+
+    fig = out / "fig_discretisation_gap.png"
+    _figure(fig, rows)
     summary = {
         "experiment": "discretisation", "quick": cfg["quick"], "sigma": cfg["sigma"],
         "weights": cfg["weights"], "off_grid_rule": "fall (chain) / stop (closed loop)",
         "coverage_of_successors": coverage, "fitted_grid": fit_info,
         "walk_fitted_grid": walk_info, "cases": rows,
-        "targets_best_grid": targets, "figure": fig.name,
+        "targets_best_grid": _best_targets(cfg, rows), "figure": fig.name,
         "wall_s": time.perf_counter() - t_start,
     }
     write_json(out / "summary.json", summary)
