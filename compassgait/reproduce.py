@@ -71,7 +71,7 @@ PUBLISHED_FIGURES = ("ch3_genetic/fig3_3_tradeoff.png", "ch3_genetic/fig4_12_pro
                      MAIN_FIGURE)
 """The figures a full run publishes in ``docs/img/`` (``--publish-figures``)."""
 MEMORY_LIMIT_GIB = 8.0
-"""Issue 10's memory bound for the full run (a phase above it is reported, not stopped)."""
+"""The full run's memory bound per phase [GiB] (a phase above it is reported, not stopped)."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """The checkout the package runs from (``docs/`` lives here in a source checkout)."""
 

@@ -509,13 +509,43 @@ class _Entries(NamedTuple):
     weight: np.ndarray | None  # each entry's weight, when single [E]
 
 
+MERGE_CHUNK = 1 << 22
+"""Contributions per chunk of the entry merge (:func:`_merge_keys`): bounds the memory of its
+sort (a few times 8 bytes per contribution) on the large interpolated operators."""
+
+
+def _merge_keys(row, col, n_s: int, chunk: int | None = None):
+    """``np.unique(row * n_s + col, return_inverse=True)`` for ``row`` nondecreasing [C],
+    merged chunk by chunk: each chunk ends at a row boundary, so the chunks' sorted keys are
+    in order and their concatenation is the whole array's (the same uniq and inverse).
+    ``chunk``: contributions per chunk (default :data:`MERGE_CHUNK`)."""
+    chunk = MERGE_CHUNK if chunk is None else int(chunk)
+    n = row.size
+    if n <= chunk:
+        uniq, inverse = np.unique(row * n_s + col, return_inverse=True)
+        return uniq, inverse.ravel()
+    if not np.all(row[1:] >= row[:-1]):
+        raise ValueError("row: contributions must come in nondecreasing row order")
+    uniqs, inverses, done, a = [], [], 0, 0
+    while a < n:
+        b = min(a + chunk, n)
+        if b < n:  # back to the start of row[b], or on past a row longer than a chunk
+            b = int(np.searchsorted(row, row[b], side="left"))
+            if b <= a:
+                b = int(np.searchsorted(row, row[a], side="right"))
+        u, inv = np.unique(row[a:b] * n_s + col[a:b], return_inverse=True)
+        uniqs.append(u)
+        inverses.append(inv.ravel() + done)
+        done += u.size
+        a = b
+    return np.concatenate(uniqs), np.concatenate(inverses)
+
+
 def _entries(row, col, hk, cw, n_s: int, n_rows: int) -> _Entries:
-    """Merge contributions (row, col, height hk, weight cw) [C] into entries."""
-    key = row * n_s + col
-    uniq, inverse = np.unique(key, return_inverse=True)
-    inverse = inverse.ravel()
-    single = uniq.size == key.size
-    del key
+    """Merge contributions (row, col, height hk, weight cw) [C], in nondecreasing row order,
+    into entries."""
+    uniq, inverse = _merge_keys(row, col, n_s)
+    single = uniq.size == row.size
     e_row = uniq // n_s
     width = np.bincount(e_row, minlength=n_rows)
     starts = np.concatenate([[0], np.cumsum(width)[:-1]])
