@@ -273,20 +273,21 @@ class TransitionOperator(eqx.Module):
         cw = np.ones(flat.size) if w is None else w.ravel()[flat]
         unit = w is None or bool(np.all(cw == 1.0))
         del flat
-        return cls._build(row, col, hk, cw, unit, n_s, n_a, n_k, tuple(bool(x) for x in sup),
+        en = _entries(row, col, hk, cw, n_s, n_s * n_a)
+        del row, col  # the entries hold what the build needs of them
+        return cls._build(en, hk, cw, unit, n_s, n_a, n_k, tuple(bool(x) for x in sup),
                           layout)
 
     @classmethod
-    def _build(cls, row, col, hk, cw, unit, n_s, n_a, n_k, support,
+    def _build(cls, en, hk, cw, unit, n_s, n_a, n_k, support,
                layout="auto") -> TransitionOperator:
         n_rows = n_s * n_a
-        en = _entries(row, col, hk, cw, n_s, n_rows)
         width = en.width
         sup_h = np.flatnonzero(np.asarray(support, bool))  # the heights kept, in order
         layout = _choose_layout(layout, en, unit, sup_h)
         # bucket width of each row: its own width, or (padded) its width class
         bwidth = width_classes(width) if layout == "padded" else width
-        buckets, flat_pos = [], np.empty(en.uniq.size, np.int64)
+        buckets, flat_pos = [], np.empty(en.n_entries, np.int64)
         out_pos = np.full(n_rows, -1, np.int64)
         entry_row, entry_col = [], []
         offset, done_rows = 0, 0
@@ -498,7 +499,7 @@ class TransitionOperator(eqx.Module):
 class _Entries(NamedTuple):
     """The operator's entries, one per distinct (row, successor) pair, in sorted order."""
 
-    uniq: np.ndarray  # row * n_s + successor of each entry [E]
+    n_entries: int  # E
     inverse: np.ndarray  # entry of each contribution [C]
     single: bool  # one contribution per entry (no two heights share a successor)
     row: np.ndarray  # row (s * A + a) of each entry [E]
@@ -509,55 +510,28 @@ class _Entries(NamedTuple):
     weight: np.ndarray | None  # each entry's weight, when single [E]
 
 
-MERGE_CHUNK = 1 << 22
-"""Contributions per chunk of the entry merge (:func:`_merge_keys`): bounds the memory of its
-sort (a few times 8 bytes per contribution) on the large interpolated operators."""
-
-
-def _merge_keys(row, col, n_s: int, chunk: int | None = None):
-    """``np.unique(row * n_s + col, return_inverse=True)`` for ``row`` nondecreasing [C],
-    merged chunk by chunk: each chunk ends at a row boundary, so the chunks' sorted keys are
-    in order and their concatenation is the whole array's (the same uniq and inverse).
-    ``chunk``: contributions per chunk (default :data:`MERGE_CHUNK`)."""
-    chunk = MERGE_CHUNK if chunk is None else int(chunk)
-    n = row.size
-    if n <= chunk:
-        uniq, inverse = np.unique(row * n_s + col, return_inverse=True)
-        return uniq, inverse.ravel()
-    if not np.all(row[1:] >= row[:-1]):
-        raise ValueError("row: contributions must come in nondecreasing row order")
-    uniqs, inverses, done, a = [], [], 0, 0
-    while a < n:
-        b = min(a + chunk, n)
-        if b < n:  # back to the start of row[b], or on past a row longer than a chunk
-            b = int(np.searchsorted(row, row[b], side="left"))
-            if b <= a:
-                b = int(np.searchsorted(row, row[a], side="right"))
-        u, inv = np.unique(row[a:b] * n_s + col[a:b], return_inverse=True)
-        uniqs.append(u)
-        inverses.append(inv.ravel() + done)
-        done += u.size
-        a = b
-    return np.concatenate(uniqs), np.concatenate(inverses)
-
-
 def _entries(row, col, hk, cw, n_s: int, n_rows: int) -> _Entries:
-    """Merge contributions (row, col, height hk, weight cw) [C], in nondecreasing row order,
-    into entries."""
-    uniq, inverse = _merge_keys(row, col, n_s)
-    single = uniq.size == row.size
+    """Merge contributions (row, col, height hk, weight cw) [C] into entries. The caller
+    drops ``row`` and ``col`` after this (with the merged keys, the build's largest
+    temporaries: 8 bytes per contribution each)."""
+    uniq, inverse = np.unique(row * n_s + col, return_inverse=True)
+    inverse = inverse.ravel()
+    n_e = int(uniq.size)
+    single = n_e == row.size
     e_row = uniq // n_s
+    e_col = (uniq % n_s).astype(np.int32)
+    del uniq  # the merged keys: their row and column are all the build reads
     width = np.bincount(e_row, minlength=n_rows)
     starts = np.concatenate([[0], np.cumsum(width)[:-1]])
+    slot = np.arange(n_e) - starts[e_row]
     e_h = e_w = None
     if single:  # one contribution per entry: its height and weight, in entry order
-        e_h = np.empty(uniq.size, HEIGHT_DTYPE)
+        e_h = np.empty(n_e, HEIGHT_DTYPE)
         e_h[inverse] = hk
-        e_w = np.empty(uniq.size)
+        e_w = np.empty(n_e)
         e_w[inverse] = cw
-    return _Entries(uniq=uniq, inverse=inverse, single=single, row=e_row,
-                    col=(uniq % n_s).astype(np.int32), width=width,
-                    slot=np.arange(uniq.size) - starts[e_row], height=e_h, weight=e_w)
+    return _Entries(n_entries=n_e, inverse=inverse, single=single, row=e_row, col=e_col,
+                    width=width, slot=slot, height=e_h, weight=e_w)
 
 
 def _choose_layout(layout: str, en: _Entries, unit: bool, sup_h) -> str:
@@ -565,7 +539,7 @@ def _choose_layout(layout: str, en: _Entries, unit: bool, sup_h) -> str:
     weights with one height per entry pad to at most SLOTS_MAX_PAD x the entries, else
     ``buckets`` up to MAX_UNROLLED_TERMS distinct row widths, else ``padded``."""
     width = en.width
-    slots_ok = en.single and unit and en.uniq.size > 0
+    slots_ok = en.single and unit and en.n_entries > 0
     if layout == "slots" and not slots_ok:
         raise ValueError("layout='slots': needs unit weights with one height per entry (a "
                          "nearest-bin table whose heights never share a successor); use "
@@ -573,7 +547,7 @@ def _choose_layout(layout: str, en: _Entries, unit: bool, sup_h) -> str:
     if layout != "auto":
         return layout
     n_nonempty = int(np.count_nonzero(width))
-    if slots_ok and sup_h.size * n_nonempty <= SLOTS_MAX_PAD * en.uniq.size:
+    if slots_ok and sup_h.size * n_nonempty <= SLOTS_MAX_PAD * en.n_entries:
         return "slots"
     n_terms_exact = int(np.unique(width[width > 0]).sum())
     return "buckets" if n_terms_exact <= MAX_UNROLLED_TERMS else "padded"

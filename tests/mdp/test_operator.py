@@ -2,7 +2,6 @@
 NumPy (an independent oracle), for tables and for generic weighted successors."""
 
 import equinox as eqx
-import jax
 import numpy as np
 import pytest
 from conftest import synthetic_table
@@ -113,42 +112,6 @@ def test_weighted_successors_match_dense_and_merge():
     ev_a = call(a, "expected_next", vals, call(a, "entry_probs", p))
     ev_b = call(b, "expected_next", vals, call(b, "entry_probs", p))
     np.testing.assert_array_equal(np.asarray(ev_a), np.asarray(ev_b))
-
-
-def test_chunked_entry_merge_is_numpy_unique():
-    """The entry merge runs in chunks of rows (to bound its sort's memory); np.unique over the
-    whole key array is the oracle, for chunks shorter than a row and longer than all."""
-    from compassgait.mdp.operator import _merge_keys
-
-    rng = np.random.default_rng(5)
-    for _ in range(50):
-        n_s, n_rows, n = int(rng.integers(2, 40)), int(rng.integers(1, 30)), int(
-            rng.integers(1, 300))
-        row = np.sort(rng.integers(0, n_rows, n))
-        col = rng.integers(0, n_s, n)
-        uniq, inverse = np.unique(row * n_s + col, return_inverse=True)
-        for chunk in (1, 2, 5, 64, 10_000):
-            u, inv = _merge_keys(row, col, n_s, chunk=chunk)
-            np.testing.assert_array_equal(u, uniq)
-            np.testing.assert_array_equal(inv, inverse.ravel())
-    with pytest.raises(ValueError, match="nondecreasing row"):
-        _merge_keys(np.array([1, 0, 2]), np.array([0, 0, 0]), 3, chunk=1)
-
-
-def test_operator_is_the_same_built_in_chunks(monkeypatch):
-    """An operator merged in tiny chunks has the same arrays as one merged at once."""
-    from compassgait.mdp import operator as op_mod
-
-    rng = np.random.default_rng(13)
-    index = rng.integers(0, 20, (20, 3, 4, 3))
-    weight = rng.random(index.shape)
-    whole = TransitionOperator.from_successors(index, weight)
-    monkeypatch.setattr(op_mod, "MERGE_CHUNK", 7)
-    chunked = TransitionOperator.from_successors(index, weight)
-    assert jax.tree_util.tree_structure(whole) == jax.tree_util.tree_structure(chunked)
-    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(chunked),
-                    strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_bad_successors():
