@@ -31,12 +31,13 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent.parent
 
 
-def _rss_gib(field: str) -> float:
+def _rss_now_gib() -> float:
+    """This process's resident memory now (``VmRSS``) [GiB]."""
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith(field + ":"):
+            if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 2**20
-    raise RuntimeError(f"{field} not in /proc/self/status (Linux only)")
+    raise RuntimeError("VmRSS not in /proc/self/status (Linux only)")
 
 
 def _build_once(path: str, rule: str) -> dict:
@@ -58,14 +59,14 @@ def _build_once(path: str, rule: str) -> dict:
     idx, w = np.asarray(idx), np.asarray(w)
     del succ
     gc.collect()
-    before = _rss_gib("VmRSS")
+    before = _rss_now_gib()
     if not telemetry.reset_peak_rss():
         raise SystemExit("cannot reset the RSS high-water mark (needs Linux clear_refs)")
     t0 = time.perf_counter()
     op = TransitionOperator.from_successors(idx, w)
     jax.block_until_ready(op)
     dt = time.perf_counter() - t0
-    peak = _rss_gib("VmHWM")
+    peak = telemetry.peak_rss_gib(exact=True)  # VmHWM since the reset
     h = hashlib.sha256()
     for leaf in jax.tree_util.tree_leaves(op):
         h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
