@@ -519,8 +519,9 @@ def run_reproduce(args) -> int:
     status = reproduce(out, quick=quick, only=args.only, force=args.force,
                        overrides=overrides, budget=choice, record=args.record,
                        publish_figures=args.publish_figures)
-    print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md "
-          f"and {out}/{MAIN_FIGURE}")
+    main_figure = Path(out) / MAIN_FIGURE  # absent when --only left the continuous phase out
+    print(f"reproduce: {status}; {time.perf_counter() - t0:.0f} s; see {out}/summary.md"
+          + (f" and {main_figure}" if main_figure.is_file() else ""))
     return 0
 
 
