@@ -71,6 +71,9 @@ class ClosedLoop(eqx.Module):
     walks and count the walkers whose true state left the grid's box at least once
     (``extra["off_box"]``: ``walkers``, ``step_fraction`` of all steps taken off the box; with
     ``off_grid="nearest"`` those walkers walk on, so the box is no end);
+    ``record``: keep the walks' records (``extra["records"]``: the
+    :class:`~compassgait.closed_loop.ClosedLoopResult`'s, true state and step per walker and
+    step [W, T]; the walks are the same);
     ``key``: this evaluator's own PRNG key (default: ``fold_in(key, i)`` for the i-th
     evaluator)."""
 
@@ -81,6 +84,7 @@ class ClosedLoop(eqx.Module):
     final_x: bool = eqx.field(static=True, default=True)
     continuous_sigma: float | None = eqx.field(static=True, default=None)
     off_box: bool = eqx.field(static=True, default=False)
+    record: bool = eqx.field(static=True, default=False)
     key: jax.Array | None = None
 
     @property
@@ -91,8 +95,9 @@ class ClosedLoop(eqx.Module):
 class Chain(eqx.Module):
     """The policy's chain of ``kind`` (:data:`compassgait.mdp.chain.CHAIN_KINDS`), walked by
     ``n_walkers`` walkers of at most ``max_steps`` steps; ``radius`` (grid cells),
-    ``match_action`` and ``max_points``: the mesh's (``kind="mesh"``); ``key`` as in
-    :class:`ClosedLoop`."""
+    ``match_action`` and ``max_points``: the mesh's (``kind="mesh"``); ``record``: keep each
+    step's successor point (``extra["successors"]`` [W, max_steps], -1 after the walk ended,
+    0 for the ending step; the walks are the same); ``key`` as in :class:`ClosedLoop`."""
 
     kind: str = eqx.field(static=True, default="tensor")
     n_walkers: int = eqx.field(static=True, default=1000)
@@ -100,6 +105,7 @@ class Chain(eqx.Module):
     radius: float = eqx.field(static=True, default=0.25)
     match_action: bool = eqx.field(static=True, default=True)
     max_points: int = eqx.field(static=True, default=DEFAULT_MAX_POINTS)
+    record: bool = eqx.field(static=True, default=False)
     key: jax.Array | None = None
 
     @property
@@ -367,7 +373,7 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
     for i, ev in enumerate(evaluators):
         k = jax.random.fold_in(key, i) if ev.key is None else ev.key
         if isinstance(ev, ClosedLoop):
-            recorded = ev.end_rate or ev.off_box
+            recorded = ev.end_rate or ev.off_box or ev.record
             out = run_closed_loop(k, params, policy.grid, policy.actions, policy.lookup, x0,
                                   probs, ev.n_walkers, heights=heights, target_m=target_m,
                                   max_steps=ev.max_steps, off_grid=ev.off_grid,
@@ -379,6 +385,8 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
             extra = {"final_x": np.asarray(out.final_x)} if ev.final_x else {}
             if ev.off_box:
                 extra["off_box"] = _off_box(policy, out.records)
+            if ev.record:
+                extra["records"] = out.records
             ends = None
             if ev.end_rate:
                 rate = closed_loop_end_rate(params, policy.grid, policy.actions, out.records, probs,
@@ -395,7 +403,9 @@ def evaluate_policy(key, policy: Policy, evaluators, *, params: ModelParams, x0,
                                          heights, ev.n_walkers, weights, operator)
         m = chain_mfpt(chain)
         st = walk_chain(k, chain, ev.n_walkers, target_m=target_m, max_steps=ev.max_steps,
-                        starts=starts, split_exits=True)
+                        starts=starts, split_exits=True, record=ev.record)
+        if ev.record:
+            st, extra["successors"] = st[0], np.asarray(st[1])
         qsd = np.asarray(m.qsd)
         ends = end_mass(chain, qsd) if qsd.sum() > 0 else None
         results[ev.name] = _result(ev.kind, st, params, target_m, m.mfpt, (m.mfpt, m.mfpt),

@@ -8,8 +8,9 @@ single-step curves); :func:`sweep_action_set` runs one action set's table throug
 the walks and the operating points; :func:`grid_decides` measures where the grid decides
 the answer (edge fractions, off-box fractions, closed loop minus chain under both off-grid
 rules); :func:`learn_and_walk` is the thesis's on-trajectory learning loop with the walks of
-its policy. ``compassgait.experiments.ch6_walking`` is these calls plus its figures; the
-continuous-model pipeline beside it is :mod:`compassgait.pipeline`.
+its policy. Every walk and chain MFPT is :func:`compassgait.evaluate.evaluate_policy`'s
+(a tensor chain, a closed loop). ``compassgait.experiments.ch6_walking`` is these calls plus
+its figures; the continuous-model pipeline beside it is :mod:`compassgait.pipeline`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -30,18 +32,17 @@ from compassgait.analysis.walks import (
     operating_points,
     representative,
     successor_counts,
-    walk_summary,
 )
-from compassgait.closed_loop import OFF_GRID_MODES, closed_loop_walks, run_closed_loop
+from compassgait.closed_loop import OFF_GRID_MODES
 from compassgait.control.heuristic import FLAT_KD_SI, FLAT_KP_SI
+from compassgait.evaluate import Chain, ClosedLoop, EvaluationResult, evaluate_policy
 from compassgait.mdp.learning import learn_on_trajectory
-from compassgait.mdp.mfpt import mfpt
 from compassgait.mdp.operator import TransitionOperator
 from compassgait.mdp.table import TransitionTable
 from compassgait.mdp.value_iteration import solve_weights
-from compassgait.mdp.walk import chain_walks
 from compassgait.model.params import ModelParams
 from compassgait.optimize.tuner import descend, evaluate_bounds
+from compassgait.policy import Policy, policy_from_result
 
 CHAIN_KEY_BASE, CLOSED_LOOP_KEY, SWEEP_KEY_BASE, POINT_KEY_BASE = 100, 7, 200, 400
 """PRNG seeds of the walks: chain walks of triple b use ``PRNGKey(100 + b)``, the thesis
@@ -50,6 +51,53 @@ and the operating-point closed loops ``PRNGKey(400 + b)``."""
 LEARN_CHAIN_KEY, LEARN_CLOSED_LOOP_KEY, LEARN_KEY_OFFSET = 300, 301, 11
 """The learnt policy's chain and closed-loop walks, and the learning loop's key
 ``PRNGKey(seed + 11)``."""
+
+
+class _Solved(NamedTuple):
+    """One solved policy's arrays, as :func:`~compassgait.policy.policy_from_result` reads
+    them."""
+
+    policy: np.ndarray
+    values: np.ndarray
+    q: None
+
+
+def nearest_policy(table: TransitionTable, acts, policy, probs, values=None) -> Policy:
+    """The :class:`~compassgait.policy.Policy` of a nearest-bin ``policy`` [S] solved on
+    ``table`` (action set ``acts`` [A]) for ``probs`` [K] (``values`` [S]: its V, default 0;
+    no Q: a nearest-bin lookup needs none)."""
+    v = np.zeros(table.n_states) if values is None else values
+    return policy_from_result(_Solved(policy=policy, values=v, q=None), table, acts, probs)
+
+
+def _check_start(table: TransitionTable, x0, start_index: int) -> None:
+    """The walks start where x0 [4] bins: ``start_index`` must be that grid state."""
+    if int(table.grid.bin(x0)) != int(start_index):
+        raise ValueError(f"start_index={start_index}: x0 bins to grid state "
+                         f"{int(table.grid.bin(x0))} (the walks start where x0 bins)")
+
+
+def _evaluate(policy: Policy, ev, table: TransitionTable, probs, params: ModelParams, x0,
+              km: float) -> EvaluationResult:
+    """One evaluator's result for ``policy`` (its own ``key``), walks of ``km`` metres."""
+    return evaluate_policy(ev.key, policy, [ev], params=params, x0=x0, table=table,
+                           probs=probs, heights=table.heights, target_m=km)[ev.name]
+
+
+def _closed_loop(key, policy: Policy, table, probs, params, x0, km, walkers: int,
+                 max_steps: int, off_grid: str, record: bool) -> EvaluationResult:
+    """The closed loop of ``policy`` on the continuous model (:class:`ClosedLoop`)."""
+    ev = ClosedLoop(n_walkers=int(walkers), max_steps=int(max_steps), off_grid=off_grid,
+                    final_x=False, record=record, key=key)
+    return _evaluate(policy, ev, table, probs, params, x0, km)
+
+
+def _chain(key, policy: Policy, table, probs, params, x0, km, walk: dict,
+           record: bool = False) -> EvaluationResult:
+    """The tensor chain of ``policy`` (its QSD MFPT and ``walk["n_walkers"]`` walks)."""
+    ev = Chain(kind="tensor", n_walkers=int(walk["n_walkers"]),
+               max_steps=int(walk["max_steps"]), record=record, key=key)
+    return _evaluate(policy, ev, table, probs, params, x0, km)
 
 
 def tune_at_table_6_1(params: ModelParams, max_iterations: int,
@@ -99,14 +147,16 @@ def ab_gap(a: dict, b: dict, mfpt_a: float, mode: str) -> dict:
 
 def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: ModelParams, x0,
                  probs, triples, km: float, closed_loop: dict, labels, centres,
-                 chain_edges, off_box) -> dict:
+                 chain_edges, off_box, chain_mfpts=None) -> dict:
     """Where the grid decides the answer, for one action set: the grid-edge fraction of the
     chain's successors, the closed loop's off-box fraction per axis, and the
     closed-loop-minus-chain gap under both off-grid rules, for the thesis triple and one
     representative triple per operating point (``closed_loop["op_walkers"]`` walkers each).
 
     pols [B, S]: the triples' policies; res: :func:`sweep_action_set`'s result so far (its
-    ``chain`` and thesis-triple closed loops); labels, centres: the operating points."""
+    ``chain`` and thesis-triple closed loops); labels, centres: the operating points;
+    chain_mfpts [B]: the triples' chain MFPTs when the caller has them (default: each
+    representative's tensor chain is evaluated here)."""
     chain = res["chain"]
     sp = np.array([c["speed_mps"] for c in chain])
     sc = np.array([c["sct_thesis_3g"] for c in chain])
@@ -122,20 +172,24 @@ def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: Model
         [c["completed_fraction"] > 0 for c in chain])
     reps = representative(labels, np.where(ok, sp, np.nan), np.where(ok, sc, np.nan), centres)
     for c, b in enumerate(reps):
-        m_b = float(mfpt(table, probs, pols[b]).mfpt)
+        pol_b = nearest_policy(table, acts, pols[b], probs)
+        if chain_mfpts is None:
+            one = {"n_walkers": 1, "max_steps": 1}  # the chain's MFPT is exact: no walks used
+            m_b = _chain(jax.random.PRNGKey(0), pol_b, table, probs, params, x0, km,
+                         one).mfpt_steps
+        else:
+            m_b = float(chain_mfpts[b])
         pt = {"point": c, "triple_index": b, "weights": triples[b],
               "centre": np.asarray(centres)[c], "members": int(np.sum(labels == c)),
               "chain_successor_edges": chain_edges[b], "chain_mfpt": m_b,
               "closed_loop_off_box": {}, "gap": {}}
         for mode in OFF_GRID_MODES if nop > 0 else ():
-            res_cl = run_closed_loop(jax.random.PRNGKey(POINT_KEY_BASE + b), params, table.grid,
-                                     acts, pols[b], x0, probs, nop, heights=table.heights,
-                                     target_m=km, max_steps=int(closed_loop["max_steps"]),
-                                     off_grid=mode, record=True)
-            st, rec = res_cl.stats, res_cl.records
+            r = _closed_loop(jax.random.PRNGKey(POINT_KEY_BASE + b), pol_b, table, probs,
+                             params, x0, km, nop, closed_loop["max_steps"], mode, record=True)
+            rec = r.extra["records"]
             pt["closed_loop_off_box"][mode] = off_box_fractions(table.grid, rec.x, rec.active)
-            pt["gap"][mode] = ab_gap(chain[b], walk_summary(st, params, km), m_b, mode)
-            del rec, res_cl
+            pt["gap"][mode] = ab_gap(chain[b], r.summary, m_b, mode)
+            del rec, r
         out["operating_points"].append(pt)
     if reps:
         f = int(np.argmax(np.asarray(centres)[:, 0]))
@@ -167,6 +221,7 @@ def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: Mo
     :func:`grid_decides`. ``policy_path``: where to save the thesis triple's policy (.npy);
     ``info``: entries to record first (e.g. the set's bounds and heuristic weights).
     """
+    _check_start(table, x0, start_index)
     cw, cl = chain_walk, closed_loop
     res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
            **(info or {})}
@@ -178,48 +233,47 @@ def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: Mo
     op = TransitionOperator.from_table(table, support=support)
     sol = solve_weights(table, probs, triples, batch_size=int(batch_size), operator=op,
                         return_q=False)
-    pols = np.asarray(sol.policy)
+    pols, values = np.asarray(sol.policy), np.asarray(sol.values)
     res["vi_iterations"] = np.asarray(sol.iterations)
     del sol, op
     res["vi_seconds"] = time.perf_counter() - t1
     res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
+    policies = [nearest_policy(table, acts, pols[b], probs, values[b])
+                for b in range(triples.shape[0])]
     t1 = time.perf_counter()
-    chain, chain_edges = [], []
-    for b in range(triples.shape[0]):
-        st, succ = chain_walks(jax.random.PRNGKey(CHAIN_KEY_BASE + b), table, probs, pols[b],
-                               start_index, int(cw["n_walkers"]), target_m=km,
-                               max_steps=int(cw["max_steps"]), record=True)
-        chain.append(walk_summary(st, params, km))
-        chain_edges.append(edge_fractions(table.grid, successor_counts(succ, table.n_states)))
-        del succ
+    chain, chain_edges, chain_mfpts = [], [], []
+    for b, pol_b in enumerate(policies):
+        r = _chain(jax.random.PRNGKey(CHAIN_KEY_BASE + b), pol_b, table, probs, params, x0,
+                   km, cw, record=True)
+        chain.append(r.summary)
+        chain_mfpts.append(r.mfpt_steps)
+        chain_edges.append(edge_fractions(table.grid, successor_counts(
+            r.extra.pop("successors"), table.n_states)))
+        if b == 0:
+            m0 = (r.mfpt_steps, r.mfpt_from_start)
+        del r
     res["chain_seconds"] = time.perf_counter() - t1
     res["chain"] = chain
-    m = mfpt(table, probs, pols[0])
-    res["chain_mfpt_thesis_triple"] = float(m.mfpt)
-    res["chain_mfpt_from_start"] = float(np.asarray(m.per_state)[start_index])
+    res["chain_mfpt_thesis_triple"], res["chain_mfpt_from_start"] = m0
     t1 = time.perf_counter()
     off_box = {}
     for mode in OFF_GRID_MODES:
-        res_cl = run_closed_loop(jax.random.PRNGKey(CLOSED_LOOP_KEY), params, table.grid, acts,
-                                 pols[0], x0, probs, int(cl["n_walkers"]),
-                                 heights=table.heights, target_m=km,
-                                 max_steps=int(cl["max_steps"]), off_grid=mode, record=True)
-        st, rec = res_cl.stats, res_cl.records
-        res[f"closed_loop_{mode}"] = walk_summary(st, params, km)
+        r = _closed_loop(jax.random.PRNGKey(CLOSED_LOOP_KEY), policies[0], table, probs,
+                         params, x0, km, cl["n_walkers"], cl["max_steps"], mode, record=True)
+        rec = r.extra["records"]
+        res[f"closed_loop_{mode}"] = r.summary
         off_box[mode] = off_box_fractions(table.grid, rec.x, rec.active)
-        del rec, res_cl
+        del rec, r
     res["closed_loop_seconds"] = time.perf_counter() - t1
     res["closed_loop_walker_steps"] = sum(
         res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"]) for m_ in OFF_GRID_MODES)
     nsw = int(cl["sweep_walkers"])
     if closed_loop_sweep and nsw > 0:
         sweep_cl = []
-        for b in range(triples.shape[0]):
-            st = closed_loop_walks(jax.random.PRNGKey(SWEEP_KEY_BASE + b), params, table.grid,
-                                   acts, pols[b], x0, probs, nsw, heights=table.heights,
-                                   target_m=km, max_steps=int(cl["max_steps"]),
-                                   off_grid="nearest")
-            sweep_cl.append(walk_summary(st, params, km))
+        for b, pol_b in enumerate(policies):
+            sweep_cl.append(_closed_loop(jax.random.PRNGKey(SWEEP_KEY_BASE + b), pol_b, table,
+                                         probs, params, x0, km, nsw, cl["max_steps"],
+                                         "nearest", record=False).summary)
         res["closed_loop_sweep_nearest"] = sweep_cl
     sp = np.array([c["speed_mps"] for c in chain])
     sc = np.array([c["sct_thesis_3g"] for c in chain])
@@ -233,7 +287,7 @@ def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: Mo
     res["grid_decides"] = grid_decides(table, acts, pols, res, params=params, x0=x0,
                                        probs=probs, triples=triples, km=km, closed_loop=cl,
                                        labels=lab, centres=cen, chain_edges=chain_edges,
-                                       off_box=off_box)
+                                       off_box=off_box, chain_mfpts=chain_mfpts)
     res["policy_thesis_triple_actions_used"] = int(np.unique(pols[0][1:]).size)
     if policy_path is not None:
         np.save(policy_path, pols[0])
@@ -246,6 +300,7 @@ def learn_and_walk(table: TransitionTable, acts, probs, weights, *, params: Mode
     """The thesis's on-trajectory learning loop (``learn``: max_steps, max_km) for the
     ``weights`` triple, then its policy walked on the chain and in closed loop (rule
     'nearest'): steps, falls, per-km speed and SCT, and the two walks' summaries."""
+    _check_start(table, x0, start_index)
     t1 = time.perf_counter()
     r = learn_on_trajectory(jax.random.PRNGKey(int(seed) + LEARN_KEY_OFFSET), table, probs,
                             weights, max_steps=int(learn["max_steps"]), params=params,
@@ -255,20 +310,17 @@ def learn_and_walk(table: TransitionTable, acts, probs, weights, *, params: Mode
            "converged": bool(r.converged), "seconds": time.perf_counter() - t1,
            "km_speed": np.asarray(r.km_speed[:n]), "km_sct": np.asarray(r.km_sct[:n]),
            "km_fell_before": np.asarray(r.km_fell_before[:n])}
-    st = chain_walks(jax.random.PRNGKey(LEARN_CHAIN_KEY), table, probs, r.policy, start_index,
-                     int(chain_walk["n_walkers"]), target_m=km,
-                     max_steps=int(chain_walk["max_steps"]))
-    res["chain"] = walk_summary(st, params, km)
-    st = closed_loop_walks(jax.random.PRNGKey(LEARN_CLOSED_LOOP_KEY), params, table.grid, acts,
-                           r.policy, x0, probs, int(closed_loop["n_walkers"]),
-                           heights=table.heights, target_m=km,
-                           max_steps=int(closed_loop["max_steps"]), off_grid="nearest")
-    res["closed_loop_nearest"] = walk_summary(st, params, km)
+    pol = nearest_policy(table, acts, r.policy, probs)
+    res["chain"] = _chain(jax.random.PRNGKey(LEARN_CHAIN_KEY), pol, table, probs, params, x0,
+                          km, chain_walk).summary
+    res["closed_loop_nearest"] = _closed_loop(
+        jax.random.PRNGKey(LEARN_CLOSED_LOOP_KEY), pol, table, probs, params, x0, km,
+        closed_loop["n_walkers"], closed_loop["max_steps"], "nearest", record=False).summary
     return res
 
 
 __all__ = [
     "CHAIN_KEY_BASE", "CLOSED_LOOP_KEY", "LEARN_CHAIN_KEY", "LEARN_CLOSED_LOOP_KEY",
     "LEARN_KEY_OFFSET", "POINT_KEY_BASE", "SWEEP_KEY_BASE", "ab_gap", "grid_decides",
-    "learn_and_walk", "sweep_action_set", "tune_at_table_6_1",
+    "learn_and_walk", "nearest_policy", "sweep_action_set", "tune_at_table_6_1",
 ]

@@ -112,3 +112,46 @@ def test_bad_input_refused_before_work(setup):
         evaluate_policy(key, policy, [ClosedLoop(), ClosedLoop()], params=PARAMS, x0=X0)
     with pytest.raises(ValueError, match="x0"):
         evaluate_policy(key, policy, [ClosedLoop()], params=PARAMS, x0=[0.0, np.nan, 0, 0])
+
+
+def test_recorded_walks_follow_the_table_and_are_the_same_walks(setup):
+    """Chain(record=True) keeps each step's successor and ClosedLoop(record=True) the walks'
+    records; oracle: every recorded successor is one of the table's successors of the state
+    before it under the policy's action (a chain walk is a path of the table), the records'
+    active steps count the stats' steps, and the stats equal the unrecorded walks'."""
+    table, policy = setup
+    key = jax.random.PRNGKey(3)
+    kw = {"params": PARAMS, "x0": X0, "table": table, "target_m": np.inf}
+    def evs(record):
+        return [Chain(kind="tensor", n_walkers=50, max_steps=40, record=record),
+                ClosedLoop(n_walkers=4, max_steps=30, record=record)]
+
+    plain = evaluate_policy(key, policy, evs(False), **kw)
+    rec = evaluate_policy(key, policy, evs(True), **kw)
+    for name in ("tensor", "closed_loop"):
+        a, b = plain[name].stats, rec[name].stats
+        for f in ("steps", "distance", "energy", "fell", "left_grid"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+    succ = rec["tensor"].extra["successors"]
+    assert succ.shape == (50, 40)
+    nxt, pol = np.asarray(table.next_index), np.asarray(policy.policy)
+    st = rec["tensor"].stats
+    s0 = int(table.grid.bin(X0))
+    for w in range(50):
+        s, seq = s0, succ[w][succ[w] >= 0]
+        # one recorded successor per step taken, plus the ending step (successor 0)
+        ended = bool(np.asarray(st.fell)[w] | np.asarray(st.left_grid)[w])
+        assert seq.size == int(np.asarray(st.steps)[w]) + ended
+        for s_next in seq:
+            assert s_next in nxt[s, pol[s]]
+            s = s_next
+    r = rec["closed_loop"].extra["records"]
+    active = np.asarray(r.active)
+    cl = rec["closed_loop"].stats
+    assert active.shape == (4, 30)
+    # a record is active at every iteration the walker met still walking: each step taken,
+    # the falling step, and the iteration that found the state off the grid
+    np.testing.assert_array_equal(active.sum(axis=1), np.asarray(cl.steps)
+                                  + np.asarray(cl.fell) + np.asarray(cl.left_grid))
+    assert "successors" not in plain["tensor"].extra and "records" not in plain[
+        "closed_loop"].extra

@@ -37,13 +37,14 @@ import numpy as np
 from compassgait import thesis
 from compassgait.control.heuristic import heuristic_actions
 from compassgait.env import EnvParams, episode_summary, rollout
+from compassgait.evaluate import Chain, evaluate_policy
 from compassgait.experiments._beyond import parse
 from compassgait.io import write_json
 from compassgait.mdp import Grid, build_table, load_table, read_metadata
 from compassgait.mdp.costs import robustness_cost
-from compassgait.mdp.mfpt import mfpt
 from compassgait.mdp.value_iteration import value_iteration
 from compassgait.model.params import ModelParams
+from compassgait.policy import policy_from_result
 
 CONFIG = {
     "seed": 0,
@@ -150,7 +151,9 @@ def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
     (built unless given; kept at ``table_cache`` if set, rebuilt there when its inputs or the
     step code changed), looked up in the env at the grid
     bin of the true state, scored by :func:`evaluate`; the chain's own MFPT prediction beside
-    it. Returns (result dict, policy [S])."""
+    it (:func:`compassgait.evaluate_policy`'s tensor chain). Returns (result dict, policy
+    [S])."""
+    import jax
     import jax.numpy as jnp
 
     t0 = time.perf_counter()
@@ -161,12 +164,15 @@ def vi_baseline(env, grid, model, table, keys, n_steps: int, table_cache=None):
     vi = value_iteration(table, env.terrain_probs, robustness_cost(table))
     policy = np.asarray(vi.policy)
     t_vi = time.perf_counter() - t0
-    start = int(grid.bin(env.x0))
-    chain = mfpt(table, env.terrain_probs, policy)
+    # the chain's prediction through the one policy evaluation (its MFPT is exact: one
+    # one-step walk is all the walks it needs)
+    pol = policy_from_result(vi, table, heuristic_actions(), env.terrain_probs)
+    chain = evaluate_policy(jax.random.PRNGKey(0), pol,
+                            [Chain(kind="tensor", n_walkers=1, max_steps=1)], params=model,
+                            x0=env.x0, table=table, probs=env.terrain_probs)["tensor"]
     res = evaluate(env, lambda pol, k, obs, idx: pol[idx], jnp.asarray(policy), keys, n_steps)
     res.update(table_and_vi_wall_s=t_vi, n_states=int(table.n_states),
-               chain_mfpt_from_start=float(np.asarray(chain.per_state)[start]),
-               chain_mfpt=float(chain.mfpt))
+               chain_mfpt_from_start=chain.mfpt_from_start, chain_mfpt=chain.mfpt_steps)
     return res, policy
 
 
