@@ -77,27 +77,37 @@ def _check_start(table: TransitionTable, x0, start_index: int) -> None:
                          f"{int(table.grid.bin(x0))} (the walks start where x0 bins)")
 
 
-def _evaluate(policy: Policy, ev, table: TransitionTable, probs, params: ModelParams, x0,
-              km: float) -> EvaluationResult:
-    """One evaluator's result for ``policy`` (its own ``key``), walks of ``km`` metres."""
-    return evaluate_policy(ev.key, policy, [ev], params=params, x0=x0, table=table,
-                           probs=probs, heights=table.heights, target_m=km)[ev.name]
+class _Setting(NamedTuple):
+    """Where a policy of one action set is walked: its table, the terrain probs [K], the
+    model, the start state x0 [4] (SI) and the walks' length km [m]."""
+
+    table: TransitionTable
+    probs: np.ndarray
+    params: ModelParams
+    x0: np.ndarray
+    km: float
 
 
-def _closed_loop(key, policy: Policy, table, probs, params, x0, km, walkers: int,
-                 max_steps: int, off_grid: str, record: bool) -> EvaluationResult:
+def _evaluate(policy: Policy, ev, at: _Setting) -> EvaluationResult:
+    """One evaluator's result for ``policy`` (its own ``key``)."""
+    return evaluate_policy(ev.key, policy, [ev], params=at.params, x0=at.x0, table=at.table,
+                           probs=at.probs, heights=at.table.heights, target_m=at.km)[ev.name]
+
+
+def _closed_loop(key, policy: Policy, at: _Setting, walkers: int, max_steps: int,
+                 off_grid: str, record: bool = False) -> EvaluationResult:
     """The closed loop of ``policy`` on the continuous model (:class:`ClosedLoop`)."""
     ev = ClosedLoop(n_walkers=int(walkers), max_steps=int(max_steps), off_grid=off_grid,
                     final_x=False, record=record, key=key)
-    return _evaluate(policy, ev, table, probs, params, x0, km)
+    return _evaluate(policy, ev, at)
 
 
-def _chain(key, policy: Policy, table, probs, params, x0, km, walk: dict,
+def _chain(key, policy: Policy, at: _Setting, walk: dict,
            record: bool = False) -> EvaluationResult:
     """The tensor chain of ``policy`` (its QSD MFPT and ``walk["n_walkers"]`` walks)."""
     ev = Chain(kind="tensor", n_walkers=int(walk["n_walkers"]),
                max_steps=int(walk["max_steps"]), record=record, key=key)
-    return _evaluate(policy, ev, table, probs, params, x0, km)
+    return _evaluate(policy, ev, at)
 
 
 def tune_at_table_6_1(params: ModelParams, max_iterations: int,
@@ -161,6 +171,7 @@ def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: Model
     sp = np.array([c["speed_mps"] for c in chain])
     sc = np.array([c["sct_thesis_3g"] for c in chain])
     nop = int(closed_loop.get("op_walkers", 0))
+    at = _Setting(table, probs, params, x0, km)
     out = {"thesis_triple": {
         "chain_successor_edges": chain_edges[0], "closed_loop_off_box": off_box,
         "gap": {m: ab_gap(chain[0], res[f"closed_loop_{m}"],
@@ -175,8 +186,7 @@ def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: Model
         pol_b = nearest_policy(table, acts, pols[b], probs)
         if chain_mfpts is None:
             one = {"n_walkers": 1, "max_steps": 1}  # the chain's MFPT is exact: no walks used
-            m_b = _chain(jax.random.PRNGKey(0), pol_b, table, probs, params, x0, km,
-                         one).mfpt_steps
+            m_b = _chain(jax.random.PRNGKey(0), pol_b, at, one).mfpt_steps
         else:
             m_b = float(chain_mfpts[b])
         pt = {"point": c, "triple_index": b, "weights": triples[b],
@@ -184,8 +194,8 @@ def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: Model
               "chain_successor_edges": chain_edges[b], "chain_mfpt": m_b,
               "closed_loop_off_box": {}, "gap": {}}
         for mode in OFF_GRID_MODES if nop > 0 else ():
-            r = _closed_loop(jax.random.PRNGKey(POINT_KEY_BASE + b), pol_b, table, probs,
-                             params, x0, km, nop, closed_loop["max_steps"], mode, record=True)
+            r = _closed_loop(jax.random.PRNGKey(POINT_KEY_BASE + b), pol_b, at, nop,
+                             closed_loop["max_steps"], mode, record=True)
             rec = r.extra["records"]
             pt["closed_loop_off_box"][mode] = off_box_fractions(table.grid, rec.x, rec.active)
             pt["gap"][mode] = ab_gap(chain[b], r.summary, m_b, mode)
@@ -203,6 +213,42 @@ def grid_decides(table: TransitionTable, acts, pols, res: dict, *, params: Model
             "closed_loop_below_x3_box": {
                 m: v["x3"]["low"] for m, v in p["closed_loop_off_box"].items()}}
     return out
+
+
+def _chain_walks(res: dict, policies, at: _Setting, cw: dict) -> tuple:
+    """Each triple's 1 km chain walks (a) into ``res`` (``chain``, the thesis triple's chain
+    MFPTs, ``chain_seconds``) -> (chain summaries, successor edge fractions, chain MFPTs)."""
+    t1 = time.perf_counter()
+    chain, chain_edges, chain_mfpts = [], [], []
+    for b, pol_b in enumerate(policies):
+        r = _chain(jax.random.PRNGKey(CHAIN_KEY_BASE + b), pol_b, at, cw, record=True)
+        chain.append(r.summary)
+        chain_mfpts.append(r.mfpt_steps)
+        chain_edges.append(edge_fractions(at.table.grid, successor_counts(
+            r.extra.pop("successors"), at.table.n_states)))
+        if b == 0:
+            m0 = (r.mfpt_steps, r.mfpt_from_start)
+        del r
+    res["chain_seconds"] = time.perf_counter() - t1
+    res["chain"] = chain
+    res["chain_mfpt_thesis_triple"], res["chain_mfpt_from_start"] = m0
+    return chain, chain_edges, chain_mfpts
+
+
+def _thesis_triple_closed_loops(res: dict, policy: Policy, at: _Setting, cl: dict) -> dict:
+    """The thesis triple's closed loop (b) under both off-grid rules into ``res``
+    (``closed_loop_<rule>``, ``closed_loop_seconds``) -> {rule: off-box fractions}."""
+    t1 = time.perf_counter()
+    off_box = {}
+    for mode in OFF_GRID_MODES:
+        r = _closed_loop(jax.random.PRNGKey(CLOSED_LOOP_KEY), policy, at, cl["n_walkers"],
+                         cl["max_steps"], mode, record=True)
+        rec = r.extra["records"]
+        res[f"closed_loop_{mode}"] = r.summary
+        off_box[mode] = off_box_fractions(at.table.grid, rec.x, rec.active)
+        del rec, r
+    res["closed_loop_seconds"] = time.perf_counter() - t1
+    return off_box
 
 
 def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: ModelParams,
@@ -223,6 +269,7 @@ def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: Mo
     """
     _check_start(table, x0, start_index)
     cw, cl = chain_walk, closed_loop
+    at = _Setting(table, probs, params, x0, km)
     res = {"n_actions": table.n_actions, "table_shape": list(table.next_index.shape),
            **(info or {})}
     t1 = time.perf_counter()
@@ -240,40 +287,16 @@ def sweep_action_set(table: TransitionTable, acts, triples, probs, *, params: Mo
     res["vi_seconds_per_triple"] = res["vi_seconds"] / triples.shape[0]
     policies = [nearest_policy(table, acts, pols[b], probs, values[b])
                 for b in range(triples.shape[0])]
-    t1 = time.perf_counter()
-    chain, chain_edges, chain_mfpts = [], [], []
-    for b, pol_b in enumerate(policies):
-        r = _chain(jax.random.PRNGKey(CHAIN_KEY_BASE + b), pol_b, table, probs, params, x0,
-                   km, cw, record=True)
-        chain.append(r.summary)
-        chain_mfpts.append(r.mfpt_steps)
-        chain_edges.append(edge_fractions(table.grid, successor_counts(
-            r.extra.pop("successors"), table.n_states)))
-        if b == 0:
-            m0 = (r.mfpt_steps, r.mfpt_from_start)
-        del r
-    res["chain_seconds"] = time.perf_counter() - t1
-    res["chain"] = chain
-    res["chain_mfpt_thesis_triple"], res["chain_mfpt_from_start"] = m0
-    t1 = time.perf_counter()
-    off_box = {}
-    for mode in OFF_GRID_MODES:
-        r = _closed_loop(jax.random.PRNGKey(CLOSED_LOOP_KEY), policies[0], table, probs,
-                         params, x0, km, cl["n_walkers"], cl["max_steps"], mode, record=True)
-        rec = r.extra["records"]
-        res[f"closed_loop_{mode}"] = r.summary
-        off_box[mode] = off_box_fractions(table.grid, rec.x, rec.active)
-        del rec, r
-    res["closed_loop_seconds"] = time.perf_counter() - t1
+    chain, chain_edges, chain_mfpts = _chain_walks(res, policies, at, cw)
+    off_box = _thesis_triple_closed_loops(res, policies[0], at, cl)
     res["closed_loop_walker_steps"] = sum(
         res[f"closed_loop_{m_}"]["mean_steps"] * int(cl["n_walkers"]) for m_ in OFF_GRID_MODES)
     nsw = int(cl["sweep_walkers"])
     if closed_loop_sweep and nsw > 0:
         sweep_cl = []
         for b, pol_b in enumerate(policies):
-            sweep_cl.append(_closed_loop(jax.random.PRNGKey(SWEEP_KEY_BASE + b), pol_b, table,
-                                         probs, params, x0, km, nsw, cl["max_steps"],
-                                         "nearest", record=False).summary)
+            sweep_cl.append(_closed_loop(jax.random.PRNGKey(SWEEP_KEY_BASE + b), pol_b, at,
+                                         nsw, cl["max_steps"], "nearest").summary)
         res["closed_loop_sweep_nearest"] = sweep_cl
     sp = np.array([c["speed_mps"] for c in chain])
     sc = np.array([c["sct_thesis_3g"] for c in chain])
@@ -311,11 +334,11 @@ def learn_and_walk(table: TransitionTable, acts, probs, weights, *, params: Mode
            "km_speed": np.asarray(r.km_speed[:n]), "km_sct": np.asarray(r.km_sct[:n]),
            "km_fell_before": np.asarray(r.km_fell_before[:n])}
     pol = nearest_policy(table, acts, r.policy, probs)
-    res["chain"] = _chain(jax.random.PRNGKey(LEARN_CHAIN_KEY), pol, table, probs, params, x0,
-                          km, chain_walk).summary
+    at = _Setting(table, probs, params, x0, km)
+    res["chain"] = _chain(jax.random.PRNGKey(LEARN_CHAIN_KEY), pol, at, chain_walk).summary
     res["closed_loop_nearest"] = _closed_loop(
-        jax.random.PRNGKey(LEARN_CLOSED_LOOP_KEY), pol, table, probs, params, x0, km,
-        closed_loop["n_walkers"], closed_loop["max_steps"], "nearest", record=False).summary
+        jax.random.PRNGKey(LEARN_CLOSED_LOOP_KEY), pol, at, closed_loop["n_walkers"],
+        closed_loop["max_steps"], "nearest").summary
     return res
 
 
