@@ -174,22 +174,25 @@ def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
     when each ran); ``total_wall_s``: their sum (a run resumed after an interruption loses the
     interrupted part's time); ``settings``: the mode, each experiment's resolved config (its
     ``config.json``), the ``--set`` overrides, the budget choice, the code version, whether the
-    tree was dirty, and how RSS was measured (read from each phase's ``marker`` file).
+    tree was dirty, how RSS was measured and on how many JAX devices each phase ran
+    (``devices``: closed-loop walks, and a grid fitted to them, depend on the device count;
+    both read from each phase's ``marker`` file, None for a phase run before they were kept).
     ``commit``: (hash, dirty) of the checkout that ran it.
     """
     out = Path(out)
     commit, dirty = commit
     configs = {}
-    methods = {}
+    methods, devices = {}, {}
     for name in status:
         try:
             configs[name] = json.loads((out / name / "config.json").read_text())
         except (OSError, json.JSONDecodeError):
             configs[name] = None
         try:
-            methods[name] = json.loads((out / name / marker).read_text()).get("rss_method")
+            mark = json.loads((out / name / marker).read_text())
         except (OSError, json.JSONDecodeError):
-            methods[name] = None
+            mark = {}
+        methods[name], devices[name] = mark.get("rss_method"), mark.get("devices")
     phases = {n: {"wall_s": st["seconds"], "peak_rss_gib": st.get("peak_rss_gib")}
               for n, st in status.items()}
     if budget is not None:
@@ -201,7 +204,7 @@ def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
         "commit": commit,
         "settings": {"mode": mode, "experiments": configs, "overrides": overrides or {},
                      "budget": budget, "code_version": code_version(), "git_dirty": dirty,
-                     "rss_method": methods},
+                     "rss_method": methods, "devices": devices},
         "phases": phases,
         "total_wall_s": sum(p["wall_s"] for p in phases.values()),
         "numbers": numbers(out, experiments),

@@ -206,9 +206,12 @@ def _run_phase(name: str, main, argv: list, out: Path, counter: str, pred: float
     missing = [f for f in EXPECTED_FILES[name] if not (out / name / f).exists()]
     if missing:
         raise RuntimeError(f"experiment {name} finished without writing {missing}")
+    from compassgait.devices import n_devices  # the phase has initialised JAX already
+
     write_json(out / name / MARKER, {"key": phase_key(argv), "seconds": dt,
                                      "peak_rss_gib": rss,
-                                     "rss_method": "VmHWM" if exact else "ru_maxrss"})
+                                     "rss_method": "VmHWM" if exact else "ru_maxrss",
+                                     "devices": n_devices()})
     print(f"[reproduce] {name}: done in {dt:.0f} s, peak RSS {rss:.2f} GiB")
     if rss > MEMORY_LIMIT_GIB:
         print(f"[reproduce] WARNING: {name} peaked at {rss:.2f} GiB, above the "

@@ -15,6 +15,7 @@ import re
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -191,6 +192,8 @@ def test_record_on_the_reduced_orchestration(tmp_path):
     assert rec["settings"]["mode"] == "tiny"
     assert set(rec["settings"]["experiments"]) == set(rp.EXPERIMENTS)
     assert rec["settings"]["experiments"]["ch3_genetic"]["quick"] is True
+    # each phase's JAX device count, as the process saw it (closed loops depend on it)
+    assert rec["settings"]["devices"] == {n: len(jax.devices()) for n in rp.EXPERIMENTS}
     assert set(rec["phases"]) == set(rp.EXPERIMENTS)
     for p in rec["phases"].values():
         assert set(p) == {"wall_s", "peak_rss_gib"} and p["wall_s"] >= 0
