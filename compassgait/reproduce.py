@@ -70,8 +70,9 @@ PUBLISHED_FIGURES = ("ch3_genetic/fig3_3_tradeoff.png", "ch3_genetic/fig4_12_pro
                      "ch6_walking/fig6_1_energy_speed.png", "continuous/fig5_6_continuous.png",
                      MAIN_FIGURE)
 """The figures a full run publishes in ``docs/img/`` (``--publish-figures``)."""
-MEMORY_LIMIT_GIB = 8.0
-"""The full run's memory bound per phase [GiB] (a phase above it is reported, not stopped)."""
+MEMORY_LIMIT_GIB = 16.0
+"""The full run's memory bound per phase [GiB], the continuous phase's included (a phase
+above it is reported, not stopped)."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """The checkout the package runs from (``docs/`` lives here in a source checkout)."""
 
