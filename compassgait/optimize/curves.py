@@ -144,7 +144,7 @@ _probes_pooled_jit = jax.jit(_probes_pooled_fn,
 
 
 def evaluate_bounds_at_states(params: ModelParams, bounds, states, alpha_des, terrain,
-                              weights=None, active=None, kp_base=RAMPED_KP_SI,
+                              weights=None, active=None, *, kp_base=RAMPED_KP_SI,
                               kd_base=RAMPED_KD_SI, normalization: str = "thesis_3g",
                               speed_coeff: float = SPEED_RANGE_COEFF) -> tuple[Curve, Metric]:
     """Curves and metrics of B bound sets at each of N states, one pooled call of N x B x W
@@ -173,7 +173,7 @@ def evaluate_bounds_at_states(params: ModelParams, bounds, states, alpha_des, te
                               float(speed_coeff), len(jax.devices()))
 
 
-def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=None,
+def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=None, *,
                     kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI,
                     normalization: str = "thesis_3g",
                     speed_coeff: float = SPEED_RANGE_COEFF,
@@ -191,8 +191,9 @@ def evaluate_bounds(params: ModelParams, bounds, x, alpha_des, terrain, weights=
         raise ValueError(f"bounds: expected [B, 6], got shape {bounds.shape}")
     if pooled:
         out = evaluate_bounds_at_states(params, bounds[None], jnp.asarray(x)[None], alpha_des,
-                                        terrain, weights, None, kp_base, kd_base,
-                                        normalization, speed_coeff)
+                                        terrain, weights, None, kp_base=kp_base,
+                                        kd_base=kd_base, normalization=normalization,
+                                        speed_coeff=speed_coeff)
         return jax.tree_util.tree_map(lambda a: a[0], out)
     sct_mass_kg(params, normalization)
     args = (params, bounds, jnp.asarray(x, jnp.float64), jnp.asarray(alpha_des),

@@ -84,7 +84,7 @@ class DescentSettings(eqx.Module):
                 "max_iterations": self.max_iterations, "stop_on_revisit": self.stop_on_revisit}
 
 
-def descend(params: ModelParams, x, alpha_des, terrain,
+def descend(params: ModelParams, x, alpha_des, terrain, *,
             start=thesis.TABLE_4_2_START_BOUNDS, deltas=thesis.TABLE_4_2_DELTAS,
             kp_base=RAMPED_KP_SI, kd_base=RAMPED_KD_SI, weights=None,
             max_iterations: int = 50, normalization: str = "thesis_3g",
@@ -108,15 +108,15 @@ def descend(params: ModelParams, x, alpha_des, terrain,
     signs = probe_signs()
     t0 = time.perf_counter()
     current = np.asarray(start, np.float64)
-    _, m0 = evaluate_bounds(params, current[None], x, alpha_des, terrain, weights, kp_base,
-                            kd_base, normalization, speed_coeff, pooled)
+    opts = {"kp_base": kp_base, "kd_base": kd_base, "normalization": normalization,
+            "speed_coeff": speed_coeff, "pooled": pooled}
+    _, m0 = evaluate_bounds(params, current[None], x, alpha_des, terrain, weights, **opts)
     hist_b, hist_m = [current.copy()], [float(m0.value[0])]
     steps = weights.size
     converged = False
     for it in range(max_iterations):
         probes = np.maximum(current[None, :] + signs * d[None, :], 0.0)
-        _, m = evaluate_bounds(params, probes, x, alpha_des, terrain, weights, kp_base,
-                               kd_base, normalization, speed_coeff, pooled)
+        _, m = evaluate_bounds(params, probes, x, alpha_des, terrain, weights, **opts)
         steps += probes.shape[0] * weights.size
         values = np.asarray(m.value)
         best = int(np.argmin(values))

@@ -88,7 +88,7 @@ class GradientResult(eqx.Module):
     wall_s: float
 
 
-def gradient_tune(params: ModelParams, x, alpha_des, terrain,
+def gradient_tune(params: ModelParams, x, alpha_des, terrain, *,
                   start=thesis.TABLE_4_2_START_BOUNDS, kp_base=RAMPED_KP_SI,
                   kd_base=RAMPED_KD_SI, weights=None, iterations: int = 40,
                   learning_rate: float = 0.05, normalization: str = "thesis_3g",
