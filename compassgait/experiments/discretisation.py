@@ -129,7 +129,10 @@ QUICK = {
     "chain_walk": {"n_walkers": 300, "max_steps": 4000},
     "closed_loop": {"n_walkers": 16, "max_steps": 3000},
     "long_walk": {"n_walkers": 32, "max_steps": 10000},
-    "walk_fit": {"base_stride": 2, "n_walkers": 16, "max_steps": 1000},
+    # refine [2, 1, 1], not the full study's [4, 2, 2]: that grid has 84,150 states, and its
+    # simplex operator (weights [S, A, K, 5] plus the operator's per-contribution arrays)
+    # outgrows a 23.5 GiB machine (measured: killed at 23.9 GiB RSS at that stage)
+    "walk_fit": {"base_stride": 2, "n_walkers": 16, "max_steps": 1000, "refine": [2, 1, 1]},
 }
 TINY = {  # seconds, not minutes (tests of the orchestration; numbers meaningless)
     "strides": [[6, 3, 4, 4]], "max_step_time_s": 1.5, "chunk_size": 512,
