@@ -257,6 +257,7 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     mode = run_mode(quick, tiny)
     out = default_out(quick, tiny) if out is None else Path(out)
     _claim_folder(out, mode)
+    commit = git_commit()  # the code that runs: read before the phases, not after them
     status = {}
     todo = [n for n in names if force or completed_record(
         out, n, experiment_argv(n, out, quick, tiny, overrides.get(n))) is None]
@@ -279,7 +280,12 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
         status[name] = _run_phase(name, main, argv, out, f"{i + 1}/{len(names)}",
                                   _predicted(name, quick, tiny, overrides.get(name)), progress)
     write_summary_md(out, quick=quick or tiny, status=status, budget=budget)
-    rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget)
+    rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget,
+                            commit=commit)
+    if git_commit() != commit:
+        print(f"[reproduce] WARNING: the checkout changed during the run (commit, dirty) "
+              f"{commit} at the start, {git_commit()} at the end; the record names the "
+              "start's")
     if record is not None:
         import shutil
 
@@ -312,14 +318,15 @@ def write_summary_md(out, *, quick: bool, status: dict | None = None,
 
 
 def write_record(out, *, mode: str, status: dict, overrides: dict | None = None,
-                 budget: dict | None = None) -> Path:
+                 budget: dict | None = None, commit: tuple | None = None) -> Path:
     """``<out>/record.json`` (:func:`compassgait.report.write_record`: ``commit``,
-    ``settings``, ``phases``, ``total_wall_s``, ``numbers`` and ``continuous``), with this
-    checkout's commit."""
+    ``settings``, ``phases``, ``total_wall_s``, ``numbers`` and ``continuous``), with
+    ``commit`` ((hash, dirty) of the checkout that ran it; default: this checkout's now)."""
     from compassgait import report
 
     return report.write_record(out, mode=mode, status=status, overrides=overrides,
-                               budget=budget, commit=git_commit(), marker=MARKER,
+                               budget=budget, commit=git_commit() if commit is None else commit,
+                               marker=MARKER,
                                record_name=RECORD, experiments=EXPERIMENTS)
 
 

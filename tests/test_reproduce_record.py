@@ -289,3 +289,16 @@ def test_every_experiment_has_a_row_builder_in_run_order():
     assert tuple(report.ROW_BUILDERS) == rp.EXPERIMENTS
     with pytest.raises(ValueError, match="no row builder"):
         report.experiment_rows("ch7", {})
+
+
+def test_record_names_the_commit_that_started_the_run(tmp_path, monkeypatch, capsys):
+    """A checkout that moves while the phases run: the record keeps the start's commit (the
+    code the phases imported) and the run says that the checkout changed."""
+    seen = iter([("a" * 40, False), ("b" * 40, False), ("b" * 40, False)])
+    monkeypatch.setattr(rp, "git_commit", lambda root=None: next(seen))
+    mains = {n: _fake_main(n, []) for n in ("ch3_genetic",)}
+    rp.reproduce(tmp_path / "run", tiny=True, only=["ch3_genetic"], mains=mains,
+                 progress=False)
+    rec = json.loads((tmp_path / "run" / rp.RECORD).read_text())
+    assert rec["commit"] == "a" * 40
+    assert "the checkout changed during the run" in capsys.readouterr().out
