@@ -72,8 +72,8 @@ class ClosedLoop(eqx.Module):
     (``extra["off_box"]``: ``walkers``, ``step_fraction`` of all steps taken off the box; with
     ``off_grid="nearest"`` those walkers walk on, so the box is no end);
     ``record``: keep the walks' records (``extra["records"]``: the
-    :class:`~compassgait.closed_loop.ClosedLoopResult`'s, true state and step per walker and
-    step [W, T]; the walks are the same);
+    :class:`~compassgait.closed_loop.WalkRecord` [W, T], the true state, height, action and
+    ``active`` per walker and iteration; the walks are the same);
     ``key``: this evaluator's own PRNG key (default: ``fold_in(key, i)`` for the i-th
     evaluator)."""
 
