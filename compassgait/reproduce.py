@@ -282,10 +282,10 @@ def reproduce(out=None, *, quick: bool = True, tiny: bool = False,
     write_summary_md(out, quick=quick or tiny, status=status, budget=budget)
     rec_path = write_record(out, mode=mode, status=status, overrides=overrides, budget=budget,
                             commit=commit)
-    if git_commit() != commit:
+    end = git_commit()
+    if end != commit:
         print(f"[reproduce] WARNING: the checkout changed during the run (commit, dirty) "
-              f"{commit} at the start, {git_commit()} at the end; the record names the "
-              "start's")
+              f"{commit} at the start, {end} at the end; the record names the start's")
     if record is not None:
         import shutil
 
